@@ -1,0 +1,95 @@
+"""Flight's model of the Target's torque-free tumble (an implementation independent of the plant's).
+
+Batch-capable: leading dimensions of `q_WT` (..., 4) and `w_T` (..., 3) are trials, so the
+uncertainty bound and the planner propagate many tumbles with one vectorised loop over time.
+Quaternions are scalar last [x, y, z, w]; `q_WT` takes T vectors to W; `w_T` is in T [rad/s].
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product a*b of scalar-last quaternions, broadcasting over leading dims."""
+    ax, ay, az, aw = np.moveaxis(a, -1, 0)
+    bx, by, bz, bw = np.moveaxis(b, -1, 0)
+    return np.stack(
+        [
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz,
+        ],
+        axis=-1,
+    )
+
+
+def quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    """Rotation matrices (..., 3, 3) of unit quaternions (..., 4), scalar last."""
+    x, y, z, w = np.moveaxis(q, -1, 0)
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
+            np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
+            np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        axis=-2,
+    )
+
+
+def _derivatives(q, w, J, J_inv):
+    Jw = w @ J.T
+    w_dot = -np.cross(w, Jw) @ J_inv.T
+    w_quat = np.concatenate([w, np.zeros(w.shape[:-1] + (1,))], axis=-1)
+    q_dot = 0.5 * quat_multiply(q, w_quat)
+    return q_dot, w_dot
+
+
+def rk4_step(q_WT: np.ndarray, w_T: np.ndarray, J_T: np.ndarray, dt_s: float, J_inv=None):
+    """One classical RK4 step of Euler's equations and quaternion kinematics; q renormalised."""
+    if J_inv is None:
+        J_inv = np.linalg.inv(J_T)
+    k1q, k1w = _derivatives(q_WT, w_T, J_T, J_inv)
+    k2q, k2w = _derivatives(q_WT + 0.5 * dt_s * k1q, w_T + 0.5 * dt_s * k1w, J_T, J_inv)
+    k3q, k3w = _derivatives(q_WT + 0.5 * dt_s * k2q, w_T + 0.5 * dt_s * k2w, J_T, J_inv)
+    k4q, k4w = _derivatives(q_WT + dt_s * k3q, w_T + dt_s * k3w, J_T, J_inv)
+    q = q_WT + dt_s / 6.0 * (k1q + 2 * k2q + 2 * k3q + k4q)
+    w = w_T + dt_s / 6.0 * (k1w + 2 * k2w + 2 * k3w + k4w)
+    return q / np.linalg.norm(q, axis=-1, keepdims=True), w
+
+
+def propagate(
+    q_WT0: np.ndarray,
+    w_T0: np.ndarray,
+    J_T: np.ndarray,
+    t_s: np.ndarray,
+    max_step_s: float = 0.05,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Target attitude and rate at the sample times `t_s` (ascending, t_s[0] >= 0 from the initial state).
+
+    Returns `q_WT` (K, ..., 4) and `w_T` (K, ..., 3) for K = len(t_s). Between samples RK4
+    sub-steps no longer than `max_step_s` [s] are taken.
+    """
+    t_s = np.asarray(t_s, dtype=float)
+    J_T = np.asarray(J_T, dtype=float)
+    J_inv = np.linalg.inv(J_T)
+    q = np.array(q_WT0, dtype=float)
+    w = np.array(w_T0, dtype=float)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    out_q = np.empty((len(t_s),) + q.shape)
+    out_w = np.empty((len(t_s),) + w.shape)
+    t = 0.0
+    for k, tk in enumerate(t_s):
+        span = tk - t
+        if span < -1e-12:
+            raise ValueError(f"t_s must be ascending and >= 0; got {tk} after {t}")
+        if span > 0:
+            n = max(1, int(np.ceil(span / max_step_s - 1e-9)))
+            h = span / n
+            for _ in range(n):
+                q, w = rk4_step(q, w, J_T, h, J_inv)
+        t = tk
+        out_q[k] = q
+        out_w[k] = w
+    return out_q, out_w
