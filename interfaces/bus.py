@@ -1,0 +1,392 @@
+"""Zenoh session factory and the typed bus every process talks through.
+
+`open_bus(cfg, "flight")` opens a Zenoh peer session (loopback by default, multicast scouting
+off), declares the process's liveliness token `rdv/@v1/<process>/alive` and a schema-digest
+queryable `rdv/@v1/<process>/schema`. Publishers stamp sequence numbers and the source on
+every message; subscriptions decode, reject bad payloads (counted, the first of each kind kept
+for reporting), and count sequence gaps per source, so drops are counted rather than silent.
+This is I/O plumbing: the one place besides the executive's accounting that may read a wall clock.
+"""
+
+from __future__ import annotations
+
+import collections
+import json
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import zenoh
+from google.protobuf.message import Message
+
+from interfaces import msgs
+from interfaces.config import ConfigError, nonneg, pos
+from interfaces.topics import QUERY_REPLIES, Qos, Topic, key_of, topic
+
+SOFTWARE_VERSION = "0.1.0"
+
+_QOS = {
+    Qos.CONTROL: dict(priority=zenoh.Priority.REAL_TIME, express=True,
+                      reliability=zenoh.Reliability.RELIABLE, congestion_control=zenoh.CongestionControl.BLOCK),
+    Qos.HEARTBEAT: dict(priority=zenoh.Priority.REAL_TIME, express=True,
+                        reliability=zenoh.Reliability.RELIABLE, congestion_control=zenoh.CongestionControl.BLOCK),
+    Qos.SENSOR: dict(priority=zenoh.Priority.INTERACTIVE_HIGH, express=True,
+                     reliability=zenoh.Reliability.RELIABLE, congestion_control=zenoh.CongestionControl.BLOCK),
+    Qos.TELEMETRY: dict(priority=zenoh.Priority.DATA, express=False,
+                        reliability=zenoh.Reliability.RELIABLE, congestion_control=zenoh.CongestionControl.BLOCK),
+    Qos.BULK: dict(priority=zenoh.Priority.DATA_LOW, express=False,
+                   reliability=zenoh.Reliability.RELIABLE, congestion_control=zenoh.CongestionControl.DROP),
+}
+
+
+@dataclass
+class BusConfig:
+    """Where this process listens and whom it connects to (Zenoh endpoint strings)."""
+
+    listen: list[str] = field(default_factory=list)       # e.g. ["tcp/127.0.0.1:7447"]
+    connect: list[str] = field(default_factory=list)
+    zenoh_config_file: str = ""                            # optional JSON5 file, applied first
+    multicast_scouting: bool = False                       # off: no discovery traffic off this host
+    heartbeat_period_s: float = field(default=0.1, metadata=pos("s"))
+    query_timeout_s: float = field(default=5.0, metadata=pos("s"))
+    connect_timeout_s: float = field(default=10.0, metadata=nonneg("s"))
+
+    def validate(self) -> None:
+        for name in ("listen", "connect"):
+            for i, ep in enumerate(getattr(self, name)):
+                if "/" not in ep:
+                    raise ConfigError(f"bus.{name}[{i}]", f"endpoint {ep!r} must look like tcp/127.0.0.1:7447")
+
+
+def zenoh_config(cfg: BusConfig) -> zenoh.Config:
+    conf = zenoh.Config.from_file(cfg.zenoh_config_file) if cfg.zenoh_config_file else zenoh.Config()
+    conf.insert_json5("mode", json.dumps("peer"))
+    conf.insert_json5("scouting/multicast/enabled", json.dumps(cfg.multicast_scouting))
+    conf.insert_json5("scouting/gossip/enabled", "true")
+    conf.insert_json5("listen/endpoints", json.dumps(list(cfg.listen)))
+    conf.insert_json5("connect/endpoints", json.dumps(list(cfg.connect)))
+    return conf
+
+
+@dataclass
+class BusStats:
+    """Counters of what the bus rejected or lost, per topic subject."""
+
+    received: collections.Counter = field(default_factory=collections.Counter)
+    rejected: collections.Counter = field(default_factory=collections.Counter)
+    version_refused: collections.Counter = field(default_factory=collections.Counter)
+    gaps: collections.Counter = field(default_factory=collections.Counter)        # missing seq numbers
+    out_of_order: collections.Counter = field(default_factory=collections.Counter)  # seq <= last seen
+    handler_errors: collections.Counter = field(default_factory=collections.Counter)
+    first_errors: dict = field(default_factory=dict)   # (subject, kind) -> message, reported once
+    lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
+
+    def total_rejected(self) -> int:
+        return sum(self.rejected.values())
+
+    def note_error(self, subject: str, kind: str, text: str) -> bool:
+        """Record an error; True the first time this (subject, kind) is seen (report it once)."""
+        with self.lock:
+            key = (subject, kind)
+            if key in self.first_errors:
+                return False
+            self.first_errors[key] = text
+            return True
+
+
+class Publisher:
+    """Typed publisher of one topic: stamps seq, source and publish time, then encodes."""
+
+    def __init__(self, bus: Bus, t: Topic):
+        self._bus = bus
+        self.topic = t
+        self._seq = 0
+        self._lock = threading.Lock()
+        self._pub = bus.session.declare_publisher(t.key, **_QOS[t.qos])
+
+    def put(self, msg: Message, t_pub_ns: int | None = None) -> int:
+        """Publish `msg` (its header is filled in place); returns the sequence number used."""
+        if not isinstance(msg, self.topic.msg):
+            raise TypeError(f"{self.topic.subject} carries {self.topic.msg.__name__}, not {type(msg).__name__}")
+        with self._lock:
+            self._seq += 1
+            seq = self._seq
+        h = msg.header
+        h.seq = seq
+        h.source = self._bus.process
+        h.t_pub_ns = self._bus.sim_time_ns() if t_pub_ns is None else int(t_pub_ns)
+        self._pub.put(msgs.encode(msg))
+        return seq
+
+    def undeclare(self) -> None:
+        self._pub.undeclare()
+
+
+class Subscription:
+    def __init__(self, sub):
+        self._sub = sub
+
+    def undeclare(self) -> None:
+        self._sub.undeclare()
+
+
+class MessageQueue:
+    """Thread-safe FIFO of decoded messages for a component that drains once per step."""
+
+    def __init__(self, maxlen: int | None = None):
+        self._dq: collections.deque = collections.deque(maxlen=maxlen)
+        self._cv = threading.Condition()
+        self.overflowed = 0
+
+    def push(self, msg: Message) -> None:
+        with self._cv:
+            if self._dq.maxlen is not None and len(self._dq) == self._dq.maxlen:
+                self.overflowed += 1
+            self._dq.append(msg)
+            self._cv.notify_all()
+
+    def drain(self) -> list[Message]:
+        with self._cv:
+            out = list(self._dq)
+            self._dq.clear()
+            return out
+
+    def wait(self, timeout_s: float) -> bool:
+        """Block until at least one message is queued or the timeout passes (wall clock)."""
+        with self._cv:
+            return self._cv.wait_for(lambda: len(self._dq) > 0, timeout=timeout_s)
+
+    def __len__(self) -> int:
+        with self._cv:
+            return len(self._dq)
+
+
+class Bus:
+    """A process's connection to the rendezvous bus."""
+
+    def __init__(self, cfg: BusConfig, process: str, sim_time_ns: Callable[[], int] | None = None):
+        self.cfg = cfg
+        self.process = process
+        self.sim_time_ns = sim_time_ns or (lambda: -1)
+        self.stats = BusStats()
+        self.session = zenoh.open(zenoh_config(cfg))
+        self._closed = False
+        self._last_seq: dict[tuple[str, str], int] = {}
+        self._seq_lock = threading.Lock()
+        self._entities: list = []
+        self._hb_thread: threading.Thread | None = None
+        self._hb_stop = threading.Event()
+        self.state_fn: Callable[[], int] = lambda: msgs.ProcessState.PROCESS_OK
+        self._token = self.session.liveliness().declare_token(key_of(f"{process}/alive"))
+        self._schema_q = self.session.declare_queryable(key_of(f"{process}/schema"), self._on_schema_query)
+
+    # -- publish / subscribe -------------------------------------------------------------
+    def publisher(self, subject: str) -> Publisher:
+        t = topic(subject)
+        if t.publisher != self.process and self.process != "replay":
+            raise PermissionError(f"{self.process} may not publish {subject} (its publisher is {t.publisher})")
+        p = Publisher(self, t)
+        self._entities.append(p)
+        return p
+
+    def subscribe(self, subject: str, callback: Callable[[Message], None]) -> Subscription:
+        """Call `callback(msg)` on a Zenoh thread for each valid message; bad ones are counted."""
+        t = topic(subject)
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            self._deliver(t, sample.payload.to_bytes(), callback)
+
+        sub = Subscription(self.session.declare_subscriber(t.key, on_sample))
+        self._entities.append(sub)
+        return sub
+
+    def queue(self, subject: str, maxlen: int | None = None) -> MessageQueue:
+        q = MessageQueue(maxlen)
+        self.subscribe(subject, q.push)
+        return q
+
+    def subscribe_raw(self, key_expr: str, callback: Callable[[str, bytes], None]) -> Subscription:
+        """Undecoded samples of any key (the recorder): callback(key, payload bytes)."""
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            try:
+                callback(str(sample.key_expr), sample.payload.to_bytes())
+            except Exception:  # never raise into Zenoh's thread
+                self.stats.handler_errors[key_expr] += 1
+
+        sub = Subscription(self.session.declare_subscriber(key_expr, on_sample))
+        self._entities.append(sub)
+        return sub
+
+    def _deliver(self, t: Topic, payload: bytes, callback) -> None:
+        try:
+            msg = msgs.decode(payload, t.msg)
+        except msgs.VersionError as exc:
+            self.stats.version_refused[t.subject] += 1
+            self.stats.rejected[t.subject] += 1
+            self.stats.note_error(t.subject, "version", str(exc))
+            return
+        except msgs.DecodeError as exc:
+            self.stats.rejected[t.subject] += 1
+            self.stats.note_error(t.subject, "decode", str(exc))
+            return
+        self.stats.received[t.subject] += 1
+        self._track_seq(t.subject, msg.header)
+        try:
+            callback(msg)
+        except Exception as exc:
+            self.stats.handler_errors[t.subject] += 1
+            self.stats.note_error(t.subject, "handler", repr(exc))
+
+    def _track_seq(self, subject: str, header) -> None:
+        key = (subject, header.source)
+        with self._seq_lock:
+            last = self._last_seq.get(key)
+            if last is not None:
+                if header.seq <= last:
+                    self.stats.out_of_order[subject] += 1
+                    return
+                if header.seq > last + 1:
+                    self.stats.gaps[subject] += header.seq - last - 1
+            self._last_seq[key] = header.seq
+
+    # -- queries ---------------------------------------------------------------------------
+    def serve(self, subject: str, handler: Callable[[Message], Message]) -> None:
+        """Serve a query topic: handler(request) -> reply, both bus messages."""
+        t = topic(subject)
+        reply_cls = QUERY_REPLIES[subject]
+        pub_seq = [0]
+
+        def on_query(query: zenoh.Query) -> None:
+            try:
+                req = msgs.decode(query.payload.to_bytes() if query.payload is not None else b"", t.msg)
+            except msgs.DecodeError as exc:
+                self.stats.rejected[subject] += 1
+                self.stats.note_error(subject, "decode", str(exc))
+                query.reply_err(str(exc).encode())
+                return
+            try:
+                reply = handler(req)
+                if not isinstance(reply, reply_cls):
+                    raise TypeError(f"handler returned {type(reply).__name__}, expected {reply_cls.__name__}")
+                pub_seq[0] += 1
+                reply.header.seq = pub_seq[0]
+                reply.header.source = self.process
+                reply.header.t_pub_ns = self.sim_time_ns()
+                query.reply(t.key, msgs.encode(reply))
+            except Exception as exc:
+                self.stats.handler_errors[subject] += 1
+                self.stats.note_error(subject, "handler", repr(exc))
+                query.reply_err(repr(exc).encode())
+
+        self._entities.append(Subscription(self.session.declare_queryable(t.key, on_query)))
+
+    def query(self, subject: str, request: Message, timeout_s: float | None = None) -> Message | None:
+        """Ask a query topic; the first valid reply, or None on timeout / error reply."""
+        t = topic(subject)
+        reply_cls = QUERY_REPLIES[subject]
+        request.header.source = self.process
+        request.header.t_pub_ns = self.sim_time_ns()
+        timeout = self.cfg.query_timeout_s if timeout_s is None else timeout_s
+        replies = self.session.get(t.key, payload=msgs.encode(request), timeout=timeout)
+        for reply in replies:
+            if reply.ok is None:
+                continue
+            try:
+                return msgs.decode(reply.ok.payload.to_bytes(), reply_cls)
+            except msgs.DecodeError as exc:
+                self.stats.rejected[subject] += 1
+                self.stats.note_error(subject, "decode", str(exc))
+        return None
+
+    # -- health ------------------------------------------------------------------------------
+    def _on_schema_query(self, query: zenoh.Query) -> None:
+        hb = self._heartbeat_msg(0)
+        query.reply(key_of(f"{self.process}/schema"), msgs.encode(hb))
+
+    def _heartbeat_msg(self, count: int) -> msgs.Heartbeat:
+        hb = msgs.Heartbeat(process=self.process, count=count, state=self.state_fn(),
+                            schema_digest=msgs.SCHEMA_DIGEST, software_version=SOFTWARE_VERSION,
+                            rejected_messages=self.stats.total_rejected())
+        hb.header.t_sample_ns = self.sim_time_ns()
+        return hb
+
+    def start_heartbeat(self, period_s: float | None = None) -> None:
+        """Publish `<process>/heartbeat` from a background thread at a wall-clock period."""
+        period = self.cfg.heartbeat_period_s if period_s is None else period_s
+        pub = self.publisher(f"{self.process}/heartbeat")
+
+        def loop() -> None:
+            count = 0
+            while not self._hb_stop.wait(period):
+                count += 1
+                try:
+                    pub.put(self._heartbeat_msg(count))
+                except Exception:
+                    if self._closed:
+                        return
+
+        self._hb_thread = threading.Thread(target=loop, name=f"{self.process}-heartbeat", daemon=True)
+        self._hb_thread.start()
+
+    def peer_digest(self, process: str, timeout_s: float = 2.0) -> str | None:
+        """The schema digest a peer process reports, or None when it does not answer."""
+        for reply in self.session.get(key_of(f"{process}/schema"), timeout=timeout_s):
+            if reply.ok is None:
+                continue
+            try:
+                return msgs.decode(reply.ok.payload.to_bytes(), msgs.Heartbeat).schema_digest
+            except msgs.DecodeError:
+                return None
+        return None
+
+    def check_peers(self, processes: list[str], timeout_s: float = 2.0) -> list[str]:
+        """Problems that refuse arming: peers that do not answer or have another schema digest."""
+        problems = []
+        for p in processes:
+            d = self.peer_digest(p, timeout_s)
+            if d is None:
+                problems.append(f"{p}: no schema digest reply within {timeout_s} s")
+            elif d != msgs.SCHEMA_DIGEST:
+                problems.append(f"{p}: schema digest {d} differs from ours {msgs.SCHEMA_DIGEST}")
+        return problems
+
+    def wait_for_peer(self, process: str, timeout_s: float) -> bool:
+        """Wait (wall clock) until a peer's liveliness token is visible."""
+        deadline = time.monotonic() + timeout_s
+        key = key_of(f"{process}/alive")
+        while time.monotonic() < deadline:
+            if any(r.ok is not None for r in self.session.liveliness().get(key, timeout=0.5)):
+                return True
+            time.sleep(0.05)
+        return False
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        self._hb_stop.set()
+        if self._hb_thread is not None:
+            self._hb_thread.join(timeout=1.0)
+        for e in reversed(self._entities):
+            try:
+                e.undeclare()
+            except Exception:
+                pass
+        try:
+            self._token.undeclare()
+            self._schema_q.undeclare()
+        except Exception:
+            pass
+        self.session.close()
+
+    def __enter__(self) -> Bus:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def open_bus(cfg: BusConfig, process: str, sim_time_ns: Callable[[], int] | None = None) -> Bus:
+    return Bus(cfg, process, sim_time_ns)
