@@ -135,10 +135,14 @@ def spec_of(cls_or_msg) -> MessageSpec:
         raise KeyError(f"{name} is not a bus message type") from None
 
 
+def envelope(spec: MessageSpec) -> bytes:
+    """The 9-byte envelope that precedes a message's protobuf bytes on the bus."""
+    return _ENVELOPE.pack(MAGIC, spec.major, spec.minor, spec.type_id)
+
+
 def encode(msg: Message) -> bytes:
     """Envelope + protobuf bytes of a bus message."""
-    spec = spec_of(msg)
-    return _ENVELOPE.pack(MAGIC, spec.major, spec.minor, spec.type_id) + msg.SerializeToString()
+    return envelope(spec_of(msg)) + msg.SerializeToString()
 
 
 def peek(data: bytes) -> tuple[MessageSpec, int, int]:

@@ -1,0 +1,111 @@
+"""`rdv record`: write every `rdv/**` message on the bus to an MCAP session file.
+
+The Zenoh callback only queues (key, payload, receive time); a writer thread drains the queue
+into MCAP and closes a chunk at least every `flush_period_s`, so a crash of the recorder loses
+at most about that much data, and the salvage reader recovers the rest.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import signal
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from interfaces.bus import SOFTWARE_VERSION, Bus, open_bus
+from interfaces.config import build, pos
+from interfaces.scenario import add_process_args, scenario_from_args
+from interfaces.msgs import MAJOR
+from interfaces.topics import PREFIX
+from replay.mcap_io import SessionWriter, session_metadata_from_config
+
+
+@dataclass
+class RecorderConfig:
+    out: str = "session.mcap"
+    flush_period_s: float = field(default=0.5, metadata=pos("s"))   # chunk closed at least this often
+    chunk_size_bytes: int = field(default=1 << 20, metadata={"range": (1024, 1 << 30)})
+    compression: str = field(default="zstd", metadata={"choices": ("zstd", "lz4", "none")})
+    key_expr: str = f"{PREFIX}/@v{MAJOR}/**"  # a verbatim @v chunk: wildcards never cross it
+
+
+class Recorder:
+    """Bus -> MCAP. Inputs: raw samples of `key_expr`. Output: the session file. Stats: counts."""
+
+    def __init__(self, bus: Bus, cfg: RecorderConfig, metadata: dict[str, str]):
+        self.cfg = cfg
+        self._queue: collections.deque = collections.deque()
+        self._writer = SessionWriter(cfg.out, metadata, chunk_size=cfg.chunk_size_bytes,
+                                     compression=cfg.compression)
+        self._stop = threading.Event()
+        self._wake = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="recorder-writer", daemon=True)
+        self.received = 0
+        self._thread.start()
+        bus.subscribe_raw(cfg.key_expr, self._on_sample)
+
+    def _on_sample(self, key: str, payload: bytes) -> None:
+        self._queue.append((key, payload, time.time_ns()))
+        self.received += 1
+
+    def _run(self) -> None:
+        last_flush = time.monotonic()
+        q = self._queue
+        w = self._writer
+        while True:
+            stopping = self._stop.is_set()
+            n = len(q)
+            for _ in range(n):
+                key, payload, t = q.popleft()
+                w.write_payload(key, payload, t)
+            now = time.monotonic()
+            if now - last_flush >= self.cfg.flush_period_s:
+                w.flush()
+                last_flush = now
+            if stopping and not q:
+                break
+            if not n:
+                self._stop.wait(0.005)
+
+    @property
+    def written(self) -> int:
+        return self._writer.messages
+
+    @property
+    def rejected(self) -> int:
+        return self._writer.rejected
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join()
+        self._writer.close()
+
+
+def main(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(prog="rdv record", description=__doc__)
+    add_process_args(parser)
+    parser.add_argument("--out", help="session file (default: recorder.out of the scenario)")
+    parser.add_argument("--duration-s", type=float, default=None, help="stop after this many wall seconds")
+    args = parser.parse_args(argv)
+    scenario = scenario_from_args(args)
+    cfg = build(RecorderConfig, scenario.section("recorder"), "recorder")
+    if args.out:
+        cfg.out = args.out
+    Path(cfg.out).parent.mkdir(parents=True, exist_ok=True)
+    metadata = session_metadata_from_config(scenario.raw, scenario.common.seed, SOFTWARE_VERSION)
+    metadata["scenario"] = scenario.path
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    bus = open_bus(scenario.common.bus, "recorder")
+    recorder = Recorder(bus, cfg, metadata)
+    bus.start_heartbeat()
+    print(f"rdv record: writing {cfg.out}", flush=True)
+    stop.wait(args.duration_s)
+    bus.close()
+    recorder.close()
+    print(f"rdv record: {recorder.written} messages written, {recorder.rejected} rejected -> {cfg.out}", flush=True)
+    return 0
