@@ -1,0 +1,129 @@
+"""Configuration of flight's estimator (ToF front end, factor graph, polhode analysis).
+
+Defaults are the paper's sensor facts (HazCam 224x171 at 5 Hz, IMU 62.5 Hz, keyframes 1 Hz)
+and the noise densities of the sensors; none of them is tuned against truth.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from interfaces.config import ConfigError, nonneg, pos, within
+
+
+@dataclass
+class HazCamConfig:
+    """What flight knows about the HazCam: image size, field of view, mounting, noise."""
+
+    width_px: int = field(default=224, metadata=within(1, None, "px"))
+    height_px: int = field(default=171, metadata=within(1, None, "px"))
+    hfov_deg: float = field(default=62.0, metadata=within(1.0, 179.0, "deg"))
+    vfov_deg: float = field(default=45.0, metadata=within(1.0, 179.0, "deg"))
+    range_min_m: float = field(default=0.1, metadata=nonneg("m"))
+    range_max_m: float = field(default=4.0, metadata=pos("m"))
+    range_sigma_m: float = field(default=0.01, metadata=nonneg("m"))  # per-pixel depth noise (1 sigma)
+    p_CH_m: tuple[float, float, float] = field(default=(0.1328, 0.0362, -0.0826), metadata={"units": "m"})
+    # H axes in C: +z_H = +x_C (boresight), +x_H = -y_C, +y_H = -z_C.
+    q_CH: tuple[float, float, float, float] = field(default=(-0.5, 0.5, -0.5, 0.5), metadata={"units": ""})
+
+    def validate(self) -> None:
+        if self.range_max_m <= self.range_min_m:
+            raise ConfigError("hazcam.range_max_m", "must exceed range_min_m")
+        n = sum(v * v for v in self.q_CH) ** 0.5
+        if abs(n - 1.0) > 1e-6:
+            raise ConfigError("hazcam.q_CH", f"must be a unit quaternion, norm {n}")
+
+
+@dataclass
+class RegistrationConfig:
+    """ToF front end: cropping, downsampling, FPFH, robust global registration, ICP."""
+
+    gate_min_m: float = field(default=0.3, metadata=nonneg("m"))  # range gate about the Target
+    gate_max_m: float = field(default=3.0, metadata=pos("m"))
+    cluster: bool = True  # keep the largest Euclidean cluster (drops stray returns)
+    voxel_m: float = field(default=0.02, metadata=pos("m"))
+    normal_radius_voxels: float = field(default=2.5, metadata=pos(""))
+    fpfh_radius_voxels: float = field(default=5.0, metadata=pos(""))
+    min_points: int = field(default=150, metadata=within(3, None, ""))  # after downsampling
+    global_method: str = field(default="gnc_tls", metadata={"choices": ("gnc_tls", "ransac")})
+    noise_bound_m: float = field(default=0.03, metadata=pos("m"))  # TLS inlier bound on correspondences
+    min_inliers: int = field(default=12, metadata=within(3, None, ""))
+    gnc_factor: float = field(default=1.4, metadata=pos(""))
+    gnc_max_iters: int = field(default=100, metadata=within(1, None, ""))
+    icp_max_dist_m: float = field(default=0.04, metadata=pos("m"))
+    icp_max_iters: int = field(default=30, metadata=within(1, None, ""))
+    icp_fitness_min: float = field(default=0.5, metadata=within(0.0, 1.0, ""))
+    icp_rmse_max_m: float = field(default=0.02, metadata=pos("m"))
+    prior_max_jump_deg: float = field(default=20.0, metadata=pos("deg"))  # ICP result this far from prior: distrust
+    loop_closure_every: int = field(default=5, metadata=within(0, None, "keyframes"))  # 0 = off
+    loop_closure_min_inliers: int = field(default=25, metadata=within(3, None, ""))
+    loop_closure_min_age: int = field(default=10, metadata=within(1, None, "keyframes"))
+    max_keyframes_kept: int = field(default=400, metadata=within(1, None, ""))
+    odom_sigma_rot_floor_rad: float = field(default=0.003, metadata=nonneg("rad"))
+    odom_sigma_trans_floor_m: float = field(default=0.003, metadata=nonneg("m"))
+    seed: int = 0
+
+    def validate(self) -> None:
+        if self.gate_max_m <= self.gate_min_m:
+            raise ConfigError("registration.gate_max_m", "must exceed gate_min_m")
+
+
+@dataclass
+class ImuConfig:
+    """IMU noise (continuous-time densities) as the sensor's data sheet gives them."""
+
+    gyro_noise_density: float = field(default=1.7e-4, metadata=nonneg("rad/s/sqrt(Hz)"))
+    accel_noise_density: float = field(default=2.0e-3, metadata=nonneg("m/s^2/sqrt(Hz)"))
+    gyro_bias_rw: float = field(default=1.0e-5, metadata=nonneg("rad/s^2/sqrt(Hz)"))
+    accel_bias_rw: float = field(default=1.0e-4, metadata=nonneg("m/s^3/sqrt(Hz)"))
+    gyro_bias_prior_sigma: float = field(default=1.0e-3, metadata=nonneg("rad/s"))
+    accel_bias_prior_sigma: float = field(default=1.0e-2, metadata=nonneg("m/s^2"))
+    max_gap_s: float = field(default=0.1, metadata=pos("s"))  # a larger gap is bridged and counted
+
+
+@dataclass
+class GraphConfig:
+    """Factor graph (paper Fig. 5) and the priors that fix its gauge."""
+
+    keyframe_period_s: float = field(default=1.0, metadata=pos("s"))
+    prior_p_WC_sigma_m: float = field(default=0.05, metadata=nonneg("m"))  # Chaser placement
+    prior_att_WC_sigma_rad: float = field(default=0.02, metadata=nonneg("rad"))
+    prior_v_WC_sigma_m_s: float = field(default=0.005, metadata=nonneg("m/s"))  # starts at rest
+    prior_p_WT_m: tuple[float, float, float] = field(default=(0.0, 0.0, 0.0), metadata={"units": "m"})
+    prior_p_WT_sigma_m: float = field(default=0.3, metadata=nonneg("m"))  # Target CoM near the W origin
+    prior_t_GT_sigma_m: float = field(default=0.5, metadata=nonneg("m"))  # CoM offset from the first centroid
+    range_sigma_m: float = field(default=0.05, metadata=pos("m"))  # centroid of the visible surface vs CoM
+    bearing_sigma_rad: float = field(default=0.04, metadata=pos("rad"))
+    kinematic_sigma_m: float = field(default=0.01, metadata=pos("m"))  # Eq. 18 residual per keyframe pair
+    isam_relinearize_threshold: float = field(default=0.01, metadata=pos(""))
+    robust_tof: bool = True  # Huber on ToF odometry and loop closures
+
+
+@dataclass
+class PolhodeConfig:
+    """Principal axes by polhode analysis."""
+
+    min_samples: int = field(default=40, metadata=within(10, None, ""))
+    min_observation_s: float = field(default=60.0, metadata=nonneg("s"))
+    max_residual: float = field(default=0.2, metadata=pos(""))  # relative conic-fit residual accepted
+
+
+@dataclass
+class SlamConfig:
+    hazcam: HazCamConfig = field(default_factory=HazCamConfig)
+    registration: RegistrationConfig = field(default_factory=RegistrationConfig)
+    imu: ImuConfig = field(default_factory=ImuConfig)
+    graph: GraphConfig = field(default_factory=GraphConfig)
+    polhode: PolhodeConfig = field(default_factory=PolhodeConfig)
+    J_T: tuple[float, ...] | None = field(default=None, metadata={"units": "kg m^2"})  # 9 entries row-major, or None
+    lost_after_s: float = field(default=5.0, metadata=pos("s"))  # no accepted ToF this long: lost
+
+    def validate(self) -> None:
+        if self.J_T is not None:
+            import numpy as np
+
+            if len(self.J_T) != 9:
+                raise ConfigError("slam.J_T", f"needs 9 entries, got {len(self.J_T)}")
+            J = np.array(self.J_T, dtype=float).reshape(3, 3)
+            if not np.allclose(J, J.T) or np.any(np.linalg.eigvalsh(J) <= 0):
+                raise ConfigError("slam.J_T", "not symmetric positive definite")
