@@ -1,0 +1,169 @@
+"""Flight configuration: the top-level `FlightConfig` and the executive's own sub-configs.
+
+Built from the `flight:` section of a scenario with `interfaces.config.build(FlightConfig,
+data, "flight")`; `--set flight.timing.llp_slowdown=20` overrides a field. Defaults are the
+paper's and Astrobee's values. The tube MPC (`flight/control/config.py`) and the planner
+(`flight/planning/`) own their configs; until they exist, `mpc` and `planner` are free-form
+slots that those packages will build their own dataclasses from.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from interfaces.config import ConfigError, nonneg, pos, within
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+ASTROBEE_YAML = REPO_ROOT / "assets" / "astrobee.yaml"
+
+POLICY_CHOICES = ("skip_next", "hold_last", "degrade")
+
+
+@dataclass
+class TaskConfig:
+    """One task's declaration: period (0 = on demand), budget, overrun policy, fixed cost."""
+
+    period_s: float = field(default=0.016, metadata=nonneg("s"))
+    budget_s: float = field(default=0.008, metadata=pos("s"))
+    policy: str = field(default="skip_next", metadata={"choices": POLICY_CHOICES})
+    # Deterministic mode: host-equivalent CPU cost per run, multiplied by the slowdown.
+    fixed_cost_ms: float = field(default=0.1, metadata=nonneg("ms"))
+    degraded_cost_ms: float = field(default=0.05, metadata=nonneg("ms"))
+    degrade_cycles: int = field(default=5, metadata={"range": (1, None)})
+
+    def validate(self) -> None:
+        if 0.0 < self.period_s < 0.016:
+            raise ConfigError("period_s", f"{self.period_s} s is shorter than the 16 ms LLP tick")
+
+
+def _task(period_s, budget_s, policy, cost_ms, degraded_ms=0.05, cycles=5):
+    return field(default_factory=lambda: TaskConfig(period_s, budget_s, policy, cost_ms, degraded_ms, cycles))
+
+
+@dataclass
+class TasksConfig:
+    """The rate groups. LLP: nav (IMU propagation, 62.5 Hz, as Astrobee's EKF runs on the LLP),
+    ctl (attitude + allocation + command re-send, 62.5 Hz), tracker (tube MPC / PD placeholder,
+    5 Hz). MLP: slam (1 Hz keyframes), coordinator with the safety monitor (10 Hz), planner (on
+    demand). A period that is not a multiple of the 16 ms tick releases at the first tick at or
+    after each nominal release time."""
+
+    nav: TaskConfig = _task(0.016, 0.004, "hold_last", 0.15)
+    ctl: TaskConfig = _task(0.016, 0.008, "skip_next", 0.40)
+    tracker: TaskConfig = _task(0.2, 0.100, "degrade", 7.2, 0.1, 5)
+    slam: TaskConfig = _task(1.0, 0.800, "skip_next", 80.0)
+    coordinator: TaskConfig = _task(0.1, 0.050, "skip_next", 0.2)
+    planner: TaskConfig = _task(0.0, 30.0, "skip_next", 1120.0)
+
+
+@dataclass
+class TimingConfig:
+    """ARM-slowdown emulation (DESIGN.md, Time)."""
+
+    mode: str = field(default="measured", metadata={"choices": ("measured", "deterministic")})
+    llp_slowdown: float = field(default=10.0, metadata=within(1e-3, 1e6, ""))
+    mlp_slowdown: float = field(default=10.0, metadata=within(1e-3, 1e6, ""))
+    tasks: TasksConfig = field(default_factory=TasksConfig)
+    report_period_s: float = field(default=1.0, metadata=pos("s"))
+
+
+@dataclass
+class AttitudeConfig:
+    """Pointing law: +x of C on the Target's centre of mass (flight/control/attitude.py)."""
+
+    tau_max_C: tuple[float, float, float] = (0.0452, 0.0216, 0.0257)  # [N m] per axis of C
+    J_C: tuple[float, float, float] = (0.153, 0.143, 0.162)  # [kg m^2] diagonal inertia of C
+    omega_n: float = field(default=0.6, metadata=pos("rad/s"))  # closed-loop natural frequency
+    zeta: float = field(default=0.9, metadata=pos(""))
+    w_max: float = field(default=0.08, metadata=pos("rad/s"))  # rate limit of the outer loop
+
+
+@dataclass
+class StationKeepingConfig:
+    """Position PD placeholder for the tube MPC (flight/control/pd_tracker.py)."""
+
+    mass_kg: float = field(default=9.58, metadata=pos("kg"))
+    omega_n: float = field(default=0.35, metadata=pos("rad/s"))
+    zeta: float = field(default=1.0, metadata=pos(""))
+    f_max_W: float = field(default=0.2, metadata=pos("N"))  # norm limit on the commanded force
+    v_max: float = field(default=0.1, metadata=pos("m/s"))  # per-axis speed limit (paper 2.3)
+
+
+@dataclass
+class AllocationConfig:
+    """Force/torque to PMC command (flight/control/allocation.py), from assets/astrobee.yaml."""
+
+    astrobee_yaml: str = "assets/astrobee.yaml"  # relative to the repository root
+    impeller_speed: str = field(default="nominal", metadata={"choices": ("quiet", "nominal", "aggressive")})
+    torque_weight: float = field(default=10.0, metadata=pos(""))  # torque rows vs force rows in the fit
+
+
+@dataclass
+class NavConfig:
+    """Chaser navigation PLACEHOLDER (IMU + localization stand-in), until SLAM lands."""
+
+    accel_noise: float = field(default=2.0e-3, metadata=pos("m/s^2/sqrt(Hz)"))
+    gyro_noise: float = field(default=1.7e-4, metadata=pos("rad/s/sqrt(Hz)"))
+    accel_bias_walk: float = field(default=1.0e-5, metadata=pos("m/s^3/sqrt(Hz)"))
+    gyro_bias_walk: float = field(default=1.0e-6, metadata=pos("rad/s^2/sqrt(Hz)"))
+    loc_pos_sigma: float = field(default=0.01, metadata=pos("m"))
+    loc_att_sigma: float = field(default=0.01, metadata=pos("rad"))
+    init_pos_sigma: float = field(default=0.05, metadata=pos("m"))
+    init_vel_sigma: float = field(default=0.01, metadata=pos("m/s"))
+    init_att_sigma: float = field(default=0.05, metadata=pos("rad"))
+    gate_chi2: float = field(default=30.0, metadata=pos(""))  # 6-dof innovation gate
+
+
+@dataclass
+class SafetyConfig:
+    """Fault monitor and watchdog thresholds (flight/executive/safety.py)."""
+
+    nav_stale_s: float = field(default=0.5, metadata=pos("s"))
+    nav_pos_sigma_max: float = field(default=0.10, metadata=pos("m"))
+    target_stale_s: float = field(default=3.0, metadata=pos("s"))
+    heartbeat_timeout_s: float = field(default=1.0, metadata=pos("s"))  # plant application heartbeat
+    heartbeat_wall_timeout_s: float = field(default=3.0, metadata=pos("s"))  # no ticks at all (wall clock)
+    stall_warn_s: float = field(default=0.1, metadata=pos("s"))  # control output age: warn
+    stall_fatal_s: float = field(default=0.4, metadata=pos("s"))  # ... SAFE_HOLD (under the PMC timeout)
+    keepout_radius_m: float = field(default=1.0, metadata=pos("m"))  # outside APPROACH/MATED
+    approach_keepout_radius_m: float = field(default=0.45, metadata=pos("m"))
+    keepout_horizon_s: float = field(default=3.0, metadata=nonneg("s"))
+    watchdog_timeout_s: float = field(default=0.5, metadata=pos("s"))
+
+    def validate(self) -> None:
+        if self.stall_warn_s >= self.stall_fatal_s:
+            raise ConfigError("stall_warn_s", f"must be below stall_fatal_s ({self.stall_fatal_s} s)")
+
+
+@dataclass
+class CoordinatorConfig:
+    """Mission state machine timing (flight/executive/coordinator.py)."""
+
+    observe_s: float = field(default=120.0, metadata=pos("s"))  # paper 4.4.2
+    auto_start: bool = False  # start OBSERVE at t = 0 without a ground command
+    mated_tol_m: float = field(default=0.02, metadata=pos("m"))
+    abort_retreat_m: float = field(default=1.5, metadata=pos("m"))  # distance from the Target after ABORT
+
+
+@dataclass
+class FlightConfig:
+    """Everything the flight process needs."""
+
+    seed: int = 0
+    timing: TimingConfig = field(default_factory=TimingConfig)
+    attitude: AttitudeConfig = field(default_factory=AttitudeConfig)
+    station_keeping: StationKeepingConfig = field(default_factory=StationKeepingConfig)
+    allocation: AllocationConfig = field(default_factory=AllocationConfig)
+    nav: NavConfig = field(default_factory=NavConfig)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
+    coordinator: CoordinatorConfig = field(default_factory=CoordinatorConfig)
+    # Prior knowledge of the Target's centre of mass in W [m] (used until SLAM estimates it)
+    # and the standoff hold point of C in W [m] (None: hold where navigation first puts C).
+    p_WT_prior: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    p_WC_hold: tuple[float, float, float] | None = None
+    # Slots for other packages' configs (built by those packages from these mappings).
+    mpc: dict[str, Any] = field(default_factory=dict)  # flight/control/config.py (tube MPC)
+    planner: dict[str, Any] = field(default_factory=dict)  # flight/planning/ (planner)
+    slam: dict[str, Any] = field(default_factory=dict)  # flight/estimation/ (SLAM)

@@ -1,0 +1,204 @@
+"""PLACEHOLDER Chaser navigation until the SLAM issue lands: not the paper's estimator.
+
+A 15-state error-state EKF (position, velocity, attitude, gyro bias, accelerometer bias):
+IMU samples (62.5 Hz, specific force and rate in C; no gravity in the ISS frame) propagate
+it; the plant's localization stand-in (a noisy world pose at about 2 Hz, as Astrobee's
+map-based localization gives) corrects it. It lets the executive run end to end with the
+plant now; the SLAM engineer's estimator replaces it.
+
+Inputs: `add_imu(t_ns, accel_C, gyro_C)`, `add_pose(t_ns, p_WC, q_WC)` (sample times, in any
+arrival order within a step), then `step(t_ns)` processes everything up to `t_ns` in sample
+time order. Output: `NavEstimate`. State: the nominal state, covariance, and counters.
+Attitude error is right-multiplied: R_WC = R_hat exp([dtheta]x), dtheta in C.
+"""
+
+from __future__ import annotations
+
+import bisect
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from flight.config import NavConfig
+
+
+@dataclass
+class NavEstimate:
+    """Chaser navigation state (the shape of `msgs.ChaserNav`)."""
+
+    t_ns: int
+    p_WC: np.ndarray  # [m]
+    v_WC: np.ndarray  # [m/s]
+    q_WC: np.ndarray  # [x, y, z, w]
+    w_C: np.ndarray  # [rad/s] bias-corrected gyro
+    sigma_p: np.ndarray  # [m] per-axis position standard deviation
+    sigma_v: np.ndarray  # [m/s]
+    sigma_att: np.ndarray  # [rad]
+    valid: bool
+    source: str = "nav_placeholder"
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def _exp(phi: np.ndarray) -> np.ndarray:
+    return Rotation.from_rotvec(phi).as_matrix()
+
+
+class NavPlaceholder:
+    """Error-state EKF on IMU + localization poses (PLACEHOLDER; see module docstring)."""
+
+    def __init__(self, cfg: NavConfig | None = None):
+        self.cfg = cfg or NavConfig()
+        self.initialized = False
+        self.t_ns: int | None = None  # [ns] time of the nominal state
+        self.p = np.zeros(3)
+        self.v = np.zeros(3)
+        self.R = np.eye(3)
+        self.bg = np.zeros(3)
+        self.ba = np.zeros(3)
+        self.P = np.eye(15)
+        self.w_C = np.zeros(3)
+        self._imu: list[tuple[int, int, np.ndarray, np.ndarray]] = []  # (t, seq, acc, gyro)
+        self._poses: list[tuple[int, int, np.ndarray, np.ndarray]] = []
+        self._seq = 0
+        self._last_imu: tuple[np.ndarray, np.ndarray] | None = None
+        self.n_imu = 0
+        self.n_pose = 0
+        self.n_rejected = 0
+        self.n_late = 0
+
+    # ------------------------------------------------------------------ inputs
+    def add_imu(self, t_ns: int, accel_C: np.ndarray, gyro_C: np.ndarray) -> None:
+        a, g = np.asarray(accel_C, float), np.asarray(gyro_C, float)
+        if a.shape != (3,) or g.shape != (3,) or not (np.all(np.isfinite(a)) and np.all(np.isfinite(g))):
+            self.n_rejected += 1
+            return
+        self._seq += 1
+        bisect.insort(self._imu, (int(t_ns), self._seq, a, g), key=lambda e: (e[0], e[1]))
+
+    def add_pose(self, t_ns: int, p_WC: np.ndarray, q_WC: np.ndarray) -> None:
+        p, q = np.asarray(p_WC, float), np.asarray(q_WC, float)
+        if p.shape != (3,) or q.shape != (4,) or not (np.all(np.isfinite(p)) and np.all(np.isfinite(q))):
+            self.n_rejected += 1
+            return
+        nq = np.linalg.norm(q)
+        if abs(nq - 1.0) > 1e-2:
+            self.n_rejected += 1
+            return
+        self._seq += 1
+        bisect.insort(self._poses, (int(t_ns), self._seq, p, q / nq), key=lambda e: (e[0], e[1]))
+
+    # ------------------------------------------------------------------- step
+    def step(self, t_ns: int) -> NavEstimate | None:
+        """Process all inputs with sample time <= t_ns in time order; None until initialised."""
+        while True:
+            ti = self._imu[0][0] if self._imu else None
+            tp = self._poses[0][0] if self._poses else None
+            if (ti is None or ti > t_ns) and (tp is None or tp > t_ns):
+                break
+            if tp is not None and tp <= t_ns and (ti is None or tp <= ti):
+                _, _, p, q = self._poses.pop(0)
+                self._pose_update(tp, p, q)
+            else:
+                _, _, a, g = self._imu.pop(0)
+                self._imu_step(ti, a, g)
+        if not self.initialized:
+            return None
+        return self.estimate()
+
+    def estimate(self) -> NavEstimate:
+        d = np.sqrt(np.maximum(np.diag(self.P), 0.0))
+        ok = bool(np.all(np.isfinite(self.p)) and np.all(np.isfinite(self.P)))
+        return NavEstimate(
+            t_ns=int(self.t_ns),
+            p_WC=self.p.copy(),
+            v_WC=self.v.copy(),
+            q_WC=Rotation.from_matrix(self.R).as_quat(),
+            w_C=self.w_C.copy(),
+            sigma_p=d[0:3],
+            sigma_v=d[3:6],
+            sigma_att=d[6:9],
+            valid=ok,
+        )
+
+    # -------------------------------------------------------------- internals
+    def _imu_step(self, t_ns: int, a_m: np.ndarray, w_m: np.ndarray) -> None:
+        self.n_imu += 1
+        if not self.initialized:
+            self._last_imu = (a_m, w_m)
+            self.t_ns = t_ns
+            return
+        if t_ns <= self.t_ns:
+            self.n_late += 1
+            self._last_imu = (a_m, w_m)
+            return
+        self._propagate(t_ns, a_m, w_m)
+        self._last_imu = (a_m, w_m)
+
+    def _propagate(self, t_ns: int, a_m: np.ndarray, w_m: np.ndarray) -> None:
+        """Integrate from self.t_ns to t_ns with the sample (a_m, w_m) held over the interval."""
+        dt = (t_ns - self.t_ns) * 1e-9
+        c = self.cfg
+        w = w_m - self.bg
+        a = a_m - self.ba
+        Ra = self.R @ a
+        self.p = self.p + self.v * dt + 0.5 * Ra * dt * dt
+        self.v = self.v + Ra * dt
+        self.R = self.R @ _exp(w * dt)
+        self.w_C = w
+        F = np.eye(15)
+        F[0:3, 3:6] = np.eye(3) * dt
+        F[3:6, 6:9] = -self.R @ _skew(a) * dt
+        F[3:6, 12:15] = -self.R * dt
+        F[6:9, 6:9] = _exp(-w * dt)
+        F[6:9, 9:12] = -np.eye(3) * dt
+        Q = np.zeros((15, 15))
+        Q[3:6, 3:6] = np.eye(3) * c.accel_noise**2 * dt
+        Q[6:9, 6:9] = np.eye(3) * c.gyro_noise**2 * dt
+        Q[9:12, 9:12] = np.eye(3) * c.gyro_bias_walk**2 * dt
+        Q[12:15, 12:15] = np.eye(3) * c.accel_bias_walk**2 * dt
+        self.P = F @ self.P @ F.T + Q
+        self.t_ns = t_ns
+
+    def _pose_update(self, t_ns: int, p_m: np.ndarray, q_m: np.ndarray) -> None:
+        self.n_pose += 1
+        c = self.cfg
+        R_m = Rotation.from_quat(q_m).as_matrix()
+        if not self.initialized:
+            self.p, self.v, self.R = p_m.copy(), np.zeros(3), R_m
+            P = np.zeros(15)
+            P[0:3] = c.init_pos_sigma**2
+            P[3:6] = c.init_vel_sigma**2
+            P[6:9] = c.init_att_sigma**2
+            P[9:12] = (10 * c.gyro_noise) ** 2
+            P[12:15] = (10 * c.accel_noise) ** 2
+            self.P = np.diag(P)
+            self.t_ns = t_ns
+            self.initialized = True
+            return
+        if t_ns > self.t_ns and self._last_imu is not None:
+            self._propagate(t_ns, *self._last_imu)  # bring the state to the measurement time
+        elif t_ns < self.t_ns:
+            self.n_late += 1  # applied at the current time: error ~ v * lateness, small here
+        r = np.concatenate([p_m - self.p, Rotation.from_matrix(self.R.T @ R_m).as_rotvec()])
+        H = np.zeros((6, 15))
+        H[0:3, 0:3] = np.eye(3)
+        H[3:6, 6:9] = np.eye(3)
+        Rn = np.diag([c.loc_pos_sigma**2] * 3 + [c.loc_att_sigma**2] * 3)
+        S = H @ self.P @ H.T + Rn
+        Sinv = np.linalg.inv(S)
+        if float(r @ Sinv @ r) > c.gate_chi2:
+            self.n_rejected += 1
+            return
+        K = self.P @ H.T @ Sinv
+        dx = K @ r
+        self.p = self.p + dx[0:3]
+        self.v = self.v + dx[3:6]
+        self.R = self.R @ _exp(dx[6:9])
+        self.bg = self.bg + dx[9:12]
+        self.ba = self.ba + dx[12:15]
+        I_KH = np.eye(15) - K @ H
+        self.P = I_KH @ self.P @ I_KH.T + K @ Rn @ K.T

@@ -1,0 +1,201 @@
+"""Safety monitor and watchdog: the conditions that put the Chaser in SAFE_HOLD.
+
+`SafetyMonitor.step(t_ns, wall_ns, inputs)` checks, in this order:
+  - ``nav_invalid``: the Chaser navigation estimate has NaNs, a non-unit quaternion, or a
+    position sigma above `nav_pos_sigma_max`;
+  - ``nav_stale``: no navigation estimate for `nav_stale_s` of sim time;
+  - ``target_stale``: in states that need it, no Target estimate for `target_stale_s`;
+  - ``plant_lost``: the plant's application heartbeat (its sim time) is older than
+    `heartbeat_timeout_s`, or no plant heartbeat/tick arrived for `heartbeat_wall_timeout_s`
+    of wall time (lockstep stops sim time when the plant dies, so that check is on the host's
+    monotonic clock, which the process passes in: the monitor reads no clock itself);
+  - ``keepout``: the Chaser, propagated at constant velocity over `keepout_horizon_s`, comes
+    closer to the Target's centre than the keep-out radius of the current phase;
+  - ``loop_stall``: the LLP control output is older than `stall_fatal_s` (a warning event
+    first, at `stall_warn_s`).
+Each condition becomes a `Trip` with its reason when it starts (an event); the monitor is
+healthy when none is active. The `Watchdog` is kicked by the executive only while the monitor
+is healthy; when it expires, the executive inhibits the propulsion command (fail silent: the
+plant's PMC timeout then closes the nozzles).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from flight.config import SafetyConfig
+from interfaces.timebase import s_to_ns
+
+TRIP_KINDS = ("nav_invalid", "nav_stale", "target_stale", "plant_lost", "keepout", "loop_stall")
+
+
+@dataclass
+class SafetyInputs:
+    """What the monitor looks at, each with the sim time it was last refreshed (None: never)."""
+
+    nav_t_ns: int | None = None
+    p_WC: np.ndarray | None = None  # [m]
+    v_WC: np.ndarray | None = None  # [m/s]
+    q_WC: np.ndarray | None = None  # [x, y, z, w]
+    pos_sigma_m: float | None = None  # [m] largest position standard deviation
+    target_t_ns: int | None = None
+    p_WT: np.ndarray | None = None  # [m] Target centre of mass
+    need_target: bool = False  # the current phase needs a fresh Target estimate
+    approach: bool = False  # APPROACH/MATED: the smaller keep-out radius applies
+    plant_hb_t_ns: int | None = None  # sim time stamped in the plant's last heartbeat
+    plant_hb_wall_ns: int | None = None  # host monotonic time it arrived
+    ctl_output_t_ns: int | None = None  # when the LLP control output last took effect
+
+
+@dataclass
+class Trip:
+    t_ns: int
+    kind: str
+    severity: str  # "warn" or "fatal"
+    reason: str
+    cleared: bool = False
+
+
+@dataclass
+class SafetyMonitor:
+    """Fault monitor. Outputs: `healthy`, `active` (kinds), new trips via `drain_trips()`."""
+
+    cfg: SafetyConfig = field(default_factory=SafetyConfig)
+    active: dict[str, Trip] = field(default_factory=dict)
+    trip_counts: dict[str, int] = field(default_factory=lambda: {k: 0 for k in TRIP_KINDS})
+    warned_stall: bool = False
+    _new: list[Trip] = field(default_factory=list, repr=False)
+    _t0_ns: int | None = None
+    _wall0_ns: int | None = None
+
+    @property
+    def healthy(self) -> bool:
+        return not self.active
+
+    def drain_trips(self) -> list[Trip]:
+        new, self._new = self._new, []
+        return new
+
+    def step(self, t_ns: int, wall_ns: int | None, x: SafetyInputs) -> bool:
+        """Evaluate every condition at sim time `t_ns` (host monotonic `wall_ns`); True if healthy."""
+        c = self.cfg
+        if self._t0_ns is None:
+            self._t0_ns = t_ns
+        if self._wall0_ns is None and wall_ns is not None:
+            self._wall0_ns = wall_ns
+        found: dict[str, str] = {}
+        # --- navigation estimate
+        if x.nav_t_ns is not None:
+            bad = _nav_invalid(x, c.nav_pos_sigma_max)
+            if bad:
+                found["nav_invalid"] = bad
+        age = _age(t_ns, x.nav_t_ns, self._t0_ns)
+        if age > s_to_ns(c.nav_stale_s):
+            found["nav_stale"] = f"no navigation estimate for {age / 1e9:.2f} s (limit {c.nav_stale_s} s)"
+        # --- Target estimate
+        if x.need_target:
+            age = _age(t_ns, x.target_t_ns, self._t0_ns)
+            if age > s_to_ns(c.target_stale_s):
+                found["target_stale"] = (
+                    f"no Target estimate for {age / 1e9:.2f} s (limit {c.target_stale_s} s)"
+                )
+        # --- plant heartbeat: sim-time age of its content, and wall-time age of its arrival
+        age = _age(t_ns, x.plant_hb_t_ns, self._t0_ns)
+        if age > s_to_ns(c.heartbeat_timeout_s):
+            found["plant_lost"] = (
+                f"plant heartbeat {age / 1e9:.2f} s old in sim time (limit {c.heartbeat_timeout_s} s)"
+            )
+        if wall_ns is not None:
+            ref = x.plant_hb_wall_ns if x.plant_hb_wall_ns is not None else self._wall0_ns
+            wage = wall_ns - ref
+            if wage > s_to_ns(c.heartbeat_wall_timeout_s):
+                found["plant_lost"] = (
+                    f"no plant heartbeat for {wage / 1e9:.2f} s of wall time (limit {c.heartbeat_wall_timeout_s} s)"
+                )
+        # --- predicted keep-out violation
+        if x.p_WC is not None and x.p_WT is not None and "nav_invalid" not in found:
+            radius = c.approach_keepout_radius_m if x.approach else c.keepout_radius_m
+            d, t_hit = _closest_approach(x.p_WC, x.v_WC, x.p_WT, c.keepout_horizon_s)
+            if d < radius:
+                found["keepout"] = (
+                    f"predicted {d:.3f} m from the Target centre in {t_hit:.2f} s (keep-out {radius:.2f} m)"
+                )
+        # --- LLP control loop stall
+        age = _age(t_ns, x.ctl_output_t_ns, self._t0_ns)
+        if age > s_to_ns(c.stall_fatal_s):
+            found["loop_stall"] = f"LLP control output {age / 1e9:.3f} s old (fatal {c.stall_fatal_s} s)"
+        elif age > s_to_ns(c.stall_warn_s):
+            if not self.warned_stall:
+                self.warned_stall = True
+                self._new.append(
+                    Trip(
+                        t_ns,
+                        "loop_stall",
+                        "warn",
+                        f"LLP control output {age / 1e9:.3f} s old (warn {c.stall_warn_s} s)",
+                    )
+                )
+        else:
+            self.warned_stall = False
+        # --- start new trips, clear the ones that went away
+        for kind, reason in found.items():
+            if kind not in self.active:
+                trip = Trip(t_ns, kind, "fatal", reason)
+                self.active[kind] = trip
+                self.trip_counts[kind] += 1
+                self._new.append(trip)
+        for kind in [k for k in self.active if k not in found]:
+            trip = self.active.pop(kind)
+            self._new.append(Trip(t_ns, kind, "cleared", f"cleared: {trip.reason}", cleared=True))
+        return self.healthy
+
+
+def _age(t_ns: int, t_last: int | None, t0_ns: int) -> int:
+    """[ns] age of a quantity; one never received is as old as the monitor's first step."""
+    return t_ns - (t_last if t_last is not None else t0_ns)
+
+
+def _nav_invalid(x: SafetyInputs, sigma_max: float) -> str:
+    for name in ("p_WC", "v_WC", "q_WC"):
+        v = getattr(x, name)
+        if v is None:
+            return f"{name} missing"
+        if not np.all(np.isfinite(v)):
+            return f"{name} not finite: {np.asarray(v).tolist()}"
+    n = float(np.linalg.norm(x.q_WC))
+    if abs(n - 1.0) > 1e-3:
+        return f"q_WC not a unit quaternion (norm {n:.6f})"
+    if x.pos_sigma_m is not None and (not np.isfinite(x.pos_sigma_m) or x.pos_sigma_m > sigma_max):
+        return f"position sigma {x.pos_sigma_m:.3f} m above {sigma_max} m"
+    return ""
+
+
+def _closest_approach(p_WC, v_WC, p_WT, horizon_s: float) -> tuple[float, float]:
+    """Smallest distance [m] from the Target centre over [0, horizon] at constant velocity, and when [s]."""
+    r = np.asarray(p_WC, float) - np.asarray(p_WT, float)
+    v = np.zeros(3) if v_WC is None else np.asarray(v_WC, float)
+    vv = float(v @ v)
+    t = 0.0 if vv == 0.0 else float(np.clip(-(r @ v) / vv, 0.0, horizon_s))
+    return float(np.linalg.norm(r + v * t)), t
+
+
+@dataclass
+class Watchdog:
+    """Expires when not kicked for `timeout_ns` of sim time. Kicked only while healthy."""
+
+    timeout_ns: int
+    last_kick_ns: int | None = None
+    expired: bool = False
+
+    def kick(self, t_ns: int) -> None:
+        self.last_kick_ns = t_ns
+        self.expired = False
+
+    def check(self, t_ns: int) -> bool:
+        """True when expired (first check starts the timer)."""
+        if self.last_kick_ns is None:
+            self.last_kick_ns = t_ns
+        self.expired = t_ns - self.last_kick_ns > self.timeout_ns
+        return self.expired

@@ -1,0 +1,328 @@
+"""Scheduler accounting: charged time, rounding to ticks, preemption, misses, policies, determinism."""
+
+from __future__ import annotations
+
+import pytest
+
+from flight.executive.scheduler import LLP, MLP, Scheduler, TaskSpec
+from interfaces.timebase import LLP_TICK_NS
+
+T = LLP_TICK_NS  # [ns] 16 ms
+MS = 1_000_000  # [ns]
+
+
+class FakeCpu:
+    """A thread-CPU clock the task functions advance by a chosen cost (measured mode)."""
+
+    def __init__(self):
+        self.ns = 0
+
+    def __call__(self) -> int:
+        return self.ns
+
+    def burn(self, ns: int) -> None:
+        self.ns += ns
+
+
+def run(s: Scheduler, n_ticks: int, t0: int = 0) -> None:
+    for k in range(n_ticks):
+        s.tick(t0 + k * T)
+
+
+def test_charge_is_cpu_time_times_slowdown_and_output_waits_for_next_tick():
+    cpu = FakeCpu()
+    seen = []
+
+    def fn(t):
+        cpu.burn(150_000)  # 0.15 ms host -> 1.5 ms at slowdown 10
+        return t
+
+    s = Scheduler(
+        [TaskSpec("ctl", LLP, T, 8 * MS, "skip_next", fn)],
+        llp_slowdown=10,
+        cpu_clock_ns=cpu,
+        sink=lambda name, out, t_eff, t_smp: seen.append((out, t_eff)),
+    )
+    s.tick(0)
+    assert s.output("ctl") is None  # 1.5 ms charge: not yet in effect at t = 0
+    s.tick(T)
+    assert s.output("ctl") == 0 and s.output_time("ctl") == T and s.output_sample_time("ctl") == 0
+    rep = s.report().by_name()["ctl"]
+    assert rep.runs == 2
+    assert rep.max_charged_ms == pytest.approx(1.5)
+    assert rep.mean_charged_ms == pytest.approx(1.5)
+    assert rep.deadline_misses == 0 and rep.overruns == 0
+    assert seen == [(0, T)]
+
+
+def test_charge_longer_than_a_tick_rounds_up_to_the_tick_after_finish():
+    cpu = FakeCpu()
+    s = Scheduler(
+        [TaskSpec("mpc", LLP, 13 * T, 100 * MS, "skip_next", lambda t: (cpu.burn(1_700_000), t)[1])],
+        llp_slowdown=10,  # 17 ms charged: finishes at 17 ms -> effect at 32 ms
+        cpu_clock_ns=cpu,
+    )
+    s.tick(0)
+    s.tick(T)
+    assert s.output("mpc") is None
+    s.tick(2 * T)
+    assert s.output("mpc") == 0 and s.output_time("mpc") == 2 * T
+
+
+def test_zero_cost_output_takes_effect_in_the_same_tick():
+    s = Scheduler([TaskSpec("a", LLP, T, MS, "skip_next", lambda t: t, fixed_cost_ns=0)], mode="deterministic")
+    s.tick(0)
+    assert s.output("a") == 0 and s.output_time("a") == 0
+
+
+def test_slowdown_factor_scales_the_charge_per_processor():
+    cpu = FakeCpu()
+
+    def fn(t):
+        cpu.burn(1 * MS)
+        return 1
+
+    tasks = [TaskSpec("l", LLP, 4 * T, 50 * MS, "skip_next", fn), TaskSpec("m", MLP, 4 * T, 50 * MS, "skip_next", fn)]
+    s = Scheduler(tasks, llp_slowdown=3, mlp_slowdown=7, cpu_clock_ns=cpu)
+    s.tick(0)
+    r = s.report().by_name()
+    assert r["l"].max_charged_ms == pytest.approx(3.0)
+    assert r["m"].max_charged_ms == pytest.approx(7.0)
+
+
+def test_preemption_protects_the_fast_task_and_delays_the_slow_one():
+    # ctl: 5 ms every 16 ms (highest rate); mpc: 72 ms every 200 ms on the same processor.
+    tasks = [
+        TaskSpec("ctl", LLP, T, 8 * MS, "skip_next", lambda t: t, fixed_cost_ns=500_000),
+        TaskSpec("mpc", LLP, 200 * MS, 100 * MS, "degrade", lambda t: t, fixed_cost_ns=7_200_000),
+    ]
+    s = Scheduler(tasks, mode="deterministic", llp_slowdown=10)
+    run(s, 63)  # ~1 s
+    r = s.report().by_name()
+    assert r["ctl"].deadline_misses == 0 and r["ctl"].max_response_ms == pytest.approx(5.0)
+    assert r["mpc"].deadline_misses == 0 and r["mpc"].overruns == 0
+    # 72 ms of work with 5 ms of every 16 ms taken by ctl: done after 107 ms (closed form below)
+    # 72 = 11 * 6 + 6 -> six full 11 ms slices end at 96 ms, then 5 ms of ctl, then 6 ms -> 107 ms.
+    assert r["mpc"].max_response_ms == pytest.approx(107.0)
+    assert r["mpc"].runs == 5  # released at 0, 208, 400, 608, 800 ms (5 Hz rounded to ticks)
+
+
+def test_non_multiple_period_keeps_its_average_rate():
+    rel = []
+    s = Scheduler([TaskSpec("mpc", LLP, 200 * MS, 100 * MS, "skip_next", rel.append)], mode="deterministic")
+    run(s, 626)  # ticks 0 .. 10.0 s inclusive
+    assert len(rel) == 51 and rel[-1] == 10_000 * MS
+    gaps = {b - a for a, b in zip(rel, rel[1:], strict=False)}
+    assert gaps == {12 * T, 13 * T}
+
+
+def test_deadline_miss_and_skip_next_policy():
+    # 20 ms charge for a 16 ms task: every job overruns and is still running at the next release.
+    tasks = [TaskSpec("ctl", LLP, T, 8 * MS, "skip_next", lambda t: t, fixed_cost_ns=2 * MS)]
+    s = Scheduler(tasks, mode="deterministic", llp_slowdown=10)
+    run(s, 20)
+    r = s.report().by_name()["ctl"]
+    assert r.runs == 10 and r.skipped == 10  # every other release skipped
+    assert r.overruns == 10
+    assert r.deadline_misses == 10
+    kinds = {e.kind for e in s.drain_events()}
+    assert {"overrun", "deadline_miss", "skipped"} <= kinds
+
+
+def test_skip_next_after_an_overrun_within_the_period():
+    # 10 ms charge: over the 8 ms budget, done before the next release; the policy skips one.
+    tasks = [TaskSpec("ctl", LLP, T, 8 * MS, "skip_next", lambda t: t, fixed_cost_ns=1 * MS)]
+    s = Scheduler(tasks, mode="deterministic", llp_slowdown=10)
+    run(s, 10)
+    r = s.report().by_name()["ctl"]
+    assert r.runs == 5 and r.skipped == 5 and r.overruns == 5 and r.deadline_misses == 0
+
+
+def test_hold_last_policy_drops_late_outputs_and_holds_the_last():
+    cost = {"ns": 100_000}  # 1 ms charged: in budget
+
+    def fn(t):
+        return t
+
+    spec = TaskSpec("nav", LLP, T, 4 * MS, "hold_last", fn, fixed_cost_ns=100_000)
+    s = Scheduler([spec], mode="deterministic", llp_slowdown=10)
+    s.tick(0)
+    s.tick(T)
+    assert s.output("nav") == 0
+    spec.fixed_cost_ns = 1 * MS  # 10 ms > 4 ms budget: cut at budget, output dropped
+    s.tick(2 * T)
+    s.tick(3 * T)
+    r = s.report().by_name()["nav"]
+    assert r.overruns == 2 and r.cancelled == 2
+    assert s.output("nav") == T  # the job released at T, the last one in budget
+    spec.fixed_cost_ns = cost["ns"]
+    s.tick(4 * T)
+    s.tick(5 * T)
+    assert s.output("nav") == 4 * T
+    assert r.deadline_misses == 0
+
+
+def test_degrade_policy_runs_the_degraded_function_then_recovers():
+    calls = []
+
+    def nominal(t):
+        calls.append(("nominal", t))
+        return "nominal"
+
+    def degraded(t):
+        calls.append(("degraded", t))
+        return "degraded"
+
+    spec = TaskSpec(
+        "mpc", LLP, 13 * T, 100 * MS, "degrade", nominal, degraded, fixed_cost_ns=15 * MS,
+        degraded_cost_ns=100_000, degrade_cycles=3,
+    )  # fmt: skip
+    s = Scheduler([spec], mode="deterministic", llp_slowdown=10)  # 150 ms > 100 ms budget
+    s.tick(0)
+    spec.fixed_cost_ns = 1 * MS  # later nominal runs fit
+    run(s, 13 * 6, t0=T)
+    kinds = [k for k, _ in calls]
+    assert kinds[:5] == ["nominal", "degraded", "degraded", "degraded", "nominal"]
+    r = s.report().by_name()["mpc"]
+    assert r.overruns == 1 and r.degraded_runs == 3 and r.deadline_misses == 0
+
+
+def test_exception_is_caught_counted_and_the_last_output_held():
+    state = {"fail": False}
+
+    def fn(t):
+        if state["fail"]:
+            raise RuntimeError("solver blew up")
+        return t
+
+    s = Scheduler([TaskSpec("ctl", LLP, T, 8 * MS, "hold_last", fn)], mode="deterministic")
+    s.tick(0)
+    state["fail"] = True
+    s.tick(T)
+    s.tick(2 * T)
+    assert s.output("ctl") == 0
+    r = s.report().by_name()["ctl"]
+    assert r.exceptions == 2 and r.runs == 3
+    ev = [e for e in s.drain_events() if e.kind == "exception"]
+    assert len(ev) == 2 and "solver blew up" in ev[0].detail
+
+
+def test_exception_with_degrade_policy_falls_back_to_the_degraded_function():
+    def bad(t):
+        raise ValueError("infeasible")
+
+    s = Scheduler(
+        [TaskSpec("mpc", LLP, 13 * T, 100 * MS, "degrade", bad, lambda t: "pd")], mode="deterministic"
+    )
+    s.tick(0)
+    assert s.output("mpc") == "pd"
+    assert s.report().by_name()["mpc"].exceptions == 1
+
+
+def test_on_demand_task_runs_at_the_next_tick_with_budget_as_deadline():
+    calls = []
+    spec = TaskSpec("planner", MLP, 0, 2000 * MS, "skip_next", lambda t: calls.append(t) or "plan",
+                    fixed_cost_ns=112 * MS)  # fmt: skip
+    s = Scheduler([spec], mode="deterministic", mlp_slowdown=10)  # 1.12 s charged
+    run(s, 10)
+    assert calls == []
+    assert s.request("planner", 9 * T + 1)  # between ticks: released at the next one
+    run(s, 100, t0=10 * T)
+    assert calls == [10 * T]
+    assert s.output_time("planner") == 10 * T + 1120 * MS + (-(1120 * MS) % T)
+    r = s.report().by_name()["planner"]
+    assert r.runs == 1 and r.deadline_misses == 0
+    # too slow: 3 s > 2 s budget -> a miss
+    spec.fixed_cost_ns = 300 * MS
+    s.request("planner", 110 * T)
+    run(s, 300, t0=110 * T)
+    r = s.report().by_name()["planner"]
+    assert r.runs == 2 and r.deadline_misses == 1 and r.overruns == 1
+
+
+def test_request_while_running_is_refused():
+    spec = TaskSpec("planner", MLP, 0, 2000 * MS, "skip_next", lambda t: 1, fixed_cost_ns=100 * MS)
+    s = Scheduler([spec], mode="deterministic")
+    s.request("planner", 0)
+    s.tick(0)
+    assert not s.request("planner", T)
+    assert s.report().by_name()["planner"].skipped == 1
+
+
+def _record_run(mode: str) -> tuple[list, str]:
+    """A small multi-rate system whose outputs depend on when inputs took effect."""
+    board = {"nav": 0.0, "cmd": 0.0}
+    outputs = []
+
+    def nav(t):
+        return board["cmd"] * 0.5 + t * 1e-9
+
+    def tracker(t):
+        return 0.1 * board["nav"] + 1.0
+
+    def ctl(t):
+        return board["nav"] * 0.01 + board["cmd"]
+
+    def sink(name, out, t_eff, t_smp):
+        if name == "ctl":
+            outputs.append((t_eff, out))
+        board["cmd" if name == "tracker" else name] = out
+
+    tasks = [
+        TaskSpec("nav", LLP, T, 4 * MS, "hold_last", nav, fixed_cost_ns=150_000),
+        TaskSpec("ctl", LLP, T, 8 * MS, "skip_next", ctl, fixed_cost_ns=400_000),
+        TaskSpec("tracker", LLP, 200 * MS, 100 * MS, "degrade", tracker, lambda t: 0.0, fixed_cost_ns=7_200_000),
+        TaskSpec("slam", MLP, 1000 * MS, 800 * MS, "skip_next", lambda t: None, fixed_cost_ns=80 * MS),
+    ]
+    s = Scheduler(tasks, mode=mode, llp_slowdown=10, mlp_slowdown=10, sink=sink, cpu_clock_ns=_no_clock)
+    run(s, 300)
+    return outputs, repr(s.report())
+
+
+def _no_clock() -> int:
+    raise AssertionError("deterministic mode must not read the CPU clock")
+
+
+def test_deterministic_mode_is_reproducible_and_reads_no_clock():
+    a, ra = _record_run("deterministic")
+    b, rb = _record_run("deterministic")
+    assert a == b and ra == rb
+    assert len(a) > 250
+
+
+def test_measured_mode_reports_nonzero_charges_from_thread_cpu_time():
+    def busy(t):
+        x = 0
+        for i in range(20000):
+            x += i
+        return x
+
+    s = Scheduler([TaskSpec("ctl", LLP, T, 8 * MS, "skip_next", busy)], llp_slowdown=10)
+    run(s, 5)
+    r = s.report().by_name()["ctl"]
+    assert r.runs == 5 and r.max_charged_ms > 0.0
+
+
+@pytest.mark.parametrize(
+    "kwargs, msg",
+    [
+        (dict(processor="GPU"), "processor"),
+        (dict(policy="retry"), "policy"),
+        (dict(period_ns=5 * MS), "period"),
+        (dict(budget_ns=0), "budget"),
+    ],
+)
+def test_bad_task_declarations_are_refused(kwargs, msg):
+    base = dict(name="x", processor=LLP, period_ns=T, budget_ns=MS, policy="skip_next", fn=lambda t: 0)
+    base.update(kwargs)
+    with pytest.raises(ValueError, match=msg):
+        Scheduler([TaskSpec(**base)])
+
+
+def test_ticks_must_advance_on_the_tick_grid():
+    s = Scheduler([TaskSpec("a", LLP, T, MS, "skip_next", lambda t: 0)])
+    s.tick(0)
+    with pytest.raises(ValueError):
+        s.tick(0)
+    with pytest.raises(ValueError):
+        s.tick(T + 1)
