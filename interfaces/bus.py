@@ -170,6 +170,7 @@ class Bus:
         self.process = process
         self.sim_time_ns = sim_time_ns or (lambda: -1)
         self.stats = BusStats()
+        self.last_query_error = ""
         self.session = zenoh.open(zenoh_config(cfg))
         self._closed = False
         self._last_seq: dict[tuple[str, str], int] = {}
@@ -289,16 +290,26 @@ class Bus:
         request.header.source = self.process
         request.header.t_pub_ns = self.sim_time_ns()
         timeout = self.cfg.query_timeout_s if timeout_s is None else timeout_s
-        replies = self.session.get(t.key, payload=msgs.encode(request), timeout=timeout)
-        for reply in replies:
-            if reply.ok is None:
-                continue
-            try:
-                return msgs.decode(reply.ok.payload.to_bytes(), reply_cls)
-            except msgs.DecodeError as exc:
-                self.stats.rejected[subject] += 1
-                self.stats.note_error(subject, "decode", str(exc))
-        return None
+        deadline = time.monotonic() + timeout
+        payload = msgs.encode(request)
+        while True:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return None
+            answered = False
+            for reply in self.session.get(t.key, payload=payload, timeout=remaining):
+                answered = True
+                if reply.ok is None:
+                    self.last_query_error = reply.err.payload.to_bytes().decode(errors="replace")
+                    continue
+                try:
+                    return msgs.decode(reply.ok.payload.to_bytes(), reply_cls)
+                except msgs.DecodeError as exc:
+                    self.stats.rejected[subject] += 1
+                    self.stats.note_error(subject, "decode", str(exc))
+            if answered:
+                return None
+            time.sleep(0.05)  # no server reachable yet (discovery still propagating): ask again
 
     # -- health ------------------------------------------------------------------------------
     def _on_schema_query(self, query: zenoh.Query) -> None:
@@ -390,3 +401,12 @@ class Bus:
 
 def open_bus(cfg: BusConfig, process: str, sim_time_ns: Callable[[], int] | None = None) -> Bus:
     return Bus(cfg, process, sim_time_ns)
+
+
+def free_local_endpoint(host: str = "127.0.0.1") -> str:
+    """A TCP endpoint on a currently free loopback port (for tests and `rdv run`)."""
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((host, 0))
+        return f"tcp/{host}:{s.getsockname()[1]}"
