@@ -1,0 +1,51 @@
+"""`rdv record` as its own OS process, recording a publisher over loopback Zenoh."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from interfaces import msgs
+from interfaces.bus import BusConfig, free_local_endpoint, open_bus
+from replay.mcap_io import read_metadata, read_session
+
+pytestmark = pytest.mark.integration
+
+
+def test_recorder_process_writes_every_message_with_metadata(tmp_path, repo_root):
+    ep = free_local_endpoint()
+    out = tmp_path / "session.mcap"
+    bus = open_bus(BusConfig(listen=[ep]), "plant")
+    rec = subprocess.Popen(
+        [sys.executable, "-m", "interfaces.cli", "record", "--scenario", str(repo_root / "scenarios" / "case_study.yaml"),
+         "--connect", ep, "--out", str(out), "--set", "seed=11"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )
+    try:
+        assert bus.wait_for_peer("recorder", 20.0)
+        time.sleep(0.5)
+        pub = bus.publisher("plant/imu")
+        ev = bus.publisher("plant/events")
+        for i in range(1, 501):
+            m = msgs.ImuSample(valid=True)
+            m.a_C.z = float(i)
+            pub.put(m, t_pub_ns=i * 16_000_000)
+        ev.put(msgs.Event(code="DONE", reason="test"), t_pub_ns=1)
+        time.sleep(1.0)
+        rec.send_signal(signal.SIGINT)
+        text, _ = rec.communicate(timeout=20)
+        assert rec.returncode == 0, text
+    finally:
+        if rec.poll() is None:
+            rec.kill()
+        bus.close()
+    imu = [r for r in read_session(out) if r.topic == "rdv/@v1/plant/imu"]
+    assert [r.decode().a_C.z for r in imu] == [float(i) for i in range(1, 501)]
+    assert [r.sequence for r in imu] == list(range(1, 501))
+    meta = read_metadata(out)["rdv.session"]
+    assert meta["seed"] == "11" and meta["schema_digest"] == msgs.SCHEMA_DIGEST
+    assert "llp_slowdown" in meta["config"]
+    assert os.path.getsize(out) > 0
