@@ -93,3 +93,49 @@ def propagate(
         out_q[k] = q
         out_w[k] = w
     return out_q, out_w
+
+
+def _derivatives_soa(q, w, J, J_inv):
+    """Structure-of-arrays derivatives: q (4, n), w (3, n); J, J_inv (3, 3) or (3, 3, n).
+
+    Written component by component (no BLAS), so a trial's result does not depend on the batch
+    it is computed in, and per-trial inertia tensors broadcast like shared ones.
+    """
+    wx, wy, wz = w[0], w[1], w[2]
+    hx = J[0][0] * wx + J[0][1] * wy + J[0][2] * wz
+    hy = J[1][0] * wx + J[1][1] * wy + J[1][2] * wz
+    hz = J[2][0] * wx + J[2][1] * wy + J[2][2] * wz
+    cx = wy * hz - wz * hy
+    cy = wz * hx - wx * hz
+    cz = wx * hy - wy * hx
+    dw = np.stack(
+        [
+            -(J_inv[0][0] * cx + J_inv[0][1] * cy + J_inv[0][2] * cz),
+            -(J_inv[1][0] * cx + J_inv[1][1] * cy + J_inv[1][2] * cz),
+            -(J_inv[2][0] * cx + J_inv[2][1] * cy + J_inv[2][2] * cz),
+        ]
+    )
+    qx, qy, qz, qw = q[0], q[1], q[2], q[3]
+    dq = 0.5 * np.stack(
+        [
+            qw * wx + qy * wz - qz * wy,
+            qw * wy - qx * wz + qz * wx,
+            qw * wz + qx * wy - qy * wx,
+            -qx * wx - qy * wy - qz * wz,
+        ]
+    )
+    return dq, dw
+
+
+def rk4_step_soa(q: np.ndarray, w: np.ndarray, J, J_inv, h: float) -> tuple[np.ndarray, np.ndarray]:
+    """One RK4 step on structure-of-arrays batches (q (4, n), w (3, n)); q renormalised.
+
+    The same scheme as `rk4_step`, laid out for large trial batches (Monte Carlo bounds).
+    """
+    k1q, k1w = _derivatives_soa(q, w, J, J_inv)
+    k2q, k2w = _derivatives_soa(q + 0.5 * h * k1q, w + 0.5 * h * k1w, J, J_inv)
+    k3q, k3w = _derivatives_soa(q + 0.5 * h * k2q, w + 0.5 * h * k2w, J, J_inv)
+    k4q, k4w = _derivatives_soa(q + h * k3q, w + h * k3w, J, J_inv)
+    q = q + h / 6.0 * (k1q + 2 * k2q + 2 * k3q + k4q)
+    w = w + h / 6.0 * (k1w + 2 * k2w + 2 * k3w + k4w)
+    return q / np.sqrt(np.sum(q * q, axis=0)), w

@@ -1,0 +1,72 @@
+"""Configuration of the robust tube MPC (paper sections 3.5 and 4.3).
+
+Defaults are the paper's values: dt = 0.2 s, N = 25 (5 s horizon), Q = diag(1,1,1,10,10,10),
+R = diag(1000,1000,1000), u_max = 0.4 N per axis, Astrobee mass 9.58 kg. Built with
+`interfaces.config.build(TubeMpcConfig, data, "flight.mpc")`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from interfaces.config import ConfigError, nonneg, pos, within
+
+
+@dataclass
+class TubeConfig:
+    """Error dynamics, ancillary LQR gain, RPI approximation and constraint tightening."""
+
+    dt_s: float = field(default=0.2, metadata=pos("s"))
+    mass_kg: float = field(default=9.58, metadata=pos("kg"))
+    Q_diag: tuple[float, float, float, float, float, float] = field(
+        default=(1.0, 1.0, 1.0, 10.0, 10.0, 10.0), metadata=nonneg("1/m^2, s^2/m^2")
+    )
+    R_diag: tuple[float, float, float] = field(default=(1000.0, 1000.0, 1000.0), metadata=pos("1/N^2"))
+    u_max_N: tuple[float, float, float] = field(default=(0.4, 0.4, 0.4), metadata=pos("N"))
+    # State box X: off by default. The paper's section 4.3 example tightens only U; with its
+    # w_max the tube's velocity extent (~0.28 m/s) exceeds Astrobee's 0.1 m/s limit.
+    state_constraints: bool = False
+    p_max_W_m: tuple[float, float, float] = field(default=(0.7, 1.4, 1.7), metadata=pos("m"))
+    v_max_mps: tuple[float, float, float] = field(default=(0.1, 0.1, 0.1), metadata=pos("m/s"))
+    # Rakovic et al. 2005: Z = (1 - alpha)^-1 F_s with alpha <= eps_rel / (1 + eps_rel), so Z lies
+    # within eps_rel times F_s's coordinate extent of the minimal RPI set in every coordinate.
+    rpi_eps_rel: float = field(default=0.01, metadata=within(1e-6, 1.0, ""))
+    rpi_s_max: int = field(default=20000, metadata={"range": (1, 200000)})
+    # Template polygon (per axis, in the (p_j, v_j) plane) used as the MPC's initial-state set.
+    template_directions: int = field(default=64, metadata={"range": (4, 1024)})
+    template_inflation: float = field(default=1e-3, metadata=within(1e-9, 0.5, ""))
+    template_max_iter: int = field(default=5000, metadata={"range": (1, 10**6)})
+    # Tightened constraints must leave at least this much of each box half-width [N], [m].
+    min_u_margin_N: float = field(default=0.0, metadata=nonneg("N"))
+    # Declared response when infeasible: lower sigma levels to retry, in this order.
+    fallback_sigmas: tuple[float, ...] = (2.0, 1.0)
+
+    def validate(self) -> None:
+        if sum(self.Q_diag[3:]) + sum(self.Q_diag[:3]) <= 0:
+            raise ConfigError("Q_diag", "all zero: LQR gain undefined")
+        for s in self.fallback_sigmas:
+            if not s > 0:
+                raise ConfigError("fallback_sigmas", f"sigma levels must be > 0, got {s}")
+
+
+@dataclass
+class MpcConfig:
+    """Nominal MPC horizon and PIQP settings."""
+
+    horizon: int = field(default=25, metadata={"range": (2, 500)})
+    eps_abs: float = field(default=1e-9, metadata=pos(""))
+    eps_rel: float = field(default=1e-10, metadata=pos(""))
+    max_iter: int = field(default=200, metadata={"range": (1, 10000)})
+    # After a failure the shifted last feasible plan is used for at most this many steps.
+    hold_steps_max: int = field(default=5, metadata={"range": (0, 500)})
+    terminal: str = field(default="equality", metadata={"choices": ("equality", "none")})
+
+
+@dataclass
+class TubeMpcConfig:
+    tube: TubeConfig = field(default_factory=TubeConfig)
+    mpc: MpcConfig = field(default_factory=MpcConfig)
+
+    def validate(self) -> None:
+        if self.mpc.hold_steps_max >= self.mpc.horizon:
+            raise ConfigError("mpc.hold_steps_max", "must be below the horizon (the shifted plan runs out)")

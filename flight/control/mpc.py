@@ -1,0 +1,222 @@
+"""Nominal MPC of the robust tube controller, solved with PIQP through its own sparse API.
+
+QP (decision y = [z_0 .. z_N, v_0 .. v_{N-1}], x = [p_W, v_W]):
+    min  sum_{i<N} |z_i - xr_i|_Q^2 + |v_i - ur_i|_R^2 + |z_N - xr_N|_P^2     (P: LQR Riccati)
+    s.t. z_{i+1} = A z_i + B v_i                   (Eq. 4-7)
+         x - z_0 in S                             (initial nominal state free within x minus S)
+         v_i in U minus K S,  z_i in X minus S    (tightened boxes; X optional)
+         z_N = xr_N                               (terminal constraint, when terminal="equality")
+and the applied input u = v_0 + K (x - z_0) (Eq. 26-27). S is the RPI template polygon set of
+`flight.control.tube` (it contains the Rakovic set Z), written as 3M linear rows on z_0.
+
+Structure (matrices) is set up once per tube design; each step updates only the vectors c, b
+and h_l. PIQP is an interior-point method: its API takes no primal/dual starting point, so the
+only carried-over state is the factorisation pattern and preconditioner
+(`preconditioner_reuse_on_update`).
+Recursive feasibility needs a reference consistent with the dynamics and u_ref inside the
+tightened box; otherwise a solve may fail, which triggers the declared fallback.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import piqp
+import scipy.sparse as sp
+
+from flight.control.config import TubeMpcConfig
+from flight.control.tube import TighteningResult, TubeDesign
+
+STATUS_OK = "ok"
+STATUS_HOLD = "hold_plan"  # last feasible nominal plan, shifted
+STATUS_SAFE_HOLD = "safe_hold"  # SAFE_HOLD requested from the coordinator
+
+
+@dataclass(frozen=True)
+class MpcEvent:
+    t_ns: int
+    code: str  # "bad_state", "bad_reference", "solver_failure", "no_tube", "tube_rejected", ...
+    detail: str
+
+
+@dataclass(frozen=True)
+class ControlOutput:
+    """u_W: force command in W [N]; v: nominal input [N]; z: nominal state z_0 [m, m/s]."""
+
+    t_ns: int
+    u_W: np.ndarray
+    v: np.ndarray
+    z: np.ndarray
+    status: str
+    safe_hold_request: bool
+    solver_status: str
+    iterations: int
+    z_plan: np.ndarray | None = None  # (N+1, 6)
+    v_plan: np.ndarray | None = None  # (N, 3)
+    events: tuple = ()
+
+
+def build_qp(design: TubeDesign, N: int, terminal: str):
+    """Sparse QP matrices for horizon N (vectors depending on x and the reference are separate)."""
+    A, B, Q, R, P = design.A, design.B, design.Q, design.R, design.P
+    nx, nu = 6, 3
+    nz, nv = nx * (N + 1), nu * N
+    H = sp.block_diag([Q] * N + [P] + [R] * N, format="csc")
+    rows = []
+    for i in range(N):
+        r = sp.lil_matrix((nx, nz + nv))
+        r[:, i * nx : (i + 1) * nx] = -A
+        r[:, (i + 1) * nx : (i + 2) * nx] = np.eye(nx)
+        r[:, nz + i * nu : nz + (i + 1) * nu] = -B
+        rows.append(r)
+    if terminal == "equality":
+        r = sp.lil_matrix((nx, nz + nv))
+        r[:, N * nx : (N + 1) * nx] = np.eye(nx)
+        rows.append(r)
+    Aeq = sp.vstack(rows, format="csc")
+    GS, gS = design.S.rows()
+    G = sp.hstack([sp.csc_matrix(GS), sp.csc_matrix((GS.shape[0], nz + nv - nx))], format="csc")
+    x_l = np.r_[np.tile(design.x_lo, N + 1), np.tile(-design.u_hi, N)]
+    x_u = np.r_[np.tile(design.x_hi, N + 1), np.tile(design.u_hi, N)]
+    return H, Aeq, G, gS, x_l, x_u
+
+
+def qp_vectors(design: TubeDesign, N: int, terminal: str, x, x_ref, u_ref, GS, gS):
+    """c, b, h_l for the current state and reference (cost halved: 1/2 y'Hy + c'y)."""
+    c = -np.r_[(x_ref[:N] @ design.Q).ravel(), x_ref[N] @ design.P, (u_ref @ design.R).ravel()]
+    b = np.zeros(6 * N)
+    if terminal == "equality":
+        b = np.r_[b, x_ref[N]]
+    h_l = GS @ x - gS
+    return c, b, h_l
+
+
+class TubeMpc:
+    """Robust tube MPC component (LLP, 5 Hz).
+
+    Inputs per step: t_ns, the Chaser state x_W = [p_WC, v_WC] (6,), the W-frame reference
+    x_ref_W (N+1, 6) and u_ref_W (N, 3) for the next N steps. Output: `ControlOutput`.
+    State: the tube design (from `set_tube`), the PIQP solver with its structure, the last
+    feasible plan and the consecutive-fallback count. Never raises from `step`: bad input or a
+    solver failure holds the last feasible plan shifted (up to hold_steps_max steps), then
+    requests SAFE_HOLD (u damps the velocity with the ancillary gain); each carries an event.
+    """
+
+    def __init__(self, cfg: TubeMpcConfig | None = None, tightening: TighteningResult | None = None):
+        self.cfg = cfg or TubeMpcConfig()
+        self.N = self.cfg.mpc.horizon
+        self.design: TubeDesign | None = None
+        self._solver = None
+        self._plan: tuple[np.ndarray, np.ndarray] | None = None
+        self._hold = 0
+        self.counters = {"ok": 0, "hold": 0, "safe_hold": 0, "bad_input": 0, "solver_failure": 0}
+        if tightening is not None:
+            self.set_tube(tightening)
+
+    # -- setup (BOUND phase) ---------------------------------------------------------------
+    def set_tube(self, tightening: TighteningResult) -> bool:
+        """Install a feasible tube design and set up the QP structure; False if not usable."""
+        if not tightening.feasible or tightening.design is None:
+            return False
+        self.design = tightening.design
+        N, term = self.N, self.cfg.mpc.terminal
+        H, Aeq, G, gS, x_l, x_u = build_qp(self.design, N, term)
+        self._GS = G[:, :6].toarray()
+        self._gS = gS
+        self._H, self._Aeq, self._G = H, Aeq, G
+        self._x_l, self._x_u = x_l, x_u
+        self._h_u = np.full(G.shape[0], np.inf)
+        s = piqp.SparseSolver()
+        s.settings.eps_abs = self.cfg.mpc.eps_abs
+        s.settings.eps_rel = self.cfg.mpc.eps_rel
+        s.settings.max_iter = self.cfg.mpc.max_iter
+        s.settings.preconditioner_reuse_on_update = True
+        s.settings.compute_timings = False
+        z0 = np.zeros((N + 1, 6))
+        c, b, h_l = qp_vectors(self.design, N, term, np.zeros(6), z0, np.zeros((N, 3)), self._GS, gS)
+        s.setup(H, c, Aeq, b, G, h_l, self._h_u, x_l, x_u)
+        self._solver = s
+        self._plan = None
+        self._hold = 0
+        return True
+
+    # -- per step (LLP) --------------------------------------------------------------------
+    def step(self, t_ns: int, x_W, x_ref_W, u_ref_W) -> ControlOutput:
+        try:
+            return self._step(t_ns, x_W, x_ref_W, u_ref_W)
+        except Exception as exc:  # noqa: BLE001 - declared: nothing escapes the LLP task
+            return self._fallback(t_ns, None, MpcEvent(t_ns, "internal_error", repr(exc)))
+
+    def _step(self, t_ns, x_W, x_ref_W, u_ref_W) -> ControlOutput:
+        N = self.N
+        if self.design is None:
+            return self._fallback(t_ns, None, MpcEvent(t_ns, "no_tube", "no feasible tube design installed"))
+        x = _as_array(x_W, (6,))
+        if x is None:
+            self.counters["bad_input"] += 1
+            return self._fallback(t_ns, None, MpcEvent(t_ns, "bad_state", "x_W not a finite (6,) array"))
+        xr = _as_array(x_ref_W, (N + 1, 6))
+        ur = _as_array(u_ref_W, (N, 3))
+        if xr is None or ur is None:
+            self.counters["bad_input"] += 1
+            which = "x_ref_W" if xr is None else "u_ref_W"
+            ev = MpcEvent(t_ns, "bad_reference", f"{which} not finite or wrong shape")
+            return self._fallback(t_ns, x, ev)
+        c, b, h_l = qp_vectors(self.design, N, self.cfg.mpc.terminal, x, xr, ur, self._GS, self._gS)
+        s = self._solver
+        s.update(c=c, b=b, h_l=h_l)
+        status = s.solve()
+        if status != piqp.PIQP_SOLVED:
+            self.counters["solver_failure"] += 1
+            return self._fallback(t_ns, x, MpcEvent(t_ns, "solver_failure", str(status)))
+        y = np.asarray(s.result.x)
+        nz = 6 * (N + 1)
+        z_plan = y[:nz].reshape(N + 1, 6)
+        v_plan = y[nz:].reshape(N, 3)
+        u, clipped = self._control(v_plan[0], z_plan[0], x)
+        events = ()
+        if clipped > 1e-6:
+            events = (MpcEvent(t_ns, "input_clipped", f"ancillary input exceeded U by {clipped:.3g} N"),)
+        self._plan = (z_plan, v_plan)
+        self._hold = 0
+        self.counters["ok"] += 1
+        return ControlOutput(t_ns, u, v_plan[0].copy(), z_plan[0].copy(), STATUS_OK, False, str(status),
+                             int(s.result.info.iter), z_plan, v_plan, events)
+
+    def _control(self, v, z, x):
+        u = v + self.design.K @ (x - z)
+        u_max = np.asarray(self.cfg.tube.u_max_N)
+        uc = np.clip(u, -u_max, u_max)
+        return uc, float(np.max(np.abs(u - uc)))
+
+    def _fallback(self, t_ns, x, event: MpcEvent) -> ControlOutput:
+        u_max = np.asarray(self.cfg.tube.u_max_N)
+        if self._plan is not None and self._hold < self.cfg.mpc.hold_steps_max and self.design is not None:
+            self._hold += 1
+            z_plan, v_plan = self._plan
+            k = self._hold
+            z, v = z_plan[k], v_plan[k]
+            u = v.copy() if x is None else self._control(v, z, x)[0]
+            self.counters["hold"] += 1
+            return ControlOutput(t_ns, np.clip(u, -u_max, u_max), v.copy(), z.copy(), STATUS_HOLD, False,
+                                 event.code, 0, z_plan[k:], v_plan[k:], (event,))
+        self.counters["safe_hold"] += 1
+        if x is not None and self.design is not None:
+            x_hold = np.r_[x[:3], 0.0, 0.0, 0.0]  # stop where we are
+            u = np.clip(self.design.K @ (x - x_hold), -u_max, u_max)
+            z = x_hold
+        else:
+            u, z = np.zeros(3), np.full(6, np.nan)
+        ev = (event, MpcEvent(t_ns, "safe_hold_request", "no feasible plan to hold"))
+        return ControlOutput(t_ns, u, np.zeros(3), z, STATUS_SAFE_HOLD, True, event.code, 0, None, None, ev)
+
+
+def _as_array(a, shape) -> np.ndarray | None:
+    try:
+        arr = np.asarray(a, dtype=float)
+    except (TypeError, ValueError):
+        return None
+    if arr.shape != shape or not np.all(np.isfinite(arr)):
+        return None
+    return arr

@@ -1,0 +1,61 @@
+"""Baseline: the same nominal-MPC QP as `flight.control.mpc`, written with CasADi's Opti stack.
+
+The paper implemented its tube MPC with CasADi; this is the reference for the benchmark's
+speed ratio and solution comparison. The QP is built once with parameters for the state and
+references and compiled to a function (`Opti.to_function`) solved by qpOASES (active set,
+exact at the solution; OSQP is used only if qpOASES is missing from the CasADi build).
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from flight.control.tube import TubeDesign
+
+
+class CasadiMpc:
+    """solve(x, x_ref (N+1,6), u_ref (N,3)) -> (z_plan (N+1,6), v_plan (N,3), ok)."""
+
+    def __init__(self, design: TubeDesign, N: int, terminal: str = "equality"):
+        self.N = N
+        opti = ca.Opti("conic")
+        Z = opti.variable(6, N + 1)
+        V = opti.variable(3, N)
+        x = opti.parameter(6)
+        Xr = opti.parameter(6, N + 1)
+        Ur = opti.parameter(3, N)
+        A, B = ca.DM(design.A), ca.DM(design.B)
+        Q, R, P = ca.DM(design.Q), ca.DM(design.R), ca.DM(design.P)
+        J = 0
+        for i in range(N):
+            e, d = Z[:, i] - Xr[:, i], V[:, i] - Ur[:, i]
+            J += ca.bilin(Q, e, e) + ca.bilin(R, d, d)
+            opti.subject_to(Z[:, i + 1] == A @ Z[:, i] + B @ V[:, i])
+            opti.subject_to(opti.bounded(-design.u_hi, V[:, i], design.u_hi))
+        eN = Z[:, N] - Xr[:, N]
+        J += ca.bilin(P, eN, eN)
+        opti.minimize(0.5 * J)
+        GS, gS = design.S.rows()
+        opti.subject_to(ca.DM(GS) @ (x - Z[:, 0]) <= gS)
+        if np.all(np.isfinite(design.x_hi)):
+            for i in range(N + 1):
+                opti.subject_to(opti.bounded(design.x_lo, Z[:, i], design.x_hi))
+        if terminal == "equality":
+            opti.subject_to(Z[:, N] == Xr[:, N])
+        plugins = ("qpoases", "osqp")
+        self.solver_name = next(p for p in plugins if ca.has_conic(p))
+        opts = {"error_on_fail": False}
+        if self.solver_name == "qpoases":
+            opts |= {"printLevel": "none", "sparse": False}
+        else:
+            opts |= {"osqp": {"verbose": False, "eps_abs": 1e-9, "eps_rel": 1e-9}}
+        opti.solver(self.solver_name, opts)
+        self._f = opti.to_function("tube_mpc_qp", [x, Xr, Ur], [Z, V])
+        self._stats = opti
+
+    def solve(self, x, x_ref, u_ref):
+        Zs, Vs = self._f(np.asarray(x, float), np.asarray(x_ref, float).T, np.asarray(u_ref, float).T)
+        Zs, Vs = np.array(Zs).T, np.array(Vs).T
+        ok = bool(np.all(np.isfinite(Zs)) and np.all(np.isfinite(Vs)))
+        return Zs, Vs, ok
