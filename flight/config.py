@@ -102,18 +102,24 @@ class AllocationConfig:
 
 @dataclass
 class NavConfig:
-    """Chaser navigation PLACEHOLDER (IMU + localization stand-in), until SLAM lands."""
+    """Chaser navigation PLACEHOLDER (IMU + localization stand-in), until SLAM lands.
 
-    accel_noise: float = field(default=2.0e-3, metadata=pos("m/s^2/sqrt(Hz)"))
-    gyro_noise: float = field(default=1.7e-4, metadata=pos("rad/s/sqrt(Hz)"))
-    accel_bias_walk: float = field(default=1.0e-5, metadata=pos("m/s^3/sqrt(Hz)"))
-    gyro_bias_walk: float = field(default=1.0e-6, metadata=pos("rad/s^2/sqrt(Hz)"))
+    IMU densities default to the Epson M-G362 facts of assets/astrobee.yaml; the localization
+    sigmas are used when a pose message carries none."""
+
+    accel_noise: float = field(default=9.8067e-4, metadata=pos("m/s^2/sqrt(Hz)"))
+    gyro_noise: float = field(default=3.4907e-5, metadata=pos("rad/s/sqrt(Hz)"))
+    accel_bias_walk: float = field(default=2.9238e-5, metadata=pos("m/s^3/sqrt(Hz)"))
+    gyro_bias_walk: float = field(default=1.4083e-6, metadata=pos("rad/s^2/sqrt(Hz)"))
     loc_pos_sigma: float = field(default=0.01, metadata=pos("m"))
     loc_att_sigma: float = field(default=0.01, metadata=pos("rad"))
     init_pos_sigma: float = field(default=0.05, metadata=pos("m"))
     init_vel_sigma: float = field(default=0.01, metadata=pos("m/s"))
     init_att_sigma: float = field(default=0.05, metadata=pos("rad"))
+    init_accel_bias_sigma: float = field(default=2.0e-3, metadata=pos("m/s^2"))
+    init_gyro_bias_sigma: float = field(default=2.0e-3, metadata=pos("rad/s"))  # Epson: 0.1 deg/s
     gate_chi2: float = field(default=30.0, metadata=pos(""))  # 6-dof innovation gate
+    max_gated: int = field(default=6, metadata={"range": (1, None)})  # consecutive rejections -> reinit
 
 
 @dataclass

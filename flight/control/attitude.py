@@ -59,8 +59,8 @@ class AttitudeController:
         self.J = np.diag(cfg.J_C)  # [kg m^2]
         self.tau_max = np.asarray(cfg.tau_max_C, float)  # [N m]
         wn, z = cfg.omega_n, cfg.zeta
-        self.Kp = self.J @ np.full(3, wn * wn)  # [N m / rad]
-        self.Kd = self.J @ np.full(3, 2.0 * z * wn)  # [N m s / rad]
+        self.Kp = self.J * (wn * wn)  # [N m / rad]
+        self.Kd = self.J * (2.0 * z * wn)  # [N m s / rad]
         self.w_max = cfg.w_max  # [rad/s]
 
     def step(

@@ -69,6 +69,8 @@ class NavPlaceholder:
         self.n_pose = 0
         self.n_rejected = 0
         self.n_late = 0
+        self.n_reinit = 0
+        self._gated = 0
 
     # ------------------------------------------------------------------ inputs
     def add_imu(self, t_ns: int, accel_C: np.ndarray, gyro_C: np.ndarray) -> None:
@@ -79,7 +81,10 @@ class NavPlaceholder:
         self._seq += 1
         bisect.insort(self._imu, (int(t_ns), self._seq, a, g), key=lambda e: (e[0], e[1]))
 
-    def add_pose(self, t_ns: int, p_WC: np.ndarray, q_WC: np.ndarray) -> None:
+    def add_pose(
+        self, t_ns: int, p_WC: np.ndarray, q_WC: np.ndarray, sigma_p: float = 0.0, sigma_att: float = 0.0
+    ) -> None:
+        """A localization pose; sigmas <= 0 mean "use the configured ones"."""
         p, q = np.asarray(p_WC, float), np.asarray(q_WC, float)
         if p.shape != (3,) or q.shape != (4,) or not (np.all(np.isfinite(p)) and np.all(np.isfinite(q))):
             self.n_rejected += 1
@@ -89,7 +94,9 @@ class NavPlaceholder:
             self.n_rejected += 1
             return
         self._seq += 1
-        bisect.insort(self._poses, (int(t_ns), self._seq, p, q / nq), key=lambda e: (e[0], e[1]))
+        sp = sigma_p if np.isfinite(sigma_p) and sigma_p > 0 else self.cfg.loc_pos_sigma
+        sa = sigma_att if np.isfinite(sigma_att) and sigma_att > 0 else self.cfg.loc_att_sigma
+        bisect.insort(self._poses, (int(t_ns), self._seq, p, q / nq, sp, sa), key=lambda e: (e[0], e[1]))
 
     # ------------------------------------------------------------------- step
     def step(self, t_ns: int) -> NavEstimate | None:
@@ -100,8 +107,8 @@ class NavPlaceholder:
             if (ti is None or ti > t_ns) and (tp is None or tp > t_ns):
                 break
             if tp is not None and tp <= t_ns and (ti is None or tp <= ti):
-                _, _, p, q = self._poses.pop(0)
-                self._pose_update(tp, p, q)
+                _, _, p, q, sp, sa = self._poses.pop(0)
+                self._pose_update(tp, p, q, sp, sa)
             else:
                 _, _, a, g = self._imu.pop(0)
                 self._imu_step(ti, a, g)
@@ -163,7 +170,7 @@ class NavPlaceholder:
         self.P = F @ self.P @ F.T + Q
         self.t_ns = t_ns
 
-    def _pose_update(self, t_ns: int, p_m: np.ndarray, q_m: np.ndarray) -> None:
+    def _pose_update(self, t_ns: int, p_m: np.ndarray, q_m: np.ndarray, sp: float, sa: float) -> None:
         self.n_pose += 1
         c = self.cfg
         R_m = Rotation.from_quat(q_m).as_matrix()
@@ -173,8 +180,8 @@ class NavPlaceholder:
             P[0:3] = c.init_pos_sigma**2
             P[3:6] = c.init_vel_sigma**2
             P[6:9] = c.init_att_sigma**2
-            P[9:12] = (10 * c.gyro_noise) ** 2
-            P[12:15] = (10 * c.accel_noise) ** 2
+            P[9:12] = c.init_gyro_bias_sigma**2
+            P[12:15] = c.init_accel_bias_sigma**2
             self.P = np.diag(P)
             self.t_ns = t_ns
             self.initialized = True
@@ -187,12 +194,19 @@ class NavPlaceholder:
         H = np.zeros((6, 15))
         H[0:3, 0:3] = np.eye(3)
         H[3:6, 6:9] = np.eye(3)
-        Rn = np.diag([c.loc_pos_sigma**2] * 3 + [c.loc_att_sigma**2] * 3)
+        Rn = np.diag([sp**2] * 3 + [sa**2] * 3)
         S = H @ self.P @ H.T + Rn
         Sinv = np.linalg.inv(S)
         if float(r @ Sinv @ r) > c.gate_chi2:
             self.n_rejected += 1
+            self._gated += 1
+            if self._gated >= c.max_gated:  # the filter, not the poses, is wrong: start again
+                self.initialized = False
+                self._gated = 0
+                self.n_reinit += 1
+                self._pose_update(t_ns, p_m, q_m, sp, sa)
             return
+        self._gated = 0
         K = self.P @ H.T @ Sinv
         dx = K @ r
         self.p = self.p + dx[0:3]
