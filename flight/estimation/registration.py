@@ -42,10 +42,20 @@ class Frame:
 
     t_ns: int
     pcd: o3d.geometry.PointCloud
-    feats: np.ndarray  # (N, 33) FPFH
-    fpfh: object  # the Open3D Feature (for RANSAC)
     centroid_H: np.ndarray  # (3,) [m] centroid of the cropped cloud
     n_raw: int  # points that passed the crop
+    fpfh_radius_m: float = 0.1
+    _feats: np.ndarray | None = None
+
+    @property
+    def feats(self) -> np.ndarray:
+        """(N, 33) FPFH descriptors, computed on first use (most keyframes only need ICP)."""
+        if self._feats is None:
+            f = reg.compute_fpfh_feature(
+                self.pcd, o3d.geometry.KDTreeSearchParamHybrid(radius=self.fpfh_radius_m, max_nn=100)
+            )
+            self._feats = np.asarray(f.data).T.copy()
+        return self._feats
 
 
 @dataclass
@@ -117,7 +127,7 @@ def crop_cloud(cloud_H, cfg: RegistrationConfig, hazcam: HazCamConfig) -> tuple[
 
 
 def prepare(t_ns: int, pts: np.ndarray, cfg: RegistrationConfig) -> tuple[Frame | None, str]:
-    """Downsample, keep the largest cluster, estimate normals and FPFH features."""
+    """Downsample, keep the largest cluster, estimate normals (FPFH features are computed lazily)."""
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
     pcd = pcd.voxel_down_sample(cfg.voxel_m)
     if cfg.cluster and len(pcd.points) > 0:
@@ -132,12 +142,8 @@ def prepare(t_ns: int, pts: np.ndarray, cfg: RegistrationConfig) -> tuple[Frame 
         o3d.geometry.KDTreeSearchParamHybrid(radius=cfg.normal_radius_voxels * cfg.voxel_m, max_nn=30)
     )
     pcd.orient_normals_towards_camera_location(np.zeros(3))
-    fpfh = reg.compute_fpfh_feature(
-        pcd, o3d.geometry.KDTreeSearchParamHybrid(radius=cfg.fpfh_radius_voxels * cfg.voxel_m, max_nn=100)
-    )
-    feats = np.asarray(fpfh.data).T.copy()
     centroid = np.asarray(pcd.points).mean(axis=0)
-    return Frame(t_ns, pcd, feats, fpfh, centroid, pts.shape[0]), ""
+    return Frame(t_ns, pcd, centroid, pts.shape[0], cfg.fpfh_radius_voxels * cfg.voxel_m), ""
 
 
 # ---------------------------------------------------------------- robust global registration

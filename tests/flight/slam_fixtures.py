@@ -87,3 +87,75 @@ def look_at(p_T: np.ndarray, target_T=(0.0, 0.0, 0.0), up_T=(0.0, 0.0, 1.0)) -> 
     x /= np.linalg.norm(x)
     y = np.cross(z, x)
     return np.stack([x, y, z], axis=1)
+
+
+# ---------------------------------------------------------------- a synthetic observation scenario
+
+J_ENVISAT = np.array([[17023.3, 397.1, -2171.4], [397.1, 124825.7, 344.2], [-2171.4, 344.2, 129112.2]])  # [kg m^2]
+IMU_RATE_HZ = 62.5  # [Hz]
+
+
+def chaser_look_at_W(p_WC: np.ndarray, target_W=(0.0, 0.0, 0.0)) -> np.ndarray:
+    """R_WC with +x_C towards the target and +z_C roughly along -z_W (Astrobee-like, z down)."""
+    x = np.asarray(target_W, float) - p_WC
+    x /= np.linalg.norm(x)
+    z = np.array([0.0, 0.0, -1.0])
+    z = z - x * (x @ z)
+    z /= np.linalg.norm(z)
+    return np.stack([x, np.cross(z, x), z], axis=1)
+
+
+class Scenario:
+    """Target tumbling at the W origin, Chaser holding (or moving on an arc) 1.5 m away on -y.
+
+    Truth at IMU rate: t_s, q_WT, w_T, p_WC, v_WC, R_WC, w_C, a_W. `imu(seed)` gives noisy samples
+    with constant biases; `T_TH(i)` the camera pose in T at sample i (for ray casting).
+    """
+
+    def __init__(self, duration_s=30.0, w0_deg=(0.0, 3.53, 3.53), J_T=J_ENVISAT, arc_m=0.0, arc_period_s=60.0,
+                 q_WT0=(0.0, 0.0, 0.0, 1.0)):
+        from flight.estimation.config import HazCamConfig
+
+        n = int(round(duration_s * IMU_RATE_HZ)) + 1
+        self.t_s = np.arange(n) / IMU_RATE_HZ
+        self.J_T = J_T
+        from flight.models.tumble import propagate
+
+        q, w = propagate(np.asarray(q_WT0, float), np.radians(w0_deg), J_T, self.t_s, max_step_s=0.016)
+        self.q_WT, self.w_T = q, w
+        om = 2 * np.pi / arc_period_s
+        ph = om * self.t_s
+        # starts at rest (the graph's prior): x = A (1 - cos), z = 0.3 A (1 - cos 2)
+        self.p_WC = np.stack([arc_m * (1 - np.cos(ph)), -1.5 + 0 * ph, 0.3 * arc_m * (1 - np.cos(2 * ph))], 1)
+        self.v_WC = np.stack([arc_m * om * np.sin(ph), 0 * ph, 0.6 * arc_m * om * np.sin(2 * ph)], 1)
+        self.a_W = np.stack([arc_m * om**2 * np.cos(ph), 0 * ph, 1.2 * arc_m * om**2 * np.cos(2 * ph)], 1)
+        self.R_WC = np.array([chaser_look_at_W(p) for p in self.p_WC])
+        rel = np.einsum("nji,njk->nik", self.R_WC[:-1], self.R_WC[1:])
+        wc = Rotation.from_matrix(rel).as_rotvec() * IMU_RATE_HZ
+        self.w_C = np.vstack([wc, wc[-1:]])  # body rate, forward difference
+        hz = HazCamConfig()
+        self.R_CH = Rotation.from_quat(hz.q_CH).as_matrix()
+        self.p_CH = np.array(hz.p_CH_m)
+
+    def T_WC(self, i: int) -> np.ndarray:
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = self.R_WC[i], self.p_WC[i]
+        return T
+
+    def R_WT(self, i: int) -> np.ndarray:
+        return Rotation.from_quat(self.q_WT[i]).as_matrix()
+
+    def T_TH(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        R_TW = self.R_WT(i).T
+        R_TH = R_TW @ self.R_WC[i] @ self.R_CH
+        p_TH = R_TW @ (self.p_WC[i] + self.R_WC[i] @ self.p_CH)  # Target CoM at the W origin
+        return R_TH, p_TH
+
+    def imu(self, seed=0, gyro_density=1.7e-4, accel_density=2.0e-3, gyro_bias=(2e-4, -1e-4, 1.5e-4),
+            accel_bias=(2e-3, -1e-3, 1e-3)):
+        rng = np.random.default_rng(seed)
+        sq = np.sqrt(IMU_RATE_HZ)
+        a_C = np.einsum("nji,nj->ni", self.R_WC, self.a_W) + np.asarray(accel_bias)
+        a_C = a_C + rng.normal(0, accel_density * sq, a_C.shape)
+        w_C = self.w_C + np.asarray(gyro_bias) + rng.normal(0, gyro_density * sq, self.w_C.shape)
+        return a_C, w_C

@@ -1,0 +1,295 @@
+"""GTSAM iSAM2 back end of paper Fig. 5: Chaser chain, Target chain, rotation kinematic factors.
+
+Variables (keyframe k):
+  X(k) Pose3 W_T_C, V(k) v_WC [m/s], B(k) IMU bias  -- the Chaser chain (CombinedImuFactor)
+  G(k) Pose3 G_T_C (the Chaser seen in the Target's geometric frame) -- the Target chain
+       (BetweenFactorPose3 from ToF odometry and loop closures), only at keyframes with ToF
+  T_GT Point3 (one variable): the Target centre of mass in G   (paper's constant offset t_GT)
+  P_WT Point3 (one variable): the Target centre of mass in W  (range-bearing factors, Eq. 17)
+Factors: priors on X(0), V(0), B(0) (the Chaser starts placed and at rest), G(0) (the gauge of G:
+H at the first keyframe, origin at that cloud's centroid), P_WT (Target near the W origin), T_GT;
+CombinedImuFactor between consecutive keyframes (no gravity: the ISS is in free fall); ToF odometry;
+range-bearing from X(k) to P_WT; and Eq. 18 between consecutive ToF keyframes as a CustomFactor
+with analytic Jacobians (the Target's centre of mass does not move in W).
+Noise comes from the sensor configuration and the front end's ICP information, never from truth.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import partial
+
+import gtsam
+import numpy as np
+from gtsam.symbol_shorthand import B, G, V, X
+
+from flight.estimation.config import GraphConfig, HazCamConfig, ImuConfig
+
+K_TGT = gtsam.symbol("t", 0)  # T_GT
+K_PWT = gtsam.symbol("w", 0)  # P_WT
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def kinematic_error(Xi: gtsam.Pose3, Xj: gtsam.Pose3, Gi: gtsam.Pose3, Gj: gtsam.Pose3, t_GT: np.ndarray, H=None):
+    """Eq. 18: p_WT(j) - p_WT(i), with p_WT = p_WC + R_WC R_GC^T (t_GT - p_GC). Jacobians in H."""
+    R_WCi, R_WCj = Xi.rotation().matrix(), Xj.rotation().matrix()
+    R_GCi, R_GCj = Gi.rotation().matrix(), Gj.rotation().matrix()
+    yi = Gi.translation() - t_GT
+    yj = Gj.translation() - t_GT
+    ui, uj = R_GCi.T @ yi, R_GCj.T @ yj
+    e = R_WCi @ ui - R_WCj @ uj + (Xj.translation() - Xi.translation())
+    if H is not None:
+        H[0] = np.hstack([-R_WCi @ skew(ui), -R_WCi])
+        H[1] = np.hstack([R_WCj @ skew(uj), R_WCj])
+        H[2] = np.hstack([R_WCi @ skew(ui), R_WCi])
+        H[3] = np.hstack([-R_WCj @ skew(uj), -R_WCj])
+        H[4] = R_WCj @ R_GCj.T - R_WCi @ R_GCi.T
+    return e
+
+
+def _kinematic_cb(this: gtsam.CustomFactor, values: gtsam.Values, jac):
+    k = this.keys()
+    e = kinematic_error(
+        values.atPose3(k[0]), values.atPose3(k[1]), values.atPose3(k[2]), values.atPose3(k[3]), values.atPoint3(k[4]),
+        jac,
+    )
+    return e
+
+
+def so3_log(R: np.ndarray) -> np.ndarray:
+    return gtsam.Rot3.Logmap(gtsam.Rot3(R))
+
+
+def right_jacobian_inv(phi: np.ndarray) -> np.ndarray:
+    th = np.linalg.norm(phi)
+    S = skew(phi)
+    if th < 1e-6:
+        return np.eye(3) + 0.5 * S
+    return np.eye(3) + 0.5 * S + (1.0 / th**2 - (1 + np.cos(th)) / (2 * th * np.sin(th))) * S @ S
+
+
+def rate_from_rotations(R_i: np.ndarray, R_j: np.ndarray, dt_s: float, cov_rel: np.ndarray):
+    """Eq. 19/20: body rate over [i, j] and its covariance from that of the relative rotation."""
+    phi = so3_log(R_i.T @ R_j)
+    Jr = right_jacobian_inv(phi)
+    return phi / dt_s, Jr @ cov_rel @ Jr.T / dt_s**2
+
+
+@dataclass
+class GraphEstimate:
+    """The latest keyframe's smoothed estimate."""
+
+    k: int
+    t_ns: int
+    T_WC: np.ndarray  # (4, 4)
+    v_WC: np.ndarray  # [m/s]
+    bias: np.ndarray  # (6,) accel [m/s^2], gyro [rad/s]
+    cov_WC: np.ndarray  # (6, 6) [rot, trans] right perturbation
+    cov_v: np.ndarray  # (3, 3)
+    R_WG: np.ndarray | None = None
+    cov_R_WG: np.ndarray | None = None  # (3, 3) right perturbation
+    t_GT: np.ndarray | None = None  # [m]
+    p_WT: np.ndarray | None = None  # [m]
+    w_C: np.ndarray | None = None  # [rad/s] Eq. 19 over the last interval
+    cov_w_C: np.ndarray | None = None
+    w_G: np.ndarray | None = None  # [rad/s] Eq. 20 over the last ToF interval
+    cov_w_G: np.ndarray | None = None
+    extra: dict = field(default_factory=dict)
+
+
+def imu_params(imu: ImuConfig) -> gtsam.PreintegrationCombinedParams:
+    p = gtsam.PreintegrationCombinedParams.MakeSharedU(0.0)  # free fall: no gravity in W
+    p.setGyroscopeCovariance(np.eye(3) * imu.gyro_noise_density**2)
+    p.setAccelerometerCovariance(np.eye(3) * imu.accel_noise_density**2)
+    p.setIntegrationCovariance(np.eye(3) * 1e-10)
+    p.setBiasOmegaCovariance(np.eye(3) * imu.gyro_bias_rw**2)
+    p.setBiasAccCovariance(np.eye(3) * imu.accel_bias_rw**2)
+    return p
+
+
+class TargetChaserGraph:
+    """Incremental smoother over the two pose chains. Pure computation; the caller gives the time."""
+
+    def __init__(self, cfg: GraphConfig | None = None, imu: ImuConfig | None = None, hazcam: HazCamConfig | None = None):
+        self.cfg = cfg or GraphConfig()
+        self.imu = imu or ImuConfig()
+        self.hazcam = hazcam or HazCamConfig()
+        self.params = imu_params(self.imu)
+        p = gtsam.ISAM2Params()
+        p.setRelinearizeThreshold(self.cfg.isam_relinearize_threshold)
+        p.relinearizeSkip = 1
+        self.isam = gtsam.ISAM2(p)
+        q = np.asarray(self.hazcam.q_CH)
+        self.T_CH = gtsam.Pose3(gtsam.Rot3.Quaternion(q[3], q[0], q[1], q[2]), np.asarray(self.hazcam.p_CH_m))
+        self.k = -1
+        self.t_ns: dict[int, int] = {}
+        self.tof_keys: list[int] = []  # keyframes that have a G variable, ascending
+        self.imu_rot_cov: dict[int, np.ndarray] = {}  # k -> preintegrated rotation covariance over (k-1, k]
+        self.tof_rot_cov: dict[int, np.ndarray] = {}  # k -> ToF relative rotation covariance (ref, k]
+        self.estimate = gtsam.Values()
+        self.n_loops = 0
+
+    # ------------------------------------------------------------------ helpers
+    def new_pim(self, bias: np.ndarray | None = None) -> gtsam.PreintegratedCombinedMeasurements:
+        b = gtsam.imuBias.ConstantBias() if bias is None else gtsam.imuBias.ConstantBias(bias[:3], bias[3:])
+        return gtsam.PreintegratedCombinedMeasurements(self.params, b)
+
+    def current_bias(self) -> np.ndarray:
+        if self.k < 0 or not self.estimate.exists(B(self.k)):
+            return np.zeros(6)
+        return self.estimate.atConstantBias(B(self.k)).vector()
+
+    def odom_in_C(self, T_HrHc: np.ndarray, cov_H: np.ndarray) -> tuple[gtsam.Pose3, np.ndarray]:
+        """ToF odometry of H to the Chaser body: T_CrCc = T_CH T_HrHc T_HC, covariance by the adjoint."""
+        T = self.T_CH.compose(gtsam.Pose3(T_HrHc)).compose(self.T_CH.inverse())
+        Ad = self.T_CH.AdjointMap()
+        return T, Ad @ cov_H @ Ad.T
+
+    def _tof_noise(self, cov: np.ndarray):
+        g = gtsam.noiseModel.Gaussian.Covariance(cov)
+        if self.cfg.robust_tof:
+            return gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(1.345), g)
+        return g
+
+    # ------------------------------------------------------------------ keyframes
+    def add_keyframe(
+        self,
+        t_ns: int,
+        pim: gtsam.PreintegratedCombinedMeasurements | None = None,
+        T_WC0: np.ndarray | None = None,
+        tof_first_centroid_H: np.ndarray | None = None,
+        tof_odom: tuple[int, np.ndarray, np.ndarray] | None = None,
+        range_bearing_H: tuple[float, np.ndarray] | None = None,
+        loops: list[tuple[int, np.ndarray, np.ndarray]] | None = None,
+    ) -> GraphEstimate:
+        """Add keyframe k = previous + 1.
+
+        The first keyframe needs `T_WC0` (the Chaser's placement prior). Later ones need `pim`
+        (IMU preintegrated since the previous keyframe). ToF: `tof_first_centroid_H` starts the
+        Target chain (first accepted cloud), `tof_odom` = (ref keyframe, T_HrefHk, cov in H)
+        continues it; `loops` are more (ref, T, cov) constraints. `range_bearing_H` = (range [m],
+        unit bearing in H) to the cloud centroid.
+        """
+        cfg = self.cfg
+        k = self.k + 1
+        graph = gtsam.NonlinearFactorGraph()
+        vals = gtsam.Values()
+        if k == 0:
+            if T_WC0 is None:
+                raise ValueError("first keyframe needs T_WC0")
+            pose0 = gtsam.Pose3(T_WC0)
+            sa, sp = cfg.prior_att_WC_sigma_rad, cfg.prior_p_WC_sigma_m
+            graph.add(gtsam.PriorFactorPose3(X(0), pose0, gtsam.noiseModel.Diagonal.Sigmas(np.r_[[sa] * 3, [sp] * 3])))
+            graph.add(gtsam.PriorFactorVector(V(0), np.zeros(3), gtsam.noiseModel.Isotropic.Sigma(3, cfg.prior_v_WC_sigma_m_s)))
+            bs = np.r_[[self.imu.accel_bias_prior_sigma] * 3, [self.imu.gyro_bias_prior_sigma] * 3]
+            graph.add(gtsam.PriorFactorConstantBias(B(0), gtsam.imuBias.ConstantBias(), gtsam.noiseModel.Diagonal.Sigmas(bs)))
+            graph.add(gtsam.PriorFactorPoint3(K_PWT, np.asarray(cfg.prior_p_WT_m, float),
+                                              gtsam.noiseModel.Isotropic.Sigma(3, cfg.prior_p_WT_sigma_m)))
+            vals.insert(X(0), pose0)
+            vals.insert(V(0), np.zeros(3))
+            vals.insert(B(0), gtsam.imuBias.ConstantBias())
+            vals.insert(K_PWT, np.asarray(cfg.prior_p_WT_m, float))
+        else:
+            if pim is None:
+                raise ValueError("keyframe after the first needs preintegrated IMU")
+            graph.add(gtsam.CombinedImuFactor(X(k - 1), V(k - 1), X(k), V(k), B(k - 1), B(k), pim))
+            nav = gtsam.NavState(self.estimate.atPose3(X(k - 1)), self.estimate.atVector(V(k - 1)))
+            bias = self.estimate.atConstantBias(B(k - 1))
+            pred = pim.predict(nav, bias)
+            vals.insert(X(k), pred.pose())
+            vals.insert(V(k), pred.velocity())
+            vals.insert(B(k), bias)
+            self.imu_rot_cov[k] = np.asarray(pim.preintMeasCov())[:3, :3]
+        x_guess = vals.atPose3(X(k))
+
+        if tof_first_centroid_H is not None and not self.tof_keys:
+            T_GH0 = gtsam.Pose3(gtsam.Rot3(), -np.asarray(tof_first_centroid_H, float))
+            G0 = T_GH0.compose(self.T_CH.inverse())
+            graph.add(gtsam.PriorFactorPose3(G(k), G0, gtsam.noiseModel.Isotropic.Sigma(6, 1e-6)))
+            graph.add(gtsam.PriorFactorPoint3(K_TGT, np.zeros(3), gtsam.noiseModel.Isotropic.Sigma(3, cfg.prior_t_GT_sigma_m)))
+            vals.insert(G(k), G0)
+            vals.insert(K_TGT, np.zeros(3))
+            self.tof_keys.append(k)
+        elif tof_odom is not None and self.tof_keys:
+            ref, T_H, cov_H = tof_odom
+            T_C, cov_C = self.odom_in_C(T_H, cov_H)
+            graph.add(gtsam.BetweenFactorPose3(G(ref), G(k), T_C, self._tof_noise(cov_C)))
+            vals.insert(G(k), self.estimate.atPose3(G(ref)).compose(T_C))
+            self.tof_rot_cov[k] = cov_C[:3, :3]
+            prev = self.tof_keys[-1]
+            kin = gtsam.CustomFactor(
+                gtsam.noiseModel.Isotropic.Sigma(3, cfg.kinematic_sigma_m), [X(prev), X(k), G(prev), G(k), K_TGT],
+                partial(_kinematic_cb),
+            )
+            graph.add(kin)
+            self.tof_keys.append(k)
+            for ref_l, T_l, cov_l in loops or []:
+                if ref_l in self.tof_keys and self.estimate.exists(G(ref_l)):
+                    Tl_C, covl_C = self.odom_in_C(T_l, cov_l)
+                    graph.add(gtsam.BetweenFactorPose3(G(ref_l), G(k), Tl_C, self._tof_noise(covl_C)))
+                    self.n_loops += 1
+        if range_bearing_H is not None:
+            rng, b_H = range_bearing_H
+            c_C = self.T_CH.transformFrom(np.asarray(b_H, float) * rng)
+            r_C = float(np.linalg.norm(c_C))
+            sb, sr = cfg.bearing_sigma_rad, cfg.range_sigma_m
+            graph.add(gtsam.BearingRangeFactor3D(X(k), K_PWT, gtsam.Unit3(c_C / r_C), r_C,
+                                                 gtsam.noiseModel.Diagonal.Sigmas(np.array([sb, sb, sr]))))
+        del x_guess
+        self.isam.update(graph, vals)
+        self.isam.update()
+        self.estimate = self.isam.calculateEstimate()
+        self.k = k
+        self.t_ns[k] = int(t_ns)
+        return self.latest()
+
+    # ------------------------------------------------------------------ read-out
+    def latest(self) -> GraphEstimate:
+        k, est = self.k, self.estimate
+        T_WC = est.atPose3(X(k))
+        cov = self.isam.marginalCovariance(X(k))
+        out = GraphEstimate(
+            k=k, t_ns=self.t_ns.get(k, 0), T_WC=T_WC.matrix(), v_WC=est.atVector(V(k)),
+            bias=est.atConstantBias(B(k)).vector(), cov_WC=cov, cov_v=self.isam.marginalCovariance(V(k)),
+        )
+        if k >= 1:
+            dt = (self.t_ns[k] - self.t_ns[k - 1]) * 1e-9
+            Ri, Rj = est.atPose3(X(k - 1)).rotation().matrix(), T_WC.rotation().matrix()
+            out.w_C, out.cov_w_C = rate_from_rotations(Ri, Rj, dt, self.imu_rot_cov.get(k, np.eye(3) * 1e-4))
+        if self.tof_keys and self.tof_keys[-1] == k:
+            R_WG = self.R_WG(k)
+            out.R_WG = R_WG
+            Rgc = est.atPose3(G(k)).rotation().matrix()
+            try:
+                cx = self.isam.marginalCovariance(X(k))[:3, :3]
+                cg = self.isam.marginalCovariance(G(k))[:3, :3]
+                out.cov_R_WG = Rgc @ (cx + cg) @ Rgc.T
+            except RuntimeError:
+                out.cov_R_WG = None
+            out.t_GT = est.atPoint3(K_TGT)
+            out.p_WT = est.atPoint3(K_PWT)
+            if len(self.tof_keys) >= 2:
+                i = self.tof_keys[-2]
+                dt = (self.t_ns[k] - self.t_ns[i]) * 1e-9
+                cov_rel = Rgc @ (self._imu_rot_cov_between(i, k) + self.tof_rot_cov.get(k, np.eye(3) * 1e-4)) @ Rgc.T
+                out.w_G, out.cov_w_G = rate_from_rotations(self.R_WG(i), R_WG, dt, cov_rel)
+        return out
+
+    def _imu_rot_cov_between(self, i: int, j: int) -> np.ndarray:
+        return sum((self.imu_rot_cov.get(m, np.zeros((3, 3))) for m in range(i + 1, j + 1)), np.zeros((3, 3)))
+
+    def R_WG(self, k: int) -> np.ndarray:
+        """Target (geometric frame) attitude at keyframe k: R_WC R_GC^T."""
+        return self.estimate.atPose3(X(k)).rotation().matrix() @ self.estimate.atPose3(G(k)).rotation().matrix().T
+
+    def target_rate_history(self) -> tuple[np.ndarray, np.ndarray]:
+        """(t_s at interval midpoints, w_G (N, 3)) from the current smoothed Target chain (Eq. 20)."""
+        ts, ws = [], []
+        for i, j in zip(self.tof_keys[:-1], self.tof_keys[1:], strict=False):
+            dt = (self.t_ns[j] - self.t_ns[i]) * 1e-9
+            ws.append(so3_log(self.R_WG(i).T @ self.R_WG(j)) / dt)
+            ts.append(0.5 * (self.t_ns[i] + self.t_ns[j]) * 1e-9)
+        return np.array(ts), np.array(ws).reshape(-1, 3)

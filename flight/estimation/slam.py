@@ -1,0 +1,290 @@
+"""The estimator component: IMU + HazCam clouds in, Chaser navigation and Target estimate out.
+
+Inputs: `add_imu(t_ns, a_C, w_C)` (62.5 Hz, specific force [m/s^2] and rate [rad/s] in C),
+`add_cloud(t_ns, cloud_H)` (organized (171, 224, 3) float32, NaN = no return).
+`step(t_ns)` makes a keyframe when one is due (every `keyframe_period_s`): the newest buffered
+cloud sets the keyframe time, the IMU is preintegrated up to it (zero-order hold; gaps bridged
+and counted), the ToF front end registers the cloud against the previous keyframe, the graph
+(graph.py) is updated, angular velocities come from consecutive poses (Eq. 19-20), and after
+`min_observation_s` of Target chain the polhode analysis gives R_GP: the estimate then "snaps"
+from G to T (Eq. 21a-b), an event. Output dataclasses; health valid / degraded / lost.
+State: IMU buffer, latest cloud, front end, graph, counters. No I/O, no clock; never raises.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from flight.estimation.config import SlamConfig
+from flight.estimation.graph import GraphEstimate, TargetChaserGraph, skew
+from flight.estimation.polhode import PolhodeResult, principal_axes
+from flight.estimation.registration import TofFrontEnd
+from interfaces.timebase import s_to_ns
+
+VALID, DEGRADED, LOST = "valid", "degraded", "lost"
+
+
+@dataclass
+class ChaserNav:
+    t_ns: int
+    p_WC: np.ndarray  # [m]
+    v_WC: np.ndarray  # [m/s]
+    q_WC: np.ndarray  # scalar last
+    w_C: np.ndarray  # [rad/s]
+    cov_pose: np.ndarray  # (6, 6) [rot rad^2, trans m^2], right perturbation
+    cov_v: np.ndarray  # (3, 3) [m^2/s^2]
+    cov_w: np.ndarray  # (3, 3) [rad^2/s^2]
+    bias: np.ndarray  # (6,) accel [m/s^2], gyro [rad/s]
+    health: str = VALID
+
+
+@dataclass
+class TargetEstimate:
+    """Target attitude and rate. `frame` is "G" before the principal axes are found, then "T"."""
+
+    t_ns: int
+    frame: str
+    q_WT: np.ndarray  # q_WG while frame == "G"
+    w_T: np.ndarray  # [rad/s] in T (or G)
+    p_WT: np.ndarray  # [m] Target centre of mass in W
+    Sigma_q: np.ndarray  # (3, 3) [rad^2] attitude, right perturbation
+    Sigma_w: np.ndarray  # (3, 3) [rad^2/s^2]
+    R_GP: np.ndarray | None = None
+    axes_found: bool = False
+    J_ratios: np.ndarray | None = None
+    health: str = VALID
+
+
+@dataclass
+class SlamOutput:
+    chaser: ChaserNav
+    target: TargetEstimate | None
+    events: list[str] = field(default_factory=list)
+    counters: dict = field(default_factory=dict)
+
+
+class Slam:
+    """Factor-graph SLAM of Chaser and Target with principal-axes estimation (paper Sec. 3.2)."""
+
+    def __init__(self, cfg: SlamConfig | None = None, T_WC0: np.ndarray | None = None, t0_ns: int = 0):
+        self.cfg = cfg or SlamConfig()
+        self.T_WC0 = np.eye(4) if T_WC0 is None else np.asarray(T_WC0, float)
+        self.front = TofFrontEnd(self.cfg.registration, self.cfg.hazcam)
+        self.graph = TargetChaserGraph(self.cfg.graph, self.cfg.imu, self.cfg.hazcam)
+        self.period_ns = s_to_ns(self.cfg.graph.keyframe_period_s)
+        self.next_kf_ns = int(t0_ns)
+        self._imu: list[tuple[int, np.ndarray, np.ndarray]] = []
+        self._imu_last: tuple[int, np.ndarray, np.ndarray] | None = None
+        self._imu_last_added_ns: int | None = None
+        self._cursor_ns: int | None = None
+        self._cloud: tuple[int, np.ndarray] | None = None
+        self._last_kf_ns: int | None = None
+        self._last_tof_ns: int | None = None
+        self._first_tof_ns: int | None = None
+        self._pim = None
+        self._kf_of_tof: dict[int, int] = {}  # front-end keyframe index -> graph keyframe
+        self.J_T = None if self.cfg.J_T is None else np.array(self.cfg.J_T, float).reshape(3, 3)
+        self.R_TP = None
+        if self.J_T is not None:
+            _, self.R_TP = np.linalg.eigh(self.J_T)
+            if np.linalg.det(self.R_TP) < 0:
+                self.R_TP[:, 2] *= -1
+        self.axes: PolhodeResult | None = None
+        self._last_polhode_k = -(10**9)
+        self.counters = dict(imu_rejected=0, imu_gaps=0, clouds_rejected=0, keyframes=0, tof_accepted=0,
+                             loop_closures=0, errors=0, clouds_unused=0)
+        self._events: list[str] = []
+        self.last_output: SlamOutput | None = None
+
+    # ------------------------------------------------------------------ inputs
+    def add_imu(self, t_ns: int, a_C, w_C) -> bool:
+        """Buffer one IMU sample; out-of-order or non-finite samples are rejected and counted."""
+        try:
+            a = np.asarray(a_C, float).reshape(3)
+            w = np.asarray(w_C, float).reshape(3)
+        except (ValueError, TypeError):
+            self.counters["imu_rejected"] += 1
+            return False
+        if not (np.all(np.isfinite(a)) and np.all(np.isfinite(w))) or (
+            self._imu_last_added_ns is not None and t_ns <= self._imu_last_added_ns
+        ):
+            self.counters["imu_rejected"] += 1
+            return False
+        self._imu_last_added_ns = int(t_ns)
+        self._imu.append((int(t_ns), a, w))
+        return True
+
+    def add_cloud(self, t_ns: int, cloud_H) -> bool:
+        """Keep the newest cloud; it is processed at the next keyframe (older ones are dropped)."""
+        if self._cloud is not None:
+            self.counters["clouds_unused"] += 1
+        if self._last_kf_ns is not None and t_ns <= self._last_kf_ns:
+            self.counters["clouds_rejected"] += 1
+            return False
+        self._cloud = (int(t_ns), cloud_H)
+        return True
+
+    # ------------------------------------------------------------------ keyframes
+    def step(self, t_ns: int) -> SlamOutput | None:
+        """Make a keyframe if one is due at `t_ns`; returns its output (None when none is due)."""
+        if t_ns < self.next_kf_ns:
+            return None
+        try:
+            out = self._keyframe(t_ns)
+        except Exception as exc:  # noqa: BLE001 - the estimator never raises into the executive
+            self.counters["errors"] += 1
+            self._events.append(f"slam error: {type(exc).__name__}: {exc}")
+            out = self.last_output
+            if out is not None:
+                out.chaser.health = LOST
+                if out.target is not None:
+                    out.target.health = LOST
+                out.events = self._events
+                self._events = []
+        while self.next_kf_ns <= t_ns:
+            self.next_kf_ns += self.period_ns
+        return out
+
+    def _integrate_to(self, t_kf: int) -> None:
+        gap_ns = s_to_ns(self.cfg.imu.max_gap_s)
+        rest = []
+        for s in self._imu:
+            if s[0] > t_kf:
+                rest.append(s)
+                continue
+            if self._cursor_ns is None or s[0] <= self._cursor_ns:
+                self._imu_last = s
+                continue
+            self._zoh(s[0], gap_ns)
+            self._imu_last = s
+        self._imu = rest
+        if self._cursor_ns is not None and t_kf > self._cursor_ns:
+            self._zoh(t_kf, gap_ns)
+
+    def _zoh(self, t_to: int, gap_ns: int) -> None:
+        dt_ns = t_to - self._cursor_ns
+        if self._imu_last is None:
+            self.counters["imu_gaps"] += 1
+            self._events.append("imu: no sample to hold; interval integrated as zero")
+            a, w = np.zeros(3), np.zeros(3)
+        else:
+            a, w = self._imu_last[1], self._imu_last[2]
+            if t_to - self._imu_last[0] > gap_ns:
+                self.counters["imu_gaps"] += 1
+                self._events.append(f"imu gap {(t_to - self._imu_last[0]) * 1e-9:.3f} s bridged by holding the last sample")
+        self._pim.integrateMeasurement(a, w, dt_ns * 1e-9)
+        self._cursor_ns = t_to
+
+    def _keyframe(self, t_ns: int) -> SlamOutput:
+        cloud = None
+        if self._cloud is not None and self._cloud[0] <= t_ns and (
+            self._last_kf_ns is None or self._cloud[0] > self._last_kf_ns
+        ):
+            cloud = self._cloud
+        self._cloud = None
+        t_kf = cloud[0] if cloud is not None else int(t_ns)
+        first = self._last_kf_ns is None
+        if not first:
+            self._integrate_to(t_kf)
+        tof = None
+        if cloud is not None:
+            tof = self.front.process(t_kf, cloud[1])
+            if not tof.accepted:
+                self.counters["clouds_rejected"] += 1
+                self._events.append(f"cloud rejected: {tof.reason}")
+                tof = None
+        kwargs = {}
+        if tof is not None:
+            rb = (tof.range_m, tof.bearing_H)
+            if tof.odom is None and not self.graph.tof_keys:
+                kwargs = dict(tof_first_centroid_H=tof.centroid_H, range_bearing_H=rb)
+            elif tof.odom is not None and self.graph.tof_keys:
+                ref_k = self._kf_of_tof[tof.ref_index]
+                loops = [(self._kf_of_tof[lc.ref_index], lc.result.T, lc.result.cov) for lc in tof.loops
+                         if lc.ref_index in self._kf_of_tof]
+                kwargs = dict(tof_odom=(ref_k, tof.odom.T, tof.odom.cov), range_bearing_H=rb, loops=loops)
+                self.counters["loop_closures"] += len(loops)
+        if first:
+            est = self.graph.add_keyframe(t_kf, T_WC0=self.T_WC0, **kwargs)
+            self._cursor_ns = t_kf
+        else:
+            est = self.graph.add_keyframe(t_kf, pim=self._pim, **kwargs)
+        if kwargs:
+            self._kf_of_tof[tof.index] = est.k
+            self.counters["tof_accepted"] += 1
+            self._last_tof_ns = t_kf
+            if self._first_tof_ns is None:
+                self._first_tof_ns = t_kf
+        self._pim = self.graph.new_pim(est.bias)
+        self._last_kf_ns = t_kf
+        self.counters["keyframes"] += 1
+        self._maybe_polhode(est)
+        out = SlamOutput(self._chaser(est), self._target(est), self._events, dict(self.counters))
+        self._events = []
+        self.last_output = out
+        return out
+
+    # ------------------------------------------------------------------ outputs
+    def _health(self, t_kf: int) -> str:
+        if self._last_tof_ns is None:
+            return DEGRADED
+        age = (t_kf - self._last_tof_ns) * 1e-9
+        if age > self.cfg.lost_after_s:
+            return LOST
+        if age > 1.5 * self.cfg.graph.keyframe_period_s:
+            return DEGRADED
+        return VALID
+
+    def _chaser(self, est: GraphEstimate) -> ChaserNav:
+        R = est.T_WC[:3, :3]
+        w = est.w_C if est.w_C is not None else np.zeros(3)
+        cw = est.cov_w_C if est.cov_w_C is not None else np.eye(3)
+        return ChaserNav(est.t_ns, est.T_WC[:3, 3].copy(), est.v_WC, Rotation.from_matrix(R).as_quat(), w,
+                         est.cov_WC, est.cov_v, cw, est.bias, self._health(est.t_ns))
+
+    def _maybe_polhode(self, est: GraphEstimate) -> None:
+        pc = self.cfg.polhode
+        if self._first_tof_ns is None or (est.t_ns - self._first_tof_ns) * 1e-9 < pc.min_observation_s:
+            return
+        if est.k - self._last_polhode_k < 10:
+            return
+        self._last_polhode_k = est.k
+        t_s, w_G = self.graph.target_rate_history()
+        res = principal_axes(t_s, w_G, self.J_T, min_samples=pc.min_samples, max_residual=pc.max_residual)
+        if res.ok and not res.degenerate:
+            if self.axes is None:
+                self._events.append("principal axes found: Target estimate snaps from G to T")
+            self.axes = res
+        elif self.axes is None:
+            self._events.append(f"principal axes not yet found: {res.reason}")
+
+    def _target(self, est: GraphEstimate) -> TargetEstimate | None:
+        if est.R_WG is None:
+            prev = self.last_output.target if self.last_output is not None else None
+            if prev is not None:
+                prev.health = self._health(est.t_ns)
+            return prev
+        R_WG = est.R_WG
+        w_G = est.w_G if est.w_G is not None else np.zeros(3)
+        S_g = est.cov_R_WG if est.cov_R_WG is not None else np.eye(3)
+        S_w = est.cov_w_G if est.cov_w_G is not None else np.eye(3)
+        p_WT = est.p_WT if est.p_WT is not None else np.zeros(3)
+        health = self._health(est.t_ns)
+        if self.axes is None:
+            return TargetEstimate(est.t_ns, "G", Rotation.from_matrix(R_WG).as_quat(), w_G, p_WT, S_g, S_w,
+                                  health=health)
+        R_GP = self.axes.R_GP
+        R_TP = self.R_TP if self.R_TP is not None else np.eye(3)  # without inertia T := P
+        R_GT = R_GP @ R_TP.T
+        R_TG = R_GT.T
+        R_WT = R_WG @ R_GT
+        w_T = R_TG @ w_G  # Eq. 21b
+        S_p = self.axes.cov_R_GP
+        Sigma_q = R_TG @ S_g @ R_TG.T + R_TP @ S_p @ R_TP.T
+        Wx = skew(w_T)
+        Sigma_w = R_TG @ S_w @ R_TG.T + Wx @ R_TP @ S_p @ R_TP.T @ Wx.T
+        return TargetEstimate(est.t_ns, "T", Rotation.from_matrix(R_WT).as_quat(), w_T, p_WT, Sigma_q, Sigma_w,
+                              R_GP=R_GP, axes_found=True, J_ratios=self.axes.J_ratios, health=health)

@@ -1,0 +1,120 @@
+"""Back end: Eq. 18 kinematic factor (zero at truth, analytic Jacobians) and a small synthetic scenario."""
+
+import gtsam
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from flight.estimation.config import GraphConfig, HazCamConfig, ImuConfig
+from flight.estimation.graph import TargetChaserGraph, kinematic_error, rate_from_rotations
+from tests.flight.slam_fixtures import IMU_RATE_HZ, Scenario
+
+
+def _pose(rng, scale=1.0):
+    return gtsam.Pose3(gtsam.Rot3(Rotation.random(random_state=rng).as_matrix()), rng.normal(0, scale, 3))
+
+
+def test_kinematic_error_zero_for_a_stationary_target():
+    rng = np.random.default_rng(0)
+    t_GT = rng.normal(0, 0.2, 3)
+    p_WT = rng.normal(0, 0.5, 3)
+    errs = []
+    for _ in range(5):
+        R_WG = [Rotation.random(random_state=rng).as_matrix() for _ in range(2)]
+        X = [_pose(rng) for _ in range(2)]
+        # G_T_C consistent with the Target CoM at p_WT: p_WT = p_WC + R_WG (t_GT - p_GC)
+        G = []
+        for Xi, Rwg in zip(X, R_WG, strict=True):
+            R_GC = Rwg.T @ Xi.rotation().matrix()
+            p_GC = t_GT - Rwg.T @ (p_WT - Xi.translation())
+            G.append(gtsam.Pose3(gtsam.Rot3(R_GC), p_GC))
+        errs.append(np.linalg.norm(kinematic_error(X[0], X[1], G[0], G[1], t_GT)))
+    assert max(errs) < 1e-12
+
+
+def test_kinematic_jacobians_match_numerical_derivatives():
+    rng = np.random.default_rng(1)
+    args = [_pose(rng), _pose(rng), _pose(rng), _pose(rng), rng.normal(0, 0.3, 3)]
+    H = [None] * 5
+    kinematic_error(*args, H=H)
+    e0 = kinematic_error(*args)
+    h = 1e-6
+    for i in range(5):
+        dim = 3 if i == 4 else 6
+        num = np.zeros((3, dim))
+        for d in range(dim):
+            dx = np.zeros(dim)
+            dx[d] = h
+            a = list(args)
+            a[i] = args[i] + dx if i == 4 else args[i].retract(dx)
+            num[:, d] = (kinematic_error(*a) - e0) / h
+        assert np.allclose(H[i], num, atol=1e-5), f"Jacobian {i}"
+
+
+def test_rate_from_rotations_recovers_constant_rate():
+    w = np.array([0.01, -0.02, 0.05])
+    R_i = Rotation.random(random_state=3).as_matrix()
+    R_j = R_i @ Rotation.from_rotvec(w * 2.0).as_matrix()
+    w_est, cov = rate_from_rotations(R_i, R_j, 2.0, np.eye(3) * 1e-6)
+    assert np.allclose(w_est, w, atol=1e-12)
+    assert np.allclose(cov, np.eye(3) * 1e-6 / 4.0, rtol=1e-3)
+
+
+def _run_graph(sc: Scenario, tof_sigma_rot=0.003, tof_sigma_t=0.003, seed=0, n_kf=None, cfg=None):
+    """Feed the graph truth-derived ToF odometry with noise and noisy IMU; return errors per keyframe."""
+    rng = np.random.default_rng(seed)
+    hz = HazCamConfig()
+    g = TargetChaserGraph(cfg or GraphConfig(), ImuConfig(), hz)
+    a_C, w_C = sc.imu(seed=seed)
+    kf_every = int(IMU_RATE_HZ)  # one keyframe per 62 samples (~1 s)
+    idx = list(range(0, len(sc.t_s), kf_every))[: n_kf or None]
+    T_TH = [sc.T_TH(i) for i in idx]
+    c0_H = rng.normal(0, 0.05, 3) + np.array([0.0, 0.0, 1.4])  # first centroid (arbitrary point near the CoM)
+    cov_H = np.diag([tof_sigma_rot**2] * 3 + [tof_sigma_t**2] * 3)
+    errs = []
+    pim = None
+    for n, i in enumerate(idx):
+        if n > 0:
+            pim = g.new_pim(g.current_bias())
+            for m in range(idx[n - 1], i):
+                pim.integrateMeasurement(a_C[m], w_C[m], 1.0 / IMU_RATE_HZ)
+        # range/bearing from H to the Target CoM (the W origin), with a few cm of noise
+        R_TH, p_TH = T_TH[n]
+        c_H = R_TH.T @ (np.zeros(3) - p_TH) + rng.normal(0, 0.02, 3)
+        rb = (float(np.linalg.norm(c_H)), c_H / np.linalg.norm(c_H))
+        if n == 0:
+            est = g.add_keyframe(0, T_WC0=sc.T_WC(0), tof_first_centroid_H=c0_H, range_bearing_H=rb)
+            continue
+        Rr, pr = T_TH[n - 1]
+        Tr = np.eye(4)
+        Tr[:3, :3], Tr[:3, 3] = Rr, pr
+        Tc = np.eye(4)
+        Tc[:3, :3], Tc[:3, 3] = R_TH, p_TH
+        T_rc = np.linalg.inv(Tr) @ Tc
+        noise = gtsam.Pose3.Expmap(np.r_[rng.normal(0, tof_sigma_rot, 3), rng.normal(0, tof_sigma_t, 3)])
+        T_meas = (gtsam.Pose3(T_rc).compose(noise)).matrix()
+        est = g.add_keyframe(int(round(sc.t_s[i] * 1e9)), pim=pim, tof_odom=(n - 1, T_meas, cov_H), range_bearing_H=rb)
+        R_TG = T_TH[0][0]  # G axes = H axes at the first keyframe
+        R_true = sc.R_WT(i) @ R_TG
+        e_att = np.degrees(Rotation.from_matrix(R_true.T @ est.R_WG).magnitude())
+        e_p = np.linalg.norm(est.T_WC[:3, 3] - sc.p_WC[i])
+        e_v = np.linalg.norm(est.v_WC - sc.v_WC[i])
+        w_true = R_TG.T @ (0.5 * (sc.w_T[i] + sc.w_T[idx[n - 1]]))  # mean rate over the interval, in G
+        e_wG = np.degrees(np.linalg.norm(est.w_G - w_true))
+        errs.append((e_p, e_v, e_att, e_wG))
+    return np.array(errs), g
+
+
+@pytest.mark.parametrize("arc_m", [0.0, 0.3])
+def test_graph_recovers_chaser_pose_and_target_rotation(arc_m):
+    sc = Scenario(duration_s=30.0, arc_m=arc_m, arc_period_s=30.0)
+    errs, g = _run_graph(sc)
+    med = np.median(errs, axis=0)
+    # Bounds from the noise: absolute position is fixed by the 5 cm placement prior; ToF odometry
+    # of 3 mm / 3 mrad per 1 s pair gives ~sqrt(2) * 3 mm/s velocity and ~0.25 deg/s rate error,
+    # and a random walk of 0.17 deg * sqrt(30) ~ 1 deg in the Target attitude after 30 s.
+    assert med[0] < 0.05, f"Chaser position median error {med[0]:.3f} m"
+    assert med[1] < 0.010, f"Chaser velocity median error {med[1]:.4f} m/s"
+    assert med[2] < 2.0, f"Target attitude (G) median error {med[2]:.2f} deg"
+    assert med[3] < 0.5, f"Target rate (G) median error {med[3]:.2f} deg/s"
+    # t_GT: the CoM in G is observable as the Target turns (first centroid was ~5 cm off the CoM)
