@@ -101,8 +101,10 @@ propulsion:
   #  1. Command opening u_i in [0, 1] (0 = closed, 1 = fully open) sets the flap angle
   #       theta_i = min_open_angle + u_i * (max_open_angle - min_open_angle)      [rad]
   #     (Astrobee's servo command is linear in angle the same way: PWM 0..255 <-> min..max angle.)
-  #  2. Open area   A_i = flap_count * width_i * (intake_height - flap_length * cos(theta_i))  [m^2]
-  #     (A_i = 0 at the min angle, = flap_count * width_i * outlet_height at the max angle.)
+  #  2. Open area   A_i = flap_count * width_i * flap_length * (cos(min_open_angle) - cos(theta_i))  [m^2]
+  #     Astrobee writes flap_count * width_i * (intake_height - flap_length * cos(theta_i)); the two
+  #     differ by 2e-5 in of height (intake_height vs flap_length * cos(min_open_angle)); this form
+  #     makes a closed nozzle exactly 0. A_i = flap_count * width_i * ~outlet_height at the max angle.
   #  3. Module effective area   A_k = zero_thrust_area_k + sum_{i in k} Cd_i * A_i            [m^2]
   #  4. Fan operating point: solve  A_k = Cq * D * h / sqrt(2 * Cp(Cq))  for Cq in [0, max_cq]
   #     (area increases monotonically with Cq there), take Cp = Cp(Cq).

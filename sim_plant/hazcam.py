@@ -1,0 +1,137 @@
+"""HazCam stand-in: a time-of-flight camera (pmd pico flexx class) on the Chaser's +x face,
+ray cast against the Target's virtual geometry at its true pose.
+
+Each frame casts one ray per pixel (pinhole model of assets/astrobee.yaml) with Open3D's
+`RaycastingScene`. The scene holds the Target's primitives as triangle meshes in T, built once;
+per frame the rays are moved into T, so nothing is rebuilt. Only the Target is in the scene:
+the JEM walls are left out (the background-removed cloud the paper's front end works on).
+
+Range noise grows with range, sigma(r) = sigma_0 + k * r^2, along the ray. A pixel is NaN when
+its ray misses, hits outside [range_min, range_max], hits at more than `max_incidence` from the
+surface normal, or drops out at random (probability `dropout`). Seeded through the RNG passed in.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import open3d as o3d
+
+from .assets import HazCamFacts, TargetGeometry
+from .rotations import quat_to_matrix
+
+
+def primitive_mesh(prim) -> o3d.geometry.TriangleMesh:
+    """Legacy triangle mesh of one primitive, placed in T."""
+    if prim.kind == "box":
+        sx, sy, sz = (float(s) for s in prim.size)
+        m = o3d.geometry.TriangleMesh.create_box(sx, sy, sz)
+        m.translate((-sx / 2, -sy / 2, -sz / 2))
+    else:
+        m = o3d.geometry.TriangleMesh.create_cylinder(
+            radius=prim.radius, height=prim.length, resolution=48, split=1
+        )
+    T = np.eye(4)
+    T[:3, :3] = prim.R_T
+    T[:3, 3] = prim.p_T
+    m.transform(T)
+    return m
+
+
+def target_scene(geometry: TargetGeometry) -> o3d.t.geometry.RaycastingScene:
+    """A RaycastingScene with every primitive of the Target, in T."""
+    scene = o3d.t.geometry.RaycastingScene()
+    for prim in geometry.primitives:
+        scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(primitive_mesh(prim)))
+    return scene
+
+
+@dataclass(frozen=True)
+class HazCamFrame:
+    t_ns: int  # sample time [ns]
+    points_H: np.ndarray  # (height, width, 3) float32 [m] in H; NaN where no return
+    p_CH: np.ndarray  # (3,) [m] camera extrinsics: H in C
+    q_CH: np.ndarray  # (4,) scalar last
+    n_valid: int
+
+
+class HazCam:
+    """Inputs: `render(t_ns, p_WC, q_WC, p_WT, q_WT)` truth poses. Output: `HazCamFrame`.
+    State: the RNG and the static scene."""
+
+    def __init__(
+        self,
+        facts: HazCamFacts,
+        geometry: TargetGeometry,
+        rng: np.random.Generator,
+        *,
+        sigma_0: float = 0.001,
+        sigma_k: float = 0.004,
+        dropout: float = 0.0,
+        max_incidence_rad: float = math.radians(82.0),
+        range_min: float | None = None,
+        range_max: float | None = None,
+        noise: bool = True,
+        nthreads: int = 1,
+    ):
+        self.facts = facts
+        self.rng = rng
+        self.sigma_0, self.sigma_k = float(sigma_0), float(sigma_k)
+        self.dropout = float(dropout)
+        self.cos_max_inc = math.cos(max_incidence_rad)
+        self.rmin = facts.range_min_m if range_min is None else float(range_min)
+        self.rmax = facts.range_max_m if range_max is None else float(range_max)
+        self.noise = bool(noise)
+        self.nthreads = int(nthreads)  # Open3D ray-casting threads (0 = all cores)
+        self.W, self.H = facts.width_px, facts.height_px
+        self.fx = (self.W / 2) / math.tan(facts.hfov_rad / 2)
+        self.fy = (self.H / 2) / math.tan(facts.vfov_rad / 2)
+        self.cx, self.cy = (self.W - 1) / 2, (self.H - 1) / 2
+        u, v = np.meshgrid(np.arange(self.W), np.arange(self.H))
+        d = np.stack([(u - self.cx) / self.fx, (v - self.cy) / self.fy, np.ones_like(u, dtype=float)], -1)
+        d /= np.linalg.norm(d, axis=-1, keepdims=True)
+        self.dirs_H = d.reshape(-1, 3)  # (N, 3) unit, row-major over (v, u)
+        self.dirs_H32 = self.dirs_H.astype(np.float32)
+        self.p_CH = facts.p_CH.copy()
+        self.q_CH = facts.q_CH.copy()
+        self.R_CH = quat_to_matrix(self.q_CH)
+        self.scene = target_scene(geometry)
+        self._rays = np.empty((self.dirs_H.shape[0], 6), dtype=np.float32)
+
+    def sigma(self, r: np.ndarray) -> np.ndarray:
+        """Range noise standard deviation [m] at range r [m]."""
+        return self.sigma_0 + self.sigma_k * np.asarray(r) ** 2
+
+    def render(self, t_ns: int, p_WC, q_WC, p_WT, q_WT) -> HazCamFrame:
+        R_WC = quat_to_matrix(q_WC)
+        R_WT = quat_to_matrix(q_WT)
+        R_TH = R_WT.T @ R_WC @ self.R_CH
+        o_T = R_WT.T @ (np.asarray(p_WC) + R_WC @ self.p_CH - np.asarray(p_WT))
+        self._rays[:, :3] = o_T
+        np.matmul(self.dirs_H32, R_TH.T.astype(np.float32), out=self._rays[:, 3:])
+        hit = self.scene.cast_rays(o3d.core.Tensor.from_numpy(self._rays), nthreads=self.nthreads)
+        t_hit = hit["t_hit"].numpy()
+        n = t_hit.shape[0]
+        idx = np.flatnonzero(np.isfinite(t_hit))
+        r = t_hit[idx].astype(np.float64)
+        n_T = hit["primitive_normals"].numpy()[idx]
+        cos_inc = np.abs(np.einsum("ij,ij->i", n_T, self._rays[idx, 3:]))
+        ok = (r >= self.rmin) & (r <= self.rmax) & (cos_inc >= self.cos_max_inc)
+        idx, r_meas = idx[ok], r[ok]
+        if self.noise and idx.size:
+            # random numbers only for pixels with a return (the stream stays seeded/deterministic)
+            r_meas = r_meas + self.sigma(r_meas) * self.rng.standard_normal(idx.size)
+            if self.dropout > 0:
+                keep = self.rng.random(idx.size) >= self.dropout
+                idx, r_meas = idx[keep], r_meas[keep]
+        pts = np.full((n, 3), np.nan, dtype=np.float32)
+        pts[idx] = (self.dirs_H[idx] * r_meas[:, None]).astype(np.float32)
+        return HazCamFrame(
+            t_ns=int(t_ns),
+            points_H=pts.reshape(self.H, self.W, 3),
+            p_CH=self.p_CH.copy(),
+            q_CH=self.q_CH.copy(),
+            n_valid=int(idx.size),
+        )
