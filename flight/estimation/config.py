@@ -41,9 +41,9 @@ class RegistrationConfig:
     gate_min_m: float = field(default=0.3, metadata=nonneg("m"))  # range gate about the Target
     gate_max_m: float = field(default=3.0, metadata=pos("m"))
     cluster: bool = True  # keep the largest Euclidean cluster (drops stray returns)
-    voxel_m: float = field(default=0.02, metadata=pos("m"))
-    normal_radius_voxels: float = field(default=2.5, metadata=pos(""))
-    fpfh_radius_voxels: float = field(default=5.0, metadata=pos(""))
+    voxel_m: float = field(default=0.015, metadata=pos("m"))
+    normal_radius_voxels: float = field(default=3.0, metadata=pos(""))
+    fpfh_radius_voxels: float = field(default=6.0, metadata=pos(""))
     min_points: int = field(default=150, metadata=within(3, None, ""))  # after downsampling
     global_method: str = field(default="gnc_tls", metadata={"choices": ("gnc_tls", "ransac")})
     noise_bound_m: float = field(default=0.03, metadata=pos("m"))  # TLS inlier bound on correspondences
@@ -70,14 +70,14 @@ class RegistrationConfig:
 
 @dataclass
 class ImuConfig:
-    """IMU noise (continuous-time densities) as the sensor's data sheet gives them."""
+    """IMU noise (continuous-time densities): the Epson facts of assets/astrobee.yaml."""
 
-    gyro_noise_density: float = field(default=1.7e-4, metadata=nonneg("rad/s/sqrt(Hz)"))
-    accel_noise_density: float = field(default=2.0e-3, metadata=nonneg("m/s^2/sqrt(Hz)"))
-    gyro_bias_rw: float = field(default=1.0e-5, metadata=nonneg("rad/s^2/sqrt(Hz)"))
-    accel_bias_rw: float = field(default=1.0e-4, metadata=nonneg("m/s^3/sqrt(Hz)"))
-    gyro_bias_prior_sigma: float = field(default=1.0e-3, metadata=nonneg("rad/s"))
-    accel_bias_prior_sigma: float = field(default=1.0e-2, metadata=nonneg("m/s^2"))
+    gyro_noise_density: float = field(default=3.4907e-05, metadata=nonneg("rad/s/sqrt(Hz)"))
+    accel_noise_density: float = field(default=9.8067e-04, metadata=nonneg("m/s^2/sqrt(Hz)"))
+    gyro_bias_rw: float = field(default=1.4083e-06, metadata=nonneg("rad/s^2/sqrt(Hz)"))
+    accel_bias_rw: float = field(default=2.9238e-05, metadata=nonneg("m/s^3/sqrt(Hz)"))
+    gyro_bias_prior_sigma: float = field(default=1.7453e-03, metadata=nonneg("rad/s"))  # 0.1 deg/s initial bias
+    accel_bias_prior_sigma: float = field(default=2.0e-03, metadata=nonneg("m/s^2"))  # 2x the 0.1 mg instability
     max_gap_s: float = field(default=0.1, metadata=pos("s"))  # a larger gap is bridged and counted
 
 

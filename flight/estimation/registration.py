@@ -309,14 +309,11 @@ def icp_refine(
     src: Frame, dst: Frame, T0: np.ndarray, cfg: RegistrationConfig, hazcam: HazCamConfig
 ) -> RegResult:
     """Point-to-plane ICP from T0 with the fitness test; covariance from the ICP information."""
-    res = reg.registration_icp(
-        src.pcd,
-        dst.pcd,
-        cfg.icp_max_dist_m,
-        T0,
-        reg.TransformationEstimationPointToPlane(),
-        reg.ICPConvergenceCriteria(relative_fitness=1e-6, relative_rmse=1e-6, max_iteration=cfg.icp_max_iters),
-    )
+    crit = reg.ICPConvergenceCriteria(relative_fitness=1e-6, relative_rmse=1e-6, max_iteration=cfg.icp_max_iters)
+    est = reg.TransformationEstimationPointToPlane()
+    # coarse pass with a wide correspondence gate (pulls in from a few degrees), then the fine one
+    coarse = reg.registration_icp(src.pcd, dst.pcd, 2.5 * cfg.icp_max_dist_m, T0, est, crit)
+    res = reg.registration_icp(src.pcd, dst.pcd, cfg.icp_max_dist_m, coarse.transformation, est, crit)
     T = np.asarray(res.transformation).copy()
     fit, rmse = float(res.fitness), float(res.inlier_rmse)
     n_in = len(res.correspondence_set)

@@ -1,0 +1,141 @@
+"""ToF front end: robust registration on ray-cast HazCam clouds with known motion, outliers, partial overlap.
+
+Accuracy bounds: with 1 cm depth noise and a 1.5 cm voxel, point-to-plane ICP on this small,
+mostly planar Target reaches 0.1-0.6 deg per pair (measured over seeds; 0.1-0.4 deg even
+without noise), and the camera translation error is that rotation times the ~1.5 m lever arm.
+"""
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from flight.estimation import registration as rg
+from flight.estimation.config import HazCamConfig, RegistrationConfig
+from tests.flight.slam_fixtures import TargetCamera, look_at
+
+HZ = HazCamConfig()
+P1 = np.array([0.2, -1.5, 0.3])  # [m] camera in T
+
+
+def _pair(angle_deg, seed, outliers=0.0, shift_m=0.02):
+    cam = TargetCamera(range_sigma_m=0.01, outlier_frac=outliers, seed=seed)
+    rng = np.random.default_rng(seed)
+    R1 = look_at(P1)
+    ax = rng.normal(size=3)
+    dR = Rotation.from_rotvec(np.radians(angle_deg) * ax / np.linalg.norm(ax)).as_matrix()
+    R2, p2 = dR.T @ R1, dR.T @ P1 + rng.normal(0, shift_m, 3)
+    T_true = np.linalg.inv(rg._to_T(R1, P1)) @ rg._to_T(R2, p2)  # x_H1 = T x_H2
+    return cam.cloud(R1, P1), cam.cloud(R2, p2), T_true
+
+
+def _frames(c1, c2, cfg):
+    f1, why1 = rg.prepare(0, rg.crop_cloud(c1, cfg, HZ)[0], cfg)
+    f2, why2 = rg.prepare(1, rg.crop_cloud(c2, cfg, HZ)[0], cfg)
+    assert f1 is not None and f2 is not None, (why1, why2)
+    return f1, f2
+
+
+def _err(T, T_true):
+    return np.degrees(rg.rotation_angle(T[:3, :3].T @ T_true[:3, :3])), np.linalg.norm(T[:3, 3] - T_true[:3, 3])
+
+
+def test_gnc_tls_rejects_70_percent_outliers():
+    rng = np.random.default_rng(0)
+    a = rng.uniform(-0.5, 0.5, (200, 3))
+    R = Rotation.from_rotvec([0.3, -0.5, 0.8]).as_matrix()
+    t = np.array([0.1, -0.2, 1.5])
+    b = a @ R.T + t + rng.normal(0, 0.003, a.shape)
+    bad = rng.choice(200, 140, replace=False)
+    b[bad] = rng.uniform(-1, 1, (140, 3)) + t
+    keep = rg.max_consistent_set(a, b, 0.01)
+    R_est, t_est, w = rg.gnc_tls(a[keep], b[keep], 0.01)
+    assert np.degrees(rg.rotation_angle(R_est.T @ R)) < 0.5
+    assert np.linalg.norm(t_est - t) < 0.005
+    inl = np.ones(200, bool)
+    inl[bad] = False
+    assert set(keep[w > 0.5]) <= set(np.flatnonzero(inl))  # no outlier survives
+    assert (w > 0.5).sum() >= 50
+
+
+def test_local_icp_recovers_keyframe_motion():
+    cfg = RegistrationConfig()
+    for seed in range(3):
+        c1, c2, T_true = _pair(5.0, seed)
+        f1, f2 = _frames(c1, c2, cfg)
+        r = rg.register(f2, f1, cfg, HZ, prior=np.eye(4))
+        assert r.ok, r.reason
+        e_rot, e_t = _err(r.T, T_true)
+        assert e_rot < 1.5 and e_t < 0.04, (seed, e_rot, e_t)
+        # the reported covariance is of the order of the error (not 100x optimistic)
+        assert np.sqrt(np.trace(r.cov[:3, :3])) > np.radians(0.05)
+
+
+@pytest.mark.parametrize("method", ["gnc_tls", "ransac"])
+def test_global_registration_with_outliers_and_large_motion(method):
+    cfg = RegistrationConfig(global_method=method)
+    ok = 0
+    for seed in range(3):
+        c1, c2, T_true = _pair(20.0, seed, outliers=0.05)
+        f1, f2 = _frames(c1, c2, cfg)
+        r = rg.register(f2, f1, cfg, HZ, prior=None)
+        if r.ok:
+            e_rot, e_t = _err(r.T, T_true)
+            assert e_rot < 3.0 and e_t < 0.08, (seed, e_rot, e_t)
+            ok += 1
+    assert ok >= 2
+
+
+def test_partial_overlap():
+    cfg = RegistrationConfig()
+    c1, c2, T_true = _pair(8.0, 4)
+    c2 = c2.copy()
+    c2[:, : c2.shape[1] // 2] = np.nan  # the left half of the second view is gone
+    f1, f2 = _frames(c1, c2, cfg)
+    r = rg.register(f2, f1, cfg, HZ, prior=np.eye(4))
+    assert r.ok, r.reason
+    e_rot, e_t = _err(r.T, T_true)
+    assert e_rot < 1.5 and e_t < 0.04
+
+
+def test_bad_input_is_rejected_with_a_reason():
+    fe = rg.TofFrontEnd()
+    cases = {
+        "none": None,
+        "wrong size": np.zeros((10, 10, 3), np.float32),
+        "all nan": np.full((171, 224, 3), np.nan, np.float32),
+        "empty": np.zeros((0, 3), np.float32),
+        "ints": np.ones((171, 224, 3), np.int32),
+        "too far": np.full((171, 224, 3), 10.0, np.float32),
+        "not an array": "cloud",
+    }
+    for name, c in cases.items():
+        out = fe.process(1, c)
+        assert not out.accepted and out.reason, name
+    assert fe.rejected == len(cases)
+
+
+def test_front_end_sequence_composes_to_the_true_motion():
+    """Five keyframes at 1 Hz of a Target turning at ~5 deg/s: odometry composes to truth."""
+    cam = TargetCamera(range_sigma_m=0.01, seed=7)
+    fe = rg.TofFrontEnd(RegistrationConfig(loop_closure_every=0))
+    w = np.radians([0.0, 3.53, 3.53])  # [rad/s] in T
+    R1 = look_at(P1)
+    T_prev = None
+    T_acc = np.eye(4)
+    T0 = None
+    for k in range(5):
+        dR = Rotation.from_rotvec(w * k).as_matrix()  # R_WT(k); camera fixed in W = T(0)
+        R_TH, p_TH = dR.T @ R1, dR.T @ P1
+        out = fe.process(k * 1_000_000_000, cam.cloud(R_TH, p_TH))
+        assert out.accepted, out.reason
+        T = rg._to_T(R_TH, p_TH)
+        if T_prev is None:
+            T0 = T
+        else:
+            assert out.odom.method == "icp"  # the prior was enough
+            T_acc = T_acc @ out.odom.T
+        T_prev = T
+        # range/bearing: the centroid is on the visible surface, within the Target's size of the CoM
+        assert abs(out.range_m - np.linalg.norm(p_TH)) < 0.4
+    e_rot, e_t = _err(T_acc, np.linalg.inv(T0) @ T_prev)
+    assert e_rot < 2.0 and e_t < 0.06
