@@ -1,0 +1,149 @@
+"""Nominal tube MPC: KKT conditions at the PIQP solution, agreement with CasADi, closed loop, fallbacks."""
+
+import numpy as np
+import pytest
+
+from flight.control.config import MpcConfig, TubeMpcConfig
+from flight.control.mpc import STATUS_HOLD, STATUS_OK, STATUS_SAFE_HOLD, TubeMpc, build_qp, qp_vectors
+from flight.control.tube import tighten
+
+W43 = np.array([0.05, 0.05, 0.05, 5e-5, 5e-5, 5e-5])  # [m, m/s]
+N = 25
+
+
+@pytest.fixture(scope="module")
+def tres():
+    return tighten(TubeMpcConfig().tube, W43)
+
+
+def consistent_reference(d, u_ref, x0=None, n=N):
+    x = np.zeros((n + 1, 6)) if x0 is None else np.tile(x0, (n + 1, 1)).astype(float)
+    for i in range(n):
+        x[i + 1] = d.A @ x[i] + d.B @ u_ref[i]
+    return x
+
+
+def saturating_case(d):
+    """Reference input above the tightened bound: the input constraints become active."""
+    ur = np.tile([0.3, -0.1, 0.0], (N, 1))
+    xr = consistent_reference(d, ur)
+    x = xr[0] + np.array([0.3, -0.2, 0.1, 0.05, 0.0, -0.02])
+    return x, xr, ur
+
+
+def test_kkt_conditions_at_piqp_solution(tres):
+    d = tres.design
+    mpc = TubeMpc(TubeMpcConfig(), tres)
+    x, xr, ur = saturating_case(d)
+    out = mpc.step(0, x, xr, ur)
+    assert out.status == STATUS_OK
+    H, Aeq, G, gS, x_l, x_u = build_qp(d, N, "equality")
+    c, b, h_l = qp_vectors(d, N, "equality", x, xr, ur, G[:, :6].toarray(), gS)
+    r = mpc._solver.result
+    y, lam = np.asarray(r.x), np.asarray(r.y)
+    zl, zu, zbl, zbu = (np.asarray(a) for a in (r.z_l, r.z_u, r.z_bl, r.z_bu))
+    scale = max(1.0, np.max(np.abs(c)))
+    # Primal feasibility.
+    assert np.max(np.abs(Aeq @ y - b)) < 1e-8
+    assert np.all(G @ y >= h_l - 1e-8)
+    assert np.all(y >= x_l - 1e-9) and np.all(y <= x_u + 1e-9)
+    # Stationarity (PIQP's sign convention) and dual feasibility.
+    st = H @ y + c + Aeq.T @ lam + G.T @ (zu - zl) + (zbu - zbl)
+    assert np.max(np.abs(st)) < 1e-6 * scale
+    assert min(zl.min(), zbl.min(), zbu.min()) >= -1e-9
+    # Complementary slackness.
+    fin_u, fin_l = np.isfinite(x_u), np.isfinite(x_l)
+    assert np.max(np.abs(zl * (G @ y - h_l))) < 1e-7
+    assert np.max(np.abs(zbu[fin_u] * (x_u[fin_u] - y[fin_u]))) < 1e-7
+    assert np.max(np.abs(zbl[fin_l] * (y[fin_l] - x_l[fin_l]))) < 1e-7
+    # Some input bounds really are active, so the test exercises inequality multipliers.
+    assert np.max(zbu) > 1e-3
+    # Applied input: u = v + K (x - z).
+    np.testing.assert_allclose(out.u_W, out.v + d.K @ (x - out.z), atol=1e-12)
+
+
+def test_piqp_and_casadi_agree(tres):
+    from flight.control.mpc_casadi import CasadiMpc
+
+    d = tres.design
+    mpc = TubeMpc(TubeMpcConfig(), tres)
+    cas = CasadiMpc(d, N)
+    rng = np.random.default_rng(3)
+    cases = [saturating_case(d)]
+    for _ in range(2):
+        ur = rng.uniform(-0.2, 0.2, size=(N, 3))
+        xr = consistent_reference(d, ur, np.r_[0.0, 1.5, 0.0, 0.01, 0.0, 0.0])
+        cases.append((xr[0] + rng.normal(size=6) * [0.2, 0.2, 0.2, 0.01, 0.01, 0.01], xr, ur))
+    for x, xr, ur in cases:
+        out = mpc.step(0, x, xr, ur)
+        Z, V, ok = cas.solve(x, xr, ur)
+        assert ok and out.status == STATUS_OK
+        assert np.max(np.abs(Z - out.z_plan)) < 1e-6
+        assert np.max(np.abs(V - out.v_plan)) < 1e-6
+
+
+def test_closed_loop_stays_in_tube_and_inside_U(tres):
+    d = tres.design
+    cfg = TubeMpcConfig()
+    mpc = TubeMpc(cfg, tres)
+    n = 60
+    ur = np.tile([0.02, -0.01, 0.005], (n + N, 1))
+    xr = consistent_reference(d, ur, np.r_[0.0, 1.5, 0.0, 0.0, 0.0, 0.0], n + N)
+    rng = np.random.default_rng(4)
+    x = xr[0].copy()
+    for k in range(n):
+        out = mpc.step(k * 200_000_000, x, xr[k : k + N + 1], ur[k : k + N])
+        assert out.status == STATUS_OK
+        assert np.all(np.abs(out.u_W) <= 0.4 + 1e-12)
+        assert d.S.contains(x - out.z)
+        x = d.A @ x + d.B @ out.u_W + rng.uniform(-W43, W43)
+        assert d.S.contains(x - out.z_plan[1])
+
+
+def test_bad_state_holds_plan_then_requests_safe_hold(tres):
+    d = tres.design
+    cfg = TubeMpcConfig(mpc=MpcConfig(hold_steps_max=2))
+    mpc = TubeMpc(cfg, tres)
+    ur = np.zeros((N, 3))
+    xr = consistent_reference(d, ur, np.r_[0.0, 1.5, 0.0, 0.0, 0.0, 0.0])
+    good = mpc.step(0, xr[0], xr, ur)
+    assert good.status == STATUS_OK
+    o1 = mpc.step(1, np.full(6, np.nan), xr, ur)
+    assert o1.status == STATUS_HOLD and not o1.safe_hold_request
+    assert o1.events[0].code == "bad_state"
+    np.testing.assert_allclose(o1.z, good.z_plan[1])
+    o2 = mpc.step(2, xr[0], np.full((N + 1, 6), np.inf), ur)
+    assert o2.status == STATUS_HOLD and o2.events[0].code == "bad_reference"
+    o3 = mpc.step(3, xr[0], xr[:5], ur)  # wrong shape
+    assert o3.status == STATUS_SAFE_HOLD and o3.safe_hold_request
+    assert {e.code for e in o3.events} >= {"bad_reference", "safe_hold_request"}
+    assert np.all(np.isfinite(o3.u_W)) and np.all(np.abs(o3.u_W) <= 0.4)
+    ok = mpc.step(4, xr[0], xr, ur)  # recovers when the input is good again
+    assert ok.status == STATUS_OK
+    assert mpc.counters["bad_input"] == 3
+
+
+def test_solver_failure_falls_back(tres):
+    d = tres.design
+    mpc = TubeMpc(TubeMpcConfig(), tres)
+    ur = np.zeros((N, 3))
+    xr = consistent_reference(d, ur, np.r_[0.0, 1.5, 0.0, 0.0, 0.0, 0.0])
+    assert mpc.step(0, xr[0], xr, ur).status == STATUS_OK
+    far = xr.copy()
+    far[-1, :3] += 50.0  # terminal point unreachable in 5 s within the tightened input box
+    out = mpc.step(1, xr[0], far, ur)
+    assert out.status == STATUS_HOLD
+    assert out.events[0].code == "solver_failure"
+    assert mpc.counters["solver_failure"] == 1
+
+
+def test_no_tube_and_garbage_never_raise():
+    mpc = TubeMpc(TubeMpcConfig())
+    out = mpc.step(0, np.zeros(6), np.zeros((N + 1, 6)), np.zeros((N, 3)))
+    assert out.status == STATUS_SAFE_HOLD and out.safe_hold_request
+    bad = tighten(TubeMpcConfig().tube, [-1.0, 0, 0, 0, 0, 0])
+    assert bad.action == "reject_input"
+    assert mpc.set_tube(bad) is False
+    out = mpc.step(1, "not a state", None, object())
+    assert out.status == STATUS_SAFE_HOLD
+    assert np.all(np.isfinite(out.u_W))
