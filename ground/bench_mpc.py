@@ -1,4 +1,4 @@
-"""`rdv bench mpc [--quick] [--json]`: tube tightening, PIQP vs CasADi, Monte Carlo tracking, uncertainty bound.
+"""`rdv bench mpc [--quick] [--json]`: tube tightening, PIQP vs CasADi, tracking Monte Carlo, ucbound.
 
 1. Section 4.3 inputs (Q, R, dt = 0.2 s, u_max = 0.4 N, w_max = [0.05]*3 + [5e-5]*3): RPI
    parameters (s, alpha, error bound), tightened input bound (enforced U - K S and U - K Z).
@@ -34,7 +34,9 @@ from ground.ucbound import UcBoundRequest, uc_bound
 
 W_SEC43 = np.array([0.05, 0.05, 0.05, 5e-5, 5e-5, 5e-5])  # [m, m/s] paper section 4.3
 W_RAW = np.array([0.147, 0.0385, 0.1236, 0.0053, 0.0049, 0.0016])  # [m, m/s] paper's raw MC bound
-J_ENVISAT = np.array([[17023.3, 397.1, -2171.4], [397.1, 124825.7, 344.2], [-2171.4, 344.2, 129112.2]])  # [kg m^2]
+J_ENVISAT = np.array(
+    [[17023.3, 397.1, -2171.4], [397.1, 124825.7, 344.2], [-2171.4, 344.2, 129112.2]]
+)  # [kg m^2] paper Eq. 8
 W_T0 = np.deg2rad([0.0, 3.53, 3.53])  # [rad/s] case-study tumble
 Q_WT0 = np.array([0.0, 0.0, 0.0, 1.0])
 PLAN_S = 120.0  # [s]
@@ -146,7 +148,8 @@ def main(argv: list[str]) -> int:
     print(f"K row x = {_fmt(r.design.K[0])}" if r.design is not None else "no design")
     print(f"RPI (Rakovic 2005): s = {r.s}, alpha = {r.alpha:.5g}, eps_rel = {r.eps_rel:g}, "
           f"error bound eps_abs = {_fmt(r.eps_abs)} [m, m/s]")
-    print(f"Z extent h_Z(e_j) = {_fmt(r.z_extent)}; enforced template set S: h_S/h_Z <= {_fmt(r.template_growth)}")
+    print(f"Z extent h_Z(e_j) = {_fmt(r.z_extent)}; "
+          f"enforced template set S: h_S/h_Z <= {_fmt(r.template_growth)}")
     print(f"tightened input bound: U - K S = +-{_fmt(r.u_tightened)} N (enforced), "
           f"U - K Z = +-{_fmt(r.u_tightened_mrpi)} N")
 
@@ -162,7 +165,8 @@ def main(argv: list[str]) -> int:
     for s, ws, we in zip(rep.sigmas, rep.w_step, rep.w_eq11, strict=True):
         print(f"  sigma {s:>4}: stepwise w = {_fmt(ws)}   Eq.11 total = {_fmt(we)}")
     resp = tighten_with_response(cfg.tube, rep.table(), 3.0)
-    print(f"  tightening at sigma 3 -> {resp.action} (sigma used {resp.sigma}; tried {resp.tried}); {resp.reason}")
+    print(f"  tightening at sigma 3 -> {resp.action} (sigma used {resp.sigma}; tried {resp.tried}); "
+          f"{resp.reason}")
 
     with _quiet_stdout():
         from flight.control.mpc_casadi import CasadiMpc

@@ -72,7 +72,8 @@ def test_new_estimate_moves_the_reference_and_backwards_anchor():
     x_b, _ = ru.window(5_000_000_000, 10)
     assert np.max(np.abs(x_b - x_a)) > 1e-4  # the reference jumped
     q_ref, w_ref = propagate([0, 0, 0, 1.0], W0 * 1.01, J, [5.0])
-    np.testing.assert_allclose(x_b[0], rerotate(ru.plan[2][25], ru.plan[3][25], q_ref[0], w_ref[0]), atol=1e-9)
+    expect = rerotate(ru.plan[2][25], ru.plan[3][25], q_ref[0], w_ref[0])
+    np.testing.assert_allclose(x_b[0], expect, atol=1e-9)
 
 
 def test_bad_estimate_rejected_and_previous_kept():
