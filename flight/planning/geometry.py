@@ -146,10 +146,20 @@ class FclTarget:
                 shape = fcl.Cylinder(pr.half[0], 2.0 * pr.half[1])
             self._objs.append((pr, fcl.CollisionObject(shape, fcl.Transform())))
         self._sphere = fcl.CollisionObject(fcl.Sphere(geom.chaser_radius_m), fcl.Transform())
+        self._brad = [
+            float(np.linalg.norm(pr.half)) if pr.kind == "box" else float(np.hypot(pr.half[0], pr.half[1]))
+            for pr in geom.primitives
+        ]
         self._req = fcl.DistanceRequest(enable_nearest_points=True, enable_signed_distance=True)
 
-    def distances(self, p_W: np.ndarray, R_WT: np.ndarray, p_WT: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Same contract as `sphere_sdf`, computed by fcl; gradient = unit normal from the nearest point."""
+    def distances(
+        self, p_W: np.ndarray, R_WT: np.ndarray, p_WT: np.ndarray, skip_beyond_m: float | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Same contract as `sphere_sdf`, computed by fcl; gradient = unit normal from the nearest point.
+
+        With `skip_beyond_m`, a primitive whose bounding ball is farther than that from the sphere
+        is not queried: its entry is the bounding-ball distance, a lower bound of the true one.
+        """
         fcl = self._fcl
         m = len(p_W)
         sd = np.empty((m, len(self._objs)))
@@ -157,6 +167,12 @@ class FclTarget:
         for k in range(m):
             self._sphere.setTransform(fcl.Transform(np.asarray(p_W[k], dtype=float)))
             for j, (pr, obj) in enumerate(self._objs):
+                if skip_beyond_m is not None:
+                    c_W = R_WT[k] @ pr.p_T + p_WT[k]
+                    gap = float(np.linalg.norm(p_W[k] - c_W)) - self._brad[j] - self.geom.chaser_radius_m
+                    if gap > skip_beyond_m:
+                        sd[k, j] = gap
+                        continue
                 obj.setTransform(fcl.Transform(R_WT[k] @ pr.R_TL, R_WT[k] @ pr.p_T + p_WT[k]))
                 res = fcl.DistanceResult()
                 d = fcl.distance(self._sphere, obj, self._req, res)

@@ -118,17 +118,20 @@ def pointing_quaternions(p_W: np.ndarray, p_WT: np.ndarray) -> np.ndarray:
     ref = np.array([0.0, 0.0, 1.0]) if abs(x[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
     y = np.cross(ref, x)
     y /= np.linalg.norm(y)
+    # Rodrigues rotations taking u[k-1] to u[k] (the minimal rotation: no roll about the line of sight).
+    a, b = u[:-1], u[1:]
+    axis = np.cross(a, b)
+    s = np.linalg.norm(axis, axis=1)
+    cth = np.sum(a * b, axis=1)
+    k = axis / np.maximum(s, 1e-300)[:, None]
+    Kx = np.zeros((len(a), 3, 3))
+    Kx[:, 0, 1], Kx[:, 0, 2], Kx[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
+    Kx[:, 1, 0], Kx[:, 2, 0], Kx[:, 2, 1] = k[:, 2], -k[:, 1], k[:, 0]
+    dR = np.eye(3)[None] + s[:, None, None] * Kx + (1.0 - cth)[:, None, None] * (Kx @ Kx)
     R = np.empty((len(u), 3, 3))
     R[0] = np.column_stack([x, y, np.cross(x, y)])
-    for k in range(1, len(u)):
-        a, b = u[k - 1], u[k]
-        axis = np.cross(a, b)
-        s = np.linalg.norm(axis)
-        if s < 1e-12:
-            R[k] = R[k - 1]
-            continue
-        ang = np.arctan2(s, float(a @ b))
-        R[k] = Rotation.from_rotvec(axis / s * ang).as_matrix() @ R[k - 1]
+    for i in range(1, len(u)):
+        R[i] = dR[i - 1] @ R[i - 1]
     return Rotation.from_matrix(R).as_quat()
 
 
@@ -353,7 +356,7 @@ class Planner:
         near = np.linalg.norm(p - traj.p_WT, axis=1) < self.geom.bounding_radius_m + self.geom.chaser_radius_m + 0.05
         sd_min = np.inf
         if np.any(near):
-            sd, _ = self.fcl.distances(p[near], traj.R_WT[near], traj.p_WT[near])
+            sd, _ = self.fcl.distances(p[near], traj.R_WT[near], traj.p_WT[near], skip_beyond_m=0.05)
             sd_min = float(sd.min())
         viol["collision"] = float(-sd_min) if np.isfinite(sd_min) else -1.0
         p_mp, v_mp = traj.mp_state(p_T_MP)
@@ -366,10 +369,13 @@ class Planner:
         return all(val <= (0.0 if k.startswith("final") else tol) for k, val in viol.items())
 
     # ------------------------------------------------------------------------------------------
-    def plan(self, q: PlanQuery, warm: WarmStart | None = None, guesses: list[np.ndarray] | None = None,
+    def plan(self, q: PlanQuery, warm: WarmStart | None = None, detours: list | None = None,
              delays: list[float] | None = None) -> PlanResult:
-        """Plan an approach. `guesses` (lists of P_free, absolute W) and `delays` override the defaults
-        (used by the LUT builder's multi-start); otherwise warm start first, then cold tries."""
+        """Plan an approach: the warm start first (if any), then cold tries in delay order.
+
+        Multi-start (the LUT builder): `detours` is a list of mid-course offsets [m] (None = the
+        straight line) tried at every delay in `delays`; the cheapest feasible solution is kept.
+        """
         t0 = self._now()
         c = self.cfg
         msg = self._validate(q)
@@ -381,28 +387,36 @@ class Planner:
             cand = sorted(cand + [float(warm.delay_s)])
         prep = self.prepare(q, cand)
         p0 = np.asarray(q.p_WC0, dtype=float)
-        attempts: list[tuple[float, np.ndarray, bool]] = []
+        attempts: list[tuple[float, object, bool]] = []
         if warm is not None:
             attempts.append((float(warm.delay_s), warm.P_free_rel + np.asarray(q.p_WT, float), True))
-        order = self.delay_order(q, prep, p_T_MP, cand)
-        if guesses is None:
+        reasons: list[str] = []
+        usable = []
+        for d in cand:
+            R, p_WT, v_WT, w_T = self._window(prep, d)
+            why = self.precheck(q, p_T_MP, R[-1], p_WT[-1], v_WT[-1], w_T[-1], d)
+            if why:
+                reasons.append(f"delay {d:g} s: {why}")
+            else:
+                usable.append(d)
+        order = self.delay_order(q, prep, p_T_MP, usable)
+        if detours is None:
             for d in order[: c.max_cold_tries]:
                 attempts.append((d, None, False))
         else:
             for d in order:
-                for gP in guesses:
-                    attempts.append((d, gP, False))
-        reasons, evals, n_att = [], 0, 0
+                for off in detours:
+                    attempts.append((d, ("detour", off), False))
+        evals, n_att = 0, 0
         best: tuple | None = None
         for delay, P0, is_warm in attempts:
-            R, p_WT, v_WT, w_T = self._window(prep, delay)
-            why = self.precheck(q, p_T_MP, R[-1], p_WT[-1], v_WT[-1], w_T[-1], delay)
-            if why:
-                reasons.append(f"delay {delay:g} s: {why}")
+            if delay not in usable:
                 continue
-            if P0 is None:
+            R, p_WT, v_WT, w_T = self._window(prep, delay)
+            if P0 is None or isinstance(P0, tuple):
                 pf = p_WT[-1] + R[-1] @ p_T_MP
-                P0 = self.initial_guess(p0, pf)
+                off = None if P0 is None else P0[1]
+                P0 = self.initial_guess(p0, pf, None if off is None else np.asarray(off, dtype=float))
             n_att += 1
             x, prob, info = self.solve_window(q, prep, delay, P0, p_T_MP)
             evals += info["evals"]
@@ -417,7 +431,7 @@ class Planner:
             if best is None or (ok and (not best[0] or -cost > best[1])) or (not best[0] and not ok
                                                                             and max(viol.values()) < max(best[6].values())):
                 best = cand_best
-            if ok and guesses is None:
+            if ok and detours is None:
                 break
         elapsed = self._now() - t0
         if best is None:

@@ -1,0 +1,38 @@
+"""Offline LUT build on Dask: a tiny in-process LocalCluster build, resume, CLI errors."""
+
+import numpy as np
+
+from flight.planning.lut import load_lut
+from ground.lut_build import build_lut, cli, sample_tumbles
+from ground.planning_config import LutBuildConfig
+
+
+def test_sample_tumbles_distribution():
+    q, w = sample_tumbles(500, 3, 1.0, 5.0)
+    assert np.allclose(np.linalg.norm(q, axis=1), 1.0) and np.all(q[:, 3] >= 0)
+    rate = np.rad2deg(np.linalg.norm(w, axis=1))
+    assert rate.min() >= 1.0 and rate.max() <= 5.0
+    assert abs(np.mean(w[:, 0] / np.linalg.norm(w, axis=1))) < 0.1
+
+
+def test_tiny_dask_build_and_resume(tmp_path):
+    cfg = LutBuildConfig(n_entries=2, chunk_size=1, n_workers=1, build_delays_s=[0.0, 20.0, 40.0, 60.0],
+                         detour_m=0.0)
+    out = tmp_path / "lut.npz"
+    logs = []
+    lut, wall = build_lut(cfg, out=out, processes=False, log=logs.append)
+    assert lut.n_entries == 2 and lut.arrays["feasible"].any()
+    ok = lut.arrays["feasible"]
+    assert np.all(np.isfinite(lut.arrays["cost"][ok])) and np.all(np.isnan(lut.arrays["cost"][~ok]))
+    assert set(lut.arrays["delay_s"][ok]) <= {0.0, 20.0, 40.0, 60.0}
+    back = load_lut(out, expected_hash=lut.hash)
+    assert back.meta["config"]["n_entries"] == 2
+    # Resume: every chunk is on disk, nothing is solved again, same content hash.
+    logs2 = []
+    lut2, _ = build_lut(cfg, out=out, processes=False, log=logs2.append)
+    assert lut2.hash == lut.hash and "0 to solve" in logs2[0]
+
+
+def test_cli_bad_config_names_field(tmp_path, capsys):
+    rc = cli(["--set", "lut.n_entries=0", "--out", str(tmp_path / "x.npz")])
+    assert rc == 2 and "lut.n_entries" in capsys.readouterr().err
