@@ -21,7 +21,8 @@ Quantities, per state dimension [m, m, m, m/s, m/s, m/s], absolute values:
 - w_eq11: Eq. 11, the reference rotated with the true tumble minus the nominal reference
   (no updates: how far the nominal plan drifts from the real one);
 - w_track: the true-tumble reference minus the held reference (what the tube tracks wrong).
-w_eq11 and w_track are sampled on the update grid (every update_period_s); w_step is exact.
+w_eq11 and w_track are sampled on the update grid (every update_period_s; every dt when
+update_period_s = 0, which means no online updates); w_step is exact.
 
 Each trial's maximum over time is taken; the bound at sigma level s is the quantile
 p = erf(s / sqrt(2)) (two-sided normal coverage: 1 -> 68.3 %, 2 -> 95.4 %, 3 -> 99.73 %) of those
@@ -52,8 +53,8 @@ class UcBoundRequest:
     Sigma_q: np.ndarray  # (3, 3) [rad^2] attitude error covariance (rotation vector in T)
     Sigma_w: np.ndarray  # (3, 3) [rad^2/s^2]
     dt_s: float = 0.2  # [s] control step = plan sample period
-    update_period_s: float = 1.0  # [s] online re-estimation period (multiple of dt)
-    online_updates: bool = True
+    update_period_s: float = 1.0  # [s] online re-estimation period (multiple of dt); 0: no updates
+    online_updates: bool = True  # False: no updates either (the grid stays update_period_s)
     Sigma_q_update: np.ndarray | None = None  # error of each online estimate; None: Sigma_q
     Sigma_w_update: np.ndarray | None = None  # None: Sigma_w
     sigma_J_rel: float = 0.0  # relative std of the inertia error: J_true = S J S, S = diag(1 + s e)
@@ -130,9 +131,10 @@ def _validate(req: UcBoundRequest) -> dict:
         raise ValueError("J_T: not positive definite")
     if not (req.dt_s > 0 and math.isfinite(req.dt_s)):
         raise ValueError(f"dt_s: must be > 0, got {req.dt_s}")
-    u = req.update_period_s / req.dt_s
-    if not (req.update_period_s > 0 and abs(u - round(u)) < 1e-9 and round(u) >= 1):
-        raise ValueError(f"update_period_s: must be a positive multiple of dt_s, got {req.update_period_s}")
+    u = req.update_period_s / req.dt_s if req.update_period_s != 0 else 1.0
+    if not (req.update_period_s >= 0 and abs(u - round(u)) < 1e-9 and round(u) >= 1):
+        got = req.update_period_s
+        raise ValueError(f"update_period_s: must be 0 or a positive multiple of dt_s, got {got}")
     if not (0.0 <= req.sigma_J_rel < 0.3):
         raise ValueError(f"sigma_J_rel: must be in [0, 0.3), got {req.sigma_J_rel}")
     if not (isinstance(req.n_trials, int) and req.n_trials >= 1):
@@ -210,7 +212,8 @@ def uc_bound(req: UcBoundRequest) -> UcBoundReply:
     V = _validate(req)
     p, v, u, n = V["p"], V["v"], V["u"], req.n_trials
     ks = grid_indices(len(p), u)
-    n_upd = len(ks) - 1 if req.online_updates else 0
+    online = req.online_updates and req.update_period_s > 0
+    n_upd = len(ks) - 1 if online else 0
     e0, ups = draws(req, n_upd)
     qt, wt, Jt = initial_truth(req, V, e0)
     # One batch, columns [truth (n) | held estimate (n) | nominal (1)], structure of arrays.
@@ -232,7 +235,7 @@ def uc_bound(req: UcBoundRequest) -> UcBoundReply:
         x_all = rerotate_soa(p[k], v[k], q, w)  # (6, 2n+1)
         r_true, r_held, r_nom = x_all[:, T], x_all[:, E], x_all[:, NOM]
         np.maximum(m_eq11, np.abs(r_true - r_nom), out=m_eq11)
-        if req.online_updates and j >= 1:
+        if online and j >= 1:
             e = ups[j - 1]
             q[:, E] = quat_multiply(q[:, T].T, rotvec_to_quat(e[:, :3] @ V["Lqu"].T)).T
             w[:, E] = w[:, T] + (e[:, 3:] @ V["Lwu"].T).T

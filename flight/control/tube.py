@@ -22,6 +22,8 @@ Tightened boxes: U minus K S, X minus S (support functions of the box facets).
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
@@ -230,6 +232,7 @@ class TighteningResult:
     template_growth: np.ndarray  # (3,) h_S / h_Z (>= 1)
     design: TubeDesign | None = field(default=None, repr=False)
     tried: tuple = ()  # ((sigma, feasible, margin), ...) in the order tried
+    tube_hash: str = ""  # sha256 of (config, w_max, K, S rows, tightened boxes); "" when rejected
 
 
 def _nan6():
@@ -287,9 +290,18 @@ def tighten(cfg: TubeConfig, w_max, sigma: float | None = None) -> TighteningRes
         if x_hw is not None:
             bad += [f"x{j}" for j in range(6) if x_hw[j] <= 0]
         action, reason = "reobserve", f"tightening infeasible in {bad} (margin {margin:.3g})"
+    G, g = S.rows()
+    th = _hash(repr(sorted(dataclasses.asdict(cfg).items())), w, K, G, g, u_hi, x_lo, x_hi)
     return TighteningResult(feasible, action, reason, sigma, w, margin, margin_u, u_hi, u_hi_z, x_hw,
                             rpi.s, rpi.alpha, rpi.eps_rel, rpi.eps_abs, rpi.extent, S.growth, design,
-                            ((sigma, feasible, margin),))
+                            ((sigma, feasible, margin),), th)
+
+
+def _hash(text: str, *arrays) -> str:
+    h = hashlib.sha256(text.encode())
+    for a in arrays:
+        h.update(np.ascontiguousarray(np.asarray(a, dtype="<f8")).tobytes())
+    return h.hexdigest()
 
 
 def tighten_with_response(
@@ -317,6 +329,4 @@ def tighten_with_response(
 
 
 def _replace(r: TighteningResult, **kw) -> TighteningResult:
-    import dataclasses
-
     return dataclasses.replace(r, **kw)

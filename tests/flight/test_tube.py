@@ -109,6 +109,8 @@ def test_tightening_against_brute_force(res43):
 
 def test_section43_tightening_is_feasible(res43):
     assert res43.feasible and res43.action == "accept"
+    assert len(res43.tube_hash) == 64 and res43.tube_hash == tighten(TubeConfig(), W43).tube_hash
+    assert tighten(TubeConfig(), W43 * 0.9).tube_hash != res43.tube_hash
     assert np.all(res43.u_tightened > 0) and np.all(res43.u_tightened < 0.4)
     assert np.all(res43.u_tightened <= res43.u_tightened_mrpi + 1e-12)  # S contains Z
 

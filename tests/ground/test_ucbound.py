@@ -40,7 +40,8 @@ def loop_reference(req):
     V = _validate(req)
     p, v, u, n = V["p"], V["v"], V["u"], req.n_trials
     ks = grid_indices(len(p), u)
-    e0, ups = draws(req, len(ks) - 1 if req.online_updates else 0)
+    online = req.online_updates and req.update_period_s > 0
+    e0, ups = draws(req, len(ks) - 1 if online else 0)
     qt0, wt0, Jt = initial_truth(req, V, e0)
     t_grid = ks * req.dt_s
     qn, wn = propagate(V["q0"], V["w0"], V["J"], t_grid, max_step_s=req.max_step_s)
@@ -54,7 +55,7 @@ def loop_reference(req):
             r_nom = rerotate(p[k], v[k], qn[j], wn[j])
             r_held = rerotate(p[k], v[k], qe, we)
             out[1, i] = np.maximum(out[1, i], np.abs(r_true - r_nom))
-            if req.online_updates and j >= 1:
+            if online and j >= 1:
                 e = ups[j - 1][i]
                 qe = quat_multiply(qt[j], rotvec_to_quat(V["Lqu"] @ e[:3]))
                 we = wt[j] + V["Lwu"] @ e[3:]
@@ -68,7 +69,10 @@ def loop_reference(req):
     return out
 
 
-@pytest.mark.parametrize("kw", [{}, {"sigma_J_rel": 0.05, "update_period_s": 0.6}, {"online_updates": False}])
+@pytest.mark.parametrize(
+    "kw",
+    [{}, {"sigma_J_rel": 0.05, "update_period_s": 0.6}, {"online_updates": False}, {"update_period_s": 0.0}],
+)
 def test_vectorised_equals_loop_per_trial(kw):
     req = request(n=6, T=10.0, **kw)
     rep = uc_bound(req)
@@ -95,8 +99,9 @@ def test_monotone_in_sigma_and_positive():
     assert set(rep.table()) == set(rep.sigmas)
 
 
-def test_no_online_updates_means_no_jumps_but_drift():
-    rep = uc_bound(request(n=30, online_updates=False))
+@pytest.mark.parametrize("kw", [{"online_updates": False}, {"update_period_s": 0.0}])
+def test_no_online_updates_means_no_jumps_but_drift(kw):
+    rep = uc_bound(request(n=30, **kw))
     assert rep.n_updates == 0 and np.all(rep.w_step == 0)
     assert np.all(rep.w_eq11[0] > 0)
     np.testing.assert_array_equal(rep.w_track, rep.w_eq11)
@@ -134,6 +139,7 @@ def test_rerotate_soa_and_rk4_soa_match_flight_versions():
         ("Sigma_q", -np.eye(3), "Sigma_q"),
         ("Sigma_w", np.full((3, 3), np.nan), "Sigma_w"),
         ("update_period_s", 0.3, "update_period_s"),
+        ("update_period_s", -1.0, "update_period_s"),
         ("p_T", np.zeros((5, 2)), "p_T"),
         ("q_WT0", np.zeros(4), "q_WT0"),
         ("n_trials", 0, "n_trials"),
