@@ -64,7 +64,9 @@ def zenoh_config(cfg: BusConfig) -> zenoh.Config:
     conf.insert_json5("mode", json.dumps("peer"))
     conf.insert_json5("scouting/multicast/enabled", json.dumps(cfg.multicast_scouting))
     conf.insert_json5("scouting/gossip/enabled", "true")
-    conf.insert_json5("listen/endpoints", json.dumps(list(cfg.listen)))
+    # Every peer listens (on an ephemeral loopback port unless told otherwise) so that gossip
+    # lets peers that only know a common neighbour connect to each other directly.
+    conf.insert_json5("listen/endpoints", json.dumps(list(cfg.listen) or ["tcp/127.0.0.1:0"]))
     conf.insert_json5("connect/endpoints", json.dumps(list(cfg.connect)))
     return conf
 

@@ -1,0 +1,168 @@
+"""`rdv bench bus`: one-way control latency between two OS processes under a point-cloud load, and the recorder's rate.
+
+Control messages are TickAcks on `flight/tick_ack` (real-time priority, express) carrying the
+sender's CLOCK_MONOTONIC in `t_ns`; both processes share that clock, so receive minus send
+is the one-way latency. Meanwhile a third process publishes 224x171 clouds at 5 Hz on
+`plant/hazcam` (bulk class). The recorder's sustained rate is measured by flooding small
+messages at a real `rdv record` process and reading its MCAP back.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from interfaces import msgs
+from interfaces.bus import BusConfig, free_local_endpoint, open_bus
+from interfaces.convert import pack_f32
+from replay.mcap_io import read_session
+
+HAZCAM_SHAPE = (171, 224, 3)
+
+
+def _role_control(ep: str, n: int, rate_hz: float) -> None:
+    bus = open_bus(BusConfig(connect=[ep]), "flight")
+    pub = bus.publisher("flight/tick_ack")
+    time.sleep(1.0)  # let the route establish before the first message
+    period = 1.0 / rate_hz
+    next_t = time.monotonic()
+    for i in range(1, n + 1):
+        next_t += period
+        while time.monotonic() < next_t:
+            pass
+        pub.put(msgs.TickAck(tick=i, t_ns=time.monotonic_ns()), t_pub_ns=i)
+    time.sleep(0.5)
+    bus.close()
+
+
+def _role_cloud(ep: str, duration_s: float) -> None:
+    bus = open_bus(BusConfig(connect=[ep]), "plant")
+    pub = bus.publisher("plant/hazcam")
+    cloud = pack_f32(np.random.default_rng(0).normal(size=HAZCAM_SHAPE))
+    time.sleep(0.8)
+    t0 = time.monotonic()
+    k = 0
+    while time.monotonic() - t0 < duration_s:
+        k += 1
+        pub.put(msgs.HazCamFrame(width=224, height=171, xyz_H=cloud, frame_id=k), t_pub_ns=k)
+        time.sleep(max(0.0, t0 + k * 0.2 - time.monotonic()))
+    bus.close()
+
+
+def _role_flood(ep: str, n: int) -> None:
+    bus = open_bus(BusConfig(connect=[ep]), "plant")
+    pub = bus.publisher("plant/imu")
+    assert bus.wait_for_peer("recorder", 20.0)
+    time.sleep(1.0)
+    m = msgs.ImuSample(valid=True)
+    for i in range(1, n + 1):
+        m.a_C.x = float(i)
+        pub.put(m, t_pub_ns=i)
+    time.sleep(1.0)
+    bus.close()
+
+
+def _spawn(*args: str) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "replay.bench_bus", *args])
+
+
+def measure_latency(n: int, rate_hz: float) -> dict:
+    ep = free_local_endpoint()
+    bus = open_bus(BusConfig(listen=[ep]), "ground")
+    lat_ns: list[int] = []
+    clouds: list[int] = []
+    bus.subscribe("flight/tick_ack", lambda m: lat_ns.append(time.monotonic_ns() - m.t_ns))
+    bus.subscribe("plant/hazcam", lambda m: clouds.append(m.frame_id))
+    duration = n / rate_hz + 1.0
+    ctl = _spawn("--role", "control", "--endpoint", ep, "--n", str(n), "--rate", str(rate_hz))
+    cld = _spawn("--role", "cloud", "--endpoint", ep, "--duration", str(duration))
+    try:
+        ctl.wait(timeout=duration + 60)
+        cld.wait(timeout=duration + 60)
+    finally:
+        for p in (ctl, cld):
+            if p.poll() is None:
+                p.kill()
+    time.sleep(0.3)
+    bus.close()
+    lat_us = np.array(lat_ns) / 1e3
+    expected_clouds = max(clouds) if clouds else 0
+    size = len(msgs.encode(msgs.TickAck(tick=n, t_ns=time.monotonic_ns(),
+                                        header=msgs.Header(seq=n, t_pub_ns=n, source="flight"))))
+    return {
+        "latency_us_median": float(np.median(lat_us)) if len(lat_us) else None,
+        "latency_us_p99": float(np.percentile(lat_us, 99)) if len(lat_us) else None,
+        "control_msgs": n,
+        "control_msg_bytes": size,
+        "control_drops": n - len(lat_ns),
+        "clouds_received": len(clouds),
+        "cloud_drops": expected_clouds - len(set(clouds)),
+    }
+
+
+def measure_recorder(n: int) -> dict:
+    ep = free_local_endpoint()
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "flood.mcap"
+        host = open_bus(BusConfig(listen=[ep]), "ground")
+        rec = subprocess.Popen([sys.executable, "-m", "interfaces.cli", "record", "--connect", ep, "--out", str(out)],
+                               stdout=subprocess.DEVNULL)
+        flood = _spawn("--role", "flood", "--endpoint", ep, "--n", str(n))
+        try:
+            flood.wait(timeout=300)
+            time.sleep(1.0)
+            rec.send_signal(signal.SIGINT)
+            rec.wait(timeout=60)
+        finally:
+            for p in (flood, rec):
+                if p.poll() is None:
+                    p.kill()
+            host.close()
+        t = np.array([r.log_time_ns for r in read_session(out, topics=["rdv/@v1/plant/imu"])])
+    rate = len(t) / ((t[-1] - t[0]) / 1e9) if len(t) > 1 else 0.0
+    return {"recorder_msgs_per_s": float(rate), "recorder_msgs": int(len(t)), "recorder_drops": int(n - len(t))}
+
+
+def main(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(prog="rdv bench bus", description=__doc__)
+    parser.add_argument("--quick", action="store_true", help="short run (within 60 s on two cores)")
+    parser.add_argument("--json", action="store_true", help="only the JSON line")
+    parser.add_argument("--role", choices=["control", "cloud", "flood"], help=argparse.SUPPRESS)
+    parser.add_argument("--endpoint", help=argparse.SUPPRESS)
+    parser.add_argument("--n", type=int, default=0, help=argparse.SUPPRESS)
+    parser.add_argument("--rate", type=float, default=1000.0, help=argparse.SUPPRESS)
+    parser.add_argument("--duration", type=float, default=0.0, help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    if args.role == "control":
+        _role_control(args.endpoint, args.n, args.rate)
+        return 0
+    if args.role == "cloud":
+        _role_cloud(args.endpoint, args.duration)
+        return 0
+    if args.role == "flood":
+        _role_flood(args.endpoint, args.n)
+        return 0
+    n_ctl, rate, n_flood = (3000, 500.0, 100_000) if args.quick else (20_000, 1000.0, 400_000)
+    t0 = time.monotonic()
+    result = {"mode": "quick" if args.quick else "full"}
+    result.update(measure_latency(n_ctl, rate))
+    result.update(measure_recorder(n_flood))
+    result["wall_s"] = round(time.monotonic() - t0, 1)
+    if not args.json:
+        print(f"control latency median {result['latency_us_median']:.0f} us, p99 {result['latency_us_p99']:.0f} us "
+              f"over {n_ctl} msgs at {rate:.0f} Hz with 5 Hz clouds; recorder {result['recorder_msgs_per_s']:.0f} msg/s")
+    print(json.dumps(result))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(sys.argv[1:]))
