@@ -1,0 +1,168 @@
+"""`rdv run SCENARIO`: start the processes of a scenario as separate OS processes, wait, stop, summarise.
+
+Each process gets its own loopback listen endpoint and connects to the ones started before it,
+so the mesh does not depend on discovery. Output goes to a run directory
+(`runs/<scenario>-<UTC time>/` by default): `session.mcap` from the recorder, one log file per
+process and `summary.json`. The run ends when the plant ends (its `duration_s`), or when flight
+exits; the rest are then stopped with SIGINT, and killed if they do not stop.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from interfaces.bus import free_local_endpoint
+from interfaces.scenario import REPO_ROOT, load_scenario
+
+START_ORDER = ("recorder", "ground", "flight", "plant")
+
+
+@dataclass
+class RunningProcess:
+    name: str
+    popen: subprocess.Popen
+    log_path: Path
+    endpoint: str
+
+
+@dataclass
+class RunResult:
+    run_dir: Path
+    session: Path
+    returncodes: dict[str, int | None] = field(default_factory=dict)
+    wall_s: float = 0.0
+
+
+def _command(name: str, scenario: str, overrides: list[str], listen: str, connect: list[str],
+             run_dir: Path, extra: dict[str, list[str]]) -> list[str]:
+    cmd = [sys.executable, "-m", "interfaces.cli", name, "--scenario", scenario, "--listen", listen]
+    for ep in connect:
+        cmd += ["--connect", ep]
+    for o in overrides:
+        cmd += ["--set", o]
+    if name == "recorder":
+        cmd[3] = "record"
+        cmd += ["--out", str(run_dir / "session.mcap")]
+    cmd += extra.get(name, [])
+    return cmd
+
+
+def start_processes(scenario: str, overrides: list[str], run_dir: Path, processes=START_ORDER,
+                    extra: dict[str, list[str]] | None = None) -> list[RunningProcess]:
+    run_dir.mkdir(parents=True, exist_ok=True)
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    started: list[RunningProcess] = []
+    for name in [p for p in START_ORDER if p in processes]:
+        ep = free_local_endpoint()
+        cmd = _command(name, scenario, overrides, ep, [p.endpoint for p in started], run_dir, extra or {})
+        log_path = run_dir / f"{name}.log"
+        log = open(log_path, "w")
+        popen = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env, cwd=str(REPO_ROOT),
+                                 start_new_session=True)
+        log.close()
+        started.append(RunningProcess(name, popen, log_path, ep))
+    return started
+
+
+def stop_processes(procs: list[RunningProcess], grace_s: float = 15.0) -> dict[str, int | None]:
+    """SIGINT in reverse start order (the recorder last), then SIGKILL what is left."""
+    for p in reversed(procs):
+        if p.popen.poll() is None:
+            p.popen.send_signal(signal.SIGINT)
+            try:
+                p.popen.wait(timeout=grace_s)
+            except subprocess.TimeoutExpired:
+                p.popen.kill()
+                p.popen.wait(timeout=5)
+    return {p.name: p.popen.returncode for p in procs}
+
+
+def run(scenario: str, overrides: list[str], run_dir: Path, timeout_s: float,
+        processes=START_ORDER, extra: dict[str, list[str]] | None = None) -> RunResult:
+    t0 = time.monotonic()
+    procs = start_processes(scenario, overrides, run_dir, processes, extra)
+    by_name = {p.name: p for p in procs}
+    ender = by_name.get("plant") or by_name.get("flight") or procs[-1]
+    try:
+        while ender.popen.poll() is None and time.monotonic() - t0 < timeout_s:
+            if "flight" in by_name and by_name["flight"].popen.poll() is not None:
+                break
+            time.sleep(0.2)
+    finally:
+        codes = stop_processes(procs)
+    return RunResult(run_dir, run_dir / "session.mcap", codes, time.monotonic() - t0)
+
+
+def summarise(result: RunResult) -> dict:
+    """What a user wants first: did it run, for how long, what was published, how it ended."""
+    summary: dict = {"run_dir": str(result.run_dir), "returncodes": result.returncodes,
+                     "wall_s": round(result.wall_s, 2)}
+    if not result.session.exists():
+        summary["session"] = None
+        return summary
+    from interfaces import msgs  # the reader side only needs the contract
+
+    counts: Counter = Counter()
+    last_status = None
+    events = []
+    t_max = 0
+    try:
+        from mcap.reader import make_reader
+
+        with open(result.session, "rb") as f:
+            for schema, channel, message in make_reader(f).iter_messages():
+                counts[channel.topic] += 1
+                t_max = max(t_max, message.publish_time)
+                if schema.name == "rdv.v1.MissionStatus":
+                    last_status = msgs.MissionStatus.FromString(message.data)
+                elif schema.name == "rdv.v1.Event" and len(events) < 50:
+                    ev = msgs.Event.FromString(message.data)
+                    events.append(f"{ev.header.source}:{ev.code}: {ev.reason}")
+    except Exception as exc:
+        summary["session_error"] = f"{type(exc).__name__}: {exc}"
+    summary.update({
+        "session": str(result.session),
+        "session_bytes": result.session.stat().st_size,
+        "sim_time_s": t_max / 1e9,
+        "messages": dict(sorted(counts.items())),
+        "final_state": msgs.MissionState.Name(last_status.state) if last_status else None,
+        "final_reason": last_status.reason if last_status else None,
+        "events": events,
+    })
+    return summary
+
+
+def main(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(prog="rdv run", description=__doc__)
+    parser.add_argument("scenario", nargs="?", default=str(REPO_ROOT / "scenarios" / "case_study.yaml"))
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    parser.add_argument("--clock", choices=["lockstep", "realtime"], default=None)
+    parser.add_argument("--out-dir", default=None, help="run directory (default runs/<name>-<UTC time>)")
+    parser.add_argument("--timeout-s", type=float, default=3600.0, help="wall-clock limit of the whole run")
+    parser.add_argument("--processes", default=",".join(START_ORDER), help="comma-separated subset to start")
+    args = parser.parse_args(argv)
+    overrides = list(args.overrides) + ([f"clock={args.clock}"] if args.clock else [])
+    scenario = load_scenario(args.scenario, overrides)  # validate before starting anything
+    stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
+    run_dir = Path(args.out_dir) if args.out_dir else Path("runs") / f"{scenario.common.name}-{stamp}"
+    processes = tuple(p.strip() for p in args.processes.split(",") if p.strip())
+    unknown = set(processes) - set(START_ORDER)
+    if unknown:
+        parser.error(f"unknown process {sorted(unknown)}; choose from {list(START_ORDER)}")
+    print(f"rdv run: {scenario.common.name} ({scenario.common.clock}) -> {run_dir}", flush=True)
+    result = run(str(Path(args.scenario).resolve()), overrides, run_dir.resolve(), args.timeout_s, processes)
+    summary = summarise(result)
+    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    print(json.dumps({k: v for k, v in summary.items() if k != "messages"}, indent=2))
+    print(f"rdv run: summary in {run_dir / 'summary.json'}; session {summary.get('session')}")
+    failed = {n: c for n, c in result.returncodes.items() if c not in (0, None, -signal.SIGINT)}
+    return 1 if failed else 0
