@@ -97,6 +97,7 @@ class PropulsionConfig:
         default=2800.0, metadata=within(0.0, 3000.0, "rpm")
     )  # larger: rejected
     thrust_scale: tuple[float, float] = field(default=(1.0, 1.0), metadata=within(0.0, 2.0, ""))  # per PM
+    set_points_only: bool = True  # speeds other than 0 and 2000/2500/2800 rpm are rejected
 
 
 @dataclass

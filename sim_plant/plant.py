@@ -126,6 +126,7 @@ class Plant:
             initial_speed_rpm=pc.initial_impeller_speed_rpm,
             idle_speed_rpm=pc.idle_impeller_speed_rpm,
             thrust_scale=pc.thrust_scale,
+            set_points_only=pc.set_points_only,
         )
         ic, fi = cfg.imu, self.facts.imu
 

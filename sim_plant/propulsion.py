@@ -7,7 +7,8 @@ so the thrusts of one module's nozzles are coupled.
 
 `PropulsionModule` is the stateful PMC: it takes a `PmcCommand` (impeller speed set point and 12
 nozzle openings in [0, 1]), spins the impellers towards the set point (first-order response,
-acceleration bounded by motor torque / rotor inertia), moves the nozzle flaps at the servo rate
+acceleration bounded by motor torque / rotor inertia; the set point must be 0 or one of
+Astrobee's speeds unless `set_points_only` is off), moves the nozzle flaps at the servo rate
 limit, and with no accepted command for the PMC timeout it closes the nozzles and idles the
 impellers, flagged in its telemetry. Bad commands (NaN, wrong size, out of range, stale) are
 rejected and counted by reason; nothing raises out of `submit` or `step`.
@@ -197,8 +198,11 @@ class PropulsionModule:
         initial_speed_rpm: float = 0.0,
         idle_speed_rpm: float = 0.0,
         thrust_scale: tuple[float, float] = (1.0, 1.0),
+        set_points_only: bool = True,
     ):
         self.facts = facts
+        # Astrobee's PMC runs its impellers at the flight modes' speeds; 0 stops them
+        self.set_points = np.array([0.0, *facts.impeller_speeds_rpm]) if set_points_only else None
         self.model = ThrustModel(facts, thrust_scale)
         self.timeout_ns = int(round((facts.command_timeout_s if timeout_s is None else timeout_s) * NS_PER_S))
         self.tau_spin = float(spinup_time_constant_s)  # [s]
@@ -241,6 +245,10 @@ class PropulsionModule:
                 return self._reject("opening_out_of_range")
             if np.any(sp < 0.0) or np.any(sp > self.max_speed_rpm):
                 return self._reject("speed_out_of_range")
+            if self.set_points is not None and not np.all(
+                np.min(np.abs(np.subtract.outer(np.atleast_1d(sp), self.set_points)), axis=1) < 1e-6
+            ):
+                return self._reject("speed_not_a_set_point")
         except (TypeError, ValueError):
             return self._reject("malformed")
         s = self.s

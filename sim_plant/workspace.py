@@ -60,7 +60,8 @@ class Workspace:
                 else fcl.Cylinder(pr.radius, pr.length)
             )
             self._prims.append((pr.name, pr.R_T, pr.p_T, fcl.CollisionObject(g, fcl.Transform())))
-        self._req = fcl.DistanceRequest(enable_signed_distance=True)
+        self._req = fcl.DistanceRequest()
+        self._req_signed = fcl.DistanceRequest(enable_signed_distance=True)
         self._in_target = False
         self._in_wall = False
 
@@ -71,7 +72,11 @@ class Workspace:
         best, best_name = np.inf, ""
         for name, R_Tp, p_Tp, obj in self._prims:
             obj.setTransform(fcl.Transform(R_WT @ R_Tp, p_WT + R_WT @ p_Tp))
+            # the unsigned query is exact for sphere-box / sphere-cylinder; it returns -1 on
+            # contact, where the (GJK, ~1e-5 m) signed query gives the penetration depth
             d = fcl.distance(self._sphere, obj, self._req, fcl.DistanceResult())
+            if d < 0:
+                d = min(fcl.distance(self._sphere, obj, self._req_signed, fcl.DistanceResult()), 0.0)
             if d < best:
                 best, best_name = d, name
         rel = np.asarray(p_WC, dtype=float) - self.center

@@ -159,6 +159,8 @@ def test_bad_commands_rejected_counted_previous_kept():
         (PmcCommand(TICK, 5000.0, good), "speed_out_of_range"),
         (PmcCommand(TICK, float("inf"), good), "not_finite"),
         (PmcCommand(TICK, -1.0, good), "speed_out_of_range"),
+        (PmcCommand(TICK, 2400.0, good), "speed_not_a_set_point"),
+        (PmcCommand(TICK, (2500.0, 2100.0), good), "speed_not_a_set_point"),
         (PmcCommand(10 * TICK, 2500.0, good), "from_the_future"),
         (PmcCommand(TICK, 2500.0, "zero"), "malformed"),
         ({"speed": 2500}, "not_a_command"),
