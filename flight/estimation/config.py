@@ -54,7 +54,9 @@ class RegistrationConfig:
     icp_max_iters: int = field(default=30, metadata=within(1, None, ""))
     icp_fitness_min: float = field(default=0.5, metadata=within(0.0, 1.0, ""))
     icp_rmse_max_m: float = field(default=0.02, metadata=pos("m"))
-    prior_max_jump_deg: float = field(default=20.0, metadata=pos("deg"))  # ICP result this far from prior: distrust
+    prior_max_jump_deg: float = field(
+        default=20.0, metadata=pos("deg")
+    )  # ICP result this far from prior: distrust
     loop_closure_every: int = field(default=5, metadata=within(0, None, "keyframes"))  # 0 = off
     loop_closure_min_inliers: int = field(default=25, metadata=within(3, None, ""))
     loop_closure_min_age: int = field(default=10, metadata=within(1, None, "keyframes"))
@@ -76,8 +78,12 @@ class ImuConfig:
     accel_noise_density: float = field(default=9.8067e-04, metadata=nonneg("m/s^2/sqrt(Hz)"))
     gyro_bias_rw: float = field(default=1.4083e-06, metadata=nonneg("rad/s^2/sqrt(Hz)"))
     accel_bias_rw: float = field(default=2.9238e-05, metadata=nonneg("m/s^3/sqrt(Hz)"))
-    gyro_bias_prior_sigma: float = field(default=1.7453e-03, metadata=nonneg("rad/s"))  # 0.1 deg/s initial bias
-    accel_bias_prior_sigma: float = field(default=2.0e-03, metadata=nonneg("m/s^2"))  # 2x the 0.1 mg instability
+    gyro_bias_prior_sigma: float = field(
+        default=1.7453e-03, metadata=nonneg("rad/s")
+    )  # 0.1 deg/s initial bias
+    accel_bias_prior_sigma: float = field(
+        default=2.0e-03, metadata=nonneg("m/s^2")
+    )  # 2x the 0.1 mg instability
     max_gap_s: float = field(default=0.1, metadata=pos("s"))  # a larger gap is bridged and counted
 
 
@@ -92,8 +98,11 @@ class GraphConfig:
     prior_p_WT_m: tuple[float, float, float] = field(default=(0.0, 0.0, 0.0), metadata={"units": "m"})
     prior_p_WT_sigma_m: float = field(default=0.3, metadata=nonneg("m"))  # Target CoM near the W origin
     prior_t_GT_sigma_m: float = field(default=0.5, metadata=nonneg("m"))  # CoM offset from the first centroid
-    range_sigma_m: float = field(default=0.05, metadata=pos("m"))  # centroid of the visible surface vs CoM
-    bearing_sigma_rad: float = field(default=0.04, metadata=pos("rad"))
+    # Range-bearing is to the centroid of the visible surface, which wanders from the CoM by up to
+    # the Target's half-extent (~0.3 m of the 1.1 m body at 1.5 m): sigmas of that size. Tighter
+    # values let the moving centroid drag the Chaser (measured: 9 cm position error at 0.04 rad).
+    range_sigma_m: float = field(default=0.2, metadata=pos("m"))
+    bearing_sigma_rad: float = field(default=0.2, metadata=pos("rad"))
     kinematic_sigma_m: float = field(default=0.01, metadata=pos("m"))  # Eq. 18 residual per keyframe pair
     isam_relinearize_threshold: float = field(default=0.01, metadata=pos(""))
     robust_tof: bool = True  # Huber on ToF odometry and loop closures
@@ -115,7 +124,9 @@ class SlamConfig:
     imu: ImuConfig = field(default_factory=ImuConfig)
     graph: GraphConfig = field(default_factory=GraphConfig)
     polhode: PolhodeConfig = field(default_factory=PolhodeConfig)
-    J_T: tuple[float, ...] | None = field(default=None, metadata={"units": "kg m^2"})  # 9 entries row-major, or None
+    J_T: tuple[float, ...] | None = field(
+        default=None, metadata={"units": "kg m^2"}
+    )  # 9 entries row-major, or None
     lost_after_s: float = field(default=5.0, metadata=pos("s"))  # no accepted ToF this long: lost
 
     def validate(self) -> None:

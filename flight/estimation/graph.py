@@ -33,7 +33,9 @@ def skew(v: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
 
 
-def kinematic_error(Xi: gtsam.Pose3, Xj: gtsam.Pose3, Gi: gtsam.Pose3, Gj: gtsam.Pose3, t_GT: np.ndarray, H=None):
+def kinematic_error(
+    Xi: gtsam.Pose3, Xj: gtsam.Pose3, Gi: gtsam.Pose3, Gj: gtsam.Pose3, t_GT: np.ndarray, H=None
+):
     """Eq. 18: p_WT(j) - p_WT(i), with p_WT = p_WC + R_WC R_GC^T (t_GT - p_GC). Jacobians in H."""
     R_WCi, R_WCj = Xi.rotation().matrix(), Xj.rotation().matrix()
     R_GCi, R_GCj = Gi.rotation().matrix(), Gj.rotation().matrix()
@@ -53,7 +55,11 @@ def kinematic_error(Xi: gtsam.Pose3, Xj: gtsam.Pose3, Gi: gtsam.Pose3, Gj: gtsam
 def _kinematic_cb(this: gtsam.CustomFactor, values: gtsam.Values, jac):
     k = this.keys()
     e = kinematic_error(
-        values.atPose3(k[0]), values.atPose3(k[1]), values.atPose3(k[2]), values.atPose3(k[3]), values.atPoint3(k[4]),
+        values.atPose3(k[0]),
+        values.atPose3(k[1]),
+        values.atPose3(k[2]),
+        values.atPose3(k[3]),
+        values.atPoint3(k[4]),
         jac,
     )
     return e
@@ -113,7 +119,9 @@ def imu_params(imu: ImuConfig) -> gtsam.PreintegrationCombinedParams:
 class TargetChaserGraph:
     """Incremental smoother over the two pose chains. Pure computation; the caller gives the time."""
 
-    def __init__(self, cfg: GraphConfig | None = None, imu: ImuConfig | None = None, hazcam: HazCamConfig | None = None):
+    def __init__(
+        self, cfg: GraphConfig | None = None, imu: ImuConfig | None = None, hazcam: HazCamConfig | None = None
+    ):
         self.cfg = cfg or GraphConfig()
         self.imu = imu or ImuConfig()
         self.hazcam = hazcam or HazCamConfig()
@@ -182,12 +190,29 @@ class TargetChaserGraph:
                 raise ValueError("first keyframe needs T_WC0")
             pose0 = gtsam.Pose3(T_WC0)
             sa, sp = cfg.prior_att_WC_sigma_rad, cfg.prior_p_WC_sigma_m
-            graph.add(gtsam.PriorFactorPose3(X(0), pose0, gtsam.noiseModel.Diagonal.Sigmas(np.r_[[sa] * 3, [sp] * 3])))
-            graph.add(gtsam.PriorFactorVector(V(0), np.zeros(3), gtsam.noiseModel.Isotropic.Sigma(3, cfg.prior_v_WC_sigma_m_s)))
+            graph.add(
+                gtsam.PriorFactorPose3(
+                    X(0), pose0, gtsam.noiseModel.Diagonal.Sigmas(np.r_[[sa] * 3, [sp] * 3])
+                )
+            )
+            graph.add(
+                gtsam.PriorFactorVector(
+                    V(0), np.zeros(3), gtsam.noiseModel.Isotropic.Sigma(3, cfg.prior_v_WC_sigma_m_s)
+                )
+            )
             bs = np.r_[[self.imu.accel_bias_prior_sigma] * 3, [self.imu.gyro_bias_prior_sigma] * 3]
-            graph.add(gtsam.PriorFactorConstantBias(B(0), gtsam.imuBias.ConstantBias(), gtsam.noiseModel.Diagonal.Sigmas(bs)))
-            graph.add(gtsam.PriorFactorPoint3(K_PWT, np.asarray(cfg.prior_p_WT_m, float),
-                                              gtsam.noiseModel.Isotropic.Sigma(3, cfg.prior_p_WT_sigma_m)))
+            graph.add(
+                gtsam.PriorFactorConstantBias(
+                    B(0), gtsam.imuBias.ConstantBias(), gtsam.noiseModel.Diagonal.Sigmas(bs)
+                )
+            )
+            graph.add(
+                gtsam.PriorFactorPoint3(
+                    K_PWT,
+                    np.asarray(cfg.prior_p_WT_m, float),
+                    gtsam.noiseModel.Isotropic.Sigma(3, cfg.prior_p_WT_sigma_m),
+                )
+            )
             vals.insert(X(0), pose0)
             vals.insert(V(0), np.zeros(3))
             vals.insert(B(0), gtsam.imuBias.ConstantBias())
@@ -209,7 +234,11 @@ class TargetChaserGraph:
             T_GH0 = gtsam.Pose3(gtsam.Rot3(), -np.asarray(tof_first_centroid_H, float))
             G0 = T_GH0.compose(self.T_CH.inverse())
             graph.add(gtsam.PriorFactorPose3(G(k), G0, gtsam.noiseModel.Isotropic.Sigma(6, 1e-6)))
-            graph.add(gtsam.PriorFactorPoint3(K_TGT, np.zeros(3), gtsam.noiseModel.Isotropic.Sigma(3, cfg.prior_t_GT_sigma_m)))
+            graph.add(
+                gtsam.PriorFactorPoint3(
+                    K_TGT, np.zeros(3), gtsam.noiseModel.Isotropic.Sigma(3, cfg.prior_t_GT_sigma_m)
+                )
+            )
             vals.insert(G(k), G0)
             vals.insert(K_TGT, np.zeros(3))
             self.tof_keys.append(k)
@@ -221,7 +250,8 @@ class TargetChaserGraph:
             self.tof_rot_cov[k] = cov_C[:3, :3]
             prev = self.tof_keys[-1]
             kin = gtsam.CustomFactor(
-                gtsam.noiseModel.Isotropic.Sigma(3, cfg.kinematic_sigma_m), [X(prev), X(k), G(prev), G(k), K_TGT],
+                gtsam.noiseModel.Isotropic.Sigma(3, cfg.kinematic_sigma_m),
+                [X(prev), X(k), G(prev), G(k), K_TGT],
                 partial(_kinematic_cb),
             )
             graph.add(kin)
@@ -236,8 +266,15 @@ class TargetChaserGraph:
             c_C = self.T_CH.transformFrom(np.asarray(b_H, float) * rng)
             r_C = float(np.linalg.norm(c_C))
             sb, sr = cfg.bearing_sigma_rad, cfg.range_sigma_m
-            graph.add(gtsam.BearingRangeFactor3D(X(k), K_PWT, gtsam.Unit3(c_C / r_C), r_C,
-                                                 gtsam.noiseModel.Diagonal.Sigmas(np.array([sb, sb, sr]))))
+            graph.add(
+                gtsam.BearingRangeFactor3D(
+                    X(k),
+                    K_PWT,
+                    gtsam.Unit3(c_C / r_C),
+                    r_C,
+                    gtsam.noiseModel.Diagonal.Sigmas(np.array([sb, sb, sr])),
+                )
+            )
         del x_guess
         self.isam.update(graph, vals)
         self.isam.update()
@@ -252,8 +289,13 @@ class TargetChaserGraph:
         T_WC = est.atPose3(X(k))
         cov = self.isam.marginalCovariance(X(k))
         out = GraphEstimate(
-            k=k, t_ns=self.t_ns.get(k, 0), T_WC=T_WC.matrix(), v_WC=est.atVector(V(k)),
-            bias=est.atConstantBias(B(k)).vector(), cov_WC=cov, cov_v=self.isam.marginalCovariance(V(k)),
+            k=k,
+            t_ns=self.t_ns.get(k, 0),
+            T_WC=T_WC.matrix(),
+            v_WC=est.atVector(V(k)),
+            bias=est.atConstantBias(B(k)).vector(),
+            cov_WC=cov,
+            cov_v=self.isam.marginalCovariance(V(k)),
         )
         if k >= 1:
             dt = (self.t_ns[k] - self.t_ns[k - 1]) * 1e-9
@@ -274,7 +316,11 @@ class TargetChaserGraph:
             if len(self.tof_keys) >= 2:
                 i = self.tof_keys[-2]
                 dt = (self.t_ns[k] - self.t_ns[i]) * 1e-9
-                cov_rel = Rgc @ (self._imu_rot_cov_between(i, k) + self.tof_rot_cov.get(k, np.eye(3) * 1e-4)) @ Rgc.T
+                cov_rel = (
+                    Rgc
+                    @ (self._imu_rot_cov_between(i, k) + self.tof_rot_cov.get(k, np.eye(3) * 1e-4))
+                    @ Rgc.T
+                )
                 out.w_G, out.cov_w_G = rate_from_rotations(self.R_WG(i), R_WG, dt, cov_rel)
         return out
 
@@ -283,7 +329,10 @@ class TargetChaserGraph:
 
     def R_WG(self, k: int) -> np.ndarray:
         """Target (geometric frame) attitude at keyframe k: R_WC R_GC^T."""
-        return self.estimate.atPose3(X(k)).rotation().matrix() @ self.estimate.atPose3(G(k)).rotation().matrix().T
+        return (
+            self.estimate.atPose3(X(k)).rotation().matrix()
+            @ self.estimate.atPose3(G(k)).rotation().matrix().T
+        )
 
     def target_rate_history(self) -> tuple[np.ndarray, np.ndarray]:
         """(t_s at interval midpoints, w_G (N, 3)) from the current smoothed Target chain (Eq. 20)."""

@@ -106,7 +106,8 @@ class NavPlaceholder:
             tp = self._poses[0][0] if self._poses else None
             if (ti is None or ti > t_ns) and (tp is None or tp > t_ns):
                 break
-            if tp is not None and tp <= t_ns and (ti is None or tp <= ti):
+            # At equal sample times the IMU goes first: it brings the state to that time.
+            if tp is not None and tp <= t_ns and (ti is None or ti > t_ns or tp < ti):
                 _, _, p, q, sp, sa = self._poses.pop(0)
                 self._pose_update(tp, p, q, sp, sa)
             else:

@@ -42,7 +42,9 @@ KLEIN = [np.diag(d) for d in ((1, 1, 1), (1, -1, -1), (-1, 1, -1), (-1, -1, 1))]
 class PolhodeResult:
     ok: bool
     reason: str = ""
-    R_GP: np.ndarray = field(default_factory=lambda: np.eye(3))  # columns: minor, intermediate, major axis in G
+    R_GP: np.ndarray = field(
+        default_factory=lambda: np.eye(3)
+    )  # columns: minor, intermediate, major axis in G
     cov_R_GP: np.ndarray = field(default_factory=lambda: np.eye(3))  # [rad^2] right perturbation of R_GP
     conics: dict = field(default_factory=dict)  # plane "12", "23", "13" in P -> "ellipse" / "hyperbola"
     J_ratios: np.ndarray | None = None  # (J1, J2, J3) / J3 from the Euler fit (None if not estimated)
@@ -164,7 +166,9 @@ def _solve_axes(u: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
     def cost(rv):
         return central_conic_residual(V @ Rotation.from_rotvec(rv).as_matrix(), u)[0]
 
-    opt = minimize(cost, np.zeros(3), method="Nelder-Mead", options={"xatol": 1e-7, "fatol": 1e-12, "maxiter": 400})
+    opt = minimize(
+        cost, np.zeros(3), method="Nelder-Mead", options={"xatol": 1e-7, "fatol": 1e-12, "maxiter": 400}
+    )
     R = V @ Rotation.from_rotvec(opt.x).as_matrix()
     res, d = central_conic_residual(R, u)
     return R, res, d
@@ -267,8 +271,14 @@ def _flat_spin(u: np.ndarray) -> PolhodeResult:
     e2 = np.cross(axis, e1)
     R = np.stack([e1, e2, axis], axis=1)
     cov = np.diag([np.pi**2, np.pi**2, np.pi**2])  # rotation about the spin axis unknown
-    return PolhodeResult(True, "flat spin: only the spin (major) axis is determined", R_GP=R, cov_R_GP=cov,
-                         degenerate=True, residual=0.0)
+    return PolhodeResult(
+        True,
+        "flat spin: only the spin (major) axis is determined",
+        R_GP=R,
+        cov_R_GP=cov,
+        degenerate=True,
+        residual=0.0,
+    )
 
 
 def _bootstrap_cov(u: np.ndarray, R_ref: np.ndarray, n: int, seed: int) -> np.ndarray:

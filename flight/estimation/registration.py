@@ -309,7 +309,9 @@ def icp_refine(
     src: Frame, dst: Frame, T0: np.ndarray, cfg: RegistrationConfig, hazcam: HazCamConfig
 ) -> RegResult:
     """Point-to-plane ICP from T0 with the fitness test; covariance from the ICP information."""
-    crit = reg.ICPConvergenceCriteria(relative_fitness=1e-6, relative_rmse=1e-6, max_iteration=cfg.icp_max_iters)
+    crit = reg.ICPConvergenceCriteria(
+        relative_fitness=1e-6, relative_rmse=1e-6, max_iteration=cfg.icp_max_iters
+    )
     est = reg.TransformationEstimationPointToPlane()
     # coarse pass with a wide correspondence gate (pulls in from a few degrees), then the fine one
     coarse = reg.registration_icp(src.pcd, dst.pcd, 2.5 * cfg.icp_max_dist_m, T0, est, crit)
@@ -428,7 +430,9 @@ class TofFrontEnd:
             return FrameResult(False, "cloud not newer than the last keyframe", t_ns=t_ns)
         c = frame.centroid_H
         rng = float(np.linalg.norm(c))
-        out = FrameResult(True, "", t_ns=t_ns, centroid_H=c, range_m=rng, bearing_H=c / rng, n_points=len(frame.pcd.points))
+        out = FrameResult(
+            True, "", t_ns=t_ns, centroid_H=c, range_m=rng, bearing_H=c / rng, n_points=len(frame.pcd.points)
+        )
         if self.last_index < 0:
             out.index = self._add_keyframe(frame)
             return out

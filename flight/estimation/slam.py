@@ -94,8 +94,16 @@ class Slam:
                 self.R_TP[:, 2] *= -1
         self.axes: PolhodeResult | None = None
         self._last_polhode_k = -(10**9)
-        self.counters = dict(imu_rejected=0, imu_gaps=0, clouds_rejected=0, keyframes=0, tof_accepted=0,
-                             loop_closures=0, errors=0, clouds_unused=0)
+        self.counters = dict(
+            imu_rejected=0,
+            imu_gaps=0,
+            clouds_rejected=0,
+            keyframes=0,
+            tof_accepted=0,
+            loop_closures=0,
+            errors=0,
+            clouds_unused=0,
+        )
         self._events: list[str] = []
         self.last_output: SlamOutput | None = None
 
@@ -174,14 +182,18 @@ class Slam:
             a, w = self._imu_last[1], self._imu_last[2]
             if t_to - self._imu_last[0] > gap_ns:
                 self.counters["imu_gaps"] += 1
-                self._events.append(f"imu gap {(t_to - self._imu_last[0]) * 1e-9:.3f} s bridged by holding the last sample")
+                self._events.append(
+                    f"imu gap {(t_to - self._imu_last[0]) * 1e-9:.3f} s bridged by holding the last sample"
+                )
         self._pim.integrateMeasurement(a, w, dt_ns * 1e-9)
         self._cursor_ns = t_to
 
     def _keyframe(self, t_ns: int) -> SlamOutput:
         cloud = None
-        if self._cloud is not None and self._cloud[0] <= t_ns and (
-            self._last_kf_ns is None or self._cloud[0] > self._last_kf_ns
+        if (
+            self._cloud is not None
+            and self._cloud[0] <= t_ns
+            and (self._last_kf_ns is None or self._cloud[0] > self._last_kf_ns)
         ):
             cloud = self._cloud
         self._cloud = None
@@ -203,8 +215,11 @@ class Slam:
                 kwargs = dict(tof_first_centroid_H=tof.centroid_H, range_bearing_H=rb)
             elif tof.odom is not None and self.graph.tof_keys:
                 ref_k = self._kf_of_tof[tof.ref_index]
-                loops = [(self._kf_of_tof[lc.ref_index], lc.result.T, lc.result.cov) for lc in tof.loops
-                         if lc.ref_index in self._kf_of_tof]
+                loops = [
+                    (self._kf_of_tof[lc.ref_index], lc.result.T, lc.result.cov)
+                    for lc in tof.loops
+                    if lc.ref_index in self._kf_of_tof
+                ]
                 kwargs = dict(tof_odom=(ref_k, tof.odom.T, tof.odom.cov), range_bearing_H=rb, loops=loops)
                 self.counters["loop_closures"] += len(loops)
         if first:
@@ -242,8 +257,18 @@ class Slam:
         R = est.T_WC[:3, :3]
         w = est.w_C if est.w_C is not None else np.zeros(3)
         cw = est.cov_w_C if est.cov_w_C is not None else np.eye(3)
-        return ChaserNav(est.t_ns, est.T_WC[:3, 3].copy(), est.v_WC, Rotation.from_matrix(R).as_quat(), w,
-                         est.cov_WC, est.cov_v, cw, est.bias, self._health(est.t_ns))
+        return ChaserNav(
+            est.t_ns,
+            est.T_WC[:3, 3].copy(),
+            est.v_WC,
+            Rotation.from_matrix(R).as_quat(),
+            w,
+            est.cov_WC,
+            est.cov_v,
+            cw,
+            est.bias,
+            self._health(est.t_ns),
+        )
 
     def _maybe_polhode(self, est: GraphEstimate) -> None:
         pc = self.cfg.polhode
@@ -274,8 +299,9 @@ class Slam:
         p_WT = est.p_WT if est.p_WT is not None else np.zeros(3)
         health = self._health(est.t_ns)
         if self.axes is None:
-            return TargetEstimate(est.t_ns, "G", Rotation.from_matrix(R_WG).as_quat(), w_G, p_WT, S_g, S_w,
-                                  health=health)
+            return TargetEstimate(
+                est.t_ns, "G", Rotation.from_matrix(R_WG).as_quat(), w_G, p_WT, S_g, S_w, health=health
+            )
         R_GP = self.axes.R_GP
         R_TP = self.R_TP if self.R_TP is not None else np.eye(3)  # without inertia T := P
         R_GT = R_GP @ R_TP.T
@@ -286,5 +312,16 @@ class Slam:
         Sigma_q = R_TG @ S_g @ R_TG.T + R_TP @ S_p @ R_TP.T
         Wx = skew(w_T)
         Sigma_w = R_TG @ S_w @ R_TG.T + Wx @ R_TP @ S_p @ R_TP.T @ Wx.T
-        return TargetEstimate(est.t_ns, "T", Rotation.from_matrix(R_WT).as_quat(), w_T, p_WT, Sigma_q, Sigma_w,
-                              R_GP=R_GP, axes_found=True, J_ratios=self.axes.J_ratios, health=health)
+        return TargetEstimate(
+            est.t_ns,
+            "T",
+            Rotation.from_matrix(R_WT).as_quat(),
+            w_T,
+            p_WT,
+            Sigma_q,
+            Sigma_w,
+            R_GP=R_GP,
+            axes_found=True,
+            J_ratios=self.axes.J_ratios,
+            health=health,
+        )

@@ -91,7 +91,9 @@ def look_at(p_T: np.ndarray, target_T=(0.0, 0.0, 0.0), up_T=(0.0, 0.0, 1.0)) -> 
 
 # ---------------------------------------------------------------- a synthetic observation scenario
 
-J_ENVISAT = np.array([[17023.3, 397.1, -2171.4], [397.1, 124825.7, 344.2], [-2171.4, 344.2, 129112.2]])  # [kg m^2]
+J_ENVISAT = np.array(
+    [[17023.3, 397.1, -2171.4], [397.1, 124825.7, 344.2], [-2171.4, 344.2, 129112.2]]
+)  # [kg m^2]
 IMU_RATE_HZ = 62.5  # [Hz]
 
 
@@ -112,8 +114,15 @@ class Scenario:
     with constant biases; `T_TH(i)` the camera pose in T at sample i (for ray casting).
     """
 
-    def __init__(self, duration_s=30.0, w0_deg=(0.0, 3.53, 3.53), J_T=J_ENVISAT, arc_m=0.0, arc_period_s=60.0,
-                 q_WT0=(0.0, 0.0, 0.0, 1.0)):
+    def __init__(
+        self,
+        duration_s=30.0,
+        w0_deg=(0.0, 3.53, 3.53),
+        J_T=J_ENVISAT,
+        arc_m=0.0,
+        arc_period_s=60.0,
+        q_WT0=(0.0, 0.0, 0.0, 1.0),
+    ):
         from flight.estimation.config import HazCamConfig
 
         n = int(round(duration_s * IMU_RATE_HZ)) + 1
@@ -151,8 +160,15 @@ class Scenario:
         p_TH = R_TW @ (self.p_WC[i] + self.R_WC[i] @ self.p_CH)  # Target CoM at the W origin
         return R_TH, p_TH
 
-    def imu(self, seed=0, gyro_density=1.7e-4, accel_density=2.0e-3, gyro_bias=(2e-4, -1e-4, 1.5e-4),
-            accel_bias=(2e-3, -1e-3, 1e-3)):
+    def imu(
+        self,
+        seed=0,
+        gyro_density=3.4907e-05,
+        accel_density=9.8067e-04,
+        gyro_bias=(1e-3, -5e-4, 8e-4),
+        accel_bias=(1e-3, -5e-4, 5e-4),
+    ):
+        """Noisy IMU samples (Epson densities of assets/astrobee.yaml) with constant biases."""
         rng = np.random.default_rng(seed)
         sq = np.sqrt(IMU_RATE_HZ)
         a_C = np.einsum("nji,nj->ni", self.R_WC, self.a_W) + np.asarray(accel_bias)

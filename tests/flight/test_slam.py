@@ -1,0 +1,107 @@
+"""The Slam component end to end on ray-cast HazCam clouds and a synthetic IMU, plus bad input."""
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from flight.estimation.config import PolhodeConfig, SlamConfig
+from flight.estimation.slam import LOST, VALID, Slam
+from tests.flight.slam_fixtures import IMU_RATE_HZ, Scenario, TargetCamera
+
+
+def _run(sc: Scenario, cfg: SlamConfig, clouds=True, drop_clouds_after_s=None, bad=False):
+    a_C, w_C = sc.imu(seed=1)
+    cam = TargetCamera(range_sigma_m=0.01, seed=2)
+    slam = Slam(cfg, T_WC0=sc.T_WC(0), t0_ns=0)
+    outs = []
+    R_TG = None
+    for i in range(len(sc.t_s)):
+        t_ns = int(round(sc.t_s[i] * 1e9))
+        slam.add_imu(t_ns, a_C[i], w_C[i])
+        if bad and i == 100:
+            assert not slam.add_imu(t_ns - 5_000_000, a_C[i], w_C[i])  # out of order
+            assert not slam.add_imu(t_ns + 1, [np.nan, 0, 0], w_C[i])
+            assert not slam.add_imu(t_ns + 2, [1.0, 2.0], w_C[i])
+        if clouds and i % 62 == 0 and (drop_clouds_after_s is None or sc.t_s[i] < drop_clouds_after_s):
+            R_TH, p_TH = sc.T_TH(i)
+            if R_TG is None:
+                R_TG = R_TH
+            slam.add_cloud(t_ns, cam.cloud(R_TH, p_TH))
+        if bad and i == 310:
+            slam.add_cloud(t_ns, np.full((171, 224, 3), np.nan, np.float32))
+        out = slam.step(t_ns)
+        if out is not None:
+            outs.append(out)
+    return slam, outs, R_TG
+
+
+def _errors(sc, outs, R_TG):
+    e = []
+    for o in outs[1:]:
+        j = int(round(o.chaser.t_ns * 1e-9 * IMU_RATE_HZ))
+        ep = np.linalg.norm(o.chaser.p_WC - sc.p_WC[j])
+        ea = np.degrees(
+            Rotation.from_matrix(sc.R_WC[j].T @ Rotation.from_quat(o.chaser.q_WC).as_matrix()).magnitude()
+        )
+        tg = o.target
+        R_true = sc.R_WT(j) @ R_TG if tg.frame == "G" else sc.R_WT(j)
+        et = np.degrees(Rotation.from_matrix(R_true.T @ Rotation.from_quat(tg.q_WT).as_matrix()).magnitude())
+        e.append((ep, ea, et))
+    return np.array(e)
+
+
+def test_slam_tracks_chaser_and_target_for_20_s():
+    sc = Scenario(duration_s=20.0)
+    slam, outs, R_TG = _run(sc, SlamConfig())
+    assert len(outs) == 21 and slam.counters["tof_accepted"] == 21
+    assert all(o.chaser.health == VALID for o in outs[1:])
+    med = np.median(_errors(sc, outs, R_TG), axis=0)
+    # Bounds: position from the ToF-tied chain (measured ~1.3 cm); Chaser attitude drifts with the
+    # gyro bias (1.4e-3 rad/s here, not observable in 20 s while holding): ~0.08 deg/s * 10 s median;
+    # Target attitude in G: ICP 0.25-0.4 deg rms per axis per pair (test_registration) random-walks.
+    assert med[0] < 0.05, f"Chaser position {med[0]:.3f} m"
+    assert med[1] < 1.5, f"Chaser attitude {med[1]:.2f} deg"
+    assert med[2] < 4.0, f"Target attitude (G) {med[2]:.2f} deg"
+
+
+def test_bad_input_is_counted_and_never_raises():
+    sc = Scenario(duration_s=8.0)
+    slam, outs, _ = _run(sc, SlamConfig(), bad=True)
+    assert slam.counters["imu_rejected"] == 3
+    assert slam.counters["clouds_rejected"] >= 1
+    assert slam.counters["errors"] == 0
+    assert any("cloud rejected" in ev for o in outs for ev in o.events)
+
+
+def test_losing_the_target_turns_health_lost():
+    sc = Scenario(duration_s=14.0)
+    cfg = SlamConfig(lost_after_s=5.0)
+    _, outs, _ = _run(sc, cfg, drop_clouds_after_s=4.0)
+    assert outs[2].target.health == VALID
+    assert outs[-1].target.health == LOST and outs[-1].chaser.health == LOST
+
+
+def test_imu_gap_is_bridged_and_counted():
+    sc = Scenario(duration_s=5.0)
+    a_C, w_C = sc.imu(seed=0)
+    slam = Slam(SlamConfig(), T_WC0=sc.T_WC(0))
+    n_out = 0
+    for i in range(len(sc.t_s)):
+        if 100 <= i < 130:  # ~0.5 s without IMU
+            continue
+        t_ns = int(round(sc.t_s[i] * 1e9))
+        slam.add_imu(t_ns, a_C[i], w_C[i])
+        n_out += slam.step(t_ns) is not None
+    assert (
+        slam.counters["imu_gaps"] >= 1 and n_out == 5
+    )  # keyframes at 0..4 s; the one due in the gap is late, not lost
+
+
+@pytest.mark.slow
+def test_principal_axes_snap_after_the_observation():
+    sc = Scenario(duration_s=75.0)
+    cfg = SlamConfig(J_T=tuple(sc.J_T.ravel()), polhode=PolhodeConfig(min_observation_s=60.0))
+    _, outs, _ = _run(sc, cfg)
+    events = [ev for o in outs for ev in o.events]
+    assert any("principal axes found" in ev for ev in events), events[-5:]
+    assert outs[-1].target.frame == "T" and outs[-1].target.axes_found
