@@ -11,7 +11,8 @@
 4. CasADi baseline (same QP, qpOASES) on a sample of the same steps: time and solution difference.
 5. Uncertainty bound: 10,000 trials over the 120 s plan, timed; its sigma table fed to the
    declared tightening response.
-The last stdout line is one JSON object. Timings are wall-clock on a shared machine.
+The last stdout line is one JSON object. Timings: wall clock (perf_counter) and, in the *_cpu_ms
+fields, the thread's CPU time (less sensitive to other load on a shared machine).
 """
 
 from __future__ import annotations
@@ -78,7 +79,7 @@ def tracking_trials(cfg, tres, n_trials, n_steps, w_max, seed=0, casadi=None, ca
     u_max = np.asarray(cfg.tube.u_max_N)
     Zdirs = np.vstack([np.eye(6), -np.eye(6), d.K, -d.K, d.S.rows()[0]])
     hZ = d.rpi.support(Zdirs)
-    times, cas_times, diffs = [], [], []
+    times, cpu, cas_times, cas_cpu, diffs = [], [], [], [], []
     exits_S = exits_Z = viol = fallbacks = 0
     max_err = np.zeros(6)
     max_u = 0.0
@@ -87,15 +88,17 @@ def tracking_trials(cfg, tres, n_trials, n_steps, w_max, seed=0, casadi=None, ca
         x = xr[0].copy()
         for k in range(n_steps):
             xk, urk = xr[k : k + N + 1], ur[k : k + N]
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.thread_time()
             o = mpc.step(k * 200_000_000, x, xk, urk)
             times.append(time.perf_counter() - t0)
+            cpu.append(time.thread_time() - c0)
             if o.status != STATUS_OK:
                 fallbacks += 1
             if casadi is not None and casadi_every and (trial * n_steps + k) % casadi_every == 0:
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.thread_time()
                 Zc, Vc, ok = casadi.solve(x, xk, urk)
                 cas_times.append(time.perf_counter() - t0)
+                cas_cpu.append(time.thread_time() - c0)
                 if ok and o.z_plan is not None:
                     diffs.append(max(np.max(np.abs(Zc - o.z_plan)), np.max(np.abs(Vc - o.v_plan))))
                 else:
@@ -113,7 +116,8 @@ def tracking_trials(cfg, tres, n_trials, n_steps, w_max, seed=0, casadi=None, ca
                     exits_S += 1
                 if np.any(Zdirs @ e > hZ * (1 + 1e-9)):
                     exits_Z += 1
-    return dict(times=np.array(times), cas_times=np.array(cas_times), diffs=np.array(diffs), exits_S=exits_S,
+    return dict(times=np.array(times), cpu=np.array(cpu), cas_times=np.array(cas_times),
+                cas_cpu=np.array(cas_cpu), diffs=np.array(diffs), exits_S=exits_S,
                 exits_Z=exits_Z, violations=viol, fallbacks=fallbacks, max_err=max_err, max_u=max_u)
 
 
@@ -173,24 +177,34 @@ def main(argv: list[str]) -> int:
 
         cas = CasadiMpc(r.design, cfg.mpc.horizon, cfg.mpc.terminal)
         cas.solve(*_warm_inputs(cfg))
-    cas_every = max(1, (trials * n_steps) // (60 if args.quick else 300))
+    cas_every = max(1, (trials * n_steps) // (60 if args.quick else 200))
     t0 = time.perf_counter()
     res = tracking_trials(cfg, r, trials, n_steps, W_SEC43, seed=2, casadi=cas, casadi_every=cas_every)
     mc_s = time.perf_counter() - t0
     pm = float(np.median(res["times"]) * 1e3)
     p99 = float(np.percentile(res["times"], 99) * 1e3)
     cm = float(np.median(res["cas_times"]) * 1e3)
+    pm_cpu = float(np.median(res["cpu"]) * 1e3)
+    p99_cpu = float(np.percentile(res["cpu"], 99) * 1e3)
+    cm_cpu = float(np.median(res["cas_cpu"]) * 1e3)
     print(f"== tracking Monte Carlo: {trials} trials x {n_steps} steps ({mc_s:.1f} s incl. CasADi sample)")
     print(f"tube exits (S, exact) = {res['exits_S']}, exits from Z (support directions) = {res['exits_Z']}, "
           f"input violations = {res['violations']}, fallbacks = {res['fallbacks']}")
     print(f"max |x - z| = {_fmt(res['max_err'])}; max |u| = {res['max_u']:.4g} N")
     print(f"PIQP (update + solve, N={cfg.mpc.horizon}): median {pm:.3f} ms, p99 {p99:.3f} ms; "
-          f"CasADi/{cas.solver_name}: median {cm:.2f} ms over {len(res['cas_times'])} solves")
+          f"CasADi/{cas.solver_name}: median {cm:.2f} ms over {len(res['cas_times'])} solves (wall clock)")
+    print(f"thread CPU time: PIQP median {pm_cpu:.3f} ms, p99 {p99_cpu:.3f} ms; "
+          f"CasADi median {cm_cpu:.2f} ms; "
+          f"load average at end {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
     out = {
         "piqp_median_ms": round(pm, 4),
         "piqp_p99_ms": round(p99, 4),
         "casadi_median_ms": round(cm, 3),
         "speedup": round(cm / pm, 2),
+        "piqp_median_cpu_ms": round(pm_cpu, 4),
+        "piqp_p99_cpu_ms": round(p99_cpu, 4),
+        "casadi_median_cpu_ms": round(cm_cpu, 3),
+        "speedup_cpu": round(cm_cpu / pm_cpu, 2),
         "max_solution_diff": float(np.max(res["diffs"])) if len(res["diffs"]) else None,
         "u_tightened": [round(float(x), 6) for x in r.u_tightened],
         "u_tightened_mrpi": [round(float(x), 6) for x in r.u_tightened_mrpi],
@@ -213,6 +227,8 @@ def main(argv: list[str]) -> int:
         "ucbound_s": round(uc_s, 3),
         "ucbound_action_sigma3": resp.action,
         "cpu_count": os.cpu_count(),
+        "load_avg_1min": round(os.getloadavg()[0], 2),
+        "timing_clock": "wall (perf_counter); *_cpu_ms: thread CPU time",
     }
     print(json.dumps(out))
     return 0

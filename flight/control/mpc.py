@@ -26,7 +26,7 @@ import piqp
 import scipy.sparse as sp
 
 from flight.control.config import TubeMpcConfig
-from flight.control.tube import TighteningResult, TubeDesign
+from flight.control.tube import TighteningResult, TubeDesign, tighten
 
 STATUS_OK = "ok"
 STATUS_HOLD = "hold_plan"  # last feasible nominal plan, shifted
@@ -55,6 +55,7 @@ class ControlOutput:
     z_plan: np.ndarray | None = None  # (N+1, 6)
     v_plan: np.ndarray | None = None  # (N, 3)
     events: tuple = ()
+    tube_hash: str = ""  # the tube design in use (stamp into TubeStatus)
 
 
 def build_qp(design: TubeDesign, N: int, terminal: str):
@@ -107,6 +108,7 @@ class TubeMpc:
         self.cfg = cfg or TubeMpcConfig()
         self.N = self.cfg.mpc.horizon
         self.design: TubeDesign | None = None
+        self.tube_hash = ""
         self._solver = None
         self._plan: tuple[np.ndarray, np.ndarray] | None = None
         self._hold = 0
@@ -120,6 +122,7 @@ class TubeMpc:
         if not tightening.feasible or tightening.design is None:
             return False
         self.design = tightening.design
+        self.tube_hash = tightening.tube_hash
         N, term = self.N, self.cfg.mpc.terminal
         H, Aeq, G, gS, x_l, x_u = build_qp(self.design, N, term)
         self._GS = G[:, :6].toarray()
@@ -140,6 +143,23 @@ class TubeMpc:
         self._plan = None
         self._hold = 0
         return True
+
+    def update_bound(self, t_ns: int, w_max, sigma: float | None = None) -> tuple[TighteningResult, tuple]:
+        """Tighten for a new W bound; install it if feasible, else keep the current tube.
+
+        Returns the tightening result (its `action` is the declared response for the
+        coordinator) and events. A malformed or infeasible bound never replaces a good tube; with
+        no tube installed at all, `step` requests SAFE_HOLD.
+        """
+        try:
+            r = tighten(self.cfg.tube, w_max, sigma)
+        except Exception as exc:  # noqa: BLE001
+            return None, (MpcEvent(t_ns, "tube_rejected", f"tightening raised {exc!r}"),)
+        if r.feasible and self.set_tube(r):
+            return r, (MpcEvent(t_ns, "tube_installed", f"w_max accepted, margin {r.margin:.3g}"),)
+        code = "tube_rejected" if r.action == "reject_input" else "tightening_infeasible"
+        keep = "keeping the current tube" if self.design is not None else "no tube installed"
+        return r, (MpcEvent(t_ns, code, f"{r.reason}; response {r.action}; {keep}"),)
 
     # -- per step (LLP) --------------------------------------------------------------------
     def step(self, t_ns: int, x_W, x_ref_W, u_ref_W) -> ControlOutput:
@@ -182,7 +202,7 @@ class TubeMpc:
         self._hold = 0
         self.counters["ok"] += 1
         return ControlOutput(t_ns, u, v_plan[0].copy(), z_plan[0].copy(), STATUS_OK, False, str(status),
-                             int(s.result.info.iter), z_plan, v_plan, events)
+                             int(s.result.info.iter), z_plan, v_plan, events, self.tube_hash)
 
     def _control(self, v, z, x):
         u = v + self.design.K @ (x - z)
@@ -200,7 +220,7 @@ class TubeMpc:
             u = v.copy() if x is None else self._control(v, z, x)[0]
             self.counters["hold"] += 1
             return ControlOutput(t_ns, np.clip(u, -u_max, u_max), v.copy(), z.copy(), STATUS_HOLD, False,
-                                 event.code, 0, z_plan[k:], v_plan[k:], (event,))
+                                 event.code, 0, z_plan[k:], v_plan[k:], (event,), self.tube_hash)
         self.counters["safe_hold"] += 1
         if x is not None and self.design is not None:
             x_hold = np.r_[x[:3], 0.0, 0.0, 0.0]  # stop where we are
@@ -209,7 +229,8 @@ class TubeMpc:
         else:
             u, z = np.zeros(3), np.full(6, np.nan)
         ev = (event, MpcEvent(t_ns, "safe_hold_request", "no feasible plan to hold"))
-        return ControlOutput(t_ns, u, np.zeros(3), z, STATUS_SAFE_HOLD, True, event.code, 0, None, None, ev)
+        return ControlOutput(t_ns, u, np.zeros(3), z, STATUS_SAFE_HOLD, True, event.code, 0, None, None, ev,
+                             self.tube_hash)
 
 
 def _as_array(a, shape) -> np.ndarray | None:

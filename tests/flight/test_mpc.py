@@ -147,3 +147,19 @@ def test_no_tube_and_garbage_never_raise():
     out = mpc.step(1, "not a state", None, object())
     assert out.status == STATUS_SAFE_HOLD
     assert np.all(np.isfinite(out.u_W))
+
+
+def test_update_bound_keeps_good_tube_on_bad_or_infeasible_w(tres):
+    mpc = TubeMpc(TubeMpcConfig())
+    r, ev = mpc.update_bound(0, W43, 1.0)
+    assert r.feasible and ev[0].code == "tube_installed" and mpc.tube_hash == r.tube_hash
+    good_hash = mpc.tube_hash
+    r, ev = mpc.update_bound(1, [0.01, -0.01, 0, 0, 0, 0])
+    assert r.action == "reject_input" and ev[0].code == "tube_rejected"
+    r, ev = mpc.update_bound(2, [0.147, 0.0385, 0.1236, 0.0053, 0.0049, 0.0016])
+    assert r.action == "reobserve" and ev[0].code == "tightening_infeasible"
+    assert mpc.tube_hash == good_hash
+    ur = np.zeros((N, 3))
+    xr = consistent_reference(mpc.design, ur, np.r_[0.0, 1.5, 0.0, 0.0, 0.0, 0.0])
+    out = mpc.step(3, xr[0], xr, ur)
+    assert out.status == STATUS_OK and out.tube_hash == good_hash
