@@ -110,7 +110,8 @@ def main(argv: list[str] | None = None) -> int:
     res["paper_force_C_N"] = [0.452, 0.216, 0.257]
     res["quick"] = bool(args.quick)
     if not args.json:
-        print(f"tumble 600 s: energy drift {res['energy_rel_drift']:.2e}, momentum drift {res['momentum_rel_drift']:.2e}")
+        e, m = res["energy_rel_drift"], res["momentum_rel_drift"]
+        print(f"tumble 600 s: energy drift {e:.2e}, momentum drift {m:.2e}")
         print(f"plant: realtime factor {res['realtime_factor']:.1f}, HazCam {res['hazcam_ms']:.2f} ms/frame")
     print(json.dumps(res))
     return 0

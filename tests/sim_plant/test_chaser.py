@@ -34,7 +34,8 @@ def test_constant_torque_about_principal_axis_gives_uniform_angular_acceleration
     alpha = tau[2] / J[2, 2]
     np.testing.assert_allclose(b.w, [0, 0, alpha * T], atol=1e-12)
     angle = 0.5 * alpha * T * T
-    np.testing.assert_allclose(quat_to_matrix(b.q), quat_to_matrix(quat_exp(np.array([0, 0, angle]))), atol=1e-9)
+    R_expect = quat_to_matrix(quat_exp(np.array([0, 0, angle])))
+    np.testing.assert_allclose(quat_to_matrix(b.q), R_expect, atol=1e-9)
 
 
 def test_torque_free_rotation_conserves_energy_and_momentum():

@@ -31,7 +31,10 @@ def test_defaults_are_the_case_study():
         ({"target": {"inertia_T_kgm2": [[1, 0.5, 0], [0, 2, 0], [0, 0, 3]]}}, "plant.target.inertia_T_kgm2"),
         ({"target": {"inertia_T_kgm2": [[1, 0, 0], [0, 1, 0], [0, 0, 5]]}}, "plant.target.inertia_T_kgm2"),
         ({"target": {"inertia_T_kgm2": [[1, 0], [0, 1]]}}, "plant.target.inertia_T_kgm2"),
-        ({"chaser": {"inertia_C_kgm2": [[0, 0, 0], [0, 0.1, 0], [0, 0, 0.1]]}}, "plant.chaser.inertia_C_kgm2"),
+        (
+            {"chaser": {"inertia_C_kgm2": [[0, 0, 0], [0, 0.1, 0], [0, 0, 0.1]]}},
+            "plant.chaser.inertia_C_kgm2",
+        ),  # noqa: E501
         ({"chaser": {"mass_kg": -1.0}}, "plant.chaser.mass_kg"),
         ({"chaser": {"q_WC0": [0, 0, 0, 0]}}, "plant.chaser.q_WC0"),
         ({"target": {"w_T0_deg_s": [0, 1]}}, "plant.target.w_T0_deg_s"),
@@ -52,6 +55,7 @@ def test_bad_config_names_the_field(data, field):
 
 
 def test_overrides_apply():
-    data = apply_overrides({}, ["target.w_T0_deg_s=[1.0, 2.0, 3.0]", "seed=7", "scripted_motion.enabled=true"])
+    sets = ["target.w_T0_deg_s=[1.0, 2.0, 3.0]", "seed=7", "scripted_motion.enabled=true"]
+    data = apply_overrides({}, sets)
     c = load_plant_config(data)
     assert c.target.w_T0_deg_s == (1.0, 2.0, 3.0) and c.seed == 7 and c.scripted_motion.enabled

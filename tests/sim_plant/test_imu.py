@@ -24,7 +24,9 @@ def _imu(seed=1, **kw):
     return ImuModel(DT, np.random.default_rng(seed), **p)
 
 
-def _record(imu, n, f=np.zeros(3), w=np.zeros(3)):
+def _record(imu, n, f=None, w=None):
+    f = np.zeros(3) if f is None else f
+    w = np.zeros(3) if w is None else w
     out = [imu.sample(k * 16_000_000, f, w) for k in range(n)]
     return np.array([s.accel_C for s in out]), np.array([s.gyro_C for s in out])
 
@@ -78,8 +80,12 @@ def test_truth_passes_through_with_bias_reported():
     s = imu.sample(0, f, w)
     np.testing.assert_allclose(s.accel_bias_C, [1e-3, 0, 0])
     np.testing.assert_allclose(s.gyro_bias_C, [0, 2e-3, 0])
-    a, g = _record(_imu(accel_noise_density=0, gyro_noise_density=0, accel_bias_random_walk=0,
-                        gyro_bias_random_walk=0), 3, f, w)
+    a, g = _record(
+        _imu(accel_noise_density=0, gyro_noise_density=0, accel_bias_random_walk=0, gyro_bias_random_walk=0),
+        3,
+        f,
+        w,
+    )
     np.testing.assert_array_equal(a, np.tile(f, (3, 1)))
     np.testing.assert_array_equal(g, np.tile(w, (3, 1)))
 

@@ -199,6 +199,7 @@ def test_nozzle_servo_rate_limit():
     pm.submit(PmcCommand(0, 2500.0, np.ones(12)), 0)
     pm.step(0, TICK)
     travel = FACTS.max_angle - FACTS.min_angle
-    np.testing.assert_allclose(pm.telemetry(TICK).nozzle_openings, FACTS.max_flap_rate * 0.016 / travel, rtol=1e-12)
+    u1 = FACTS.max_flap_rate * 0.016 / travel
+    np.testing.assert_allclose(pm.telemetry(TICK).nozzle_openings, u1, rtol=1e-12)
     pm.step(TICK, TICK)
     np.testing.assert_allclose(pm.telemetry(2 * TICK).nozzle_openings, 1.0)

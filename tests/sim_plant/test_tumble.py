@@ -84,7 +84,12 @@ def test_case_study_matches_independent_high_accuracy_integration():
         qx, qy, qz, qw = y[:4]
         wx, wy, wz = y[4:]
         qd = 0.5 * np.array(
-            [qw * wx + qy * wz - qz * wy, qw * wy + qz * wx - qx * wz, qw * wz + qx * wy - qy * wx, -qx * wx - qy * wy - qz * wz]
+            [
+                qw * wx + qy * wz - qz * wy,
+                qw * wy + qz * wx - qx * wz,
+                qw * wz + qx * wy - qy * wx,
+                -qx * wx - qy * wy - qz * wz,
+            ]
         )
         return np.r_[qd, -Jinv @ np.cross(y[4:], J @ y[4:])]
 
