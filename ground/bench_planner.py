@@ -1,7 +1,8 @@
 """`rdv bench planner [--quick] [--json]`: planner speed and success, warm (LUT) vs cold, plus placement test.
 
-1. Builds the warm-start LUT on Dask (embedded LocalCluster) with 1 and with 2 workers (same
-   entries, separate output directories) and reports both wall times.
+1. Builds LUT entries on Dask (embedded LocalCluster) with 1 and with 2 workers (the same
+   entries, separate outputs; the whole quick LUT, a 40-entry subset in full mode) and reports
+   both wall times; then the full LUT (200 entries) on 2 workers (`lut_build_s`).
 2. Random Target queries (same distribution as the LUT: attitude uniform, |w| uniform in the
    configured range, other seed): each solved warm (nearest LUT entry) and cold (no LUT).
 3. Placement test (paper 4.2): warm queries with the Chaser start perturbed by up to 10 cm
@@ -15,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import tempfile
 import time
@@ -40,7 +42,7 @@ def run_queries(planner: Planner, lut: Lut | None, cfg: LutBuildConfig, n: int, 
     q, w = sample_tumbles(n, seed, cfg.rate_min_deg_s, cfg.rate_max_deg_s)
     rng = np.random.default_rng(seed + 7)
     J = np.asarray(cfg.J_T, dtype=float)
-    times, ok, first_try, iters = [], [], [], []
+    times, cpu, ok, first_try, iters = [], [], [], [], []
     for i in range(n):
         p0 = np.asarray(cfg.p_WC0, dtype=float).copy()
         if perturb:
@@ -52,15 +54,18 @@ def run_queries(planner: Planner, lut: Lut | None, cfg: LutBuildConfig, n: int, 
                 d = rng.standard_normal(3)
                 p0 += mag * d / np.linalg.norm(d)
         query = PlanQuery(0, q[i], w[i], J, np.asarray(cfg.p_WT, dtype=float), p0)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         warm = lut.warm_start(q[i], w[i], J, planner.cfg.start_delays_s) if lut is not None else None
         res = planner.plan(query, warm)
         times.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
         ok.append(res.plan is not None)
         first_try.append(res.plan is not None and res.report.attempts == 1)
         iters.append(res.report.iterations)
     mean, s3, mx = _stats(times)
-    return {"n": n, "mean_s": mean, "3sigma_s": s3, "max_s": mx, "success": float(np.mean(ok)),
+    cmean, cs3, _ = _stats(cpu)
+    return {"n": n, "mean_s": mean, "3sigma_s": s3, "max_s": mx, "cpu_mean_s": cmean, "cpu_3sigma_s": cs3,
+            "success": float(np.mean(ok)),
             "first_try": float(np.mean(first_try)), "evals_mean": float(np.mean(iters))}
 
 
@@ -86,16 +91,23 @@ def main(argv: list[str]) -> int:
         n_q = args.queries
     log = (lambda *a: print(*a, file=sys.stderr)) if args.json else print
     build_s: dict[int, float] = {}
+    scaling_entries = min(cfg.n_entries, 6 if quick else 40)
     with tempfile.TemporaryDirectory(prefix="rdv_lut_") as tmp:
+        lut_build_s = None
         if args.lut:
             lut = load_lut(args.lut)
         else:
-            lut = None
+            # Scaling: the same entries on 1 and on 2 workers (separate output, nothing resumed).
+            full_n = cfg.n_entries
+            cfg.n_entries = scaling_entries
             for nw in (1, 2):
                 cfg.n_workers = nw
-                lut_n, wall = build_lut(cfg, out=Path(tmp) / f"lut_{nw}w.npz", log=log)
-                build_s[nw] = wall
-                lut = lut_n
+                lut, build_s[nw] = build_lut(cfg, out=Path(tmp) / f"scaling_{nw}w.npz", log=log)
+            cfg.n_entries, cfg.n_workers = full_n, 2
+            if full_n != scaling_entries:
+                lut, lut_build_s = build_lut(cfg, out=Path(tmp) / "lut.npz", log=log)
+            else:
+                lut_build_s = build_s[2]
         planner = Planner(cfg.planner, clock=time.perf_counter)
         lut.check_scenario(np.asarray(cfg.J_T), cfg.planner.t_f_s, cfg.planner.n_free, cfg.planner.degree)
         # Warm-up: build the compiled CasADi functions outside the timed queries.
@@ -115,20 +127,28 @@ def main(argv: list[str]) -> int:
         "warm_max_s": warm["max_s"],
         "warm_success": warm["success"],
         "warm_first_try": warm["first_try"],
+        "warm_cpu_mean_s": warm["cpu_mean_s"],
+        "warm_cpu_3sigma_s": warm["cpu_3sigma_s"],
         "cold_mean_s": cold["mean_s"],
         "cold_3sigma_s": cold["3sigma_s"],
         "cold_max_s": cold["max_s"],
         "cold_success": cold["success"],
+        "cold_cpu_mean_s": cold["cpu_mean_s"],
+        "cold_cpu_3sigma_s": cold["cpu_3sigma_s"],
         "perturbed_queries": pert["n"],
         "perturbed_failure_rate": 1.0 - pert["success"],
         "perturbed_mean_s": pert["mean_s"],
         "lut_entries": lut.n_entries,
         "lut_feasible_entries": int(lut.arrays["feasible"].sum()),
-        "lut_build_s": build_s.get(2, build_s.get(1)),
+        "lut_build_s": lut_build_s,
+        "lut_build_workers": 2,
         "lut_build_1w_s": build_s.get(1),
         "lut_build_2w_s": build_s.get(2),
+        "lut_scaling_entries": scaling_entries if build_s else None,
         "lut_hash": lut.hash,
-        "sigma_convention": "3sigma = 3 * standard deviation of per-query wall time",
+        "sigma_convention": "3sigma = 3 * standard deviation of per-query time; *_s wall, *_cpu_* process CPU",
+        "load_avg_1min": os.getloadavg()[0],
+        "cpu_count": os.cpu_count(),
     }
     if quick:
         out["note"] = f"quick mode: {lut.n_entries}-entry LUT, {n_q} queries per set; not the 1000-query figure"

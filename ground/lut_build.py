@@ -69,6 +69,7 @@ def solve_entries(cfg_dict: dict, q: np.ndarray, w: np.ndarray) -> dict[str, np.
         "q_WT_start": np.tile([0.0, 0.0, 0.0, 1.0], (k, 1)),
         "w_T_start": np.zeros((k, 3)),
         "P_free_rel": np.zeros((k, pcfg.n_free, 3)),
+        "bc_rel": np.zeros((k, 4, 3)),
         "cost": np.full(k, np.nan),
         "feasible": np.zeros(k, dtype=bool),
     }
@@ -80,6 +81,9 @@ def solve_entries(cfg_dict: dict, q: np.ndarray, w: np.ndarray) -> dict[str, np.
             qs, ws = propagate_fast(q[i], w[i], J, [res.plan.delay_s])
             out["q_WT_start"][i], out["w_T_start"][i] = canonical_quat(qs[0]), ws[0]
             out["P_free_rel"][i] = res.plan.P_free_rel
+            bc = res.plan.bc_W.copy()
+            bc[[0, 2]] -= p_WT
+            out["bc_rel"][i] = bc
             out["cost"][i] = res.report.cost
             out["feasible"][i] = True
     return out
@@ -157,6 +161,7 @@ def build_lut(
         "q_WT_start": np.concatenate([results[i]["q_WT_start"] for i, _ in chunks]),
         "w_T_start": np.concatenate([results[i]["w_T_start"] for i, _ in chunks]),
         "P_free_rel": np.concatenate([results[i]["P_free_rel"] for i, _ in chunks]),
+        "bc_rel": np.concatenate([results[i]["bc_rel"] for i, _ in chunks]),
         "cost": np.concatenate([results[i]["cost"] for i, _ in chunks]),
         "feasible": np.concatenate([results[i]["feasible"] for i, _ in chunks]),
         "J_T": np.asarray(cfg.J_T, dtype=float),

@@ -4,8 +4,10 @@ Frames and conventions (docs/notation.md): the NLP is posed in W about the Targe
 mass; the Target motion is the nominal torque-free propagation of the estimate.
 
 Constraint frames, decided here once:
-- position box: the JEM workspace, an axis-aligned box in W, shrunk by the Chaser sphere radius
-  and by `box_tightening_m` (room for the tube MPC cross-section);
+- position box: the JEM workspace (paper: ~1.4 x 2.8 x 3.4 m, the volume the robots' centres may
+  move in), an axis-aligned box in W bounding the Chaser's centre of mass, shrunk by
+  `box_tightening_m` (room for the tube MPC cross-section) and, with `box_includes_radius`, also
+  by the Chaser sphere radius (when the box is the module's walls rather than a motion volume);
 - velocity box: per axis of W, `v_max_mps * vel_fraction`;
 - force: a ball |F_W| <= `force_fraction * min(F_MAX_C)`. The thrust box is per axis of C and C
   turns with the pointing rule; the ball is the largest attitude-independent set inside that box,
@@ -55,6 +57,7 @@ class PlannerConfig:
     jem_center_W: tuple[float, float, float] = (0.0, -0.25, 0.0)  # [m] the Chaser waits at y = -1.5 m
     jem_size_W: tuple[float, float, float] = field(default=(2.8, 3.4, 1.4), metadata=pos("m"))
     box_tightening_m: float = field(default=0.05, metadata=nonneg("m"))
+    box_includes_radius: bool = False  # True: jem_size_W is the walls, shrink by the Chaser radius too
     collision_margin_m: float = field(default=0.03, metadata=nonneg("m"))  # at via points
     via_margin_fraction: float = field(default=0.03, metadata=within(0.0, 0.5, "1"))  # NLP vel/force/torque shrink
     via_margin_m: float = field(default=0.01, metadata=nonneg("m"))  # NLP position-box shrink

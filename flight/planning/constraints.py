@@ -52,7 +52,9 @@ class Limits:
 def limits_from_config(cfg: PlannerConfig, chaser_radius_m: float, for_nlp: bool = False) -> Limits:
     """The declared (tightened) limits; `for_nlp` shrinks them by the via-point margins."""
     c = np.asarray(cfg.jem_center_W, dtype=float)
-    half = 0.5 * np.asarray(cfg.jem_size_W, dtype=float) - chaser_radius_m - cfg.box_tightening_m
+    half = 0.5 * np.asarray(cfg.jem_size_W, dtype=float) - cfg.box_tightening_m
+    if cfg.box_includes_radius:
+        half = half - chaser_radius_m
     s = 1.0 - cfg.via_margin_fraction if for_nlp else 1.0
     if for_nlp:
         half = half - cfg.via_margin_m

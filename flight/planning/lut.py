@@ -11,7 +11,8 @@ Arrays (N entries, n free control points):
 - `q_WT0` (N, 4) Target attitude at the query time (scalar last, w >= 0), `w_T0` (N, 3) [rad/s] in T;
 - `delay_s` (N,) chosen start delay; `q_WT_start` (N, 4), `w_T_start` (N, 3) the Target state at the
   approach start (what the solution really depends on); `P_free_rel` (N, n, 3) [m] solution control points relative
-  to the Target CoM, `cost` (N,) [N^2 s], `feasible` (N,) bool (infeasible entries are kept as a
+  to the Target CoM, `bc_rel` (N, 4, 3) the boundary conditions it was solved for ([p0, v0, p_MP, v_MP],
+  positions relative to the Target CoM; the planner corrects the guess linearly for the query's), `cost` (N,) [N^2 s], `feasible` (N,) bool (infeasible entries are kept as a
   record but never used as a warm start);
 - `J_T` (3, 3) the inertia the table was built for (any positive multiple tumbles identically),
   `p_T_MP` (3,), `p_WC0_rel` (3,) nominal Chaser start relative to the Target CoM, `t_f_s`, `degree`, `n_free`.
@@ -38,7 +39,7 @@ import numpy as np
 from flight.planning.planner import WarmStart
 
 FORMAT_VERSION = 1
-ARRAY_KEYS = ("q_WT0", "w_T0", "delay_s", "q_WT_start", "w_T_start", "P_free_rel", "cost", "feasible", "J_T",
+ARRAY_KEYS = ("q_WT0", "w_T0", "delay_s", "q_WT_start", "w_T_start", "P_free_rel", "bc_rel", "cost", "feasible", "J_T",
               "p_T_MP", "p_WC0_rel", "t_f_s", "degree", "n_free")
 
 
@@ -139,7 +140,8 @@ class Lut:
         if J_T is None or not delays:
             i = self.nearest(q_WT0, w_T0)
             d = float(self.distances(q_WT0, w_T0)[i])
-            return WarmStart(float(self.arrays["delay_s"][i]), self.arrays["P_free_rel"][i].copy(), self.hash, d)
+            return WarmStart(float(self.arrays["delay_s"][i]), self.arrays["P_free_rel"][i].copy(), self.hash, d,
+                             self.arrays["bc_rel"][i].copy())
         from flight.planning.target_motion import propagate_fast
 
         t = np.asarray(sorted(delays), dtype=float)
@@ -147,7 +149,8 @@ class Lut:
         D = self._state_distances(qd, wd)
         D[:, ~self.arrays["feasible"]] = np.inf
         k, i = np.unravel_index(int(np.argmin(D)), D.shape)
-        return WarmStart(float(t[k]), self.arrays["P_free_rel"][i].copy(), self.hash, float(D[k, i]))
+        return WarmStart(float(t[k]), self.arrays["P_free_rel"][i].copy(), self.hash, float(D[k, i]),
+                         self.arrays["bc_rel"][i].copy())
 
     def check_scenario(self, J_T: np.ndarray, t_f_s: float, n_free: int, degree: int) -> None:
         """Refuse a table built for another inertia (up to scale), approach time or spline."""

@@ -58,6 +58,7 @@ class WarmStart:
     P_free_rel: np.ndarray  # (n_free, 3) [m]
     lut_hash: str = ""
     distance: float = float("nan")  # normalised NN distance (for logs)
+    bc_rel: np.ndarray | None = None  # (4, 3) the entry's [p0, v0, p_MP, v_MP], positions relative to p_WT
 
 
 @dataclass
@@ -98,6 +99,7 @@ class Plan:
     delay_s: float
     P_free_rel: np.ndarray  # (n_free, 3) solution parameters relative to p_WT (LUT entry format)
     ctrl_W: np.ndarray  # (N, 3) full control polygon in W
+    bc_W: np.ndarray  # (4, 3) boundary conditions [p0, v0, p_MP, v_MP] in W
     knots: np.ndarray
     degree: int
 
@@ -166,6 +168,15 @@ class Planner:
         kn = self.basis.knots
         gre = np.array([kn[i + 1 : i + 1 + c.degree].mean() for i in range(N)]) / c.t_f_s
         self.xi_free = gre[2 : 2 + c.n_free]
+        H, G, _ = self.energy
+        self.M_min_energy = -np.linalg.solve(H, G)  # (n_free, 4): unconstrained optimum P = M bc
+
+    def min_energy_guess(self, bc: np.ndarray, detour: np.ndarray | None = None) -> np.ndarray:
+        """The minimum-energy spline through the boundary conditions (no inequality constraints)."""
+        P = self.M_min_energy @ bc
+        if detour is not None:
+            P = P + np.sin(np.pi * self.xi_free)[:, None] * detour[None, :]
+        return P
 
     # ------------------------------------------------------------------------------------------
     def _now(self) -> float:
@@ -260,17 +271,36 @@ class Planner:
         return [delays[i] for i in np.argsort(scores, kind="stable")]
 
     # ------------------------------------------------------------------------------------------
+    def boundary(self, q: PlanQuery, R_f, p_WTf, v_WTf, w_Tf, delay: float, p_T_MP) -> np.ndarray:
+        """bc = [p0, v0, p_MP(t_f), v_MP(t_f)] (4, 3) in W; the Chaser waits at rest before a delayed start."""
+        p_mp = p_WTf + R_f @ p_T_MP
+        v_mp = v_WTf + R_f @ np.cross(w_Tf, p_T_MP)
+        v0 = np.asarray(q.v_WC0, dtype=float) if delay == 0 else np.zeros(3)
+        return np.vstack([np.asarray(q.p_WC0, dtype=float), v0, p_mp, v_mp])
+
+    def _better_guess(self, q: PlanQuery, prep: dict, delay: float, bc: np.ndarray, guesses: list) -> np.ndarray:
+        """The guess with the smallest total constraint violation (cost breaks ties)."""
+        R, p_WT, v_WT, _ = self._window(prep, delay)
+        prob = ApproachProblem(self.cfg, self.geom, self.basis, self.energy, R, p_WT, v_WT, bc)
+        scores = []
+        for P in guesses:
+            g, _ = prob.constraints(P.ravel())
+            scores.append((float(np.maximum(g, 0.0).sum()), prob.cost(P.ravel())[0]))
+        return guesses[min(range(len(guesses)), key=lambda i: scores[i])]
+
     def solve_window(self, q: PlanQuery, prep: dict, delay: float, P0: np.ndarray, p_T_MP: np.ndarray):
         """One NLP solve for a start delay from guess P0 (n_free, 3). Returns (x, problem, info)."""
         c = self.cfg
         R, p_WT, v_WT, w_T = self._window(prep, delay)
-        p_mp = p_WT[-1] + R[-1] @ p_T_MP
-        v_mp = v_WT[-1] + R[-1] @ np.cross(w_T[-1], p_T_MP)
-        v0 = np.asarray(q.v_WC0, dtype=float) if delay == 0 else np.zeros(3)
-        bc = np.vstack([np.asarray(q.p_WC0, dtype=float), v0, p_mp, v_mp])
+        bc = self.boundary(q, R[-1], p_WT[-1], v_WT[-1], w_T[-1], delay, p_T_MP)
         prob = ApproachProblem(c, self.geom, self.basis, self.energy, R, p_WT, v_WT, bc,
                                self.fcl if c.collision_backend == "fcl" else None)
-        x, info = self._nlopt(prob, P0.ravel().copy())
+        if c.solver == "ipopt":
+            from flight.planning.ipopt_backend import solve_ipopt
+
+            x, info = solve_ipopt(prob, P0.ravel().copy(), c.max_iter, c.ftol_rel, c.max_time_s)
+        else:
+            x, info = self._nlopt(prob, P0.ravel().copy())
         return x, prob, info
 
     def _nlopt(self, prob: ApproachProblem, x0: np.ndarray):
@@ -413,10 +443,17 @@ class Planner:
             if delay not in usable:
                 continue
             R, p_WT, v_WT, w_T = self._window(prep, delay)
+            bc = self.boundary(q, R[-1], p_WT[-1], v_WT[-1], w_T[-1], delay, p_T_MP)
             if P0 is None or isinstance(P0, tuple):
-                pf = p_WT[-1] + R[-1] @ p_T_MP
                 off = None if P0 is None else P0[1]
-                P0 = self.initial_guess(p0, pf, None if off is None else np.asarray(off, dtype=float))
+                P0 = self.min_energy_guess(bc, None if off is None else np.asarray(off, dtype=float))
+            elif warm is not None and warm.bc_rel is not None:
+                # LUT solution corrected linearly for the change of boundary conditions; kept only
+                # if it starts closer to feasibility than the minimum-energy guess.
+                bc_lut = warm.bc_rel.copy()
+                bc_lut[[0, 2]] += np.asarray(q.p_WT, dtype=float)
+                P0 = P0 + self.M_min_energy @ (bc - bc_lut)
+                P0 = self._better_guess(q, prep, delay, bc, [P0, self.min_energy_guess(bc)])
             n_att += 1
             x, prob, info = self.solve_window(q, prep, delay, P0, p_T_MP)
             evals += info["evals"]
@@ -440,7 +477,7 @@ class Planner:
             return PlanResult(None, rep)
         ok, negcost, delay, x, prob, info, viol, is_warm = best
         rep = SolverReport(
-            solver="nlopt_slsqp",
+            solver=c.solver,
             status="feasible" if ok else "infeasible",
             feasible=ok,
             solver_success=bool(info["success"]),
@@ -491,6 +528,7 @@ class Planner:
             delay_s=delay,
             P_free_rel=x.reshape(-1, 3) - np.asarray(q.p_WT, dtype=float)[None, :],
             ctrl_W=ctrl,
+            bc_W=prob.bc.copy(),
             knots=self.basis.knots.copy(),
             degree=self.basis.degree,
         )

@@ -19,7 +19,7 @@ def _arrays(n=5, seed=0):
     w = rng.uniform(-0.08, 0.08, (n, 3))
     return {
         "q_WT0": q, "w_T0": w, "delay_s": np.zeros(n), "q_WT_start": q.copy(), "w_T_start": w.copy(),
-        "P_free_rel": rng.standard_normal((n, 8, 3)), "cost": rng.uniform(size=n),
+        "P_free_rel": rng.standard_normal((n, 8, 3)), "bc_rel": rng.standard_normal((n, 4, 3)), "cost": rng.uniform(size=n),
         "feasible": np.ones(n, dtype=bool), "J_T": J, "p_T_MP": np.array([0.55, 0, 0]),
         "p_WC0_rel": np.array([0, -1.5, 0.0]), "t_f_s": np.array(60.0), "degree": np.array(5),
         "n_free": np.array(8),
