@@ -1,0 +1,45 @@
+"""`rdv ground`: the ground process (uncertainty-bound service, mission commands), and `rdv ground lut build`."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import threading
+import time
+
+from interfaces.bus import open_bus
+from interfaces.config import build
+from interfaces.scenario import add_process_args, scenario_from_args
+
+
+def main(argv: list[str]) -> int:
+    if argv[:2] == ["lut", "build"]:
+        from ground.lut_build import cli
+
+        return cli(argv[2:])
+    parser = argparse.ArgumentParser(prog="rdv ground", description=__doc__,
+                                     epilog="rdv ground lut build --help: the offline LUT build")
+    add_process_args(parser)
+    parser.add_argument("--duration-s", type=float, default=None, help="stop after this many wall seconds")
+    args = parser.parse_args(argv)
+    scenario = scenario_from_args(args)
+
+    from ground.config import GroundConfig
+    from ground.process import GroundProcess
+    from ground.ucbound import UcBoundService
+    from ground.ucbound_wire import UcBoundServer
+
+    cfg = build(GroundConfig, scenario.section("ground"), "ground")
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    sim_time = [-1]
+    bus = open_bus(scenario.common.bus, "ground", sim_time_ns=lambda: sim_time[0])
+    server = UcBoundServer(UcBoundService(cfg.ucbound.max_trials, cfg.ucbound.cache_size), time.monotonic)
+    proc = GroundProcess(bus, cfg, server, sim_time)
+    bus.start_heartbeat()
+    print("rdv ground: serving ground/ucbound, mission script", cfg.mission, flush=True)
+    stop.wait(args.duration_s)
+    proc.close()
+    bus.close()
+    return 0
