@@ -52,7 +52,6 @@ class CasadiMpc:
             opts |= {"osqp": {"verbose": False, "eps_abs": 1e-9, "eps_rel": 1e-9}}
         opti.solver(self.solver_name, opts)
         self._f = opti.to_function("tube_mpc_qp", [x, Xr, Ur], [Z, V])
-        self._stats = opti
 
     def solve(self, x, x_ref, u_ref):
         Zs, Vs = self._f(np.asarray(x, float), np.asarray(x_ref, float).T, np.asarray(u_ref, float).T)

@@ -114,20 +114,20 @@ def _polygon_vertices(D2: np.ndarray, h: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True)
 class TemplateSet:
-    """S = product over axes of polygons {e_b: D2 e_b <= h_b}; rows and vertices per axis."""
+    """S = product over axes of polygons {e_b: D2_b e_b <= h_b}; rows and vertices per axis."""
 
-    D2: np.ndarray  # (M, 2) unit normals in the (p_j, v_j) plane (same for each axis)
+    D2: np.ndarray  # (3, M, 2) unit normals in each axis' (p_j, v_j) plane
     h: np.ndarray  # (3, M)
     vertices: tuple  # 3 arrays (nv, 2)
     growth: np.ndarray  # (3,) max over the template rows of h_S / h_Z, per axis
 
     def rows(self) -> tuple[np.ndarray, np.ndarray]:
         """G (3M, 6) and g (3M,) such that S = {e: G e <= g}."""
-        M = len(self.D2)
+        M = self.D2.shape[1]
         G = np.zeros((3 * M, 6))
         for b, (i, j) in enumerate(AXIS_BLOCKS):
-            G[b * M : (b + 1) * M, i] = self.D2[:, 0]
-            G[b * M : (b + 1) * M, j] = self.D2[:, 1]
+            G[b * M : (b + 1) * M, i] = self.D2[b, :, 0]
+            G[b * M : (b + 1) * M, j] = self.D2[b, :, 1]
         return G, self.h.reshape(-1)
 
     def support(self, D: np.ndarray) -> np.ndarray:
@@ -157,14 +157,16 @@ def template_rpi(rpi: RpiApprox, n_dirs: int, inflation: float, max_iter: int) -
         if np.max(np.abs(A_K[np.ix_([i, j], other)])) > 1e-12 * max(1.0, np.max(np.abs(A_K))):
             raise ValueError("A_K does not decouple by axis: template polygons need diagonal Q and R")
     th = 2 * np.pi * (np.arange(n_dirs) + 0.5) / n_dirs
-    # Normals uniform in angle in coordinates scaled by axis 0's extent (the same rows on every axis).
-    s0 = np.where(rpi.extent[[0, 3]] > 0, rpi.extent[[0, 3]], 1.0)
-    D2 = np.c_[np.cos(th) / s0[0], np.sin(th) / s0[1]]
-    D2 /= np.linalg.norm(D2, axis=1, keepdims=True)
     h_all = np.zeros((3, n_dirs))
+    D2_all = np.zeros((3, n_dirs, 2))
     verts: list = []
     growth = np.ones(3)
     for b, (i, j) in enumerate(AXIS_BLOCKS):
+        # Normals uniform in angle in this axis' coordinates scaled by Z's extent.
+        s0 = np.where(rpi.extent[[i, j]] > 0, rpi.extent[[i, j]], 1.0)
+        D2 = np.c_[np.cos(th) / s0[0], np.sin(th) / s0[1]]
+        D2 /= np.linalg.norm(D2, axis=1, keepdims=True)
+        D2_all[b] = D2
         if rpi.s == 0 or np.all(rpi.extent[[i, j]] == 0):
             verts.append(np.zeros((1, 2)))
             continue
@@ -184,7 +186,7 @@ def template_rpi(rpi: RpiApprox, n_dirs: int, inflation: float, max_iter: int) -
             return None
         h_all[b], growth[b] = h, float(np.max(h / hz))
         verts.append(V)
-    return TemplateSet(D2, h_all, tuple(verts), growth)
+    return TemplateSet(D2_all, h_all, tuple(verts), growth)
 
 
 @dataclass(frozen=True)
