@@ -248,8 +248,8 @@ class Plant:
             q_WC=q_WC,
             w_C=w_C,
             specific_force_C=self.chaser.specific_force_C.copy(),
-            F_C=pmc.F_C,
-            tau_C=pmc.tau_C,
+            F_C=np.zeros(3) if self.scripted is not None else pmc.F_C,  # scripted: nothing applied
+            tau_C=np.zeros(3) if self.scripted is not None else pmc.tau_C,
             F_dist_W=self._F_dist_W.copy(),
             p_WT=p_WT,
             v_WT=v_WT,

@@ -202,7 +202,7 @@ class PropulsionModule:
     ):
         self.facts = facts
         # Astrobee's PMC runs its impellers at the flight modes' speeds; 0 stops them
-        self.set_points = np.array([0.0, *facts.impeller_speeds_rpm]) if set_points_only else None
+        self.set_points = (0.0, *facts.impeller_speeds_rpm) if set_points_only else None
         self.model = ThrustModel(facts, thrust_scale)
         self.timeout_ns = int(round((facts.command_timeout_s if timeout_s is None else timeout_s) * NS_PER_S))
         self.tau_spin = float(spinup_time_constant_s)  # [s]
@@ -239,14 +239,16 @@ class PropulsionModule:
             sp = np.asarray(cmd.impeller_speed_rpm, dtype=float)
             if u.shape != (12,) or sp.shape not in ((), (2,)):
                 return self._reject("bad_shape")
-            if not (np.all(np.isfinite(u)) and np.all(np.isfinite(sp))):
+            lo, hi = float(u.min()), float(u.max())  # NaN propagates into both
+            speeds = [float(v) for v in sp.ravel()]
+            if not (math.isfinite(lo) and math.isfinite(hi) and all(math.isfinite(v) for v in speeds)):
                 return self._reject("not_finite")
-            if np.any(u < 0.0) or np.any(u > 1.0):
+            if lo < 0.0 or hi > 1.0:
                 return self._reject("opening_out_of_range")
-            if np.any(sp < 0.0) or np.any(sp > self.max_speed_rpm):
+            if any(v < 0.0 or v > self.max_speed_rpm for v in speeds):
                 return self._reject("speed_out_of_range")
-            if self.set_points is not None and not np.all(
-                np.min(np.abs(np.subtract.outer(np.atleast_1d(sp), self.set_points)), axis=1) < 1e-6
+            if self.set_points is not None and not all(
+                any(abs(v - sp_ok) < 1e-6 for sp_ok in self.set_points) for v in speeds
             ):
                 return self._reject("speed_not_a_set_point")
         except (TypeError, ValueError):
@@ -280,7 +282,10 @@ class PropulsionModule:
         return target - sgn * e_end
 
     def _update_thrust_cache(self) -> None:
-        self.s.thrust = self.model.thrusts(self.s.theta, self.s.omega)
+        key = (self.s.theta.tobytes(), self.s.omega.tobytes())
+        if key != getattr(self, "_thrust_key", None):  # actuators moved: recompute
+            self.s.thrust = self.model.thrusts(self.s.theta, self.s.omega)
+            self._thrust_key = key
 
     def step(self, t_ns: int, dt_ns: int) -> tuple[np.ndarray, np.ndarray]:
         """Advance actuators over [t_ns, t_ns + dt_ns]; return the mean (F_C, tau_C) over it."""

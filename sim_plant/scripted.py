@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .rotations import matrix_to_quat, quat_conj, quat_log, quat_mul, quat_to_matrix
+from .rotations import cross3, matrix_to_quat, quat_conj, quat_log, quat_mul, quat_to_matrix
 
 
 @dataclass(frozen=True)
@@ -67,11 +67,11 @@ class ScriptedMotion:
 
     def _attitude(self, p_WC: np.ndarray, p_WT: np.ndarray) -> np.ndarray:
         x = p_WT - p_WC
-        x /= np.linalg.norm(x)
-        y = np.cross(self.z_ref, x)
-        y /= np.linalg.norm(y)
-        z = np.cross(x, y)
-        return matrix_to_quat(np.column_stack([x, y, z]))
+        x /= math.sqrt(float(x @ x))
+        y = cross3(self.z_ref, x)
+        y /= math.sqrt(float(y @ y))
+        z = cross3(x, y)
+        return matrix_to_quat(np.array([x, y, z]).T)
 
     def pose(self, t_s: float, p_WT: np.ndarray, v_WT: np.ndarray | None = None):
         """Kinematic truth at t_s [s]; the Target moves with constant velocity v_WT [m/s]."""
