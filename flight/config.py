@@ -1,10 +1,11 @@
 """Flight configuration: the top-level `FlightConfig` and the executive's own sub-configs.
 
 Built from the `flight:` section of a scenario with `interfaces.config.build(FlightConfig,
-data, "flight")`; `--set flight.timing.llp_slowdown=20` overrides a field. Defaults are the
-paper's and Astrobee's values. The tube MPC (`flight/control/config.py`) and the planner
-(`flight/planning/`) own their configs; until they exist, `mpc` and `planner` are free-form
-slots that those packages will build their own dataclasses from.
+data, "flight")`; the scenario's top-level `timing:` section (`--set timing.llp_slowdown=20`)
+is built into `FlightConfig.timing` by `flight_config_from_scenario`. Defaults are the
+paper's and Astrobee's values. The tube MPC (`flight/control/config.py`), the planner
+(`flight/planning/config.py`) and SLAM (`flight/estimation/config.py`) own their configs;
+they are composed here as `mpc`, `planner` and `slam`.
 """
 
 from __future__ import annotations
@@ -13,7 +14,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from interfaces.config import ConfigError, nonneg, pos, within
+from flight.control.config import TubeMpcConfig
+from flight.estimation.config import SlamConfig
+from flight.planning.config import PlannerConfig
+from interfaces.config import ConfigError, build, nonneg, pos, within
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 ASTROBEE_YAML = REPO_ROOT / "assets" / "astrobee.yaml"
@@ -89,6 +93,9 @@ class StationKeepingConfig:
     zeta: float = field(default=1.0, metadata=pos(""))
     f_max_W: float = field(default=0.2, metadata=pos("N"))  # norm limit on the commanded force
     v_max: float = field(default=0.1, metadata=pos("m/s"))  # per-axis speed limit (paper 2.3)
+    # Without a configured hold point, hold where navigation puts C once its position sigma
+    # has settled below this (before that, no force: the Chaser starts at rest).
+    settle_sigma_m: float = field(default=0.008, metadata=pos("m"))
 
 
 @dataclass
@@ -165,11 +172,23 @@ class FlightConfig:
     nav: NavConfig = field(default_factory=NavConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     coordinator: CoordinatorConfig = field(default_factory=CoordinatorConfig)
-    # Prior knowledge of the Target's centre of mass in W [m] (used until SLAM estimates it)
-    # and the standoff hold point of C in W [m] (None: hold where navigation first puts C).
-    p_WT_prior: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    # Prior knowledge of the Target's centre of mass in W [m] (used until SLAM estimates it;
+    # the case study's Target sits 1.5 m from the Chaser along W y) and the standoff hold
+    # point of C in W [m] (None: hold where navigation first puts C).
+    p_WT_prior: tuple[float, float, float] = (0.0, -0.75, 0.0)
     p_WC_hold: tuple[float, float, float] | None = None
-    # Slots for other packages' configs (built by those packages from these mappings).
-    mpc: dict[str, Any] = field(default_factory=dict)  # flight/control/config.py (tube MPC)
-    planner: dict[str, Any] = field(default_factory=dict)  # flight/planning/ (planner)
-    slam: dict[str, Any] = field(default_factory=dict)  # flight/estimation/ (SLAM)
+    mpc: TubeMpcConfig = field(default_factory=TubeMpcConfig)  # flight/control/config.py
+    planner: PlannerConfig = field(default_factory=PlannerConfig)  # flight/planning/config.py
+    slam: SlamConfig = field(default_factory=SlamConfig)  # flight/estimation/config.py
+
+
+def flight_config_from_scenario(raw: dict[str, Any]) -> FlightConfig:
+    """FlightConfig from a scenario tree: the `flight` section, `timing` from the top level, `seed`."""
+    flight = dict(raw.get("flight") or {})
+    if "timing" in flight:
+        raise ConfigError("flight.timing", "set the emulated processors in the top-level 'timing' section")
+    cfg = build(FlightConfig, flight, "flight")
+    cfg.timing = build(TimingConfig, raw.get("timing") or {}, "timing")
+    if "seed" in raw and "seed" not in flight:
+        cfg.seed = int(raw["seed"])
+    return cfg

@@ -25,6 +25,7 @@ the precomputed tables.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -140,39 +141,70 @@ class ForceAllocator:
             idx = np.arange(i0, i1 + 1)
             self._branch.append((idx, G[idx]))
         self._nozzles_of = [np.flatnonzero(m.module == k) for k in range(2)]
+        self._inv_2cd = 1.0 / (2.0 * m.cd)
+        self._inv_2cd2 = 1.0 / (2.0 * m.cd**2)
+        self._zeros12 = np.zeros(12)
+        self._omega2_sp = np.full(2, (self.rpm * 2.0 * math.pi / 60.0) ** 2)  # [(rad/s)^2]
 
     def allocate(
         self, F_C: np.ndarray, tau_C: np.ndarray, impeller_rpm: np.ndarray | float | None = None
     ) -> PmcSetpoint:
         """Openings for the wrench. `impeller_rpm`: actual speeds per module (default: the set point)."""
-        m = self.model
-        w = np.concatenate([np.asarray(F_C, float), np.asarray(tau_C, float)])
+        w = np.concatenate([np.asarray(F_C, float).ravel(), np.asarray(tau_C, float).ravel()])
         if w.shape != (6,) or not np.all(np.isfinite(w)):
             return self._closed(f"bad wrench {w.tolist()}")
-        b = np.concatenate([self.W * w, np.zeros(12)])
-        T, _ = nnls(self._A_aug, b, maxiter=200)
-        wn = float(np.linalg.norm(self.W * w))
-        residual = float(np.linalg.norm(self.W * (self.M @ T - w)) / wn) if wn > 0 else 0.0
-        rpm = np.broadcast_to(np.asarray(self.rpm if impeller_rpm is None else impeller_rpm, float), (2,))
-        omega2 = (rpm * 2.0 * np.pi / 60.0) ** 2  # [(rad/s)^2]
+        Ww = self.W * w
+        T, _ = nnls(self._A_aug, np.concatenate([Ww, self._zeros12]), maxiter=200)
+        wn = math.sqrt(float(Ww @ Ww))
+        res = self.W * (self.M @ T) - Ww
+        residual = math.sqrt(float(res @ res)) / wn if wn > 0 else 0.0
+        if impeller_rpm is None:
+            omega2 = self._omega2_sp
+        else:
+            rpm = np.asarray(impeller_rpm, float) * np.ones(2)
+            omega2 = (rpm * (2.0 * math.pi / 60.0)) ** 2  # [(rad/s)^2]
         s = 1.0
-        for k in range(2):
-            s = min(s, self._max_scale(k, T, omega2[k]))
-        T = T * s
-        u = np.zeros(12)
-        for k in range(2):
-            ii = self._nozzles_of[k]
-            S = float(np.sum(T[ii] / (2.0 * m.cd[ii])))
-            if S <= 0.0 or omega2[k] <= 0.0:
-                continue
-            idx, G = self._branch[k]
-            g_needed = S / omega2[k]
-            cq_i = np.interp(g_needed, G, idx.astype(float))
-            dp = np.interp(cq_i, np.arange(_GRID, dtype=float), self._dp1) * omega2[k]
-            area = T[ii] / (2.0 * m.cd[ii] ** 2 * dp)
-            u[ii] = self._opening(area, ii)
+        ok, need = self._needed_areas(T, omega2)
+        if not ok:  # saturated: the largest scale both modules can deliver, direction kept
+            s = min(self._max_scale(k, T, float(omega2[k])) for k in range(2))
+            T = T * s
+            ok, need = self._needed_areas(T, omega2)
+        u = self._opening(np.minimum(need, self.a_max))
         Fw = self.M @ T
         return PmcSetpoint(self.rpm, u, T, Fw[:3], Fw[3:], s, s < 1.0 - 1e-9, residual)
+
+    def _needed_areas(self, T: np.ndarray, omega2: np.ndarray) -> tuple[bool, np.ndarray]:
+        """Open areas [m^2] the thrusts T need at each module's operating point, and whether
+        both modules can deliver them (fan curve reachable, no nozzle beyond full open)."""
+        m = self.model
+        S = np.bincount(m.module, weights=T * self._inv_2cd, minlength=2)
+        dp = np.zeros(2)  # [Pa]
+        ok = True
+        for k in range(2):
+            if S[k] <= 1e-15:
+                continue
+            if omega2[k] <= 0.0:
+                ok = False
+                continue
+            dp[k] = self._pressure(k, S[k] / omega2[k]) * omega2[k]
+            if dp[k] <= 0.0:
+                ok = False
+        dp_n = dp[m.module]
+        need = np.where(dp_n > 0.0, T * self._inv_2cd2 / np.where(dp_n > 0.0, dp_n, 1.0), 0.0)
+        ok = ok and bool(np.all(need <= self.a_max * (1.0 + 1e-9)))
+        return ok, need
+
+    def _pressure(self, k: int, g: float) -> float:
+        """[Pa per (rad/s)^2] at the first fan operating point with capacity G = g; 0 if none."""
+        idx, G = self._branch[k]
+        if g > G[-1] * (1.0 + 1e-12):
+            return 0.0
+        j = int(np.searchsorted(G, g))
+        if j == 0:
+            return float(self._dp1[idx[0]])
+        f = (g - G[j - 1]) / (G[j] - G[j - 1])
+        i0 = int(idx[j - 1])
+        return float(self._dp1[i0] + f * (self._dp1[i0 + 1] - self._dp1[i0]))
 
     def _max_scale(self, k: int, T: np.ndarray, omega2: float) -> float:
         """Largest s in [0, 1] with s*T deliverable by module k (pressure and full-open areas)."""
@@ -192,11 +224,13 @@ class ForceAllocator:
         s_ok = np.minimum(s_eq, s_area)
         return float(min(1.0, max(0.0, np.max(s_ok))))
 
-    def _opening(self, area: np.ndarray, ii: np.ndarray) -> np.ndarray:
+    def _opening(self, area: np.ndarray) -> np.ndarray:
+        """Openings u in [0, 1] giving the open areas (inverse of steps 1-2 of the model)."""
         m = self.model
-        c = (m.intake_height - area / (m.flap_count * m.width[ii])) / m.flap_length
-        th = np.arccos(np.clip(c, -1.0, 1.0))
-        return np.clip((th - m.theta_min) / (m.theta_max - m.theta_min), 0.0, 1.0)
+        c = (m.intake_height - area / (m.flap_count * m.width)) / m.flap_length
+        th = np.arccos(np.minimum(np.maximum(c, -1.0), 1.0))
+        u = (th - m.theta_min) / (m.theta_max - m.theta_min)
+        return np.minimum(np.maximum(u, 0.0), 1.0)
 
     def _closed(self, why: str) -> PmcSetpoint:
         z = np.zeros(12)

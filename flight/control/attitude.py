@@ -16,10 +16,10 @@ Output: `tau_C` [N m] and diagnostics. State: none (a pure law).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from flight.config import AttitudeConfig
 
@@ -32,21 +32,61 @@ class AttitudeOutput:
     saturated: bool
 
 
+def quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a unit quaternion [x, y, z, w] (one quaternion, fast)."""
+    x, y, z, w = (float(v) for v in q)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b of two 3-vectors (np.cross is slow on single vectors)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
+def _norm(v: np.ndarray) -> float:
+    return math.sqrt(float(v @ v))
+
+
+def matrix_to_quat(R: np.ndarray) -> np.ndarray:
+    """Unit quaternion [x, y, z, w] (w >= 0) of a rotation matrix (Shepperd's method)."""
+    tr = R[0, 0] + R[1, 1] + R[2, 2]
+    if tr > 0.0:
+        s = 2.0 * math.sqrt(1.0 + tr)
+        q = np.array([(R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s, 0.25 * s])
+    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2])
+        q = np.array([0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s, (R[2, 1] - R[1, 2]) / s])
+    elif R[1, 1] > R[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2])
+        q = np.array([(R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s, (R[0, 2] - R[2, 0]) / s])
+    else:
+        s = 2.0 * math.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1])
+        q = np.array([(R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s, (R[1, 0] - R[0, 1]) / s])
+    q /= math.sqrt(float(q @ q))
+    return -q if q[3] < 0 else q
+
+
 def pointing_attitude(p_WC: np.ndarray, p_WT: np.ndarray, R_WC: np.ndarray) -> np.ndarray:
     """Desired R_WC: x on the line of sight to the Target, roll kept as close to the current one as possible."""
     los = np.asarray(p_WT, float) - np.asarray(p_WC, float)
-    n = np.linalg.norm(los)
+    n = _norm(los)
     if n < 1e-6:
         return R_WC.copy()
     x = los / n
     z = R_WC[:, 2] - (R_WC[:, 2] @ x) * x
-    if np.linalg.norm(z) < 1e-6:  # current z on the line of sight: use current y to fix roll
+    if _norm(z) < 1e-6:  # current z on the line of sight: use current y to fix roll
         y = R_WC[:, 1] - (R_WC[:, 1] @ x) * x
-        y /= np.linalg.norm(y)
-        z = np.cross(x, y)
+        y /= _norm(y)
+        z = _cross(x, y)
     else:
-        z /= np.linalg.norm(z)
-        y = np.cross(z, x)
+        z /= _norm(z)
+        y = _cross(z, x)
     return np.column_stack([x, y, z])
 
 
@@ -62,6 +102,7 @@ class AttitudeController:
         self.Kp = self.J * (wn * wn)  # [N m / rad]
         self.Kd = self.J * (2.0 * z * wn)  # [N m s / rad]
         self.w_max = cfg.w_max  # [rad/s]
+        self._kp_kd = np.diag(self.Kp) / np.diag(self.Kd)  # [1/s]
 
     def step(
         self,
@@ -73,7 +114,8 @@ class AttitudeController:
         v_WC: np.ndarray | None = None,
         v_WT: np.ndarray | None = None,
     ) -> AttitudeOutput:
-        R_WC = Rotation.from_quat(q_WC).as_matrix()
+        q = np.asarray(q_WC, float)
+        R_WC = quat_to_matrix(q / math.sqrt(float(q @ q)))
         R_des = pointing_attitude(p_WC, p_WT, R_WC)
         return self.track(R_WC, np.asarray(w_C, float), R_des, self._los_rate(p_WC, p_WT, v_WC, v_WT))
 
@@ -82,25 +124,22 @@ class AttitudeController:
     ) -> AttitudeOutput:
         """Torque to bring R_WC to R_WC_des (with desired rate `w_des_W`, in W)."""
         R_err = R_WC_des.T @ R_WC  # current relative to desired, in the desired frame
-        q_err = Rotation.from_matrix(R_err).as_quat()
-        if q_err[3] < 0:
-            q_err = -q_err
+        q_err = matrix_to_quat(R_err)  # shortest way: w >= 0
         e_C = 2.0 * q_err[:3]  # [rad] small-angle error, in C (≈ desired frame)
-        kp_kd = np.diag(self.Kp) / np.diag(self.Kd)
-        w_ref = -kp_kd * e_C
-        n = np.linalg.norm(w_ref)
+        w_ref = -self._kp_kd * e_C
+        n = math.sqrt(float(w_ref @ w_ref))
         if n > self.w_max:
             w_ref *= self.w_max / n
         w_ref = w_ref + R_WC.T @ w_des_W
-        tau = self.Kd @ (w_ref - w_C) + np.cross(w_C, self.J @ w_C)
-        scale = np.max(np.abs(tau) / self.tau_max)
+        tau = self.Kd @ (w_ref - w_C) + _cross(w_C, self.J @ w_C)
+        scale = float(np.max(np.abs(tau) / self.tau_max))
         saturated = bool(scale > 1.0)
         if saturated:
             tau = tau / scale
         x_C_W = R_WC[:, 0]
         x_des = R_WC_des[:, 0]
-        err = float(np.arccos(np.clip(x_C_W @ x_des, -1.0, 1.0)))
-        return AttitudeOutput(tau, Rotation.from_matrix(R_WC_des).as_quat(), err, saturated)
+        err = math.acos(min(1.0, max(-1.0, float(x_C_W @ x_des))))
+        return AttitudeOutput(tau, matrix_to_quat(R_WC_des), err, saturated)
 
     @staticmethod
     def _los_rate(p_WC, p_WT, v_WC, v_WT) -> np.ndarray:
@@ -114,4 +153,4 @@ class AttitudeController:
         rr = float(r @ r)
         if rr < 1e-9:
             return np.zeros(3)
-        return np.cross(r, v) / rr
+        return _cross(r, v) / rr

@@ -15,12 +15,13 @@ Attitude error is right-multiplied: R_WC = R_hat exp([dtheta]x), dtheta in C.
 from __future__ import annotations
 
 import bisect
+import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from flight.config import NavConfig
+from flight.control.attitude import matrix_to_quat, quat_to_matrix
 
 
 @dataclass
@@ -39,12 +40,31 @@ class NavEstimate:
     source: str = "nav_placeholder"
 
 
+_I3 = np.eye(3)
+_I3.flags.writeable = False
+
+
 def _skew(v: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
 
 
 def _exp(phi: np.ndarray) -> np.ndarray:
-    return Rotation.from_rotvec(phi).as_matrix()
+    """Rotation matrix of a rotation vector (Rodrigues), fast for one vector."""
+    th2 = float(phi @ phi)
+    K = _skew(phi)
+    if th2 < 1e-12:
+        return _I3 + K + 0.5 * (K @ K)
+    th = math.sqrt(th2)
+    return _I3 + (math.sin(th) / th) * K + ((1.0 - math.cos(th)) / th2) * (K @ K)
+
+
+def _log(R: np.ndarray) -> np.ndarray:
+    """Rotation vector of a rotation matrix (via its quaternion, w >= 0: the shortest way)."""
+    q = matrix_to_quat(R)
+    s = math.sqrt(float(q[:3] @ q[:3]))
+    if s < 1e-12:
+        return 2.0 * q[:3]
+    return (2.0 * math.atan2(s, q[3]) / s) * q[:3]
 
 
 class NavPlaceholder:
@@ -70,6 +90,12 @@ class NavPlaceholder:
         self.n_rejected = 0
         self.n_late = 0
         self.n_reinit = 0
+        self._F = np.eye(15)
+        c = self.cfg
+        self._Q_rate = np.diag(  # continuous-time process noise densities, squared
+            [0.0] * 3 + [c.accel_noise**2] * 3 + [c.gyro_noise**2] * 3 + [c.gyro_bias_walk**2] * 3
+            + [c.accel_bias_walk**2] * 3
+        )  # fmt: skip
         self._gated = 0
 
     # ------------------------------------------------------------------ inputs
@@ -124,7 +150,7 @@ class NavPlaceholder:
             t_ns=int(self.t_ns),
             p_WC=self.p.copy(),
             v_WC=self.v.copy(),
-            q_WC=Rotation.from_matrix(self.R).as_quat(),
+            q_WC=matrix_to_quat(self.R),
             w_C=self.w_C.copy(),
             sigma_p=d[0:3],
             sigma_v=d[3:6],
@@ -157,24 +183,20 @@ class NavPlaceholder:
         self.v = self.v + Ra * dt
         self.R = self.R @ _exp(w * dt)
         self.w_C = w
-        F = np.eye(15)
-        F[0:3, 3:6] = np.eye(3) * dt
-        F[3:6, 6:9] = -self.R @ _skew(a) * dt
+        F = self._F
+        F[0:3, 3:6] = _I3 * dt
+        F[3:6, 6:9] = -(self.R @ _skew(a)) * dt
         F[3:6, 12:15] = -self.R * dt
         F[6:9, 6:9] = _exp(-w * dt)
-        F[6:9, 9:12] = -np.eye(3) * dt
-        Q = np.zeros((15, 15))
-        Q[3:6, 3:6] = np.eye(3) * c.accel_noise**2 * dt
-        Q[6:9, 6:9] = np.eye(3) * c.gyro_noise**2 * dt
-        Q[9:12, 9:12] = np.eye(3) * c.gyro_bias_walk**2 * dt
-        Q[12:15, 12:15] = np.eye(3) * c.accel_bias_walk**2 * dt
+        F[6:9, 9:12] = -_I3 * dt
+        Q = self._Q_rate * dt
         self.P = F @ self.P @ F.T + Q
         self.t_ns = t_ns
 
     def _pose_update(self, t_ns: int, p_m: np.ndarray, q_m: np.ndarray, sp: float, sa: float) -> None:
         self.n_pose += 1
         c = self.cfg
-        R_m = Rotation.from_quat(q_m).as_matrix()
+        R_m = quat_to_matrix(q_m)
         if not self.initialized:
             self.p, self.v, self.R = p_m.copy(), np.zeros(3), R_m
             P = np.zeros(15)
@@ -191,13 +213,13 @@ class NavPlaceholder:
             self._propagate(t_ns, *self._last_imu)  # bring the state to the measurement time
         elif t_ns < self.t_ns:
             self.n_late += 1  # applied at the current time: error ~ v * lateness, small here
-        r = np.concatenate([p_m - self.p, Rotation.from_matrix(self.R.T @ R_m).as_rotvec()])
+        r = np.concatenate([p_m - self.p, _log(self.R.T @ R_m)])
         H = np.zeros((6, 15))
         H[0:3, 0:3] = np.eye(3)
         H[3:6, 6:9] = np.eye(3)
         Rn = np.diag([sp**2] * 3 + [sa**2] * 3)
         S = H @ self.P @ H.T + Rn
-        Sinv = np.linalg.inv(S)
+        Sinv = np.linalg.inv(S)  # 6 x 6
         if float(r @ Sinv @ r) > c.gate_chi2:
             self.n_rejected += 1
             self._gated += 1

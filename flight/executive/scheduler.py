@@ -30,6 +30,8 @@ function's output for this release, if it has one).
 
 from __future__ import annotations
 
+import gc
+import threading
 import time
 import traceback
 from collections.abc import Callable
@@ -98,6 +100,7 @@ class TaskTiming:
     cancelled: int = 0
     degraded_runs: int = 0
     exceptions: int = 0
+    gc_excluded_ms: float = 0.0  # host garbage-collection time inside runs, not charged (x slowdown)
 
 
 @dataclass
@@ -114,6 +117,41 @@ class TimingReport:
 
     def by_name(self) -> dict[str, TaskTiming]:
         return {t.name: t for t in self.tasks}
+
+
+class _GcClock:
+    """Thread CPU time spent in Python's garbage collector, per thread.
+
+    A collection that happens to start inside a task run is an artefact of emulating the flight
+    code in Python (the LLP runs compiled code); the scheduler subtracts it from the run and
+    reports it separately instead of charging it."""
+
+    def __init__(self, cpu_clock_ns: Callable[[], int]):
+        self._cpu = cpu_clock_ns
+        self._local = threading.local()
+        gc.callbacks.append(self._cb)
+
+    def _cb(self, phase: str, info: dict) -> None:
+        loc = self._local
+        if phase == "start":
+            loc.t0 = self._cpu()
+        elif getattr(loc, "t0", None) is not None:
+            loc.total = getattr(loc, "total", 0) + self._cpu() - loc.t0
+            loc.t0 = None
+
+    def total_ns(self) -> int:
+        return getattr(self._local, "total", 0)
+
+
+_GC_CLOCK: _GcClock | None = None
+
+
+def _gc_clock() -> _GcClock:
+    """The one collector hook of the process (shared by all schedulers)."""
+    global _GC_CLOCK
+    if _GC_CLOCK is None:
+        _GC_CLOCK = _GcClock(time.thread_time_ns)
+    return _GC_CLOCK
 
 
 @dataclass
@@ -186,6 +224,7 @@ class Scheduler:
         tick_ns: int = LLP_TICK_NS,
         sink: Callable[[str, Any, int, int], None] | None = None,
         cpu_clock_ns: Callable[[], int] = time.thread_time_ns,
+        exclude_gc: bool = True,
     ):
         if mode not in MODES:
             raise ValueError(f"timing mode {mode!r} not one of {MODES}")
@@ -195,6 +234,12 @@ class Scheduler:
         self.tick_ns = tick_ns
         self.sink = sink
         self._cpu = cpu_clock_ns
+        # GC time is measured with the real thread clock, so only when that is the task clock.
+        use_gc = mode == "measured" and exclude_gc and cpu_clock_ns is time.thread_time_ns
+        self._gc = _gc_clock() if use_gc else None
+        # GC time is measured with the real thread clock, so only when that is the task clock.
+        use_gc = mode == "measured" and exclude_gc and cpu_clock_ns is time.thread_time_ns
+        self._gc = _gc_clock() if use_gc else None
         self._procs = {LLP: _Processor(LLP, llp_slowdown), MLP: _Processor(MLP, mlp_slowdown)}
         self._tasks: dict[str, _TaskState] = {}
         self._events: list[SchedEvent] = []
@@ -402,6 +447,7 @@ class Scheduler:
 
     def _run(self, spec: TaskSpec, fn: Callable[[int], Any], t_ns: int) -> tuple[Any, bool, int]:
         measured = self.mode == "measured"
+        g0 = self._gc.total_ns() if self._gc is not None else 0
         c0 = self._cpu() if measured else 0
         try:
             out, ok = fn(t_ns), True
@@ -411,7 +457,10 @@ class Scheduler:
                 t_ns, spec.name, "exception", traceback.format_exception_only(type(exc), exc)[-1].strip()
             )
         c1 = self._cpu() if measured else 0
-        return out, ok, max(0, c1 - c0)
+        gc_ns = (self._gc.total_ns() - g0) if self._gc is not None else 0
+        if gc_ns:
+            self._tasks[spec.name].stats.gc_excluded_ms += gc_ns / 1e6
+        return out, ok, max(0, c1 - c0 - gc_ns)
 
     def _cancel(self, job: _Job, t_ns: int, why: str) -> None:
         proc = self._procs[job.task.spec.processor]

@@ -1,0 +1,396 @@
+"""The flight executive without I/O: components, their rate groups, and the data between them.
+
+`FlightExecutive` owns the components (navigation placeholder, PD tracker / tube MPC slot,
+attitude law, force allocation, coordinator, safety monitor, watchdog), declares them as
+tasks of the emulated LLP and MLP (`Scheduler`), and keeps the blackboard through which task
+outputs reach other tasks once they have taken effect. The process wiring (`flight/process.py`)
+feeds it sensor data as it arrives and calls `tick(t_ns, wall_ns)` once per plant clock tick;
+the returned `TickResult` holds the PMC command to publish (or None), and what to report.
+
+Tasks (config `timing.tasks`):
+  LLP  nav      62.5 Hz  IMU propagation + localization updates (PLACEHOLDER navigation)
+  LLP  ctl      62.5 Hz  attitude law + force allocation -> PMC set point (the command re-sent
+                         every tick; the 5 Hz force is held between tracker runs)
+  LLP  tracker   5 Hz    station keeping / approach force in W (PD PLACEHOLDER for the tube MPC)
+  MLP  slam      1 Hz    Target estimate (PLACEHOLDER: the configured prior of its centre)
+  MLP  coordinator 10 Hz safety monitor + mission state machine
+  MLP  planner  on demand (no planner wired yet: PLAN completes on an injected event)
+
+Sensor data is used one tick after its sample time (`t_sample <= t - tick`): the plant
+publishes a tick's sensors before that tick's clock message, and flight waits for the IMU of
+the current tick before running it, so everything up to the previous tick has arrived
+whatever the transport's interleaving. That keeps deterministic mode byte-reproducible.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from flight.config import FlightConfig
+from flight.control.allocation import ForceAllocator, PmcSetpoint
+from flight.control.attitude import AttitudeController
+from flight.control.pd_tracker import PdTracker
+from flight.estimation.nav_placeholder import NavEstimate, NavPlaceholder
+from flight.executive.coordinator import Coordinator, Ev, Mode, State
+from flight.executive.safety import SafetyInputs, SafetyMonitor, Watchdog
+from flight.executive.scheduler import LLP, MLP, SchedEvent, Scheduler, TaskSpec, TimingReport
+from interfaces.timebase import LLP_TICK_NS, s_to_ns
+
+EVENTS_PER_KIND = 5  # scheduler events reported individually per (task, kind), then every 100th
+
+
+@dataclass
+class ForceCommand:
+    """Tracker output: force in W, held by the LLP ctl task until the next tracker run."""
+
+    t_ns: int
+    F_W: np.ndarray  # [N]
+    mode: Mode
+    p_ref_W: np.ndarray  # [m]
+    saturated: bool
+
+
+@dataclass
+class ControlOutput:
+    """ctl task output: the PMC set point and the wrench it stands for."""
+
+    t_ns: int
+    setpoint: PmcSetpoint
+    F_W: np.ndarray  # [N] requested force in W
+    F_C: np.ndarray  # [N] requested force in C
+    tau_C: np.ndarray  # [N m] requested torque in C
+    pointing_err_rad: float
+    mode: Mode
+
+
+@dataclass
+class TargetInfo:
+    """slam task output (placeholder): the Target's centre of mass in W."""
+
+    t_ns: int
+    p_WT: np.ndarray  # [m]
+    v_WT: np.ndarray  # [m/s]
+    valid: bool
+    source: str = "prior"
+
+
+@dataclass
+class CoordOutput:
+    """coordinator task output: the state machine's state and the monitor's verdict."""
+
+    t_ns: int
+    state: State
+    mode: Mode
+    healthy: bool
+    active_trips: tuple[str, ...]
+
+
+@dataclass
+class ExecEvent:
+    """An event to publish (the shape of `msgs.Event`)."""
+
+    t_ns: int
+    severity: str  # "info", "warning", "error", "fatal"
+    component: str
+    code: str
+    reason: str
+    data: dict[str, str] = field(default_factory=dict)
+
+
+@dataclass
+class TickResult:
+    t_ns: int
+    command: PmcSetpoint | None  # None: publish nothing this tick (watchdog expired: fail silent)
+    control: ControlOutput | None
+    nav: NavEstimate | None
+    events: list[ExecEvent]
+    status_changed: bool
+
+
+class FlightExecutive:
+    """Components + scheduler + blackboard; see module docstring. No I/O, no clock reads."""
+
+    def __init__(self, cfg: FlightConfig | None = None, realtime: bool = False,
+                 cpu_clock_ns: Callable[[], int] | None = None):  # fmt: skip
+        self.cfg = cfg = cfg or FlightConfig()
+        self.realtime = realtime
+        self.nav = NavPlaceholder(cfg.nav)
+        self.tracker = PdTracker(cfg.station_keeping)
+        self.attitude = AttitudeController(cfg.attitude)
+        self.alloc = ForceAllocator(cfg.allocation)
+        self.coord = Coordinator(
+            observe_ns=s_to_ns(cfg.coordinator.observe_s), auto_start=cfg.coordinator.auto_start
+        )
+        self.monitor = SafetyMonitor(cfg.safety)
+        self.watchdog = Watchdog(s_to_ns(cfg.safety.watchdog_timeout_s))
+        self.p_WT_prior = np.asarray(cfg.p_WT_prior, float)
+        self.p_hold_W: np.ndarray | None = None if cfg.p_WC_hold is None else np.asarray(cfg.p_WC_hold, float)
+        self._hold_here_W: np.ndarray | None = None
+        self._retreat_W: np.ndarray | None = None
+        self._mode_seen: Mode | None = None
+        # inputs as they arrive (sample time order is restored by the nav filter)
+        self._imu: list[tuple[int, np.ndarray, np.ndarray]] = []
+        self._poses: list[tuple[int, np.ndarray, np.ndarray, float, float]] = []
+        self._commands: list[tuple[str, str]] = []
+        self._injected: list[tuple[Ev, str]] = []
+        self.plant_hb_t_ns: int | None = None
+        self.plant_hb_wall_ns: int | None = None
+        self.pmc_rpm: np.ndarray | None = None  # actual impeller speeds from telemetry (reported)
+        self._events: list[ExecEvent] = []
+        self._event_counts: dict[tuple[str, str], int] = {}
+        self._status_changed = True
+        self._t_ns = 0
+        self._wall_ns: int | None = None
+        self.planner_fn: Callable[[int], Any] | None = None  # the planner issue plugs in here
+        self._build_scheduler(cpu_clock_ns)
+
+    # ------------------------------------------------------------------ wiring
+    def _build_scheduler(self, cpu_clock_ns) -> None:
+        tc = self.cfg.timing
+        t = tc.tasks
+
+        def spec(name, proc, tcfg, fn, degraded=None):
+            return TaskSpec(
+                name=name, processor=proc, period_ns=s_to_ns(tcfg.period_s), budget_ns=s_to_ns(tcfg.budget_s),
+                policy=tcfg.policy, fn=fn, degraded_fn=degraded, fixed_cost_ns=int(round(tcfg.fixed_cost_ms * 1e6)),
+                degraded_cost_ns=int(round(tcfg.degraded_cost_ms * 1e6)), degrade_cycles=tcfg.degrade_cycles,
+            )  # fmt: skip
+
+        tasks = [
+            spec("nav", LLP, t.nav, self._task_nav),
+            spec("ctl", LLP, t.ctl, self._task_ctl),
+            spec("tracker", LLP, t.tracker, self._task_tracker, self._task_tracker_degraded),
+            spec("slam", MLP, t.slam, self._task_slam),
+            spec("coordinator", MLP, t.coordinator, self._task_coordinator),
+            spec("planner", MLP, t.planner, self._task_planner),
+        ]
+        kw = {} if cpu_clock_ns is None else {"cpu_clock_ns": cpu_clock_ns}
+        self.sched = Scheduler(
+            tasks, mode=tc.mode, llp_slowdown=tc.llp_slowdown, mlp_slowdown=tc.mlp_slowdown, **kw
+        )
+
+    # ------------------------------------------------------------------ inputs
+    def add_imu(self, t_sample_ns: int, a_C: np.ndarray, w_C: np.ndarray) -> None:
+        self._imu.append((int(t_sample_ns), np.asarray(a_C, float), np.asarray(w_C, float)))
+
+    def add_pose(self, t_sample_ns: int, p_WC, q_WC, sigma_p: float = 0.0, sigma_att: float = 0.0) -> None:
+        self._poses.append(
+            (int(t_sample_ns), np.asarray(p_WC, float), np.asarray(q_WC, float), sigma_p, sigma_att)
+        )
+
+    def plant_heartbeat(self, t_sample_ns: int, wall_ns: int) -> None:
+        self.plant_hb_t_ns = int(t_sample_ns)
+        self.plant_hb_wall_ns = int(wall_ns)
+
+    def pmc_telemetry(self, impeller_rpm) -> None:
+        self.pmc_rpm = np.asarray(impeller_rpm, float)
+
+    def mission_command(self, name: str, reason: str = "ground") -> None:
+        """start / abort / reobserve / resume; taken by the coordinator task at its next run."""
+        self._commands.append((name, reason))
+
+    def inject_event(self, event: Ev | str, reason: str) -> None:
+        """A pipeline event from a component not wired yet (CHARACTERIZED, PLAN_READY, ...)."""
+        self._injected.append((Ev(event), reason))
+
+    # ------------------------------------------------------------------- step
+    def tick(self, t_ns: int, wall_ns: int | None = None) -> TickResult:
+        """Run one LLP tick: due tasks, outputs that took effect, the command to publish."""
+        self._t_ns = t_ns
+        self._wall_ns = wall_ns
+        self.sched.tick(t_ns)
+        self._collect_sched_events()
+        # Watchdog: serviced only while the executive itself is healthy (monitor fresh, LLP not
+        # stalled). Mission faults put the Chaser in SAFE_HOLD with the watchdog still serviced.
+        co: CoordOutput | None = self.sched.output("coordinator")
+        co_t = self.sched.output_time("coordinator")
+        fresh = (
+            co is not None
+            and co_t is not None
+            and t_ns - co_t <= 3 * s_to_ns(self.cfg.timing.tasks.coordinator.period_s)
+        )
+        if fresh and "loop_stall" not in co.active_trips and "plant_lost" not in co.active_trips:
+            self.watchdog.kick(t_ns)
+        was_expired = self.watchdog.expired
+        expired = self.watchdog.check(t_ns)
+        if expired and not was_expired:
+            self._event(
+                "fatal", "watchdog", "WATCHDOG_EXPIRED", "not serviced: propulsion commands inhibited"
+            )
+        elif was_expired and not expired:
+            self._event("info", "watchdog", "WATCHDOG_SERVICED", "serviced again: commands resume")
+        ctl: ControlOutput | None = self.sched.output("ctl")
+        ctl_t = self.sched.output_time("ctl")
+        cmd: PmcSetpoint | None
+        if expired:
+            cmd = None
+        elif ctl is None or ctl_t is None or t_ns - ctl_t > s_to_ns(self.cfg.safety.stall_fatal_s):
+            cmd = self.alloc.allocate(np.zeros(3), np.zeros(3))  # nozzles closed, impellers at speed
+        else:
+            cmd = ctl.setpoint
+        ev, self._events = self._events, []
+        changed, self._status_changed = self._status_changed, False
+        return TickResult(t_ns, cmd, ctl, self.sched.output("nav"), ev, changed)
+
+    def timing_report(self) -> TimingReport:
+        return self.sched.report(self._t_ns)
+
+    # ------------------------------------------------------------------- tasks
+    def _task_nav(self, t_ns: int) -> NavEstimate | None:
+        cutoff = t_ns - LLP_TICK_NS
+        keep_i, keep_p = [], []
+        for s in self._imu:
+            (self.nav.add_imu(*s) if s[0] <= cutoff else keep_i.append(s))
+        for s in self._poses:
+            (self.nav.add_pose(*s) if s[0] <= cutoff else keep_p.append(s))
+        self._imu, self._poses = keep_i, keep_p
+        est = self.nav.step(cutoff)
+        settled = est is not None and float(np.max(est.sigma_p)) <= self.cfg.station_keeping.settle_sigma_m
+        if est is not None and self.p_hold_W is None and est.valid and settled:
+            self.p_hold_W = est.p_WC.copy()
+            self._event(
+                "info", "executive", "HOLD_POINT", f"station keeping at {np.round(est.p_WC, 3).tolist()} m"
+            )
+        return est
+
+    def _fresh_nav(self, t_ns: int) -> NavEstimate | None:
+        nav: NavEstimate | None = self.sched.output("nav")
+        if nav is None or not nav.valid or t_ns - nav.t_ns > s_to_ns(self.cfg.safety.nav_stale_s):
+            return None
+        return nav
+
+    def _target(self) -> TargetInfo:
+        tgt: TargetInfo | None = self.sched.output("slam")
+        if tgt is None:
+            return TargetInfo(0, self.p_WT_prior, np.zeros(3), True)
+        return tgt
+
+    def _reference(self, mode: Mode, nav: NavEstimate) -> np.ndarray:
+        if mode != self._mode_seen:
+            self._mode_seen = mode
+            self._hold_here_W = nav.p_WC.copy()
+            r = nav.p_WC - self._target().p_WT
+            n = np.linalg.norm(r)
+            d = self.cfg.coordinator.abort_retreat_m
+            self._retreat_W = self._target().p_WT + (r / n * d if n > 1e-6 else np.array([0.0, d, 0.0]))
+        if mode == Mode.HOLD_HERE:
+            return self._hold_here_W
+        if mode == Mode.RETREAT:
+            return self._retreat_W
+        # HOLD_STANDOFF, and TRACK_PLAN / HOLD_MATE until the tube MPC and planner are wired:
+        return self.p_hold_W
+
+    def _mode(self) -> Mode:
+        co: CoordOutput | None = self.sched.output("coordinator")
+        return co.mode if co is not None else Mode.HOLD_STANDOFF
+
+    def _task_tracker(self, t_ns: int) -> ForceCommand | None:
+        nav = self._fresh_nav(t_ns)
+        mode = self._mode()
+        if nav is None:
+            return ForceCommand(t_ns, np.zeros(3), mode, np.full(3, np.nan), False)
+        if self.p_hold_W is None:  # navigation not settled yet: no force (the Chaser starts at rest)
+            return ForceCommand(t_ns, np.zeros(3), mode, np.full(3, np.nan), False)
+        p_ref = self._reference(mode, nav)
+        out = self.tracker.step(t_ns, nav.p_WC, nav.v_WC, p_ref)
+        return ForceCommand(t_ns, out.F_W, mode, p_ref.copy(), out.saturated)
+
+    def _task_tracker_degraded(self, t_ns: int) -> ForceCommand | None:
+        # The PD law is already the cheap fallback the tube MPC will degrade to.
+        return self._task_tracker(t_ns)
+
+    def _task_ctl(self, t_ns: int) -> ControlOutput | None:
+        nav = self._fresh_nav(t_ns)
+        fc: ForceCommand | None = self.sched.output("tracker")
+        mode = self._mode()
+        if nav is None:
+            # no attitude knowledge: closed nozzles (the tracker already asks for no force)
+            sp = self.alloc.allocate(np.zeros(3), np.zeros(3))
+            return ControlOutput(t_ns, sp, np.zeros(3), np.zeros(3), np.zeros(3), float("nan"), mode)
+        F_W = np.zeros(3) if fc is None else fc.F_W
+        tgt = self._target()
+        att = self.attitude.step(t_ns, nav.q_WC, nav.w_C, nav.p_WC, tgt.p_WT, nav.v_WC, tgt.v_WT)
+        R_WC = Rotation.from_quat(nav.q_WC).as_matrix()
+        F_C = R_WC.T @ F_W
+        # Allocated at the impeller set point, not the telemetered speed: telemetry arrives
+        # asynchronously, and using it would make deterministic runs depend on the transport.
+        sp = self.alloc.allocate(F_C, att.tau_C)
+        return ControlOutput(t_ns, sp, F_W, F_C, att.tau_C, att.err_rad, mode)
+
+    def _task_slam(self, t_ns: int) -> TargetInfo:
+        # PLACEHOLDER until the SLAM issue lands: the configured prior of the Target's centre.
+        return TargetInfo(t_ns, self.p_WT_prior.copy(), np.zeros(3), True, "prior")
+
+    def _task_planner(self, t_ns: int) -> Any:
+        return None if self.planner_fn is None else self.planner_fn(t_ns)
+
+    def _task_coordinator(self, t_ns: int) -> CoordOutput:
+        c = self.coord
+        nav: NavEstimate | None = self.sched.output("nav")
+        tgt = self._target()
+        x = SafetyInputs(
+            nav_t_ns=None if nav is None else nav.t_ns,
+            p_WC=None if nav is None else nav.p_WC,
+            v_WC=None if nav is None else nav.v_WC,
+            q_WC=None if nav is None else nav.q_WC,
+            pos_sigma_m=None if nav is None else float(np.max(nav.sigma_p)),
+            target_t_ns=tgt.t_ns if self.sched.output("slam") is not None else None,
+            p_WT=tgt.p_WT,
+            need_target=c.state in (State.APPROACH, State.MATED),
+            approach=c.state in (State.APPROACH, State.MATED),
+            plant_hb_t_ns=self.plant_hb_t_ns if self.realtime else t_ns,  # lockstep: sim age not meaningful
+            plant_hb_wall_ns=self.plant_hb_wall_ns,
+            ctl_output_t_ns=self.sched.output_time("ctl"),
+        )
+        healthy = self.monitor.step(t_ns, self._wall_ns, x)
+        for trip in self.monitor.drain_trips():
+            sev = {"fatal": "error", "warn": "warning", "cleared": "info"}[trip.severity]
+            self._event(sev, "safety", f"TRIP_{trip.kind.upper()}" if not trip.cleared else "TRIP_CLEARED",
+                        trip.reason, {"kind": trip.kind})  # fmt: skip
+            if trip.severity == "fatal":
+                c.handle(t_ns, Ev.FAULT, f"{trip.kind}: {trip.reason}", healthy)
+        for name, reason in self._commands:
+            if not c.command(t_ns, name, reason, healthy):
+                self._event(
+                    "warning", "coordinator", "COMMAND_REJECTED", c.rejected[-1].reason, {"command": name}
+                )
+        self._commands = []
+        for ev, reason in self._injected:
+            if not c.handle(t_ns, ev, reason, healthy):
+                self._event(
+                    "warning", "coordinator", "EVENT_REJECTED", c.rejected[-1].reason, {"event": ev.value}
+                )
+        self._injected = []
+        c.step(t_ns, healthy)
+        if c.state == State.PLAN and self.planner_fn is not None:
+            self.sched.request("planner", t_ns)
+        for tr in c.drain_transitions():
+            self._status_changed = True
+            sev = "error" if tr.dst == State.SAFE_HOLD else "warning" if tr.dst == State.ABORT else "info"
+            self._event(
+                sev, "coordinator", tr.dst.value, tr.reason, {"from": tr.src.value, "event": tr.event.value}
+            )
+        return CoordOutput(t_ns, c.state, c.mode(), healthy, tuple(sorted(self.monitor.active)))
+
+    # ------------------------------------------------------------------ events
+    def _event(self, severity: str, component: str, code: str, reason: str, data: dict | None = None) -> None:
+        self._events.append(ExecEvent(self._t_ns, severity, component, code, reason, dict(data or {})))
+
+    def _collect_sched_events(self) -> None:
+        for e in self.sched.drain_events():
+            self._sched_event(e)
+
+    def _sched_event(self, e: SchedEvent) -> None:
+        key = (e.task, e.kind)
+        n = self._event_counts.get(key, 0) + 1
+        self._event_counts[key] = n
+        if n <= EVENTS_PER_KIND or n % 100 == 0:
+            sev = "error" if e.kind in ("exception", "deadline_miss") else "warning"
+            self._events.append(
+                ExecEvent(e.t_ns, sev, f"sched.{e.task}", e.kind.upper(), e.detail, {"count": str(n)})
+            )
