@@ -8,7 +8,8 @@
    reference rotated into W with the case-study tumble; w ~ U(-w_max, w_max) added to the true
    state every step; counts of exits of the true state from the tube and of input violations.
    Every PIQP step (update + solve, from Python) is timed.
-4. CasADi baseline (same QP, qpOASES) on a sample of the same steps: time and solution difference.
+4. CasADi baselines (same QP; qpOASES, the declared baseline, and OSQP) on a sample of the same
+   steps: time and solution difference to PIQP.
 5. Uncertainty bound: 10,000 trials over the 120 s plan, timed; its sigma table fed to the
    declared tightening response.
 The last stdout line is one JSON object. Timings: wall clock (perf_counter) and, in the *_cpu_ms
@@ -70,7 +71,7 @@ def w_frame_reference(cfg: TubeMpcConfig, n_steps: int):
     return x, u
 
 
-def tracking_trials(cfg, tres, n_trials, n_steps, w_max, seed=0, casadi=None, casadi_every=0):
+def tracking_trials(cfg, tres, n_trials, n_steps, w_max, seed=0, casadi=(), casadi_every=0):
     """Closed-loop Monte Carlo of the tube MPC; returns counts and per-step solve times."""
     d = tres.design
     N = cfg.mpc.horizon
@@ -79,7 +80,10 @@ def tracking_trials(cfg, tres, n_trials, n_steps, w_max, seed=0, casadi=None, ca
     u_max = np.asarray(cfg.tube.u_max_N)
     Zdirs = np.vstack([np.eye(6), -np.eye(6), d.K, -d.K, d.S.rows()[0]])
     hZ = d.rpi.support(Zdirs)
-    times, cpu, cas_times, cas_cpu, diffs = [], [], [], [], []
+    times, cpu = [], []
+    cas_times = [[] for _ in casadi]
+    cas_cpu = [[] for _ in casadi]
+    diffs = [[] for _ in casadi]
     exits_S = exits_Z = viol = fallbacks = 0
     max_err = np.zeros(6)
     max_u = 0.0
@@ -94,15 +98,16 @@ def tracking_trials(cfg, tres, n_trials, n_steps, w_max, seed=0, casadi=None, ca
             cpu.append(time.thread_time() - c0)
             if o.status != STATUS_OK:
                 fallbacks += 1
-            if casadi is not None and casadi_every and (trial * n_steps + k) % casadi_every == 0:
-                t0, c0 = time.perf_counter(), time.thread_time()
-                Zc, Vc, ok = casadi.solve(x, xk, urk)
-                cas_times.append(time.perf_counter() - t0)
-                cas_cpu.append(time.thread_time() - c0)
-                if ok and o.z_plan is not None:
-                    diffs.append(max(np.max(np.abs(Zc - o.z_plan)), np.max(np.abs(Vc - o.v_plan))))
-                else:
-                    diffs.append(np.inf)
+            if casadi_every and (trial * n_steps + k) % casadi_every == 0:
+                for c, cas in enumerate(casadi):
+                    t0, c0 = time.perf_counter(), time.thread_time()
+                    Zc, Vc, ok = cas.solve(x, xk, urk)
+                    cas_times[c].append(time.perf_counter() - t0)
+                    cas_cpu[c].append(time.thread_time() - c0)
+                    if ok and o.z_plan is not None:
+                        diffs[c].append(max(np.max(np.abs(Zc - o.z_plan)), np.max(np.abs(Vc - o.v_plan))))
+                    else:
+                        diffs[c].append(np.inf)
             u = o.u_W
             max_u = max(max_u, float(np.max(np.abs(u))))
             if np.any(np.abs(u) > u_max * (1 + 1e-9)):
@@ -116,8 +121,8 @@ def tracking_trials(cfg, tres, n_trials, n_steps, w_max, seed=0, casadi=None, ca
                     exits_S += 1
                 if np.any(Zdirs @ e > hZ * (1 + 1e-9)):
                     exits_Z += 1
-    return dict(times=np.array(times), cpu=np.array(cpu), cas_times=np.array(cas_times),
-                cas_cpu=np.array(cas_cpu), diffs=np.array(diffs), exits_S=exits_S,
+    return dict(times=np.array(times), cpu=np.array(cpu), cas_times=[np.array(a) for a in cas_times],
+                cas_cpu=[np.array(a) for a in cas_cpu], diffs=[np.array(a) for a in diffs], exits_S=exits_S,
                 exits_Z=exits_Z, violations=viol, fallbacks=fallbacks, max_err=max_err, max_u=max_u)
 
 
@@ -175,26 +180,32 @@ def main(argv: list[str]) -> int:
     with _quiet_stdout():
         from flight.control.mpc_casadi import CasadiMpc
 
-        cas = CasadiMpc(r.design, cfg.mpc.horizon, cfg.mpc.terminal)
+        cas = CasadiMpc(r.design, cfg.mpc.horizon, cfg.mpc.terminal, "qpoases")
         cas.solve(*_warm_inputs(cfg))
+        cas_osqp = CasadiMpc(r.design, cfg.mpc.horizon, cfg.mpc.terminal, "osqp")
+        cas_osqp.solve(*_warm_inputs(cfg))
     cas_every = max(1, (trials * n_steps) // (60 if args.quick else 200))
     t0 = time.perf_counter()
-    res = tracking_trials(cfg, r, trials, n_steps, W_SEC43, seed=2, casadi=cas, casadi_every=cas_every)
+    res = tracking_trials(cfg, r, trials, n_steps, W_SEC43, seed=2, casadi=(cas, cas_osqp),
+                          casadi_every=cas_every)
     mc_s = time.perf_counter() - t0
     pm = float(np.median(res["times"]) * 1e3)
     p99 = float(np.percentile(res["times"], 99) * 1e3)
-    cm = float(np.median(res["cas_times"]) * 1e3)
+    cm, cm_o = (float(np.median(a) * 1e3) for a in res["cas_times"])
     pm_cpu = float(np.median(res["cpu"]) * 1e3)
     p99_cpu = float(np.percentile(res["cpu"], 99) * 1e3)
-    cm_cpu = float(np.median(res["cas_cpu"]) * 1e3)
+    cm_cpu, cm_o_cpu = (float(np.median(a) * 1e3) for a in res["cas_cpu"])
+    d_q, d_o = (float(np.max(a)) if len(a) else None for a in res["diffs"])
     print(f"== tracking Monte Carlo: {trials} trials x {n_steps} steps ({mc_s:.1f} s incl. CasADi sample)")
     print(f"tube exits (S, exact) = {res['exits_S']}, exits from Z (support directions) = {res['exits_Z']}, "
           f"input violations = {res['violations']}, fallbacks = {res['fallbacks']}")
     print(f"max |x - z| = {_fmt(res['max_err'])}; max |u| = {res['max_u']:.4g} N")
     print(f"PIQP (update + solve, N={cfg.mpc.horizon}): median {pm:.3f} ms, p99 {p99:.3f} ms; "
-          f"CasADi/{cas.solver_name}: median {cm:.2f} ms over {len(res['cas_times'])} solves (wall clock)")
+          f"CasADi/qpOASES: median {cm:.2f} ms, CasADi/OSQP: median {cm_o:.2f} ms, "
+          f"over {len(res['cas_times'][0])} solves (wall clock)")
+    print(f"max solution difference to PIQP: qpOASES {d_q:.3g}, OSQP {d_o:.3g} [m, m/s, N]")
     print(f"thread CPU time: PIQP median {pm_cpu:.3f} ms, p99 {p99_cpu:.3f} ms; "
-          f"CasADi median {cm_cpu:.2f} ms; "
+          f"CasADi/qpOASES median {cm_cpu:.2f} ms, CasADi/OSQP median {cm_o_cpu:.2f} ms; "
           f"load average at end {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
     out = {
         "piqp_median_ms": round(pm, 4),
@@ -205,7 +216,12 @@ def main(argv: list[str]) -> int:
         "piqp_p99_cpu_ms": round(p99_cpu, 4),
         "casadi_median_cpu_ms": round(cm_cpu, 3),
         "speedup_cpu": round(cm_cpu / pm_cpu, 2),
-        "max_solution_diff": float(np.max(res["diffs"])) if len(res["diffs"]) else None,
+        "max_solution_diff": d_q,
+        "casadi_osqp_median_ms": round(cm_o, 3),
+        "casadi_osqp_median_cpu_ms": round(cm_o_cpu, 3),
+        "speedup_vs_casadi_osqp": round(cm_o / pm, 2),
+        "speedup_vs_casadi_osqp_cpu": round(cm_o_cpu / pm_cpu, 2),
+        "max_solution_diff_osqp": d_o,
         "u_tightened": [round(float(x), 6) for x in r.u_tightened],
         "u_tightened_mrpi": [round(float(x), 6) for x in r.u_tightened_mrpi],
         "rpi_s": r.s,
@@ -222,7 +238,7 @@ def main(argv: list[str]) -> int:
         "steps_per_trial": n_steps,
         "quick": bool(args.quick),
         "casadi_solver": cas.solver_name,
-        "casadi_solves": int(len(res["cas_times"])),
+        "casadi_solves": int(len(res["cas_times"][0])),
         "ucbound_trials": uc_trials,
         "ucbound_s": round(uc_s, 3),
         "ucbound_action_sigma3": resp.action,

@@ -190,7 +190,7 @@ class TubeMpc:
         if status != piqp.PIQP_SOLVED:
             self.counters["solver_failure"] += 1
             return self._fallback(t_ns, x, MpcEvent(t_ns, "solver_failure", str(status)))
-        y = np.asarray(s.result.x)
+        y = np.array(s.result.x, dtype=float, copy=True)  # result.x aliases solver memory
         nz = 6 * (N + 1)
         z_plan = y[:nz].reshape(N + 1, 6)
         v_plan = y[nz:].reshape(N, 3)

@@ -2,8 +2,9 @@
 
 The paper implemented its tube MPC with CasADi; this is the reference for the benchmark's
 speed ratio and solution comparison. The QP is built once with parameters for the state and
-references and compiled to a function (`Opti.to_function`) solved by qpOASES (active set,
-exact at the solution; OSQP is used only if qpOASES is missing from the CasADi build).
+references and compiled to a function (`Opti.to_function`). Solver: qpOASES (dense active set,
+cold-started by CasADi at every call; the default baseline) or OSQP (ADMM, tolerances 1e-10
+and solution polishing so that it is comparable in accuracy).
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from flight.control.tube import TubeDesign
 class CasadiMpc:
     """solve(x, x_ref (N+1,6), u_ref (N,3)) -> (z_plan (N+1,6), v_plan (N,3), ok)."""
 
-    def __init__(self, design: TubeDesign, N: int, terminal: str = "equality"):
+    def __init__(self, design: TubeDesign, N: int, terminal: str = "equality", solver: str = "qpoases"):
         self.N = N
         opti = ca.Opti("conic")
         Z = opti.variable(6, N + 1)
@@ -43,13 +44,15 @@ class CasadiMpc:
                 opti.subject_to(opti.bounded(design.x_lo, Z[:, i], design.x_hi))
         if terminal == "equality":
             opti.subject_to(Z[:, N] == Xr[:, N])
-        plugins = ("qpoases", "osqp")
-        self.solver_name = next(p for p in plugins if ca.has_conic(p))
+        if solver not in ("qpoases", "osqp") or not ca.has_conic(solver):
+            raise ValueError(f"solver: {solver!r} not available in this CasADi build (qpoases, osqp)")
+        self.solver_name = solver
         opts = {"error_on_fail": False}
-        if self.solver_name == "qpoases":
+        if solver == "qpoases":
             opts |= {"printLevel": "none", "sparse": False}
         else:
-            opts |= {"osqp": {"verbose": False, "eps_abs": 1e-9, "eps_rel": 1e-9}}
+            opts |= {"osqp": {"verbose": False, "eps_abs": 1e-10, "eps_rel": 1e-10, "max_iter": 100000,
+                              "polish": True}}
         opti.solver(self.solver_name, opts)
         self._f = opti.to_function("tube_mpc_qp", [x, Xr, Ur], [Z, V])
 

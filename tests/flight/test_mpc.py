@@ -163,3 +163,15 @@ def test_update_bound_keeps_good_tube_on_bad_or_infeasible_w(tres):
     xr = consistent_reference(mpc.design, ur, np.r_[0.0, 1.5, 0.0, 0.0, 0.0, 0.0])
     out = mpc.step(3, xr[0], xr, ur)
     assert out.status == STATUS_OK and out.tube_hash == good_hash
+
+
+def test_output_plan_is_not_overwritten_by_the_next_solve(tres):
+    """PIQP's result buffer is reused; the held plan and returned arrays must be copies."""
+    d = tres.design
+    mpc = TubeMpc(TubeMpcConfig(), tres)
+    ur = np.zeros((N, 3))
+    xr = consistent_reference(d, ur, np.r_[0.0, 1.5, 0.0, 0.0, 0.0, 0.0])
+    a = mpc.step(0, xr[0], xr, ur)
+    z_copy = a.z_plan.copy()
+    mpc.step(1, xr[0] + 0.3, xr + 0.1, ur + 0.01)
+    np.testing.assert_array_equal(a.z_plan, z_copy)
