@@ -93,12 +93,11 @@ class HazCam:
         d = np.stack([(u - self.cx) / self.fx, (v - self.cy) / self.fy, np.ones_like(u, dtype=float)], -1)
         d /= np.linalg.norm(d, axis=-1, keepdims=True)
         self.dirs_H = d.reshape(-1, 3)  # (N, 3) unit, row-major over (v, u)
-        self.dirs_H32 = self.dirs_H.astype(np.float32)
+        self.dirs_H_T32 = np.ascontiguousarray(self.dirs_H.T, dtype=np.float32)  # (3, N)
         self.p_CH = facts.p_CH.copy()
         self.q_CH = facts.q_CH.copy()
         self.R_CH = quat_to_matrix(self.q_CH)
         self.scene = target_scene(geometry)
-        self._rays = np.empty((self.dirs_H.shape[0], 6), dtype=np.float32)
 
     def sigma(self, r: np.ndarray) -> np.ndarray:
         """Range noise standard deviation [m] at range r [m]."""
@@ -109,15 +108,19 @@ class HazCam:
         R_WT = quat_to_matrix(q_WT)
         R_TH = R_WT.T @ R_WC @ self.R_CH
         o_T = R_WT.T @ (np.asarray(p_WC) + R_WC @ self.p_CH - np.asarray(p_WT))
-        self._rays[:, :3] = o_T
-        np.matmul(self.dirs_H32, R_TH.T.astype(np.float32), out=self._rays[:, 3:])
-        hit = self.scene.cast_rays(o3d.core.Tensor.from_numpy(self._rays), nthreads=self.nthreads)
+        # (3, N) layout: numpy's small-matrix products and column writes are slow on (N, 3)
+        dirs_T = R_TH.astype(np.float32) @ self.dirs_H_T32
+        rays = np.concatenate(
+            (np.broadcast_to(o_T.astype(np.float32), (dirs_T.shape[1], 3)), dirs_T.T), axis=1
+        )
+        hit = self.scene.cast_rays(o3d.core.Tensor.from_numpy(rays), nthreads=self.nthreads)
         t_hit = hit["t_hit"].numpy()
         n = t_hit.shape[0]
         idx = np.flatnonzero(np.isfinite(t_hit))
         r = t_hit[idx].astype(np.float64)
         n_T = hit["primitive_normals"].numpy()[idx]
-        cos_inc = np.abs(np.einsum("ij,ij->i", n_T, self._rays[idx, 3:]))
+        d_sel = dirs_T[:, idx]
+        cos_inc = np.abs(n_T[:, 0] * d_sel[0] + n_T[:, 1] * d_sel[1] + n_T[:, 2] * d_sel[2])
         ok = (r >= self.rmin) & (r <= self.rmax) & (cos_inc >= self.cos_max_inc)
         idx, r_meas = idx[ok], r[ok]
         if self.noise and idx.size:
