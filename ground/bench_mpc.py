@@ -132,9 +132,9 @@ def ucbound_demo(n_trials: int, dt: float):
     req = UcBoundRequest(p_T, v_T, Q_WT0, W_T0, J_ENVISAT, np.deg2rad(SIGMA_Q_DEG) ** 2 * np.eye(3),
                          np.deg2rad(SIGMA_W_DEG_S) ** 2 * np.eye(3), dt_s=dt, update_period_s=1.0,
                          n_trials=n_trials, sigmas=(3.0, 2.0, 1.0), seed=1)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.thread_time()
     rep = uc_bound(req)
-    return rep, time.perf_counter() - t0
+    return rep, time.perf_counter() - t0, time.thread_time() - c0
 
 
 def _fmt(a):
@@ -168,9 +168,10 @@ def main(argv: list[str]) -> int:
           f"U - K S = {_fmt(raw.u_tightened)} N")
     print(f"declared response: {raw.action}  ({raw.reason})")
 
-    rep, uc_s = ucbound_demo(uc_trials, cfg.tube.dt_s)
+    rep, uc_s, uc_cpu = ucbound_demo(uc_trials, cfg.tube.dt_s)
     print(f"== uncertainty bound: {uc_trials} trials, {PLAN_S:.0f} s plan, updates every 1 s, "
-          f"sigma_q = {SIGMA_Q_DEG} deg, sigma_w = {SIGMA_W_DEG_S} deg/s: {uc_s:.3f} s")
+          f"sigma_q = {SIGMA_Q_DEG} deg, sigma_w = {SIGMA_W_DEG_S} deg/s: {uc_s:.3f} s wall, "
+          f"{uc_cpu:.3f} s thread CPU")
     for s, ws, we in zip(rep.sigmas, rep.w_step, rep.w_eq11, strict=True):
         print(f"  sigma {s:>4}: stepwise w = {_fmt(ws)}   Eq.11 total = {_fmt(we)}")
     resp = tighten_with_response(cfg.tube, rep.table(), 3.0)
@@ -241,6 +242,7 @@ def main(argv: list[str]) -> int:
         "casadi_solves": int(len(res["cas_times"][0])),
         "ucbound_trials": uc_trials,
         "ucbound_s": round(uc_s, 3),
+        "ucbound_cpu_s": round(uc_cpu, 3),
         "ucbound_action_sigma3": resp.action,
         "cpu_count": os.cpu_count(),
         "load_avg_1min": round(os.getloadavg()[0], 2),
