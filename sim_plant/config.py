@@ -195,6 +195,12 @@ class PlantConfig:
     scripted_motion: ScriptedMotionConfig = field(default_factory=ScriptedMotionConfig)
 
     def validate(self) -> None:
+        from .assets import resolve_asset  # local: assets imports nothing from config
+
+        for name in ("astrobee_file", "target_file"):
+            path = resolve_asset(getattr(self, name))
+            if not path.is_file():
+                raise ConfigError(f"{PREFIX}.{name}", f"file not found: {path}")
         if self.propulsion.idle_impeller_speed_rpm > self.propulsion.max_impeller_speed_rpm:
             raise ConfigError(
                 f"{PREFIX}.propulsion.idle_impeller_speed_rpm", "exceeds max_impeller_speed_rpm"

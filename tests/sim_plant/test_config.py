@@ -46,6 +46,7 @@ def test_defaults_are_the_case_study():
         ({"propulsion": {"initial_impeller_speed_rpm": 9000}}, "plant.propulsion.initial_impeller_speed_rpm"),
         ({"scripted_motion": {"segments": [{"kind": "loop"}]}}, "plant.scripted_motion.segments[0].kind"),
         ({"imu": {"gyro_noize": 1.0}}, "plant.imu.gyro_noize"),
+        ({"astrobee_file": "no_such_robot.yaml"}, "plant.astrobee_file"),
     ],
 )
 def test_bad_config_names_the_field(data, field):

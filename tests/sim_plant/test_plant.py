@@ -103,3 +103,18 @@ def test_scripted_motion_points_at_target_and_is_consistent():
     np.testing.assert_allclose(outs[-1].imu.gyro_C, outs[-1].truth.w_C)
     assert np.linalg.norm(outs[-1].truth.w_C) > 1e-3  # it is turning
     assert not any(o.truth.clearance.wall_collision for o in outs)
+
+
+def test_imu_parameters_from_astrobee_file_unless_overridden():
+    import math
+
+    from sim_plant.assets import load_astrobee
+
+    epson = load_astrobee().imu
+    p = Plant(load_plant_config({}))
+    assert p.imu.sig_g == epson.gyro_noise_density / math.sqrt(0.016)
+    assert p.imu.sig_ba == epson.accel_bias_random_walk * math.sqrt(0.016)
+    q = Plant(load_plant_config({"imu": {"gyro_noise_density": 1e-3}}))
+    assert q.imu.sig_g == 1e-3 / math.sqrt(0.016)
+    r = Plant(load_plant_config({"imu": {"noise": False}}))
+    assert r.imu.sig_a == 0.0 and not np.any(r.imu.b_g)
