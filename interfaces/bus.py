@@ -10,6 +10,7 @@ This is I/O plumbing: the one place besides the executive's accounting that may 
 
 from __future__ import annotations
 
+import atexit
 import collections
 import json
 import threading
@@ -183,6 +184,8 @@ class Bus:
         self.state_fn: Callable[[], int] = lambda: msgs.ProcessState.PROCESS_OK
         self._token = self.session.liveliness().declare_token(key_of(f"{process}/alive"))
         self._schema_q = self.session.declare_queryable(key_of(f"{process}/schema"), self._on_schema_query)
+        # An open Zenoh session keeps the interpreter from exiting: close it however we leave.
+        atexit.register(self.close)
 
     # -- publish / subscribe -------------------------------------------------------------
     def publisher(self, subject: str) -> Publisher:
@@ -379,6 +382,7 @@ class Bus:
         if self._closed:
             return
         self._closed = True
+        atexit.unregister(self.close)
         self._hb_stop.set()
         if self._hb_thread is not None:
             self._hb_thread.join(timeout=1.0)

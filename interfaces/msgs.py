@@ -56,6 +56,12 @@ MissionCommand = system_pb2.MissionCommand
 MissionState = system_pb2.MissionState
 MissionStatus = system_pb2.MissionStatus
 
+# Enum values at module level too (msgs.MISSION_CMD_START, msgs.SEVERITY_WARNING, ...).
+for _module in (common_pb2, system_pb2):
+    for _enum in _module.DESCRIPTOR.enum_types_by_name.values():
+        for _value in _enum.values:
+            globals()[_value.name] = _value.number
+
 MAGIC = b"RDV"
 _ENVELOPE = struct.Struct("<3sBBI")
 ENVELOPE_SIZE = _ENVELOPE.size  # [bytes]
