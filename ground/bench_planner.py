@@ -37,12 +37,13 @@ def _stats(times: list[float]) -> tuple[float, float, float]:
     return float(a.mean()), float(3.0 * a.std()), float(a.max())
 
 
-def run_queries(planner: Planner, lut: Lut | None, cfg: LutBuildConfig, n: int, seed: int,
-                perturb: bool = False) -> dict:
+def run_queries(
+    planner: Planner, lut: Lut | None, cfg: LutBuildConfig, n: int, seed: int, perturb: bool = False
+) -> dict:
     q, w = sample_tumbles(n, seed, cfg.rate_min_deg_s, cfg.rate_max_deg_s)
     rng = np.random.default_rng(seed + 7)
     J = np.asarray(cfg.J_T, dtype=float)
-    times, cpu, ok, first_try, iters = [], [], [], [], []
+    times, cpu, ok, first_try, iters, costs, failures = [], [], [], [], [], [], []
     for i in range(n):
         p0 = np.asarray(cfg.p_WC0, dtype=float).copy()
         if perturb:
@@ -62,11 +63,23 @@ def run_queries(planner: Planner, lut: Lut | None, cfg: LutBuildConfig, n: int, 
         ok.append(res.plan is not None)
         first_try.append(res.plan is not None and res.report.attempts == 1)
         iters.append(res.report.iterations)
+        if res.plan is not None:
+            costs.append(res.report.cost)
+        else:
+            failures.append({"query": i, "p_WC0": p0.round(4).tolist(), "message": res.report.message[:400]})
     mean, s3, mx = _stats(times)
     cmean, cs3, _ = _stats(cpu)
-    return {"n": n, "mean_s": mean, "3sigma_s": s3, "max_s": mx, "cpu_mean_s": cmean, "cpu_3sigma_s": cs3,
-            "success": float(np.mean(ok)),
-            "first_try": float(np.mean(first_try)), "evals_mean": float(np.mean(iters))}
+    return {
+        "n": n,
+        "mean_s": mean,
+        "3sigma_s": s3,
+        "max_s": mx,
+        "cpu_mean_s": cmean,
+        "cpu_3sigma_s": cs3,
+        "success": float(np.mean(ok)),
+        "first_try": float(np.mean(first_try)),
+        "evals_mean": float(np.mean(iters)),
+    }
 
 
 def main(argv: list[str]) -> int:
@@ -138,6 +151,8 @@ def main(argv: list[str]) -> int:
         "perturbed_queries": pert["n"],
         "perturbed_failure_rate": 1.0 - pert["success"],
         "perturbed_mean_s": pert["mean_s"],
+        "warm_cost_mean_N2s": warm["cost_mean"],
+        "cold_cost_mean_N2s": cold["cost_mean"],
         "lut_entries": lut.n_entries,
         "lut_feasible_entries": int(lut.arrays["feasible"].sum()),
         "lut_build_s": lut_build_s,
@@ -146,12 +161,14 @@ def main(argv: list[str]) -> int:
         "lut_build_2w_s": build_s.get(2),
         "lut_scaling_entries": scaling_entries if build_s else None,
         "lut_hash": lut.hash,
-        "sigma_convention": "3sigma = 3 * standard deviation of per-query time; *_s wall, *_cpu_* process CPU",
+        "sigma_convention": "3sigma = 3 * std of per-query time; *_s wall, *_cpu_* process CPU",
         "load_avg_1min": os.getloadavg()[0],
         "cpu_count": os.cpu_count(),
     }
     if quick:
-        out["note"] = f"quick mode: {lut.n_entries}-entry LUT, {n_q} queries per set; not the 1000-query figure"
+        out["note"] = (
+            f"quick mode: {lut.n_entries}-entry LUT, {n_q} queries per set; not the 1000-query figure"
+        )
     print(json.dumps(out))
     return 0
 

@@ -118,23 +118,29 @@ def build_lut(
     parts.mkdir(parents=True, exist_ok=True)
     key = build_key(cfg)
     q, w = sample_tumbles(cfg.n_entries, cfg.seed, cfg.rate_min_deg_s, cfg.rate_max_deg_s)
-    chunks = [(i, slice(a, min(a + cfg.chunk_size, cfg.n_entries)))
-              for i, a in enumerate(range(0, cfg.n_entries, cfg.chunk_size))]
+    chunks = [
+        (i, slice(a, min(a + cfg.chunk_size, cfg.n_entries)))
+        for i, a in enumerate(range(0, cfg.n_entries, cfg.chunk_size))
+    ]
     results: dict[int, dict] = {}
     for i, _ in chunks:
         done = _load_chunk(_chunk_path(parts, i), key)
         if done is not None:
             results[i] = done
     todo = [(i, sl) for i, sl in chunks if i not in results]
-    log(f"[lut] {len(chunks)} chunks of <= {cfg.chunk_size} entries; {len(results)} already done, {len(todo)} to solve")
+    log(
+        f"[lut] {len(chunks)} chunks of <= {cfg.chunk_size} entries; "
+        f"{len(results)} already done, {len(todo)} to solve"
+    )
     cfg_dict = to_dict(cfg)
     t0 = time.perf_counter()
     if todo:
         if scheduler:
             cluster, client = None, Client(scheduler)
         else:
-            cluster = LocalCluster(n_workers=cfg.n_workers, threads_per_worker=1, processes=processes,
-                                   dashboard_address=None)
+            cluster = LocalCluster(
+                n_workers=cfg.n_workers, threads_per_worker=1, processes=processes, dashboard_address=None
+            )
             client = Client(cluster)
         try:
             futs = {client.submit(solve_entries, cfg_dict, q[sl], w[sl], pure=False): i for i, sl in todo}
@@ -146,8 +152,10 @@ def build_lut(
                 results[i] = res
                 n_done += 1
                 el = time.perf_counter() - t0
-                log(f"[lut] chunk {n_done}/{len(todo)} done, {el:.1f} s elapsed, "
-                    f"~{el / n_done * (len(todo) - n_done):.0f} s to go")
+                log(
+                    f"[lut] chunk {n_done}/{len(todo)} done, {el:.1f} s elapsed, "
+                    f"~{el / n_done * (len(todo) - n_done):.0f} s to go"
+                )
         finally:
             client.close()
             if cluster is not None:
@@ -186,7 +194,9 @@ def cli(argv: list[str]) -> int:
     ap.add_argument("--scheduler", help="Dask scheduler address; default: an embedded LocalCluster")
     ap.add_argument("--out", help="output .npz path (default: lut.out)")
     ap.add_argument("--workers", type=int, help="LocalCluster worker count (overrides lut.n_workers)")
-    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override, e.g. lut.n_entries=50")
+    ap.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE", help="override, e.g. lut.n_entries=50"
+    )
     args = ap.parse_args(argv)
     try:
         data = load_yaml(args.config) if args.config else {}

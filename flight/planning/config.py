@@ -59,7 +59,9 @@ class PlannerConfig:
     box_tightening_m: float = field(default=0.05, metadata=nonneg("m"))
     box_includes_radius: bool = False  # True: jem_size_W is the walls, shrink by the Chaser radius too
     collision_margin_m: float = field(default=0.03, metadata=nonneg("m"))  # at via points
-    via_margin_fraction: float = field(default=0.03, metadata=within(0.0, 0.5, "1"))  # NLP vel/force/torque shrink
+    via_margin_fraction: float = field(
+        default=0.03, metadata=within(0.0, 0.5, "1")
+    )  # NLP vel/force/torque shrink
     via_margin_m: float = field(default=0.01, metadata=nonneg("m"))  # NLP position-box shrink
     plume_half_angle_deg: float = field(default=30.0, metadata=within(0.0, 89.0, "deg"))
     plume_min_force_N: float = field(default=0.002, metadata=nonneg("N"))

@@ -74,7 +74,10 @@ def limits_from_config(cfg: PlannerConfig, chaser_radius_m: float, for_nlp: bool
 
 @lru_cache(maxsize=8)
 def _local_functions(n: int) -> ca.Function:
-    """Mapped over n via points: (d, e, f, params) -> (g (3, n), dg/d[d;e;f] (27, n)), rows force/torque/plume."""
+    """Mapped over n via points: (d, e, f, params) -> (g (3, n), dg/d[d;e;f] (27, n)).
+
+    Rows of g: force, torque, plume.
+    """
     d = ca.SX.sym("d", 3)
     e = ca.SX.sym("e", 3)
     f = ca.SX.sym("f", 3)
@@ -140,8 +143,15 @@ class ApproachProblem:
         # Cost scale: |F|^2 integrated over t_f at the force limit is 1.
         self.cost_scale = self.mass**2 / (self.lim.F_lim**2 * basis.t_f)
         self._prm = np.array(
-            [self.mass, self.lim.F_lim, self.lim.tau_lim, self.lim.J_max, self.lim.J_min,
-             self.lim.cos_plume, self.lim.f0_plume]
+            [
+                self.mass,
+                self.lim.F_lim,
+                self.lim.tau_lim,
+                self.lim.J_max,
+                self.lim.J_min,
+                self.lim.cos_plume,
+                self.lim.f0_plume,
+            ]
         )
         self._local = _local_functions(m)
         # Constant parts of the linear rows.
@@ -152,8 +162,14 @@ class ApproachProblem:
         self._off = [basis.C[d] @ self.bc for d in range(4)]  # (m, 3) boundary contributions
         self.n_prim = len(geom.primitives)
         mi = len(self.interior)
-        self.sizes = {"pos": 6 * mi, "vel": 6 * mi, "force": m, "torque": m, "plume": m,
-                      "collision": mi * self.n_prim}
+        self.sizes = {
+            "pos": 6 * mi,
+            "vel": 6 * mi,
+            "force": m,
+            "torque": m,
+            "plume": m,
+            "collision": mi * self.n_prim,
+        }
         self.n_con = sum(self.sizes.values())
         self._cache_x: np.ndarray | None = None
         self.n_eval = 0

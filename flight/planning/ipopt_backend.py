@@ -90,6 +90,10 @@ def solve_ipopt(prob: ApproachProblem, x0: np.ndarray, max_iter: int, tol: float
     sol = solver(x0=x0, lbg=-np.inf, ubg=0.0)
     stats = solver.stats()
     xs = np.asarray(sol["x"]).ravel()
-    return xs, {"status": stats.get("return_status", "?"), "success": bool(stats.get("success", False)),
-                "evals": prob.n_eval, "iterations": int(stats.get("iter_count", 0)),
-                "_keep": (f_cb, g_cb, solver)}
+    return xs, {
+        "status": stats.get("return_status", "?"),
+        "success": bool(stats.get("success", False)),
+        "evals": prob.n_eval,
+        "iterations": int(stats.get("iter_count", 0)),
+        "_keep": (f_cb, g_cb, solver),
+    }

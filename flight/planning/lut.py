@@ -9,13 +9,15 @@ recorded one, or whose format version differs from `FORMAT_VERSION`, is refused 
 
 Arrays (N entries, n free control points):
 - `q_WT0` (N, 4) Target attitude at the query time (scalar last, w >= 0), `w_T0` (N, 3) [rad/s] in T;
-- `delay_s` (N,) chosen start delay; `q_WT_start` (N, 4), `w_T_start` (N, 3) the Target state at the
-  approach start (what the solution really depends on); `P_free_rel` (N, n, 3) [m] solution control points relative
-  to the Target CoM, `bc_rel` (N, 4, 3) the boundary conditions it was solved for ([p0, v0, p_MP, v_MP],
-  positions relative to the Target CoM; the planner corrects the guess linearly for the query's), `cost` (N,) [N^2 s], `feasible` (N,) bool (infeasible entries are kept as a
-  record but never used as a warm start);
+- `delay_s` (N,) chosen start delay; `q_WT_start` (N, 4), `w_T_start` (N, 3) the Target state at
+  the approach start (what the solution really depends on);
+- `P_free_rel` (N, n, 3) [m] solution control points relative to the Target CoM;
+- `bc_rel` (N, 4, 3) the boundary conditions it was solved for ([p0, v0, p_MP, v_MP], positions
+  relative to the Target CoM; the planner corrects the guess linearly for the query's);
+- `cost` (N,) [N^2 s], `feasible` (N,) bool (infeasible entries are kept as a record, never used);
 - `J_T` (3, 3) the inertia the table was built for (any positive multiple tumbles identically),
-  `p_T_MP` (3,), `p_WC0_rel` (3,) nominal Chaser start relative to the Target CoM, `t_f_s`, `degree`, `n_free`.
+  `p_T_MP` (3,), `p_WC0_rel` (3,) nominal Chaser start relative to the Target CoM, `t_f_s`,
+  `degree`, `n_free`.
 
 Normalised parameter space for the nearest neighbour: an attitude difference counts its
 rotation angle [rad]; an angular-velocity difference counts |dw| * t_f [rad], the attitude
@@ -39,8 +41,23 @@ import numpy as np
 from flight.planning.planner import WarmStart
 
 FORMAT_VERSION = 1
-ARRAY_KEYS = ("q_WT0", "w_T0", "delay_s", "q_WT_start", "w_T_start", "P_free_rel", "bc_rel", "cost", "feasible", "J_T",
-              "p_T_MP", "p_WC0_rel", "t_f_s", "degree", "n_free")
+ARRAY_KEYS = (
+    "q_WT0",
+    "w_T0",
+    "delay_s",
+    "q_WT_start",
+    "w_T_start",
+    "P_free_rel",
+    "bc_rel",
+    "cost",
+    "feasible",
+    "J_T",
+    "p_T_MP",
+    "p_WC0_rel",
+    "t_f_s",
+    "degree",
+    "n_free",
+)
 
 
 class LutError(ValueError):
@@ -130,7 +147,10 @@ class Lut:
         return np.sqrt(ang**2 + (t_f * dw) ** 2)
 
     def warm_start(
-        self, q_WT0: np.ndarray, w_T0: np.ndarray, J_T: np.ndarray | None = None,
+        self,
+        q_WT0: np.ndarray,
+        w_T0: np.ndarray,
+        J_T: np.ndarray | None = None,
         delays: list[float] | None = None,
     ) -> WarmStart | None:
         """Warm start for a query. With J_T and candidate delays: best (entry, delay) by the
@@ -140,8 +160,13 @@ class Lut:
         if J_T is None or not delays:
             i = self.nearest(q_WT0, w_T0)
             d = float(self.distances(q_WT0, w_T0)[i])
-            return WarmStart(float(self.arrays["delay_s"][i]), self.arrays["P_free_rel"][i].copy(), self.hash, d,
-                             self.arrays["bc_rel"][i].copy())
+            return WarmStart(
+                float(self.arrays["delay_s"][i]),
+                self.arrays["P_free_rel"][i].copy(),
+                self.hash,
+                d,
+                self.arrays["bc_rel"][i].copy(),
+            )
         from flight.planning.target_motion import propagate_fast
 
         t = np.asarray(sorted(delays), dtype=float)
@@ -149,8 +174,13 @@ class Lut:
         D = self._state_distances(qd, wd)
         D[:, ~self.arrays["feasible"]] = np.inf
         k, i = np.unravel_index(int(np.argmin(D)), D.shape)
-        return WarmStart(float(t[k]), self.arrays["P_free_rel"][i].copy(), self.hash, float(D[k, i]),
-                         self.arrays["bc_rel"][i].copy())
+        return WarmStart(
+            float(t[k]),
+            self.arrays["P_free_rel"][i].copy(),
+            self.hash,
+            float(D[k, i]),
+            self.arrays["bc_rel"][i].copy(),
+        )
 
     def check_scenario(self, J_T: np.ndarray, t_f_s: float, n_free: int, degree: int) -> None:
         """Refuse a table built for another inertia (up to scale), approach time or spline."""
@@ -184,7 +214,9 @@ def load_lut(path: str | Path, expected_hash: str | None = None) -> Lut:
     meta = json.loads(mj)
     version = meta.get("format_version")
     if version != FORMAT_VERSION:
-        raise LutError(f"LUT {path}: format_version {version} in the file, this planner reads {FORMAT_VERSION}")
+        raise LutError(
+            f"LUT {path}: format_version {version} in the file, this planner reads {FORMAT_VERSION}"
+        )
     arrays = {k: files[k] for k in ARRAY_KEYS if k in files}
     missing = [k for k in ARRAY_KEYS if k not in arrays]
     if missing:

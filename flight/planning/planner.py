@@ -80,7 +80,7 @@ class SolverReport:
 
 @dataclass
 class Plan:
-    """A feasible approach. Sample k is at t_start_ns + k dt_s; body-frame states are relative to the Target CoM."""
+    """A feasible approach. Sample k is at t_start_ns + k dt_s; body-frame states are relative to the CoM."""
 
     t_estimate_ns: int
     t_start_ns: int
@@ -183,8 +183,18 @@ class Planner:
         return self.clock() if self.clock is not None else float("nan")
 
     def _bad(self, msg: str, t0: float) -> PlanResult:
-        rep = SolverReport(self.cfg.solver, "bad_input", False, False, 0, self._now() - t0, float("nan"),
-                           float("inf"), {}, msg)
+        rep = SolverReport(
+            self.cfg.solver,
+            "bad_input",
+            False,
+            False,
+            0,
+            self._now() - t0,
+            float("nan"),
+            float("inf"),
+            {},
+            msg,
+        )
         return PlanResult(None, rep)
 
     def _validate(self, q: PlanQuery) -> str:
@@ -204,23 +214,12 @@ class Planner:
         return ""
 
     def initial_guess(self, p0: np.ndarray, pf: np.ndarray, detour: np.ndarray | None = None) -> np.ndarray:
-        """Free control points on the straight line p0 -> pf, optionally bent by `detour` [m] at mid-course."""
+        """Free control points on the straight line p0 -> pf, optionally bent by `detour` [m] mid-course."""
         xi = self.xi_free[:, None]
         P = p0[None, :] + xi * (pf - p0)[None, :]
         if detour is not None:
             P = P + np.sin(np.pi * xi) * detour[None, :]
         return P
-
-    def detours(self, p0: np.ndarray, pf: np.ndarray, p_WT: np.ndarray, size_m: float) -> list[np.ndarray]:
-        """Four mid-course offsets perpendicular to the straight line (multi-start guesses)."""
-        d = pf - p0
-        d = d / max(np.linalg.norm(d), 1e-9)
-        a = np.cross(d, [0.0, 0.0, 1.0])
-        if np.linalg.norm(a) < 1e-6:
-            a = np.cross(d, [1.0, 0.0, 0.0])
-        a /= np.linalg.norm(a)
-        b = np.cross(d, a)
-        return [size_m * a, -size_m * a, size_m * b, -size_m * b]
 
     # ------------------------------------------------------------------------------------------
     def prepare(self, q: PlanQuery, delays: list[float]) -> dict:
@@ -247,7 +246,9 @@ class Planner:
         if np.any(p_mp < lim.lo_W) or np.any(p_mp > lim.hi_W):
             return f"MP position {np.round(p_mp, 3).tolist()} m outside the tightened workspace box"
         if np.any(np.abs(v_mp) > lim.v_lim):
-            return f"MP velocity {np.round(v_mp, 4).tolist()} m/s exceeds the velocity box {lim.v_lim:.3f} m/s"
+            return (
+                f"MP velocity {np.round(v_mp, 4).tolist()} m/s exceeds the velocity box {lim.v_lim:.3f} m/s"
+            )
         p0 = np.asarray(q.p_WC0, dtype=float)
         if np.any(p0 < lim.lo_W) or np.any(p0 > lim.hi_W):
             return f"Chaser start {np.round(p0, 3).tolist()} m outside the tightened workspace box"
@@ -255,8 +256,10 @@ class Planner:
         if np.any(np.abs(v0) > lim.v_lim):
             return "Chaser start velocity exceeds the velocity box"
         if np.any(np.abs(p_mp - p0) > lim.v_lim * c.t_f_s):
-            return (f"impossible time: {np.abs(p_mp - p0).max():.3f} m along one axis in t_f = {c.t_f_s} s "
-                    f"exceeds v_max t_f = {lim.v_lim * c.t_f_s:.3f} m")
+            return (
+                f"impossible time: {np.abs(p_mp - p0).max():.3f} m along one axis in t_f = {c.t_f_s} s "
+                f"exceeds v_max t_f = {lim.v_lim * c.t_f_s:.3f} m"
+            )
         return ""
 
     def delay_order(self, q: PlanQuery, prep: dict, p_T_MP: np.ndarray, delays: list[float]) -> list[float]:
@@ -272,13 +275,15 @@ class Planner:
 
     # ------------------------------------------------------------------------------------------
     def boundary(self, q: PlanQuery, R_f, p_WTf, v_WTf, w_Tf, delay: float, p_T_MP) -> np.ndarray:
-        """bc = [p0, v0, p_MP(t_f), v_MP(t_f)] (4, 3) in W; the Chaser waits at rest before a delayed start."""
+        """bc = [p0, v0, p_MP(t_f), v_MP(t_f)] (4, 3) in W; the Chaser waits at rest until a delayed start."""
         p_mp = p_WTf + R_f @ p_T_MP
         v_mp = v_WTf + R_f @ np.cross(w_Tf, p_T_MP)
         v0 = np.asarray(q.v_WC0, dtype=float) if delay == 0 else np.zeros(3)
         return np.vstack([np.asarray(q.p_WC0, dtype=float), v0, p_mp, v_mp])
 
-    def _better_guess(self, q: PlanQuery, prep: dict, delay: float, bc: np.ndarray, guesses: list) -> np.ndarray:
+    def _better_guess(
+        self, q: PlanQuery, prep: dict, delay: float, bc: np.ndarray, guesses: list
+    ) -> np.ndarray:
         """The guess with the smallest total constraint violation (cost breaks ties)."""
         R, p_WT, v_WT, _ = self._window(prep, delay)
         prob = ApproachProblem(self.cfg, self.geom, self.basis, self.energy, R, p_WT, v_WT, bc)
@@ -293,8 +298,17 @@ class Planner:
         c = self.cfg
         R, p_WT, v_WT, w_T = self._window(prep, delay)
         bc = self.boundary(q, R[-1], p_WT[-1], v_WT[-1], w_T[-1], delay, p_T_MP)
-        prob = ApproachProblem(c, self.geom, self.basis, self.energy, R, p_WT, v_WT, bc,
-                               self.fcl if c.collision_backend == "fcl" else None)
+        prob = ApproachProblem(
+            c,
+            self.geom,
+            self.basis,
+            self.energy,
+            R,
+            p_WT,
+            v_WT,
+            bc,
+            self.fcl if c.collision_backend == "fcl" else None,
+        )
         if c.solver == "ipopt":
             from flight.planning.ipopt_backend import solve_ipopt
 
@@ -344,7 +358,9 @@ class Planner:
         try:
             x = opt.optimize(x0)
             code = opt.last_optimize_result()
-            status = {1: "success", 2: "stopval", 3: "ftol", 4: "xtol", 5: "maxeval", 6: "maxtime"}.get(code, str(code))
+            status = {1: "success", 2: "stopval", 3: "ftol", 4: "xtol", 5: "maxeval", 6: "maxtime"}.get(
+                code, str(code)
+            )
             success = code in (1, 3, 4)
         except nlopt.RoundoffLimited:
             x, status, success = None, "roundoff_limited", False
@@ -383,7 +399,10 @@ class Planner:
         plume = (-np.sum(F * u, axis=1) - lim.cos_plume * np.sqrt(Fn**2 + lim.f0_plume**2)) / lim.F_lim
         viol["plume"] = float(plume.max())
         # Collision: fcl where the sphere can touch the Target's bounding ball, else certainly clear.
-        near = np.linalg.norm(p - traj.p_WT, axis=1) < self.geom.bounding_radius_m + self.geom.chaser_radius_m + 0.05
+        near = (
+            np.linalg.norm(p - traj.p_WT, axis=1)
+            < self.geom.bounding_radius_m + self.geom.chaser_radius_m + 0.05
+        )
         sd_min = np.inf
         if np.any(near):
             sd, _ = self.fcl.distances(p[near], traj.R_WT[near], traj.p_WT[near], skip_beyond_m=0.05)
@@ -399,8 +418,13 @@ class Planner:
         return all(val <= (0.0 if k.startswith("final") else tol) for k, val in viol.items())
 
     # ------------------------------------------------------------------------------------------
-    def plan(self, q: PlanQuery, warm: WarmStart | None = None, detours: list | None = None,
-             delays: list[float] | None = None) -> PlanResult:
+    def plan(
+        self,
+        q: PlanQuery,
+        warm: WarmStart | None = None,
+        detours: list | None = None,
+        delays: list[float] | None = None,
+    ) -> PlanResult:
         """Plan an approach: the warm start first (if any), then cold tries in delay order.
 
         Multi-start (the LUT builder): `detours` is a list of mid-course offsets [m] (None = the
@@ -416,7 +440,6 @@ class Planner:
         if warm is not None and warm.delay_s not in cand:
             cand = sorted(cand + [float(warm.delay_s)])
         prep = self.prepare(q, cand)
-        p0 = np.asarray(q.p_WC0, dtype=float)
         attempts: list[tuple[float, object, bool]] = []
         if warm is not None:
             attempts.append((float(warm.delay_s), warm.P_free_rel + np.asarray(q.p_WT, float), True))
@@ -463,17 +486,33 @@ class Planner:
             cost = prob.energy_Ns2(x)
             if not ok:
                 worst = max(viol, key=viol.get)
-                reasons.append(f"delay {delay:g} s: solver {info['status']}, check failed on {worst} ({viol[worst]:.3g})")
+                reasons.append(
+                    f"delay {delay:g} s: solver {info['status']}, check failed on {worst} ({viol[worst]:.3g})"
+                )
             cand_best = (ok, -cost, delay, x, prob, info, viol, is_warm)
-            if best is None or (ok and (not best[0] or -cost > best[1])) or (not best[0] and not ok
-                                                                            and max(viol.values()) < max(best[6].values())):
+            if (
+                best is None
+                or (ok and (not best[0] or -cost > best[1]))
+                or (not best[0] and not ok and max(viol.values()) < max(best[6].values()))
+            ):
                 best = cand_best
             if ok and detours is None:
                 break
         elapsed = self._now() - t0
         if best is None:
-            rep = SolverReport(c.solver, "infeasible", False, False, evals, elapsed, float("nan"), float("inf"),
-                               {}, "; ".join(reasons) or "no candidate start delay", n_att)
+            rep = SolverReport(
+                c.solver,
+                "infeasible",
+                False,
+                False,
+                evals,
+                elapsed,
+                float("nan"),
+                float("inf"),
+                {},
+                "; ".join(reasons) or "no candidate start delay",
+                n_att,
+            )
             return PlanResult(None, rep)
         ok, negcost, delay, x, prob, info, viol, is_warm = best
         rep = SolverReport(
@@ -497,8 +536,15 @@ class Planner:
         rep.solve_time_s = self._now() - t0
         return PlanResult(plan, rep)
 
-    def _make_plan(self, q: PlanQuery, delay: float, x: np.ndarray, prob: ApproachProblem,
-                   rep: SolverReport, warm: WarmStart | None) -> Plan:
+    def _make_plan(
+        self,
+        q: PlanQuery,
+        delay: float,
+        x: np.ndarray,
+        prob: ApproachProblem,
+        rep: SolverReport,
+        warm: WarmStart | None,
+    ) -> Plan:
         from scipy.interpolate import BSpline
 
         c = self.cfg

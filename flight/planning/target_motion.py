@@ -113,7 +113,7 @@ class TargetTrajectory:
         self.v_WT = np.broadcast_to(np.asarray(v_WT, dtype=float), self.p_WT.shape)
 
     def mp_state(self, p_T_MP: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Mating point position and velocity in W at every sample: p = p_WT + R p_MP, v = v_WT + R (w x p_MP)."""
+        """MP position and velocity in W at every sample: p = p_WT + R p_MP, v = v_WT + R (w x p_MP)."""
         p = self.p_WT + self.R_WT @ p_T_MP
         v = self.v_WT + np.einsum("kij,kj->ki", self.R_WT, np.cross(self.w_T, p_T_MP))
         return p, v

@@ -21,8 +21,14 @@ def planner():
 def _query(seed=0, **kw):
     q0 = np.array([0, 0, 0, 1.0]) if seed == 0 else Rotation.random(random_state=seed).as_quat()
     w0 = W_CASE if seed == 0 else Rotation.random(random_state=50 + seed).apply(W_CASE)
-    args = dict(t_estimate_ns=1_000_000_000, q_WT0=q0, w_T0=w0, J_T=J_ENVISAT, p_WT=np.zeros(3),
-                p_WC0=np.array([0.0, -1.5, 0.0]))
+    args = dict(
+        t_estimate_ns=1_000_000_000,
+        q_WT0=q0,
+        w_T0=w0,
+        J_T=J_ENVISAT,
+        p_WT=np.zeros(3),
+        p_WC0=np.array([0.0, -1.5, 0.0]),
+    )
     args.update(kw)
     return PlanQuery(**args)
 
@@ -79,7 +85,11 @@ def test_random_queries_feasible_or_reported(planner):
         res = planner.plan(_query(seed))
         assert (res.plan is not None) == res.report.feasible
         if res.plan is not None:
-            assert all(v <= planner.cfg.check_tol for k, v in res.report.violations.items() if not k.startswith("final"))
+            assert all(
+                v <= planner.cfg.check_tol
+                for k, v in res.report.violations.items()
+                if not k.startswith("final")
+            )
 
 
 def test_mp_inside_geometry_is_infeasible(planner):
@@ -99,3 +109,20 @@ def test_bad_input_rejected(planner):
     assert res.plan is None and res.report.status == "bad_input" and "q_WT0" in res.report.message
     res = planner.plan(_query(J_T=-J_ENVISAT))
     assert res.report.status == "bad_input" and "positive definite" in res.report.message
+
+
+def test_plan_message_round_trip(case_plan):
+    from flight.planning.messages import plan_from_msg, plan_to_msg
+    from interfaces import msgs
+
+    plan = case_plan.plan
+    m = msgs.MotionPlan.FromString(plan_to_msg(plan, 7).SerializeToString())
+    ref = plan_from_msg(m)
+    assert ref.plan_id == 7 and ref.t_start_ns == plan.t_start_ns and ref.feasible
+    np.testing.assert_allclose(ref.x_ref_T, plan.x_ref_T)
+    np.testing.assert_allclose(ref.u_ref_W, plan.u_ref_W)
+    np.testing.assert_allclose(ref.q_WC_ref, plan.q_WC_ref)
+    assert m.report.solver == "nlopt_slsqp" and m.report.iterations == plan.report.iterations
+    del m.u_ref_W[-1]
+    with pytest.raises(msgs.DecodeError):
+        plan_from_msg(m)
