@@ -75,6 +75,7 @@ class HazCam:
         range_max: float | None = None,
         noise: bool = True,
         nthreads: int = 1,
+        roi: bool = True,
     ):
         self.facts = facts
         self.rng = rng
@@ -98,6 +99,36 @@ class HazCam:
         self.q_CH = facts.q_CH.copy()
         self.R_CH = quat_to_matrix(self.q_CH)
         self.scene = target_scene(geometry)
+        self.roi = bool(roi)
+        self._pix = np.arange(self.W * self.H).reshape(self.H, self.W)
+        corners = []
+        for prim in geometry.primitives:
+            half = (
+                0.5 * prim.size
+                if prim.kind == "box"
+                else np.array([prim.radius, prim.radius, 0.5 * prim.length])
+            )
+            signs = np.array(
+                [[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float
+            )
+            corners.append(prim.p_T + (signs * half) @ prim.R_T.T)
+        self._corners_T = np.vstack(corners)  # (8 per primitive, 3) bounding-box corners in T
+
+    def _rays_that_can_hit(self, R_TH: np.ndarray, o_T: np.ndarray) -> np.ndarray | None:
+        """Pixel indices inside the image rectangle bounding the projected corners of every
+        primitive's bounding box (a ray outside it cannot hit), or None to cast them all
+        (a corner at or behind the camera plane). Only speeds up; the frame is the same."""
+        c_H = (self._corners_T - o_T) @ R_TH  # rows: R_HT (c - o)
+        z = c_H[:, 2]
+        if not np.all(z > 1e-3):
+            return None
+        u = self.fx * c_H[:, 0] / z + self.cx
+        v = self.fy * c_H[:, 1] / z + self.cy
+        u0, u1 = max(0, math.floor(u.min()) - 1), min(self.W - 1, math.ceil(u.max()) + 1)
+        v0, v1 = max(0, math.floor(v.min()) - 1), min(self.H - 1, math.ceil(v.max()) + 1)
+        if u0 > u1 or v0 > v1:
+            return np.zeros(0, dtype=np.int64)
+        return self._pix[v0 : v1 + 1, u0 : u1 + 1].ravel()
 
     def sigma(self, r: np.ndarray) -> np.ndarray:
         """Range noise standard deviation [m] at range r [m]."""
@@ -108,19 +139,22 @@ class HazCam:
         R_WT = quat_to_matrix(q_WT)
         R_TH = R_WT.T @ R_WC @ self.R_CH
         o_T = R_WT.T @ (np.asarray(p_WC) + R_WC @ self.p_CH - np.asarray(p_WT))
+        sel = self._rays_that_can_hit(R_TH, o_T) if self.roi else None
+        dirs_H_T = self.dirs_H_T32 if sel is None else self.dirs_H_T32[:, sel]
         # (3, N) layout: numpy's small-matrix products and column writes are slow on (N, 3)
-        dirs_T = R_TH.astype(np.float32) @ self.dirs_H_T32
+        dirs_T = R_TH.astype(np.float32) @ dirs_H_T
         rays = np.concatenate(
             (np.broadcast_to(o_T.astype(np.float32), (dirs_T.shape[1], 3)), dirs_T.T), axis=1
         )
         hit = self.scene.cast_rays(o3d.core.Tensor.from_numpy(rays), nthreads=self.nthreads)
         t_hit = hit["t_hit"].numpy()
-        n = t_hit.shape[0]
-        idx = np.flatnonzero(np.isfinite(t_hit))
-        r = t_hit[idx].astype(np.float64)
-        n_T = hit["primitive_normals"].numpy()[idx]
-        d_sel = dirs_T[:, idx]
+        n = self.dirs_H.shape[0]
+        j = np.flatnonzero(np.isfinite(t_hit))  # index into the rays cast
+        r = t_hit[j].astype(np.float64)
+        n_T = hit["primitive_normals"].numpy()[j]
+        d_sel = dirs_T[:, j]
         cos_inc = np.abs(n_T[:, 0] * d_sel[0] + n_T[:, 1] * d_sel[1] + n_T[:, 2] * d_sel[2])
+        idx = j if sel is None else sel[j]  # pixel index, ascending either way
         ok = (r >= self.rmin) & (r <= self.rmax) & (cos_inc >= self.cos_max_inc)
         idx, r_meas = idx[ok], r[ok]
         if self.noise and idx.size:

@@ -99,3 +99,22 @@ def test_dropout_removes_the_expected_fraction():
     n1 = _cam(seed=1, dropout=0.2).render(0, P_WC, Q_WC, P_WT, Q_ID).n_valid
     p = 0.2
     assert abs(n1 - (1 - p) * n0) < 4 * math.sqrt(n0 * p * (1 - p))
+
+
+def test_region_of_interest_casting_gives_the_same_frame():
+    rng = np.random.default_rng(11)
+    n_roi_used = 0
+    for i in range(15):
+        q_WT = quat_exp(rng.normal(size=3))
+        q_WC = quat_mul(Q_WC, quat_exp(0.3 * rng.normal(size=3)))
+        p_WC = P_WC + 0.4 * rng.normal(size=3)
+        a = _cam(seed=i, roi=True)
+        b = _cam(seed=i, roi=False)
+        fa = a.render(0, p_WC, q_WC, P_WT, q_WT)
+        fb = b.render(0, p_WC, q_WC, P_WT, q_WT)
+        np.testing.assert_array_equal(fa.points_H, fb.points_H)
+        R_TH = quat_to_matrix(q_WT).T @ quat_to_matrix(q_WC) @ a.R_CH
+        o_T = quat_to_matrix(q_WT).T @ (p_WC + quat_to_matrix(q_WC) @ a.p_CH - P_WT)
+        sel = a._rays_that_can_hit(R_TH, o_T)
+        n_roi_used += sel is not None and sel.size < 171 * 224
+    assert n_roi_used > 0  # the shortcut was exercised
