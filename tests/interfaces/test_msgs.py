@@ -126,3 +126,9 @@ def test_generated_code_is_fresh():
     from interfaces.proto import generate
 
     assert generate.main(["--check"]) == 0, "run: python -m interfaces.proto.generate"
+
+
+def test_message_docs_are_fresh():
+    from interfaces import docgen
+
+    assert docgen.main(["--check"]) == 0, "run: python -m interfaces.docgen"
