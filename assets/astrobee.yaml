@@ -40,7 +40,9 @@ propulsion:
   # PMC command / timing (astrobee/config/hw/pmc_actuator.config)
   control_rate_hz: 62.5              # [Hz] control_rate_hz: PMC command rate
   command_timeout_s: 2.0             # [s] max_timeout: "Maximum PMC time without control input";
-                                     #     after it, nozzles go to null position, impellers to null speed
+                                     #     Astrobee then sends null_speed = 0 and null_nozzle_positions
+                                     #     = 128 (mid PWM); the plant stand-in closes the nozzles (u = 0)
+                                     #     and spins the impellers down to 0 rpm
   # Impeller speed set points (gnc/matlab/fsw_model/fam_force_allocation_module/
   # fam_force_allocation_module_init.m, fam_impeller_speeds = [2000; 2500; 2800] rpm), the
   # Astrobee flight modes quiet / nominal / aggressive.

@@ -101,3 +101,29 @@ def test_lockstep_without_acks_steps_on_and_reports():
         assert codes.count("LOCKSTEP_ACK_TIMEOUT") == 1 and codes[-1] == "RUN_COMPLETE"
     finally:
         flight.close()
+
+
+def test_rdv_plant_standalone_as_an_os_process():
+    import subprocess
+    import sys
+
+    ep = free_local_endpoint()
+    cmd = [sys.executable, "-m", "sim_plant.main", "--standalone", "--clock", "realtime"]
+    cmd += ["--duration-s", "1.6", "--listen", ep]  # paced: 1.6 s of wall time to connect and listen
+    flight = None
+    proc = subprocess.Popen(cmd)
+    try:
+        flight = _connect(ep, "flight")
+        clock = flight.queue("plant/clock")
+        events = flight.queue("plant/events")
+        assert proc.wait(timeout=60) == 0
+        time.sleep(0.3)
+        ticks = [m.tick for m in clock.drain()]
+        # the subscriber may join after the first ticks: what arrived is a consecutive run ending at 100
+        assert ticks and ticks[-1] == 100 and ticks == list(range(ticks[0], 101))
+        assert [e.code for e in events.drain()][-1] == "RUN_COMPLETE"
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        if flight is not None:
+            flight.close()
