@@ -254,7 +254,11 @@ class FlightExecutive:
         if est is not None and self.p_hold_W is None and est.valid and settled:
             self.p_hold_W = est.p_WC.copy()
             self._event(
-                "info", "executive", "HOLD_POINT", f"station keeping at {np.round(est.p_WC, 3).tolist()} m"
+                "info",
+                "executive",
+                "HOLD_POINT",
+                f"station keeping at {np.round(est.p_WC, 3).tolist()} m",
+                {"p_W": ",".join(repr(float(v)) for v in est.p_WC)},
             )
         return est
 
@@ -329,11 +333,11 @@ class FlightExecutive:
     def _task_planner(self, t_ns: int) -> Any:
         return None if self.planner_fn is None else self.planner_fn(t_ns)
 
-    def _task_coordinator(self, t_ns: int) -> CoordOutput:
+    def _safety_inputs(self, t_ns: int) -> SafetyInputs:
         c = self.coord
         nav: NavEstimate | None = self.sched.output("nav")
         tgt = self._target()
-        x = SafetyInputs(
+        return SafetyInputs(
             nav_t_ns=None if nav is None else nav.t_ns,
             p_WC=None if nav is None else nav.p_WC,
             v_WC=None if nav is None else nav.v_WC,
@@ -347,13 +351,39 @@ class FlightExecutive:
             plant_hb_wall_ns=self.plant_hb_wall_ns,
             ctl_output_t_ns=self.sched.output_time("ctl"),
         )
-        healthy = self.monitor.step(t_ns, self._wall_ns, x)
+
+    def _take_trips(self, t_ns: int, healthy: bool) -> None:
         for trip in self.monitor.drain_trips():
             sev = {"fatal": "error", "warn": "warning", "cleared": "info"}[trip.severity]
-            self._event(sev, "safety", f"TRIP_{trip.kind.upper()}" if not trip.cleared else "TRIP_CLEARED",
-                        trip.reason, {"kind": trip.kind})  # fmt: skip
+            code = f"TRIP_{trip.kind.upper()}" if not trip.cleared else "TRIP_CLEARED"
+            self._event(sev, "safety", code, trip.reason, {"kind": trip.kind})
             if trip.severity == "fatal":
-                c.handle(t_ns, Ev.FAULT, f"{trip.kind}: {trip.reason}", healthy)
+                self.coord.handle(t_ns, Ev.FAULT, f"{trip.kind}: {trip.reason}", healthy)
+        self._transition_events()
+
+    def _transition_events(self) -> None:
+        for tr in self.coord.drain_transitions():
+            self._status_changed = True
+            sev = "error" if tr.dst == State.SAFE_HOLD else "warning" if tr.dst == State.ABORT else "info"
+            self._event(
+                sev, "coordinator", tr.dst.value, tr.reason, {"from": tr.src.value, "event": tr.event.value}
+            )
+
+    def check_alive(self, wall_ns: int) -> list[ExecEvent]:
+        """Between ticks (none arriving): the monitor on the host clock, for a lost plant.
+
+        Sim time stands still in lockstep when the plant dies, so only this check sees it. It
+        runs outside the emulated processors (the executive's own supervision)."""
+        self._wall_ns = wall_ns
+        healthy = self.monitor.step(self._t_ns, wall_ns, self._safety_inputs(self._t_ns))
+        self._take_trips(self._t_ns, healthy)
+        ev, self._events = self._events, []
+        return ev
+
+    def _task_coordinator(self, t_ns: int) -> CoordOutput:
+        c = self.coord
+        healthy = self.monitor.step(t_ns, self._wall_ns, self._safety_inputs(t_ns))
+        self._take_trips(t_ns, healthy)
         for name, reason in self._commands:
             if not c.command(t_ns, name, reason, healthy):
                 self._event(
@@ -369,12 +399,7 @@ class FlightExecutive:
         c.step(t_ns, healthy)
         if c.state == State.PLAN and self.planner_fn is not None:
             self.sched.request("planner", t_ns)
-        for tr in c.drain_transitions():
-            self._status_changed = True
-            sev = "error" if tr.dst == State.SAFE_HOLD else "warning" if tr.dst == State.ABORT else "info"
-            self._event(
-                sev, "coordinator", tr.dst.value, tr.reason, {"from": tr.src.value, "event": tr.event.value}
-            )
+        self._transition_events()
         return CoordOutput(t_ns, c.state, c.mode(), healthy, tuple(sorted(self.monitor.active)))
 
     # ------------------------------------------------------------------ events

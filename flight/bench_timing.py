@@ -1,0 +1,217 @@
+"""`rdv bench timing [--quick] [--json]`: the flight executive's timing budget with the plant over Zenoh.
+
+Starts the plant (`rdv plant`) and flight (`rdv flight`) as separate OS processes on loopback
+Zenoh, in lockstep, and watches them from a third session: the plant's truth, flight's timing
+reports and events. Station keeping for `--duration-s` of sim time (60 s) at the given
+slowdown (default: the scenario's, 10). The hold error is the truth distance of the Chaser
+from the hold point flight chose (its HOLD_POINT event), over the run after the hold point
+was set.
+
+Last stdout line: one JSON object with `slowdown`, `misses` (per task), `max_charged_ms` (per
+task), `hold_error_cm` (max over the run), plus `hold_error_rms_cm`, `overruns`, `wall_s`,
+`realtime_factor` and the run conditions. `--quick` runs 20 s of sim time instead of 60 s.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from interfaces import msgs
+from interfaces.bus import BusConfig, free_local_endpoint, open_bus
+from interfaces.convert import np3
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+
+
+@dataclass
+class RunObservation:
+    """What an observer saw of one plant + flight run."""
+
+    returncodes: dict[str, int | None] = field(default_factory=dict)
+    wall_s: float = 0.0
+    sim_s: float = 0.0
+    hold_point: np.ndarray | None = None
+    hold_set_ns: int | None = None
+    truth: list[tuple[int, np.ndarray]] = field(default_factory=list)  # (t, p_WC)
+    commands: list[tuple[int, float, tuple[float, ...]]] = field(default_factory=list)  # (t, rpm, openings)
+    timing: msgs.TimingReport | None = None
+    events: list[msgs.Event] = field(default_factory=list)
+    states: list[int] = field(default_factory=list)
+    logs: dict[str, str] = field(default_factory=dict)
+
+    def hold_errors_m(self) -> np.ndarray:
+        if self.hold_point is None:
+            return np.array([])
+        t0 = self.hold_set_ns or 0
+        return np.array([np.linalg.norm(p - self.hold_point) for t, p in self.truth if t >= t0])
+
+    def per_task(self, field_name: str) -> dict:
+        if self.timing is None:
+            return {}
+        return {t.name: getattr(t, field_name) for t in self.timing.tasks}
+
+
+def _cmd(name: str, args: list[str]) -> list[str]:
+    return [sys.executable, "-m", "interfaces.cli", name, *args]
+
+
+def run_plant_and_flight(
+    duration_s: float = 60.0,
+    overrides: list[str] | None = None,
+    plant_overrides: list[str] | None = None,
+    flight_args: list[str] | None = None,
+    timeout_s: float = 300.0,
+    log_dir: Path | None = None,
+) -> RunObservation:
+    """Run `rdv plant` and `rdv flight` as OS processes in lockstep and observe them."""
+    overrides = list(overrides or [])
+    sets = [a for o in overrides for a in ("--set", o)]
+    psets = [a for o in (plant_overrides or []) for a in ("--set", o)]
+    ep = free_local_endpoint()
+    log_dir = Path(log_dir or tempfile.mkdtemp(prefix="rdv-timing-"))
+    log_dir.mkdir(parents=True, exist_ok=True)
+    obs = RunObservation()
+    lock = threading.Lock()
+    env = dict(os.environ, PYTHONPATH=str(REPO_ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    logs = {n: open(log_dir / f"{n}.log", "w") for n in ("plant", "flight")}  # noqa: SIM115
+    plant = subprocess.Popen(
+        _cmd("plant", ["--listen", ep, "--duration-s", str(duration_s), *sets, *psets]),
+        stdout=logs["plant"], stderr=subprocess.STDOUT, cwd=REPO_ROOT, env=env,
+    )  # fmt: skip
+    procs = {"plant": plant}
+    bus = None
+    t_wall0 = time.monotonic()
+    try:
+        deadline = time.monotonic() + 30.0
+        while bus is None:
+            try:
+                bus = open_bus(BusConfig(connect=[ep]), "ground")
+            except Exception:
+                if time.monotonic() > deadline or plant.poll() is not None:
+                    raise
+                time.sleep(0.2)
+
+        def on_truth(m: msgs.TruthState) -> None:
+            with lock:
+                obs.truth.append((int(m.header.t_sample_ns), np3(m.p_WC)))
+                obs.sim_s = max(obs.sim_s, m.header.t_sample_ns / 1e9)
+
+        def on_cmd(m: msgs.PmcCommand) -> None:
+            with lock:
+                obs.commands.append((int(m.header.t_sample_ns), m.impeller_speed_rpm, tuple(m.nozzle_open)))
+
+        def on_timing(m: msgs.TimingReport) -> None:
+            with lock:
+                obs.timing = m
+
+        def on_event(m: msgs.Event) -> None:
+            with lock:
+                obs.events.append(m)
+                if m.code == "HOLD_POINT" and "p_W" in m.data:
+                    obs.hold_point = np.array([float(v) for v in m.data["p_W"].split(",")])
+                    obs.hold_set_ns = int(m.header.t_sample_ns)
+
+        def on_status(m: msgs.MissionStatus) -> None:
+            with lock:
+                if not obs.states or obs.states[-1] != m.state:
+                    obs.states.append(m.state)
+
+        bus.subscribe("plant/truth", on_truth)
+        bus.subscribe("flight/pmc_cmd", on_cmd)
+        bus.subscribe("flight/timing", on_timing)
+        bus.subscribe("flight/events", on_event)
+        bus.subscribe("flight/status", on_status)
+        bus.wait_for_peer("plant", 30.0)
+        time.sleep(0.5)  # let the subscriptions reach the plant before flight makes it start
+        procs["flight"] = subprocess.Popen(
+            _cmd("flight", ["--connect", ep, *sets, *(flight_args or [])]),
+            stdout=logs["flight"], stderr=subprocess.STDOUT, cwd=REPO_ROOT, env=env,
+        )  # fmt: skip
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end and plant.poll() is None:
+            time.sleep(0.1)
+        obs.wall_s = time.monotonic() - t_wall0
+        # flight exits once the plant stops ticking (its idle timeout); give it time for the last report
+        try:
+            procs["flight"].wait(timeout=20.0)
+        except subprocess.TimeoutExpired:
+            pass
+        time.sleep(0.3)
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.terminate()
+                try:
+                    p.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait()
+        if bus is not None:
+            bus.close()
+        for f in logs.values():
+            f.close()
+    obs.returncodes = {n: p.returncode for n, p in procs.items()}
+    obs.logs = {n: (log_dir / f"{n}.log").read_text() for n in logs}
+    return obs
+
+
+def summarize(obs: RunObservation, slowdown: float, duration_s: float, mode: str) -> dict:
+    err = obs.hold_errors_m()
+    return {
+        "slowdown": slowdown,
+        "misses": obs.per_task("deadline_misses"),
+        "max_charged_ms": {k: v / 1e6 for k, v in obs.per_task("max_charged_ns").items()},
+        "hold_error_cm": float(np.max(err) * 100) if err.size else None,
+        "hold_error_rms_cm": float(np.sqrt(np.mean(err**2)) * 100) if err.size else None,
+        "overruns": obs.per_task("overruns"),
+        "skipped": obs.per_task("skipped"),
+        "timing_mode": mode,
+        "duration_s": duration_s,
+        "sim_s": obs.sim_s,
+        "wall_s": round(obs.wall_s, 2),
+        "realtime_factor": round(obs.sim_s / obs.wall_s, 2) if obs.wall_s > 0 else None,
+        "returncodes": obs.returncodes,
+        "safe_hold": any(m.code == "SAFE_HOLD" for m in obs.events),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="rdv bench timing", description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="20 s of sim time instead of 60 s")
+    ap.add_argument("--json", action="store_true", help="only the JSON line on stdout")
+    ap.add_argument("--slowdown", type=float, default=10.0, help="LLP and MLP slowdown factor")
+    ap.add_argument("--mode", choices=["measured", "deterministic"], default="measured")
+    ap.add_argument("--duration-s", type=float, default=None)
+    args = ap.parse_args(sys.argv[1:] if argv is None else argv)
+    duration = args.duration_s or (20.0 if args.quick else 60.0)
+    overrides = [
+        f"timing.llp_slowdown={args.slowdown}",
+        f"timing.mlp_slowdown={args.slowdown}",
+        f"timing.mode={args.mode}",
+    ]
+    obs = run_plant_and_flight(duration, overrides, plant_overrides=["plant.hazcam.enabled=false"])
+    out = summarize(obs, args.slowdown, duration, args.mode)
+    if not args.json:
+        print(f"plant rc {obs.returncodes.get('plant')}, flight rc {obs.returncodes.get('flight')}")
+        print(f"{obs.sim_s:.1f} s sim in {obs.wall_s:.1f} s wall; hold error max {out['hold_error_cm']} cm")
+        for name in out["misses"]:
+            print(
+                f"  {name:12s} misses {out['misses'][name]:4d}  max charged {out['max_charged_ms'][name]:8.3f} ms"
+            )
+    print(json.dumps(out))
+    return 0 if obs.returncodes.get("plant") == 0 else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(sys.argv[1:]))

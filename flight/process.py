@@ -1,0 +1,374 @@
+"""The flight process on the bus: the executive loop, in lockstep with the plant's clock.
+
+Per plant clock tick k at sim time t_k:
+  1. wait (wall clock, bounded) until the IMU sample of t_k has arrived: the plant publishes a
+     tick's sensors before its clock, in one priority class, so once IMU(t_k) is here every
+     sensor message up to t_{k-1} is too (the executive uses sensor data one tick late);
+  2. hand the sensor data received so far to the executive and run the due tasks
+     (`FlightExecutive.tick`);
+  3. publish flight/pmc_cmd (header.t_sample_ns = t_k), then flight/tick_ack for tick k
+     (lockstep: the plant steps only after the ack);
+  4. publish telemetry: ft_cmd and nav every tick, status on change and at the report period,
+     timing reports at the report period, events as they happen.
+Realtime clock: the same, except that the plant does not wait; when flight falls behind it
+runs only the newest tick and counts the ones it dropped.
+
+Nothing raises out of the loop: a failed publish or an error in the executive is counted and
+reported as an event, and the loop goes on. This module owns the wall-clock reads of flight
+(the bounded waits, the safety monitor's host clock for a lost plant); components never read
+a clock.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+import traceback
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from flight.control.allocation import PmcSetpoint
+from flight.executive.coordinator import State
+from flight.executive.executive import ExecEvent, FlightExecutive, TickResult
+from interfaces import msgs
+from interfaces.bus import Bus
+from interfaces.convert import np3, npq, set_quat, set_vec3
+from interfaces.timebase import NS_PER_S
+
+_SEVERITY = {
+    "info": msgs.Severity.SEVERITY_INFO,
+    "warning": msgs.Severity.SEVERITY_WARNING,
+    "error": msgs.Severity.SEVERITY_ERROR,
+    "fatal": msgs.Severity.SEVERITY_FATAL,
+}
+_MISSION_CMD = {
+    msgs.MissionCommandKind.MISSION_CMD_START: "start",
+    msgs.MissionCommandKind.MISSION_CMD_ABORT: "abort",
+    msgs.MissionCommandKind.MISSION_CMD_REOBSERVE: "reobserve",
+    msgs.MissionCommandKind.MISSION_CMD_RESUME: "resume",
+}
+
+
+def mission_state_msg(state: State) -> int:
+    return getattr(msgs.MissionState, f"MISSION_{state.value}")
+
+
+@dataclass
+class ProcessStats:
+    ticks: int = 0
+    ticks_dropped: int = 0  # realtime: ticks skipped because flight fell behind
+    imu_wait_timeouts: int = 0
+    loop_errors: int = 0
+    publish_errors: int = 0
+
+
+class _Inbox:
+    """Sensor and command messages from Zenoh threads, drained by the loop (thread safe)."""
+
+    def __init__(self):
+        self.cv = threading.Condition()
+        self.ticks: list[msgs.ClockTick] = []
+        self.imu: list[msgs.ImuSample] = []
+        self.poses: list[msgs.LocalizationPose] = []
+        self.commands: list[msgs.MissionCommand] = []
+        self.newest_imu_ns = -1
+        self.hb: tuple[int, int] | None = None  # (plant sim time, host monotonic ns)
+        self.plant_done: str | None = None  # the plant's RUN_COMPLETE / RUN_STOPPED reason
+        self.rpm: list[float] | None = None
+
+    def on_tick(self, m: msgs.ClockTick) -> None:
+        with self.cv:
+            self.ticks.append(m)
+            self.cv.notify_all()
+
+    def on_imu(self, m: msgs.ImuSample) -> None:
+        with self.cv:
+            self.imu.append(m)
+            self.newest_imu_ns = max(self.newest_imu_ns, int(m.header.t_sample_ns))
+            self.cv.notify_all()
+
+    def on_pose(self, m: msgs.LocalizationPose) -> None:
+        with self.cv:
+            self.poses.append(m)
+
+    def on_command(self, m: msgs.MissionCommand) -> None:
+        with self.cv:
+            self.commands.append(m)
+
+    def on_heartbeat(self, m: msgs.Heartbeat) -> None:
+        with self.cv:
+            self.hb = (int(m.header.t_sample_ns), time.monotonic_ns())
+
+    def on_plant_event(self, m: msgs.Event) -> None:
+        if m.code in ("RUN_COMPLETE", "RUN_STOPPED"):
+            with self.cv:
+                self.plant_done = f"{m.code}: {m.reason}"
+                self.cv.notify_all()
+
+    def on_telemetry(self, m: msgs.PmcTelemetry) -> None:
+        with self.cv:
+            self.rpm = list(m.impeller_speed_rpm)
+
+
+class FlightProcess:
+    """Runs a `FlightExecutive` over a `Bus`. `run()` returns a process exit code."""
+
+    def __init__(
+        self,
+        executive: FlightExecutive,
+        bus: Bus,
+        *,
+        clock: str = "lockstep",
+        duration_s: float | None = None,
+        imu_wait_s: float = 0.5,
+        idle_exit_s: float = 10.0,
+        peer_timeout_s: float = 30.0,
+        stop: threading.Event | None = None,
+        log: Callable[[str], None] = print,
+    ):
+        if clock not in ("lockstep", "realtime"):
+            raise ValueError(f"clock must be lockstep or realtime, got {clock!r}")
+        self.ex = executive
+        self.bus = bus
+        self.lockstep = clock == "lockstep"
+        self.end_ns = None if duration_s is None else int(round(duration_s * NS_PER_S))
+        self.imu_wait_s = imu_wait_s
+        self.idle_exit_s = idle_exit_s
+        self.peer_timeout_s = peer_timeout_s
+        self.stop = stop or threading.Event()
+        self.log = log
+        self.stats = ProcessStats()
+        self.t_ns = 0
+        self.inbox = _Inbox()
+        self.on_tick_result: Callable[[TickResult], None] | None = None  # tests and benches
+        self._report_ns = int(round(executive.cfg.timing.report_period_s * NS_PER_S))
+        self._next_report_ns = 0
+        self._pub = {
+            s: bus.publisher(f"flight/{s}")
+            for s in ("pmc_cmd", "tick_ack", "nav", "ft_cmd", "timing", "status", "events")
+        }
+        ib = self.inbox
+        bus.subscribe("plant/clock", ib.on_tick)
+        bus.subscribe("plant/imu", ib.on_imu)
+        bus.subscribe("plant/localization", ib.on_pose)
+        bus.subscribe("plant/heartbeat", ib.on_heartbeat)
+        bus.subscribe("plant/pmc_telemetry", ib.on_telemetry)
+        bus.subscribe("ground/mission_cmd", ib.on_command)
+        bus.subscribe("plant/events", ib.on_plant_event)
+        bus.state_fn = self._process_state
+
+    # ---------------------------------------------------------------- loop
+    def run(self) -> int:
+        self.bus.start_heartbeat()
+        self._publish_events([ExecEvent(0, "info", "flight", "STARTED", self._started_text())])
+        last_tick_wall = time.monotonic()
+        seen_tick = False
+        while not self.stop.is_set():
+            with self.inbox.cv:
+                self.inbox.cv.wait_for(
+                    lambda: bool(self.inbox.ticks) or self.stop.is_set() or self.inbox.plant_done is not None,
+                    timeout=0.25,
+                )
+                ticks, self.inbox.ticks = self.inbox.ticks, []
+                done = self.inbox.plant_done
+            if not ticks and done is not None:
+                self.log(f"flight: the plant ended the run ({done}); exiting")
+                break
+            if not ticks:
+                self._idle()
+                waited = time.monotonic() - last_tick_wall
+                if seen_tick and waited > self.idle_exit_s:
+                    self.log(f"flight: no clock tick for {waited:.1f} s: the plant has gone; exiting")
+                    break
+                if not seen_tick and waited > self.peer_timeout_s:
+                    self.log(f"flight: no clock tick within {self.peer_timeout_s} s; exiting")
+                    return 3
+                continue
+            seen_tick = True
+            last_tick_wall = time.monotonic()
+            ticks.sort(key=lambda m: m.tick)
+            if not self.lockstep and len(ticks) > 1:
+                self.stats.ticks_dropped += len(ticks) - 1
+                ticks = ticks[-1:]
+            for tk in ticks:
+                if int(tk.t_ns) < self.t_ns or (self.stats.ticks and int(tk.t_ns) == self.t_ns):
+                    continue  # a duplicate or stale tick
+                self._step(tk)
+                if self.end_ns is not None and self.t_ns >= self.end_ns:
+                    self.stop.set()
+        self._publish_timing(self.t_ns)
+        self._publish_events([ExecEvent(self.t_ns, "info", "flight", "STOPPED", self._summary())])
+        return 0
+
+    def _step(self, tk: msgs.ClockTick) -> None:
+        t = int(tk.t_ns)
+        self.t_ns = t
+        if self.lockstep:
+            with self.inbox.cv:
+                ok = self.inbox.cv.wait_for(lambda: self.inbox.newest_imu_ns >= t, timeout=self.imu_wait_s)
+            if not ok:
+                self.stats.imu_wait_timeouts += 1
+        self._drain_inputs()
+        try:
+            res = self.ex.tick(t, time.monotonic_ns())
+        except Exception as exc:  # noqa: BLE001 - the loop never dies on an executive error
+            self.stats.loop_errors += 1
+            text = traceback.format_exception_only(type(exc), exc)[-1].strip()
+            res = TickResult(
+                t, None, None, None, [ExecEvent(t, "error", "flight", "LOOP_ERROR", text)], False
+            )
+        self._put("pmc_cmd", self._pmc_msg(res.command, t) if res.command is not None else None, t)
+        ack = msgs.TickAck(tick=tk.tick, t_ns=t)
+        ack.header.t_sample_ns = t
+        self._put("tick_ack", ack, t)
+        self.stats.ticks += 1
+        self._publish_telemetry(res)
+        if self.on_tick_result is not None:
+            self.on_tick_result(res)
+
+    def _idle(self) -> None:
+        """No tick: let the monitor see the host clock (a dead plant stops sim time in lockstep)."""
+        self._drain_inputs()
+        try:
+            trips = self.ex.check_alive(time.monotonic_ns())
+        except Exception:  # noqa: BLE001
+            self.stats.loop_errors += 1
+            return
+        if trips:
+            self._publish_events(trips)
+
+    def _drain_inputs(self) -> None:
+        ib = self.inbox
+        with ib.cv:
+            imu, ib.imu = ib.imu, []
+            poses, ib.poses = ib.poses, []
+            cmds, ib.commands = ib.commands, []
+            hb, rpm = ib.hb, ib.rpm
+        for m in imu:
+            if m.valid:
+                self.ex.add_imu(m.header.t_sample_ns, np3(m.a_C), np3(m.w_C))
+        for m in poses:
+            self.ex.add_pose(m.header.t_sample_ns, np3(m.p_WC), npq(m.q_WC), m.sigma_p_m, m.sigma_att_rad)
+        for m in cmds:
+            name = _MISSION_CMD.get(m.kind)
+            if name is None:
+                self._publish_events([ExecEvent(self.t_ns, "warning", "flight", "COMMAND_REJECTED",
+                                                f"unknown mission command kind {m.kind}")])  # fmt: skip
+            else:
+                self.ex.mission_command(name, m.reason or f"ground command {m.command_id}")
+        if hb is not None:
+            self.ex.plant_heartbeat(*hb)
+        if rpm is not None:
+            self.ex.pmc_telemetry(rpm)
+
+    # ----------------------------------------------------------- messages
+    def _put(self, subject: str, msg, t_ns: int) -> None:
+        if msg is None:
+            return
+        try:
+            self._pub[subject].put(msg, t_pub_ns=t_ns)
+        except Exception:  # noqa: BLE001 - a publish failure must not stop the loop
+            self.stats.publish_errors += 1
+
+    @staticmethod
+    def _pmc_msg(sp: PmcSetpoint, t_ns: int) -> msgs.PmcCommand:
+        m = msgs.PmcCommand(
+            impeller_speed_rpm=float(sp.impeller_rpm), nozzle_open=[float(u) for u in sp.openings]
+        )
+        m.header.t_sample_ns = t_ns
+        return m
+
+    def _publish_telemetry(self, res: TickResult) -> None:
+        t = res.t_ns
+        if res.control is not None:
+            c = res.control
+            m = msgs.ForceTorqueCommand(mode=c.mode.value, saturated=bool(c.setpoint.saturated))
+            set_vec3(m.F_C, c.F_C)
+            set_vec3(m.tau_C, c.tau_C)
+            set_vec3(m.F_W, c.F_W)
+            m.header.t_sample_ns = c.t_ns
+            self._put("ft_cmd", m, t)
+        if res.nav is not None:
+            n = res.nav
+            m = msgs.ChaserNav(source_estimator=n.source)
+            set_vec3(m.p_WC, n.p_WC)
+            set_vec3(m.v_WC, n.v_WC)
+            set_quat(m.q_WC, n.q_WC)
+            set_vec3(m.w_C, n.w_C)
+            set_vec3(m.sigma_p_W, n.sigma_p)
+            set_vec3(m.sigma_v_W, n.sigma_v)
+            set_vec3(m.sigma_att_C, n.sigma_att)
+            m.health = msgs.Health.HEALTH_VALID if n.valid else msgs.Health.HEALTH_LOST
+            m.header.t_sample_ns = n.t_ns
+            self._put("nav", m, t)
+        self._publish_events(res.events)
+        if res.status_changed or t >= self._next_report_ns:
+            self._publish_status(t)
+        if t >= self._next_report_ns:
+            self._publish_timing(t)
+            self._next_report_ns = t + self._report_ns
+
+    def _publish_status(self, t: int) -> None:
+        st = self.ex.coord.status(t)
+        hist = self.ex.coord.history
+        m = msgs.MissionStatus(
+            state=mission_state_msg(st.state),
+            previous=mission_state_msg(hist[-1].src) if hist else msgs.MissionState.MISSION_UNKNOWN,
+            since_ns=st.entered_ns,
+            reason=st.fault or st.last_reason,
+            armed=st.state not in (State.SAFE_HOLD, State.ABORT) and self.ex.monitor.healthy,
+        )
+        m.header.t_sample_ns = t
+        self._put("status", m, t)
+
+    def _publish_timing(self, t: int) -> None:
+        rep = self.ex.timing_report()
+        m = msgs.TimingReport(llp_slowdown=rep.llp_slowdown, mlp_slowdown=rep.mlp_slowdown, mode=rep.mode)
+        for tt in rep.tasks:
+            m.tasks.add(
+                name=tt.name, processor=tt.processor, period_ns=int(round(tt.period_ms * 1e6)),
+                budget_ns=int(round(tt.budget_ms * 1e6)), runs=tt.runs,
+                max_charged_ns=int(round(tt.max_charged_ms * 1e6)), mean_charged_ns=int(round(tt.mean_charged_ms * 1e6)),
+                last_charged_ns=int(round(tt.last_charged_ms * 1e6)), deadline_misses=tt.deadline_misses,
+                overruns=tt.overruns, skipped=tt.skipped, errors=tt.exceptions, policy=tt.policy,
+            )  # fmt: skip
+        m.header.t_sample_ns = t
+        self._put("timing", m, t)
+
+    def _publish_events(self, events: list[ExecEvent]) -> None:
+        for e in events:
+            m = msgs.Event(severity=_SEVERITY.get(e.severity, msgs.Severity.SEVERITY_UNKNOWN),
+                           component=e.component, code=e.code, reason=e.reason)  # fmt: skip
+            for k, v in e.data.items():
+                m.data[str(k)] = str(v)
+            m.header.t_sample_ns = e.t_ns
+            self._put("events", m, self.t_ns)
+
+    # ------------------------------------------------------------- health
+    def _process_state(self) -> int:
+        if self.ex.watchdog.expired:
+            return msgs.ProcessState.PROCESS_FAULT
+        if not self.ex.monitor.healthy or self.ex.coord.state == State.SAFE_HOLD:
+            return msgs.ProcessState.PROCESS_DEGRADED
+        return msgs.ProcessState.PROCESS_OK
+
+    def _started_text(self) -> str:
+        t = self.ex.cfg.timing
+        return (f"flight executive: clock {'lockstep' if self.lockstep else 'realtime'}, timing {t.mode}, "
+                f"slowdown LLP {t.llp_slowdown} MLP {t.mlp_slowdown}; navigation: PLACEHOLDER (IMU + localization)")  # fmt: skip
+
+    def _summary(self) -> str:
+        s = self.stats
+        rep = self.ex.timing_report()
+        misses = {t.name: t.deadline_misses for t in rep.tasks}
+        return (f"{s.ticks} ticks, sim {self.t_ns / NS_PER_S:.3f} s, misses {misses}, "
+                f"imu waits timed out {s.imu_wait_timeouts}, dropped {s.ticks_dropped}, errors {s.loop_errors}")  # fmt: skip
+
+
+def hold_error_m(p_WC: np.ndarray, p_hold_W: np.ndarray | None) -> float:
+    """[m] distance of the Chaser from its hold point (NaN before there is one)."""
+    if p_hold_W is None:
+        return float("nan")
+    return float(np.linalg.norm(np.asarray(p_WC, float) - p_hold_W))
