@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
+from ground.config import GroundConfig
+from ground.ucbound_wire import UcBoundServer
 from interfaces import msgs
 from interfaces.bus import Bus
 from interfaces.timebase import s_to_ns
-from ground.config import GroundConfig
-from ground.ucbound_wire import UcBoundServer
 
 
 class MissionCommander:

@@ -6,9 +6,9 @@ import math
 
 import numpy as np
 
+from ground.ucbound import UcBoundReply, UcBoundRequest, UcBoundService
 from interfaces import msgs
 from interfaces.convert import np3, npq, rows
-from ground.ucbound import UcBoundReply, UcBoundRequest, UcBoundService
 
 
 def request_from_wire(m: msgs.UcBoundRequest) -> UcBoundRequest:

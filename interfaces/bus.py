@@ -196,6 +196,15 @@ class Bus:
         self._entities.append(p)
         return p
 
+    def raw_publisher(self, key_expr: str):
+        """A Zenoh publisher of already-encoded payloads on a key, with its topic's QoS (replay, load tests)."""
+        from interfaces.topics import topic_for_key
+
+        t = topic_for_key(key_expr)
+        pub = self.session.declare_publisher(key_expr, **(_QOS[t.qos] if t else {}))
+        self._entities.append(Subscription(pub))
+        return pub
+
     def subscribe(self, subject: str, callback: Callable[[Message], None]) -> Subscription:
         """Call `callback(msg)` on a Zenoh thread for each valid message; bad ones are counted."""
         t = topic(subject)
@@ -223,6 +232,16 @@ class Bus:
 
         sub = Subscription(self.session.declare_subscriber(key_expr, on_sample))
         self._entities.append(sub)
+        return sub
+
+    def subscribe_raw_channel(self, key_expr: str, capacity: int = 100_000):
+        """Undecoded samples of any key, queued inside Zenoh; pull with `.try_recv()` (the recorder).
+
+        A full channel back-pressures the transport instead of dropping (reliable streams slow
+        their publishers down), and no Python callback runs per sample.
+        """
+        sub = self.session.declare_subscriber(key_expr, zenoh.handlers.FifoChannel(capacity))
+        self._entities.append(Subscription(sub))
         return sub
 
     def _deliver(self, t: Topic, payload: bytes, callback) -> None:

@@ -46,7 +46,8 @@ def render() -> str:
         seen.add(d.full_name)
         spec = msgs.SPECS.get(d.full_name)
         version = f" (v{spec.major}.{spec.minor})" if spec else ""
-        lines += [f"### {d.name}{version}", "", "| # | field | type | units | frame | invalid |", "|---|---|---|---|---|---|"]
+        lines += [f"### {d.name}{version}", "", "| # | field | type | units | frame | invalid |",
+                  "|---|---|---|---|---|---|"]
         ann = msgs.field_annotations(cls)
         for f in d.fields:
             u, fr, inv = ann[f.name]

@@ -3,8 +3,9 @@
 Control messages are TickAcks on `flight/tick_ack` (real-time priority, express) carrying the
 sender's CLOCK_MONOTONIC in `t_ns`; both processes share that clock, so receive minus send
 is the one-way latency. Meanwhile a third process publishes 224x171 clouds at 5 Hz on
-`plant/hazcam` (bulk class). The recorder's sustained rate is measured by flooding small
-messages at a real `rdv record` process and reading its MCAP back.
+`plant/hazcam` (bulk class). The recorder's sustained rate is measured by two processes
+flooding pre-encoded small messages at a real `rdv record` process, then reading its MCAP
+back: messages written over the span of their receive times.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ import numpy as np
 from interfaces import msgs
 from interfaces.bus import BusConfig, free_local_endpoint, open_bus
 from interfaces.convert import pack_f32
+from interfaces.topics import topic
 from replay.mcap_io import read_session
 
 HAZCAM_SHAPE = (171, 224, 3)
@@ -57,15 +59,19 @@ def _role_cloud(ep: str, duration_s: float) -> None:
     bus.close()
 
 
-def _role_flood(ep: str, n: int) -> None:
+def _role_flood(ep: str, n: int, first_seq: int) -> None:
+    """Publish n pre-encoded ImuSamples as fast as Zenoh takes them (the load, not the thing measured)."""
     bus = open_bus(BusConfig(connect=[ep]), "plant")
-    pub = bus.publisher("plant/imu")
+    raw = bus.raw_publisher(topic("plant/imu").key)
+    payloads = []
+    for i in range(first_seq, first_seq + n):
+        m = msgs.ImuSample(valid=True)
+        m.header.seq, m.header.t_pub_ns, m.header.source = i, i, "plant"
+        payloads.append(msgs.encode(m))
     assert bus.wait_for_peer("recorder", 20.0)
     time.sleep(1.0)
-    m = msgs.ImuSample(valid=True)
-    for i in range(1, n + 1):
-        m.a_C.x = float(i)
-        pub.put(m, t_pub_ns=i)
+    for p in payloads:
+        raw.put(p)
     time.sleep(1.0)
     bus.close()
 
@@ -115,14 +121,16 @@ def measure_recorder(n: int) -> dict:
         host = open_bus(BusConfig(listen=[ep]), "ground")
         rec = subprocess.Popen([sys.executable, "-m", "interfaces.cli", "record", "--connect", ep, "--out", str(out)],
                                stdout=subprocess.DEVNULL)
-        flood = _spawn("--role", "flood", "--endpoint", ep, "--n", str(n))
+        floods = [_spawn("--role", "flood", "--endpoint", ep, "--n", str(n // 2), "--first", str(1 + k * (n // 2)))
+                  for k in range(2)]
         try:
-            flood.wait(timeout=300)
+            for flood in floods:
+                flood.wait(timeout=300)
             time.sleep(1.0)
             rec.send_signal(signal.SIGINT)
             rec.wait(timeout=60)
         finally:
-            for p in (flood, rec):
+            for p in (*floods, rec):
                 if p.poll() is None:
                     p.kill()
             host.close()
@@ -140,6 +148,7 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--n", type=int, default=0, help=argparse.SUPPRESS)
     parser.add_argument("--rate", type=float, default=1000.0, help=argparse.SUPPRESS)
     parser.add_argument("--duration", type=float, default=0.0, help=argparse.SUPPRESS)
+    parser.add_argument("--first", type=int, default=1, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     signal.signal(signal.SIGINT, signal.default_int_handler)
     if args.role == "control":
@@ -149,7 +158,7 @@ def main(argv: list[str]) -> int:
         _role_cloud(args.endpoint, args.duration)
         return 0
     if args.role == "flood":
-        _role_flood(args.endpoint, args.n)
+        _role_flood(args.endpoint, args.n, args.first)
         return 0
     n_ctl, rate, n_flood = (3000, 500.0, 100_000) if args.quick else (20_000, 1000.0, 400_000)
     t0 = time.monotonic()
@@ -159,7 +168,8 @@ def main(argv: list[str]) -> int:
     result["wall_s"] = round(time.monotonic() - t0, 1)
     if not args.json:
         print(f"control latency median {result['latency_us_median']:.0f} us, p99 {result['latency_us_p99']:.0f} us "
-              f"over {n_ctl} msgs at {rate:.0f} Hz with 5 Hz clouds; recorder {result['recorder_msgs_per_s']:.0f} msg/s")
+              f"over {n_ctl} msgs at {rate:.0f} Hz with 5 Hz clouds; "
+              f"recorder {result['recorder_msgs_per_s']:.0f} msg/s")
     print(json.dumps(result))
     return 0
 

@@ -53,7 +53,7 @@ def republish(path: str | Path, bus_cfg: BusConfig, speed: float = 1.0, patterns
                     sleep(delay)
             pub = raw_pubs.get(r.topic)
             if pub is None:
-                pub = raw_pubs[r.topic] = bus.session.declare_publisher(r.topic)
+                pub = raw_pubs[r.topic] = bus.raw_publisher(r.topic)
             pub.put(r.payload())
             sent += 1
             if last_tick_ns is None or r.publish_time_ns - last_tick_ns >= 16_000_000:
@@ -61,8 +61,6 @@ def republish(path: str | Path, bus_cfg: BusConfig, speed: float = 1.0, patterns
                 clock.put(msgs.ClockTick(t_ns=r.publish_time_ns, dt_ns=16_000_000), t_pub_ns=r.publish_time_ns)
         time.sleep(0.3)
     finally:
-        for p in raw_pubs.values():
-            p.undeclare()
         bus.close()
     return {"sent": sent, "skipped": skipped, "records": len(records)}
 
@@ -70,7 +68,8 @@ def republish(path: str | Path, bus_cfg: BusConfig, speed: float = 1.0, patterns
 def main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="rdv replay", description=__doc__)
     parser.add_argument("session", help="MCAP session file")
-    parser.add_argument("--speed", type=float, default=1.0, help="N times faster than recorded; 0 = as fast as possible")
+    parser.add_argument("--speed", type=float, default=1.0,
+                        help="N times faster than recorded; 0 = as fast as possible")
     parser.add_argument("--topics", action="append", default=[], metavar="GLOB", help="key patterns to keep (repeatable)")
     parser.add_argument("--connect", action="append", default=[], metavar="ENDPOINT")
     parser.add_argument("--listen", action="append", default=[], metavar="ENDPOINT")

@@ -15,8 +15,9 @@ from pathlib import Path
 from typing import IO
 
 from mcap.reader import make_reader
+from mcap.records import Channel, Chunk, Metadata, Schema
+from mcap.records import Message as McapMessage
 from mcap.stream_reader import StreamReader, breakup_chunk
-from mcap.records import Channel, Chunk, Message as McapMessage, Metadata, Schema
 from mcap.writer import CompressionType, Writer
 
 from interfaces import msgs

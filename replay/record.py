@@ -8,7 +8,6 @@ at most about that much data, and the salvage reader recovers the rest.
 from __future__ import annotations
 
 import argparse
-import collections
 import signal
 import threading
 import time
@@ -17,8 +16,8 @@ from pathlib import Path
 
 from interfaces.bus import SOFTWARE_VERSION, Bus, open_bus
 from interfaces.config import build, pos
-from interfaces.scenario import add_process_args, scenario_from_args
 from interfaces.msgs import MAJOR
+from interfaces.scenario import add_process_args, scenario_from_args
 from interfaces.topics import PREFIX
 from replay.mcap_io import SessionWriter, session_metadata_from_config
 
@@ -33,42 +32,44 @@ class RecorderConfig:
 
 
 class Recorder:
-    """Bus -> MCAP. Inputs: raw samples of `key_expr`. Output: the session file. Stats: counts."""
+    """Bus -> MCAP. Input: raw samples of `key_expr`. Output: the session file. Counts what it wrote.
+
+    Samples wait in a Zenoh FIFO channel; one writer thread pulls them, writes them, and closes
+    the MCAP chunk at least every `flush_period_s` so a crash loses at most about that much.
+    """
 
     def __init__(self, bus: Bus, cfg: RecorderConfig, metadata: dict[str, str]):
         self.cfg = cfg
-        self._queue: collections.deque = collections.deque()
         self._writer = SessionWriter(cfg.out, metadata, chunk_size=cfg.chunk_size_bytes,
                                      compression=cfg.compression)
         self._stop = threading.Event()
-        self._wake = threading.Event()
+        self._sub = bus.subscribe_raw_channel(cfg.key_expr)
         self._thread = threading.Thread(target=self._run, name="recorder-writer", daemon=True)
-        self.received = 0
         self._thread.start()
-        bus.subscribe_raw(cfg.key_expr, self._on_sample)
-
-    def _on_sample(self, key: str, payload: bytes) -> None:
-        self._queue.append((key, payload, time.time_ns()))
-        self.received += 1
 
     def _run(self) -> None:
         last_flush = time.monotonic()
-        q = self._queue
         w = self._writer
+        try_recv = self._sub.try_recv
         while True:
-            stopping = self._stop.is_set()
-            n = len(q)
-            for _ in range(n):
-                key, payload, t = q.popleft()
-                w.write_payload(key, payload, t)
+            n = 0
+            while n < 10_000:
+                try:
+                    sample = try_recv()
+                except Exception:  # the subscriber was undeclared: nothing more will come
+                    sample = None
+                if sample is None:
+                    break
+                w.write_payload(str(sample.key_expr), sample.payload.to_bytes(), time.time_ns())
+                n += 1
             now = time.monotonic()
             if now - last_flush >= self.cfg.flush_period_s:
                 w.flush()
                 last_flush = now
-            if stopping and not q:
-                break
             if not n:
-                self._stop.wait(0.005)
+                if self._stop.is_set():
+                    break
+                time.sleep(0.002)
 
     @property
     def written(self) -> int:
@@ -79,6 +80,7 @@ class Recorder:
         return self._writer.rejected
 
     def close(self) -> None:
+        """Drain what is queued, then finish the file (summary and footer)."""
         self._stop.set()
         self._thread.join()
         self._writer.close()
@@ -105,7 +107,7 @@ def main(argv: list[str]) -> int:
     bus.start_heartbeat()
     print(f"rdv record: writing {cfg.out}", flush=True)
     stop.wait(args.duration_s)
-    bus.close()
     recorder.close()
+    bus.close()
     print(f"rdv record: {recorder.written} messages written, {recorder.rejected} rejected -> {cfg.out}", flush=True)
     return 0
