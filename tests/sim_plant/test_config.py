@@ -60,3 +60,22 @@ def test_overrides_apply():
     data = apply_overrides({}, sets)
     c = load_plant_config(data)
     assert c.target.w_T0_deg_s == (1.0, 2.0, 3.0) and c.seed == 7 and c.scripted_motion.enabled
+
+
+def test_case_study_mating_point_approach_fits_the_jem_box():
+    # the Chaser holding the mating point (fixed in T) for the whole 600 s tumble stays inside
+    # the box: centre at the MP plus the Chaser radius, on every axis
+    from sim_plant.assets import load_target_geometry
+    from sim_plant.tumble import TargetTumble
+
+    c = load_plant_config({})
+    g = load_target_geometry()
+    tb = TargetTumble(
+        np.array(c.target.inertia_T_kgm2), c.target.q_WT0, np.radians(c.target.w_T0_deg_s), p_WT0=c.target.p_WT0_m
+    )
+    half = np.array(c.workspace.size_m) / 2
+    for k in range(1, 1501):
+        tb.step(k * 400_000_000)
+        p, _, q, _ = tb.state()
+        mp = p + quat_to_matrix(q) @ g.p_T_MP
+        assert np.all(np.abs(mp) + g.chaser_radius < half)
