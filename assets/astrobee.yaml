@@ -117,8 +117,9 @@ propulsion:
   # force_check (computed by sim_plant/propulsion.py from the numbers above, reported in the
   # plant's tests and bench): maximum force along each +axis of C with all nozzles pushing that
   # way fully open, at 2500 rpm: [0.404, 0.257, 0.312] N; with zero net torque and zero force
-  # off-axis (optimised over the 12 openings): about [0.352, 0.246, 0.311] N.
-  # At 2800 rpm: [0.506, 0.322, 0.392] N and [0.442, 0.309, 0.390] N.
+  # off-axis (optimised over the 12 openings), +/- each axis: x 0.352/0.364, y 0.246/0.202,
+  # z 0.311/0.315 N. At 2800 rpm: [0.506, 0.322, 0.392] N, and x 0.442/0.457, y 0.309/0.253,
+  # z 0.390/0.396 N.
   # (The paper's [0.452, 0.216, 0.257] N is the 2015 specification, not this model.)
 
 # ---------------------------------------------------------------------------------------------
