@@ -79,6 +79,8 @@ def run_queries(
         "success": float(np.mean(ok)),
         "first_try": float(np.mean(first_try)),
         "evals_mean": float(np.mean(iters)),
+        "cost_mean": float(np.mean(costs)) if costs else float("nan"),
+        "failures": failures[:5],
     }
 
 
@@ -153,8 +155,9 @@ def main(argv: list[str]) -> int:
         "perturbed_mean_s": pert["mean_s"],
         "warm_cost_mean_N2s": warm["cost_mean"],
         "cold_cost_mean_N2s": cold["cost_mean"],
-        "lut_entries": lut.n_entries,
-        "lut_feasible_entries": int(lut.arrays["feasible"].sum()),
+        "lut_entries": lut.n_states,
+        "lut_rows": lut.n_entries,
+        "lut_feasible_rows": int(lut.arrays["feasible"].sum()),
         "lut_build_s": lut_build_s,
         "lut_build_workers": 2,
         "lut_build_1w_s": build_s.get(1),

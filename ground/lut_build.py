@@ -2,8 +2,10 @@
 
 Samples Target initial tumble states (attitude uniform on SO(3); angular velocity with a
 uniform random direction and a magnitude uniform in [rate_min, rate_max]), solves each with
-multi-start cold solves (every candidate start delay x {straight line, four mid-course detours}),
-keeps the cheapest independently feasible solution, and writes a `flight.planning.lut` file.
+multi-start cold solves at every candidate start delay ({minimum-energy spline, four mid-course
+detours} each), keeps per delay the cheapest independently feasible solution (one LUT row per
+state and delay, keyed by the Target state at the approach start), and writes a
+`flight.planning.lut` file.
 
 Scale-out: an embedded `LocalCluster` (`n_workers` processes) by default, `--scheduler ADDRESS`
 for a real cluster. Work is split into chunks of `chunk_size` entries; each finished chunk is
@@ -52,8 +54,12 @@ def build_key(cfg: LutBuildConfig) -> str:
     return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:16]
 
 
-def solve_entries(cfg_dict: dict, q: np.ndarray, w: np.ndarray) -> dict[str, np.ndarray]:
-    """Multi-start solves for a block of Target states (runs on a Dask worker)."""
+def solve_entries(cfg_dict: dict, q: np.ndarray, w: np.ndarray, first_index: int = 0) -> dict[str, np.ndarray]:
+    """Multi-start solves for a block of Target states (runs on a Dask worker).
+
+    One row per (state, start delay): the cheapest independently feasible solution over the
+    guesses {minimum energy, four mid-course detours}, or an infeasible record.
+    """
     cfg = build(LutBuildConfig, cfg_dict, "lut")
     pcfg: PlannerConfig = cfg.planner
     planner = Planner(pcfg)
@@ -63,29 +69,37 @@ def solve_entries(cfg_dict: dict, q: np.ndarray, w: np.ndarray) -> dict[str, np.
     delays = cfg.build_delays_s if cfg.build_delays_s is not None else list(pcfg.start_delays_s)
     s = cfg.detour_m
     detours = [None] + ([[s, 0.0, 0.0], [-s, 0.0, 0.0], [0.0, 0.0, s], [0.0, 0.0, -s]] if s > 0 else [])
-    k = len(q)
+    k = len(q) * len(delays)
     out = {
+        "entry": np.zeros(k, dtype=np.int64),
+        "q_WT0": np.zeros((k, 4)),
+        "w_T0": np.zeros((k, 3)),
         "delay_s": np.zeros(k),
-        "q_WT_start": np.tile([0.0, 0.0, 0.0, 1.0], (k, 1)),
+        "q_WT_start": np.zeros((k, 4)),
         "w_T_start": np.zeros((k, 3)),
         "P_free_rel": np.zeros((k, pcfg.n_free, 3)),
         "bc_rel": np.zeros((k, 4, 3)),
         "cost": np.full(k, np.nan),
         "feasible": np.zeros(k, dtype=bool),
     }
-    for i in range(k):
+    r = 0
+    for i in range(len(q)):
         query = PlanQuery(0, q[i], w[i], J, p_WT, p_WC0)
-        res = planner.plan(query, detours=detours, delays=delays)
-        if res.plan is not None:
-            out["delay_s"][i] = res.plan.delay_s
-            qs, ws = propagate_fast(q[i], w[i], J, [res.plan.delay_s])
-            out["q_WT_start"][i], out["w_T_start"][i] = canonical_quat(qs[0]), ws[0]
-            out["P_free_rel"][i] = res.plan.P_free_rel
-            bc = res.plan.bc_W.copy()
-            bc[[0, 2]] -= p_WT
-            out["bc_rel"][i] = bc
-            out["cost"][i] = res.report.cost
-            out["feasible"][i] = True
+        qs, ws = propagate_fast(q[i], w[i], J, sorted(delays))
+        for j, d in enumerate(sorted(delays)):
+            out["entry"][r] = first_index + i
+            out["q_WT0"][r], out["w_T0"][r] = q[i], w[i]
+            out["delay_s"][r] = d
+            out["q_WT_start"][r], out["w_T_start"][r] = canonical_quat(qs[j]), ws[j]
+            res = planner.plan(query, detours=detours, delays=[d])
+            if res.plan is not None:
+                out["P_free_rel"][r] = res.plan.P_free_rel
+                bc = res.plan.bc_W.copy()
+                bc[[0, 2]] -= p_WT
+                out["bc_rel"][r] = bc
+                out["cost"][r] = res.report.cost
+                out["feasible"][r] = True
+            r += 1
     return out
 
 
@@ -128,10 +142,7 @@ def build_lut(
         if done is not None:
             results[i] = done
     todo = [(i, sl) for i, sl in chunks if i not in results]
-    log(
-        f"[lut] {len(chunks)} chunks of <= {cfg.chunk_size} entries; "
-        f"{len(results)} already done, {len(todo)} to solve"
-    )
+    log(f"[lut] {len(chunks)} chunks of <= {cfg.chunk_size} entries; {len(results)} already done, {len(todo)} to solve")
     cfg_dict = to_dict(cfg)
     t0 = time.perf_counter()
     if todo:
@@ -143,7 +154,7 @@ def build_lut(
             )
             client = Client(cluster)
         try:
-            futs = {client.submit(solve_entries, cfg_dict, q[sl], w[sl], pure=False): i for i, sl in todo}
+            futs = {client.submit(solve_entries, cfg_dict, q[sl], w[sl], sl.start, pure=False): i for i, sl in todo}
             n_done = 0
             for fut in as_completed(futs):
                 i = futs[fut]
@@ -162,28 +173,26 @@ def build_lut(
                 cluster.close()
     wall = time.perf_counter() - t0
     pc = cfg.planner
-    arrays = {
-        "q_WT0": q,
-        "w_T0": w,
-        "delay_s": np.concatenate([results[i]["delay_s"] for i, _ in chunks]),
-        "q_WT_start": np.concatenate([results[i]["q_WT_start"] for i, _ in chunks]),
-        "w_T_start": np.concatenate([results[i]["w_T_start"] for i, _ in chunks]),
-        "P_free_rel": np.concatenate([results[i]["P_free_rel"] for i, _ in chunks]),
-        "bc_rel": np.concatenate([results[i]["bc_rel"] for i, _ in chunks]),
-        "cost": np.concatenate([results[i]["cost"] for i, _ in chunks]),
-        "feasible": np.concatenate([results[i]["feasible"] for i, _ in chunks]),
-        "J_T": np.asarray(cfg.J_T, dtype=float),
-        "p_T_MP": Planner(pc).geom.p_T_MP,
-        "p_WC0_rel": np.asarray(cfg.p_WC0, float) - np.asarray(cfg.p_WT, float),
-        "t_f_s": np.array(pc.t_f_s),
-        "degree": np.array(pc.degree),
-        "n_free": np.array(pc.n_free),
-    }
+    rows = ("entry", "q_WT0", "w_T0", "delay_s", "q_WT_start", "w_T_start", "P_free_rel", "bc_rel", "cost", "feasible")
+    arrays = {k: np.concatenate([results[i][k] for i, _ in chunks]) for k in rows}
+    arrays.update(
+        {
+            "J_T": np.asarray(cfg.J_T, dtype=float),
+            "p_T_MP": Planner(pc).geom.p_T_MP,
+            "p_WC0_rel": np.asarray(cfg.p_WC0, float) - np.asarray(cfg.p_WT, float),
+            "t_f_s": np.array(pc.t_f_s),
+            "degree": np.array(pc.degree),
+            "n_free": np.array(pc.n_free),
+        }
+    )
     meta = {"build_key": key, "config": cfg_dict, "geometry_sha256": Planner(pc).geom.digest}
     lut = Lut.from_entries(arrays, meta)
     lut.save(out)
     n_ok = int(arrays["feasible"].sum())
-    log(f"[lut] wrote {out}: {lut.n_entries} entries ({n_ok} feasible), hash {lut.hash}, {wall:.1f} s")
+    log(
+        f"[lut] wrote {out}: {cfg.n_entries} Target states x {lut.n_entries // max(cfg.n_entries, 1)} delays "
+        f"= {lut.n_entries} rows ({n_ok} feasible), hash {lut.hash}, {wall:.1f} s"
+    )
     return lut, wall
 
 
@@ -194,9 +203,7 @@ def cli(argv: list[str]) -> int:
     ap.add_argument("--scheduler", help="Dask scheduler address; default: an embedded LocalCluster")
     ap.add_argument("--out", help="output .npz path (default: lut.out)")
     ap.add_argument("--workers", type=int, help="LocalCluster worker count (overrides lut.n_workers)")
-    ap.add_argument(
-        "--set", action="append", default=[], metavar="KEY=VALUE", help="override, e.g. lut.n_entries=50"
-    )
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override, e.g. lut.n_entries=50")
     args = ap.parse_args(argv)
     try:
         data = load_yaml(args.config) if args.config else {}

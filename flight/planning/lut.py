@@ -7,10 +7,11 @@ included. Flight loads a LUT by hash: a file whose recomputed hash differs from 
 recorded one, or whose format version differs from `FORMAT_VERSION`, is refused with a
 `LutError` naming both values.
 
-Arrays (N entries, n free control points):
-- `q_WT0` (N, 4) Target attitude at the query time (scalar last, w >= 0), `w_T0` (N, 3) [rad/s] in T;
-- `delay_s` (N,) chosen start delay; `q_WT_start` (N, 4), `w_T_start` (N, 3) the Target state at
-  the approach start (what the solution really depends on);
+Arrays (N rows: one per sampled Target state and candidate start delay):
+- `entry` (N,) index of the sampled state; `q_WT0` (N, 4) its attitude at the query time (scalar
+  last, w >= 0), `w_T0` (N, 3) [rad/s] in T;
+- `delay_s` (N,) the start delay of the row; `q_WT_start` (N, 4), `w_T_start` (N, 3) the Target
+  state at the approach start (what the solution really depends on);
 - `P_free_rel` (N, n, 3) [m] solution control points relative to the Target CoM;
 - `bc_rel` (N, 4, 3) the boundary conditions it was solved for ([p0, v0, p_MP, v_MP], positions
   relative to the Target CoM; the planner corrects the guess linearly for the query's);
@@ -23,8 +24,8 @@ Normalised parameter space for the nearest neighbour: an attitude difference cou
 rotation angle [rad]; an angular-velocity difference counts |dw| * t_f [rad], the attitude
 error it produces over one approach. distance^2 = angle(q_a, q_b)^2 + (t_f |w_a - w_b|)^2.
 The warm start compares the query's Target state propagated to every candidate start delay
-with each entry's state at its own approach start, and returns the closest (entry, delay) pair:
-a table of N entries then covers N one-parameter families of tumble states, not N points.
+with every row's state at its approach start; per delay the nearest row predicts the cost, and
+the cheapest well-matched delay is chosen (the offline search over start times, reused online).
 Because only the inertia's ratios matter, the query's J_T is compared to the table's up to scale.
 """
 
@@ -42,6 +43,7 @@ from flight.planning.planner import WarmStart
 
 FORMAT_VERSION = 1
 ARRAY_KEYS = (
+    "entry",
     "q_WT0",
     "w_T0",
     "delay_s",
@@ -146,41 +148,50 @@ class Lut:
         dw = np.linalg.norm(w[:, None, :] - self.arrays["w_T_start"][None, :, :], axis=2)
         return np.sqrt(ang**2 + (t_f * dw) ** 2)
 
+    @property
+    def n_states(self) -> int:
+        """Number of sampled Target states (rows are states x delays)."""
+        return int(len(np.unique(self.arrays["entry"])))
+
     def warm_start(
         self,
         q_WT0: np.ndarray,
         w_T0: np.ndarray,
         J_T: np.ndarray | None = None,
         delays: list[float] | None = None,
+        max_distance: float = 0.5,
     ) -> WarmStart | None:
-        """Warm start for a query. With J_T and candidate delays: best (entry, delay) by the
-        approach-start state; otherwise the entry nearest in initial state, at its own delay."""
+        """Warm start for a query (start delay + guess); None when the table has no feasible row.
+
+        With J_T and the candidate delays: the query's Target is propagated to every delay and
+        matched with the nearest row by approach-start state; among delays whose match lies
+        within `max_distance` (normalised units, ~rad) the one with the cheapest stored solution
+        wins, else the closest match. Without them: the row nearest in initial state.
+        """
         if self.n_entries == 0 or not self.arrays["feasible"].any():
             return None
         if J_T is None or not delays:
             i = self.nearest(q_WT0, w_T0)
             d = float(self.distances(q_WT0, w_T0)[i])
-            return WarmStart(
-                float(self.arrays["delay_s"][i]),
-                self.arrays["P_free_rel"][i].copy(),
-                self.hash,
-                d,
-                self.arrays["bc_rel"][i].copy(),
-            )
+            return self._warm(float(self.arrays["delay_s"][i]), i, d)
         from flight.planning.target_motion import propagate_fast
 
         t = np.asarray(sorted(delays), dtype=float)
         qd, wd = propagate_fast(q_WT0, w_T0, J_T, t)
         D = self._state_distances(qd, wd)
         D[:, ~self.arrays["feasible"]] = np.inf
-        k, i = np.unravel_index(int(np.argmin(D)), D.shape)
-        return WarmStart(
-            float(t[k]),
-            self.arrays["P_free_rel"][i].copy(),
-            self.hash,
-            float(D[k, i]),
-            self.arrays["bc_rel"][i].copy(),
-        )
+        j = np.argmin(D, axis=1)  # nearest row per candidate delay
+        dist = D[np.arange(len(t)), j]
+        close = dist <= max_distance
+        if close.any():
+            cost = np.where(close, self.arrays["cost"][j], np.inf)
+            k = int(np.argmin(cost))
+        else:
+            k = int(np.argmin(dist))
+        return self._warm(float(t[k]), int(j[k]), float(dist[k]))
+
+    def _warm(self, delay: float, i: int, d: float) -> WarmStart:
+        return WarmStart(delay, self.arrays["P_free_rel"][i].copy(), self.hash, d, self.arrays["bc_rel"][i].copy())
 
     def check_scenario(self, J_T: np.ndarray, t_f_s: float, n_free: int, degree: int) -> None:
         """Refuse a table built for another inertia (up to scale), approach time or spline."""
@@ -214,9 +225,7 @@ def load_lut(path: str | Path, expected_hash: str | None = None) -> Lut:
     meta = json.loads(mj)
     version = meta.get("format_version")
     if version != FORMAT_VERSION:
-        raise LutError(
-            f"LUT {path}: format_version {version} in the file, this planner reads {FORMAT_VERSION}"
-        )
+        raise LutError(f"LUT {path}: format_version {version} in the file, this planner reads {FORMAT_VERSION}")
     arrays = {k: files[k] for k in ARRAY_KEYS if k in files}
     missing = [k for k in ARRAY_KEYS if k not in arrays]
     if missing:

@@ -18,10 +18,21 @@ def _arrays(n=5, seed=0):
     q /= np.linalg.norm(q, axis=1, keepdims=True)
     w = rng.uniform(-0.08, 0.08, (n, 3))
     return {
-        "q_WT0": q, "w_T0": w, "delay_s": np.zeros(n), "q_WT_start": q.copy(), "w_T_start": w.copy(),
-        "P_free_rel": rng.standard_normal((n, 8, 3)), "bc_rel": rng.standard_normal((n, 4, 3)), "cost": rng.uniform(size=n),
-        "feasible": np.ones(n, dtype=bool), "J_T": J, "p_T_MP": np.array([0.55, 0, 0]),
-        "p_WC0_rel": np.array([0, -1.5, 0.0]), "t_f_s": np.array(60.0), "degree": np.array(5),
+        "entry": np.arange(n),
+        "q_WT0": q,
+        "w_T0": w,
+        "delay_s": np.zeros(n),
+        "q_WT_start": q.copy(),
+        "w_T_start": w.copy(),
+        "P_free_rel": rng.standard_normal((n, 8, 3)),
+        "bc_rel": rng.standard_normal((n, 4, 3)),
+        "cost": rng.uniform(size=n),
+        "feasible": np.ones(n, dtype=bool),
+        "J_T": J,
+        "p_T_MP": np.array([0.55, 0, 0]),
+        "p_WC0_rel": np.array([0, -1.5, 0.0]),
+        "t_f_s": np.array(60.0),
+        "degree": np.array(5),
         "n_free": np.array(8),
     }
 
@@ -46,8 +57,10 @@ def test_tampered_content_refused_naming_both_hashes(tmp_path):
     with pytest.raises(LutError) as exc:
         load_lut(path)
     msg = str(exc.value)
-    assert lut.hash in msg and lutmod.content_hash({k: files[k] for k in lutmod.ARRAY_KEYS},
-                                                   str(files["meta_json"])) in msg
+    assert (
+        lut.hash in msg
+        and lutmod.content_hash({k: files[k] for k in lutmod.ARRAY_KEYS}, str(files["meta_json"])) in msg
+    )
 
 
 def test_wrong_expected_hash_refused(tmp_path):
@@ -113,3 +126,17 @@ def test_scenario_mismatch_refused():
         lut.check_scenario(np.diag([1.0, 2.0, 3.0]), 60.0, 8, 5)
     with pytest.raises(LutError):
         lut.check_scenario(J, 30.0, 8, 5)
+
+
+def test_warm_start_prefers_cheapest_well_matched_delay():
+    arr = _arrays(n=10)
+    q0 = np.array([0.1, 0.2, -0.3, 0.9])
+    w0 = np.array([0.0, 0.06, 0.06])
+    delays = [0.0, 6.0, 12.0, 18.0]
+    qs, ws = propagate_fast(q0, w0, J, delays)
+    for row, k, cost in ((2, 1, 5.0), (6, 3, 1.0)):  # rows matching the query 6 s and 18 s later
+        arr["q_WT_start"][row], arr["w_T_start"][row], arr["cost"][row] = qs[k], ws[k], cost
+    lut = Lut.from_entries(arr)
+    ws_ = lut.warm_start(q0, w0, J, delays)
+    assert ws_.delay_s == 18.0 and ws_.distance < 1e-6
+    np.testing.assert_array_equal(ws_.P_free_rel, arr["P_free_rel"][6])

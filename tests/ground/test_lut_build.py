@@ -16,15 +16,17 @@ def test_sample_tumbles_distribution():
 
 
 def test_tiny_dask_build_and_resume(tmp_path):
-    cfg = LutBuildConfig(n_entries=2, chunk_size=1, n_workers=1, build_delays_s=[0.0, 20.0, 40.0, 60.0],
-                         detour_m=0.0)
+    cfg = LutBuildConfig(
+        n_entries=2, chunk_size=1, n_workers=1, build_delays_s=[0.0, 20.0, 40.0, 60.0], detour_m=0.0
+    )
     out = tmp_path / "lut.npz"
     logs = []
     lut, wall = build_lut(cfg, out=out, processes=False, log=logs.append)
-    assert lut.n_entries == 2 and lut.arrays["feasible"].any()
+    assert lut.n_entries == 8 and lut.n_states == 2 and lut.arrays["feasible"].any()  # 2 states x 4 delays
     ok = lut.arrays["feasible"]
     assert np.all(np.isfinite(lut.arrays["cost"][ok])) and np.all(np.isnan(lut.arrays["cost"][~ok]))
-    assert set(lut.arrays["delay_s"][ok]) <= {0.0, 20.0, 40.0, 60.0}
+    np.testing.assert_array_equal(lut.arrays["delay_s"], [0.0, 20.0, 40.0, 60.0] * 2)
+    np.testing.assert_array_equal(lut.arrays["entry"], [0, 0, 0, 0, 1, 1, 1, 1])
     back = load_lut(out, expected_hash=lut.hash)
     assert back.meta["config"]["n_entries"] == 2
     # Resume: every chunk is on disk, nothing is solved again, same content hash.
