@@ -9,13 +9,14 @@ time (wall clock, ns since the Unix epoch) and `publish_time` the sender's sim t
 from __future__ import annotations
 
 import json
+import struct
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
 
 from mcap.reader import make_reader
-from mcap.records import Channel, Chunk, Metadata, Schema
+from mcap.records import Channel, Chunk, MessageIndex, Metadata, Schema
 from mcap.records import Message as McapMessage
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
@@ -47,6 +48,47 @@ def header_of(pb: bytes) -> msgs.Header:
     return h
 
 
+_MESSAGE_RECORD = struct.Struct("<BQHIQQ")  # opcode, record length, channel, sequence, log time, publish time
+_OPCODE_MESSAGE = 0x05
+
+
+class _OnePackWriter(Writer):
+    """The mcap library's Writer, with each Message record packed in one call.
+
+    The library writes the six fields of a Message record separately; at tens of thousands of
+    messages per second that is most of the recorder's time. The bookkeeping below mirrors
+    `Writer.add_message` and `ChunkBuilder.add_message` of mcap 1.x (pinned < 2); a test checks
+    the output is byte-identical to the library's.
+    """
+
+    def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0):
+        chunk = self._Writer__chunk_builder
+        if chunk is None:
+            return super().add_message(channel_id, log_time, data, publish_time, sequence)
+        stats = self._Writer__statistics
+        if stats.message_count == 0:
+            stats.message_start_time = log_time
+        else:
+            stats.message_start_time = min(log_time, stats.message_start_time)
+        stats.message_end_time = max(log_time, stats.message_end_time)
+        stats.channel_message_counts[channel_id] += 1
+        stats.message_count += 1
+        if chunk.num_messages == 0:
+            chunk.message_start_time = log_time
+        else:
+            chunk.message_start_time = min(chunk.message_start_time, log_time)
+        chunk.message_end_time = max(chunk.message_end_time, log_time)
+        index = chunk.message_indices.get(channel_id)
+        if not index:
+            index = chunk.message_indices[channel_id] = MessageIndex(channel_id=channel_id, records=[])
+        out = chunk.record_writer
+        index.records.append((log_time, out.count))
+        chunk.num_messages += 1
+        out.write(_MESSAGE_RECORD.pack(_OPCODE_MESSAGE, 22 + len(data), channel_id, sequence, log_time, publish_time))
+        out.write(data)
+        self._Writer__maybe_finalize_chunk()
+
+
 class SessionWriter:
     """Writes bus payloads to MCAP; `flush()` closes the open chunk so a crash loses only it."""
 
@@ -55,7 +97,7 @@ class SessionWriter:
         self._own = not hasattr(out, "write")
         self._stream = open(out, "wb") if self._own else out
         comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}[compression]
-        self._w = Writer(self._stream, chunk_size=chunk_size, compression=comp)
+        self._w = _OnePackWriter(self._stream, chunk_size=chunk_size, compression=comp)
         self._w.start(profile=PROFILE, library=f"rendezvous-pipeline {msgs.SCHEMA_DIGEST}")
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}

@@ -95,3 +95,25 @@ def test_recorder_rejects_bad_envelopes(tmp_path):
     assert not w.write_payload("rdv/@v1/plant/imu", b"junk", 1)
     assert w.rejected == 1 and w.messages == 0
     w.close()
+
+
+def test_one_pack_writer_output_is_byte_identical_to_the_library_writer(tmp_path):
+    import io
+
+    from mcap.writer import Writer
+
+    from replay.mcap_io import _OnePackWriter
+
+    def write(cls):
+        buf = io.BytesIO()
+        w = cls(buf, chunk_size=4096)
+        w.start(profile="rdv", library="test")
+        sid = w.register_schema("s", "protobuf", b"x")
+        cids = [w.register_channel(f"t{i}", "protobuf", sid) for i in range(3)]
+        for i in range(2000):
+            w.add_message(cids[i % 3], log_time=10_000 - i if i % 7 == 0 else i, data=bytes([i % 256]) * (i % 50),
+                          publish_time=2 * i, sequence=i)
+        w.finish()
+        return buf.getvalue()
+
+    assert write(_OnePackWriter) == write(Writer)
