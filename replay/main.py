@@ -66,11 +66,21 @@ def republish(path: str | Path, bus_cfg: BusConfig, speed: float = 1.0, patterns
 
 
 def main(argv: list[str]) -> int:
-    parser = argparse.ArgumentParser(prog="rdv replay", description=__doc__)
+    if argv[:1] == ["export"]:
+        from replay.export_rerun import main as export_main
+
+        return export_main(argv[1:])
+    if argv[:1] == ["report"]:
+        from replay.report import main as report_main
+
+        return report_main(argv[1:])
+    parser = argparse.ArgumentParser(prog="rdv replay", description=__doc__,
+                                     epilog="also: rdv replay export SESSION --rerun OUT.rrd; rdv replay report SESSION")
     parser.add_argument("session", help="MCAP session file")
     parser.add_argument("--speed", type=float, default=1.0,
                         help="N times faster than recorded; 0 = as fast as possible")
-    parser.add_argument("--topics", action="append", default=[], metavar="GLOB", help="key patterns to keep (repeatable)")
+    parser.add_argument("--topics", action="append", default=[], metavar="GLOB",
+                        help="key patterns to keep (repeatable)")
     parser.add_argument("--connect", action="append", default=[], metavar="ENDPOINT")
     parser.add_argument("--listen", action="append", default=[], metavar="ENDPOINT")
     args = parser.parse_args(argv)
