@@ -40,7 +40,8 @@ class RegistrationConfig:
 
     gate_min_m: float = field(default=0.3, metadata=nonneg("m"))  # range gate about the Target
     gate_max_m: float = field(default=3.0, metadata=pos("m"))
-    cluster: bool = True  # keep the largest Euclidean cluster (drops stray returns)
+    cluster: bool = True  # Euclidean clustering drops stray returns
+    cluster_min_fraction: float = field(default=0.1, metadata=within(0.0, 1.0, ""))  # of the largest
     voxel_m: float = field(default=0.015, metadata=pos("m"))
     normal_radius_voxels: float = field(default=3.0, metadata=pos(""))
     fpfh_radius_voxels: float = field(default=6.0, metadata=pos(""))
@@ -54,13 +55,14 @@ class RegistrationConfig:
     icp_max_iters: int = field(default=30, metadata=within(1, None, ""))
     icp_fitness_min: float = field(default=0.5, metadata=within(0.0, 1.0, ""))
     icp_rmse_max_m: float = field(default=0.02, metadata=pos("m"))
-    prior_max_jump_deg: float = field(
-        default=20.0, metadata=pos("deg")
-    )  # ICP result this far from prior: distrust
+    prior_max_jump_deg: float = field(default=10.0, metadata=pos("deg"))  # ICP result this far from prior: distrust
     loop_closure_every: int = field(default=5, metadata=within(0, None, "keyframes"))  # 0 = off
     loop_closure_min_inliers: int = field(default=25, metadata=within(3, None, ""))
     loop_closure_min_age: int = field(default=10, metadata=within(1, None, "keyframes"))
     max_keyframes_kept: int = field(default=400, metadata=within(1, None, ""))
+    # neighbouring points share normals (estimated over ~3 voxels), so ICP residuals are not
+    # independent: the information-based covariance is inflated by this factor
+    icp_cov_inflation: float = field(default=4.0, metadata=within(1.0, None, ""))
     odom_sigma_rot_floor_rad: float = field(default=0.003, metadata=nonneg("rad"))
     odom_sigma_trans_floor_m: float = field(default=0.003, metadata=nonneg("m"))
     seed: int = 0
@@ -76,15 +78,18 @@ class ImuConfig:
 
     gyro_noise_density: float = field(default=3.4907e-05, metadata=nonneg("rad/s/sqrt(Hz)"))
     accel_noise_density: float = field(default=9.8067e-04, metadata=nonneg("m/s^2/sqrt(Hz)"))
-    gyro_bias_rw: float = field(default=1.4083e-06, metadata=nonneg("rad/s^2/sqrt(Hz)"))
-    accel_bias_rw: float = field(default=2.9238e-05, metadata=nonneg("m/s^3/sqrt(Hz)"))
-    gyro_bias_prior_sigma: float = field(
-        default=1.7453e-03, metadata=nonneg("rad/s")
-    )  # 0.1 deg/s initial bias
-    accel_bias_prior_sigma: float = field(
-        default=2.0e-03, metadata=nonneg("m/s^2")
-    )  # 2x the 0.1 mg instability
+    # Bias random walks: the data sheet's are 1.4e-6 rad/s^2/sqrt(Hz) and 2.9e-5 m/s^3/sqrt(Hz), but
+    # a bias chain that stiff is numerically hard for iSAM2 (Cholesky reported an indeterminate system after ~60
+    # keyframes; graph.py uses QR): the graph uses these conservative floors instead.
+    gyro_bias_rw: float = field(default=1.0e-5, metadata=nonneg("rad/s^2/sqrt(Hz)"))
+    accel_bias_rw: float = field(default=1.0e-4, metadata=nonneg("m/s^3/sqrt(Hz)"))
+    gyro_bias_prior_sigma: float = field(default=1.7453e-03, metadata=nonneg("rad/s"))  # 0.1 deg/s initial bias
+    accel_bias_prior_sigma: float = field(default=2.0e-03, metadata=nonneg("m/s^2"))  # 2x the 0.1 mg instability
     max_gap_s: float = field(default=0.1, metadata=pos("s"))  # a larger gap is bridged and counted
+    # The Chaser starts at rest (paper 4.4.1): the first keyframe waits this long and the bias
+    # priors are centred on the mean IMU reading (specific force is zero at rest in free fall),
+    # with sigma = density / sqrt(duration), as Astrobee's bias initialiser does. 0 = off.
+    rest_init_s: float = field(default=5.0, metadata=nonneg("s"))
 
 
 @dataclass
@@ -103,7 +108,11 @@ class GraphConfig:
     # values let the moving centroid drag the Chaser (measured: 9 cm position error at 0.04 rad).
     range_sigma_m: float = field(default=0.2, metadata=pos("m"))
     bearing_sigma_rad: float = field(default=0.2, metadata=pos("rad"))
-    kinematic_sigma_m: float = field(default=0.01, metadata=pos("m"))  # Eq. 18 residual per keyframe pair
+    # Eq. 18 (Target translationally stationary): "relative" is the paper's factor between
+    # consecutive keyframes; "absolute" ties each keyframe's implied Target CoM to the one P_WT
+    # variable (Eq. 18 summed), which also bounds slow Chaser attitude and position drift.
+    kinematic_form: str = field(default="absolute", metadata={"choices": ("absolute", "relative")})
+    kinematic_sigma_m: float = field(default=0.01, metadata=pos("m"))  # per keyframe
     isam_relinearize_threshold: float = field(default=0.01, metadata=pos(""))
     robust_tof: bool = True  # Huber on ToF odometry and loop closures
 
@@ -115,6 +124,7 @@ class PolhodeConfig:
     min_samples: int = field(default=40, metadata=within(10, None, ""))
     min_observation_s: float = field(default=60.0, metadata=nonneg("s"))
     max_residual: float = field(default=0.2, metadata=pos(""))  # relative conic-fit residual accepted
+    rate_baseline: int = field(default=5, metadata=within(1, None, "keyframes"))  # Eq. 20 over this many
 
 
 @dataclass
@@ -124,9 +134,7 @@ class SlamConfig:
     imu: ImuConfig = field(default_factory=ImuConfig)
     graph: GraphConfig = field(default_factory=GraphConfig)
     polhode: PolhodeConfig = field(default_factory=PolhodeConfig)
-    J_T: tuple[float, ...] | None = field(
-        default=None, metadata={"units": "kg m^2"}
-    )  # 9 entries row-major, or None
+    J_T: tuple[float, ...] | None = field(default=None, metadata={"units": "kg m^2"})  # 9 entries row-major, or None
     lost_after_s: float = field(default=5.0, metadata=pos("s"))  # no accepted ToF this long: lost
 
     def validate(self) -> None:

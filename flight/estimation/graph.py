@@ -33,9 +33,7 @@ def skew(v: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
 
 
-def kinematic_error(
-    Xi: gtsam.Pose3, Xj: gtsam.Pose3, Gi: gtsam.Pose3, Gj: gtsam.Pose3, t_GT: np.ndarray, H=None
-):
+def kinematic_error(Xi: gtsam.Pose3, Xj: gtsam.Pose3, Gi: gtsam.Pose3, Gj: gtsam.Pose3, t_GT: np.ndarray, H=None):
     """Eq. 18: p_WT(j) - p_WT(i), with p_WT = p_WC + R_WC R_GC^T (t_GT - p_GC). Jacobians in H."""
     R_WCi, R_WCj = Xi.rotation().matrix(), Xj.rotation().matrix()
     R_GCi, R_GCj = Gi.rotation().matrix(), Gj.rotation().matrix()
@@ -50,6 +48,25 @@ def kinematic_error(
         H[3] = np.hstack([-R_WCj @ skew(uj), -R_WCj])
         H[4] = R_WCj @ R_GCj.T - R_WCi @ R_GCi.T
     return e
+
+
+def com_error(X: gtsam.Pose3, Gp: gtsam.Pose3, t_GT: np.ndarray, p_WT: np.ndarray, H=None):
+    """Eq. 18 in absolute form: p_WC + R_WC R_GC^T (t_GT - p_GC) - p_WT (the Target CoM implied by
+    keyframe k against the one constant P_WT). Summing consecutive differences gives Eq. 18."""
+    R_WC, R_GC = X.rotation().matrix(), Gp.rotation().matrix()
+    u = R_GC.T @ (Gp.translation() - t_GT)
+    e = X.translation() - R_WC @ u - p_WT
+    if H is not None:
+        H[0] = np.hstack([R_WC @ skew(u), R_WC])
+        H[1] = np.hstack([-R_WC @ skew(u), -R_WC])
+        H[2] = R_WC @ R_GC.T
+        H[3] = -np.eye(3)
+    return e
+
+
+def _com_cb(this: gtsam.CustomFactor, values: gtsam.Values, jac):
+    k = this.keys()
+    return com_error(values.atPose3(k[0]), values.atPose3(k[1]), values.atPoint3(k[2]), values.atPoint3(k[3]), jac)
 
 
 def _kinematic_cb(this: gtsam.CustomFactor, values: gtsam.Values, jac):
@@ -110,7 +127,7 @@ def imu_params(imu: ImuConfig) -> gtsam.PreintegrationCombinedParams:
     p = gtsam.PreintegrationCombinedParams.MakeSharedU(0.0)  # free fall: no gravity in W
     p.setGyroscopeCovariance(np.eye(3) * imu.gyro_noise_density**2)
     p.setAccelerometerCovariance(np.eye(3) * imu.accel_noise_density**2)
-    p.setIntegrationCovariance(np.eye(3) * 1e-10)
+    p.setIntegrationCovariance(np.eye(3) * 1e-8)
     p.setBiasOmegaCovariance(np.eye(3) * imu.gyro_bias_rw**2)
     p.setBiasAccCovariance(np.eye(3) * imu.accel_bias_rw**2)
     return p
@@ -129,6 +146,9 @@ class TargetChaserGraph:
         p = gtsam.ISAM2Params()
         p.setRelinearizeThreshold(self.cfg.isam_relinearize_threshold)
         p.relinearizeSkip = 1
+        # QR: with Cholesky the stiff IMU bias chain next to the loose Target chain was reported
+        # as an indeterminate system after ~60-90 keyframes; QR solves the same graph
+        p.setFactorization("QR")
         self.isam = gtsam.ISAM2(p)
         q = np.asarray(self.hazcam.q_CH)
         self.T_CH = gtsam.Pose3(gtsam.Rot3.Quaternion(q[3], q[0], q[1], q[2]), np.asarray(self.hazcam.p_CH_m))
@@ -168,6 +188,8 @@ class TargetChaserGraph:
         t_ns: int,
         pim: gtsam.PreintegratedCombinedMeasurements | None = None,
         T_WC0: np.ndarray | None = None,
+        init: tuple | None = None,
+        bias_prior: tuple[np.ndarray, np.ndarray] | None = None,
         tof_first_centroid_H: np.ndarray | None = None,
         tof_odom: tuple[int, np.ndarray, np.ndarray] | None = None,
         range_bearing_H: tuple[float, np.ndarray] | None = None,
@@ -189,34 +211,31 @@ class TargetChaserGraph:
             if T_WC0 is None:
                 raise ValueError("first keyframe needs T_WC0")
             pose0 = gtsam.Pose3(T_WC0)
-            sa, sp = cfg.prior_att_WC_sigma_rad, cfg.prior_p_WC_sigma_m
-            graph.add(
-                gtsam.PriorFactorPose3(
-                    X(0), pose0, gtsam.noiseModel.Diagonal.Sigmas(np.r_[[sa] * 3, [sp] * 3])
-                )
-            )
-            graph.add(
-                gtsam.PriorFactorVector(
-                    V(0), np.zeros(3), gtsam.noiseModel.Isotropic.Sigma(3, cfg.prior_v_WC_sigma_m_s)
-                )
-            )
-            bs = np.r_[[self.imu.accel_bias_prior_sigma] * 3, [self.imu.gyro_bias_prior_sigma] * 3]
-            graph.add(
-                gtsam.PriorFactorConstantBias(
-                    B(0), gtsam.imuBias.ConstantBias(), gtsam.noiseModel.Diagonal.Sigmas(bs)
-                )
-            )
-            graph.add(
-                gtsam.PriorFactorPoint3(
-                    K_PWT,
-                    np.asarray(cfg.prior_p_WT_m, float),
-                    gtsam.noiseModel.Isotropic.Sigma(3, cfg.prior_p_WT_sigma_m),
-                )
-            )
+            if init is None:  # the Chaser placed at rest
+                v0, b0 = np.zeros(3), np.zeros(6)
+                sa, sp = cfg.prior_att_WC_sigma_rad, cfg.prior_p_WC_sigma_m
+                pose_noise = gtsam.noiseModel.Diagonal.Sigmas(np.r_[[sa] * 3, [sp] * 3])
+                v_noise = gtsam.noiseModel.Isotropic.Sigma(3, cfg.prior_v_WC_sigma_m_s)
+                bs = np.r_[[self.imu.accel_bias_prior_sigma] * 3, [self.imu.gyro_bias_prior_sigma] * 3]
+                p_WT0 = np.asarray(cfg.prior_p_WT_m, float)
+                pwt_noise = gtsam.noiseModel.Isotropic.Sigma(3, cfg.prior_p_WT_sigma_m)
+            else:  # re-initialisation from a previous graph's estimate: (v0, bias0, cov_pose, cov_v, p_WT)
+                v0, b0, cov_pose, cov_v, p_WT0 = init
+                pose_noise = gtsam.noiseModel.Gaussian.Covariance(cov_pose)
+                v_noise = gtsam.noiseModel.Gaussian.Covariance(cov_v)
+                bs = np.r_[[self.imu.accel_bias_prior_sigma] * 3, [self.imu.gyro_bias_prior_sigma] * 3]
+                pwt_noise = gtsam.noiseModel.Isotropic.Sigma(3, cfg.prior_p_WT_sigma_m)
+            if bias_prior is not None and init is None:
+                b0, bs = np.asarray(bias_prior[0], float), np.asarray(bias_prior[1], float)
+            bias0 = gtsam.imuBias.ConstantBias(b0[:3], b0[3:])
+            graph.add(gtsam.PriorFactorPose3(X(0), pose0, pose_noise))
+            graph.add(gtsam.PriorFactorVector(V(0), v0, v_noise))
+            graph.add(gtsam.PriorFactorConstantBias(B(0), bias0, gtsam.noiseModel.Diagonal.Sigmas(bs)))
+            graph.add(gtsam.PriorFactorPoint3(K_PWT, p_WT0, pwt_noise))
             vals.insert(X(0), pose0)
-            vals.insert(V(0), np.zeros(3))
-            vals.insert(B(0), gtsam.imuBias.ConstantBias())
-            vals.insert(K_PWT, np.asarray(cfg.prior_p_WT_m, float))
+            vals.insert(V(0), v0)
+            vals.insert(B(0), bias0)
+            vals.insert(K_PWT, p_WT0)
         else:
             if pim is None:
                 raise ValueError("keyframe after the first needs preintegrated IMU")
@@ -233,15 +252,14 @@ class TargetChaserGraph:
         if tof_first_centroid_H is not None and not self.tof_keys:
             T_GH0 = gtsam.Pose3(gtsam.Rot3(), -np.asarray(tof_first_centroid_H, float))
             G0 = T_GH0.compose(self.T_CH.inverse())
-            graph.add(gtsam.PriorFactorPose3(G(k), G0, gtsam.noiseModel.Isotropic.Sigma(6, 1e-6)))
+            graph.add(gtsam.PriorFactorPose3(G(k), G0, gtsam.noiseModel.Isotropic.Sigma(6, 1e-4)))  # gauge of G
             graph.add(
-                gtsam.PriorFactorPoint3(
-                    K_TGT, np.zeros(3), gtsam.noiseModel.Isotropic.Sigma(3, cfg.prior_t_GT_sigma_m)
-                )
+                gtsam.PriorFactorPoint3(K_TGT, np.zeros(3), gtsam.noiseModel.Isotropic.Sigma(3, cfg.prior_t_GT_sigma_m))
             )
             vals.insert(G(k), G0)
             vals.insert(K_TGT, np.zeros(3))
             self.tof_keys.append(k)
+            self._add_com_factor(graph, k)
         elif tof_odom is not None and self.tof_keys:
             ref, T_H, cov_H = tof_odom
             T_C, cov_C = self.odom_in_C(T_H, cov_H)
@@ -254,8 +272,10 @@ class TargetChaserGraph:
                 [X(prev), X(k), G(prev), G(k), K_TGT],
                 partial(_kinematic_cb),
             )
-            graph.add(kin)
+            if cfg.kinematic_form == "relative":
+                graph.add(kin)
             self.tof_keys.append(k)
+            self._add_com_factor(graph, k)
             for ref_l, T_l, cov_l in loops or []:
                 if ref_l in self.tof_keys and self.estimate.exists(G(ref_l)):
                     Tl_C, covl_C = self.odom_in_C(T_l, cov_l)
@@ -316,29 +336,43 @@ class TargetChaserGraph:
             if len(self.tof_keys) >= 2:
                 i = self.tof_keys[-2]
                 dt = (self.t_ns[k] - self.t_ns[i]) * 1e-9
-                cov_rel = (
-                    Rgc
-                    @ (self._imu_rot_cov_between(i, k) + self.tof_rot_cov.get(k, np.eye(3) * 1e-4))
-                    @ Rgc.T
-                )
+                cov_rel = Rgc @ (self._imu_rot_cov_between(i, k) + self.tof_rot_cov.get(k, np.eye(3) * 1e-4)) @ Rgc.T
                 out.w_G, out.cov_w_G = rate_from_rotations(self.R_WG(i), R_WG, dt, cov_rel)
         return out
+
+    def _add_com_factor(self, graph: gtsam.NonlinearFactorGraph, k: int) -> None:
+        if self.cfg.kinematic_form != "absolute":
+            return
+        graph.add(
+            gtsam.CustomFactor(
+                gtsam.noiseModel.Isotropic.Sigma(3, self.cfg.kinematic_sigma_m), [X(k), G(k), K_TGT, K_PWT], _com_cb
+            )
+        )
 
     def _imu_rot_cov_between(self, i: int, j: int) -> np.ndarray:
         return sum((self.imu_rot_cov.get(m, np.zeros((3, 3))) for m in range(i + 1, j + 1)), np.zeros((3, 3)))
 
     def R_WG(self, k: int) -> np.ndarray:
         """Target (geometric frame) attitude at keyframe k: R_WC R_GC^T."""
-        return (
-            self.estimate.atPose3(X(k)).rotation().matrix()
-            @ self.estimate.atPose3(G(k)).rotation().matrix().T
-        )
+        return self.estimate.atPose3(X(k)).rotation().matrix() @ self.estimate.atPose3(G(k)).rotation().matrix().T
 
-    def target_rate_history(self) -> tuple[np.ndarray, np.ndarray]:
-        """(t_s at interval midpoints, w_G (N, 3)) from the current smoothed Target chain (Eq. 20)."""
-        ts, ws = [], []
-        for i, j in zip(self.tof_keys[:-1], self.tof_keys[1:], strict=False):
+    def target_rate_history(self, baseline: int = 1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(t_s, w_G (N, 3) [rad/s], sigma (N,) [rad/s]) from the current smoothed Target chain (Eq. 20).
+
+        `baseline` m > 1 takes each rate over m ToF keyframes (the rate changes slowly along the
+        polhode, while a per-keyframe attitude error enters divided by m dt). Sigma from the ToF
+        and IMU relative-rotation covariances along the baseline.
+        """
+        ts, ws, sg = [], [], []
+        keys = self.tof_keys
+        m = max(1, int(baseline))
+        for n in range(len(keys) - m):
+            i, j = keys[n], keys[n + m]
             dt = (self.t_ns[j] - self.t_ns[i]) * 1e-9
             ws.append(so3_log(self.R_WG(i).T @ self.R_WG(j)) / dt)
             ts.append(0.5 * (self.t_ns[i] + self.t_ns[j]) * 1e-9)
-        return np.array(ts), np.array(ws).reshape(-1, 3)
+            cov = self._imu_rot_cov_between(i, j) + sum(
+                (self.tof_rot_cov.get(keys[q], np.eye(3) * 1e-4) for q in range(n + 1, n + m + 1)), np.zeros((3, 3))
+            )
+            sg.append(np.sqrt(np.trace(cov)) / dt)
+        return np.array(ts), np.array(ws).reshape(-1, 3), np.array(sg)

@@ -42,9 +42,7 @@ KLEIN = [np.diag(d) for d in ((1, 1, 1), (1, -1, -1), (-1, 1, -1), (-1, -1, 1))]
 class PolhodeResult:
     ok: bool
     reason: str = ""
-    R_GP: np.ndarray = field(
-        default_factory=lambda: np.eye(3)
-    )  # columns: minor, intermediate, major axis in G
+    R_GP: np.ndarray = field(default_factory=lambda: np.eye(3))  # columns: minor, intermediate, major axis in G
     cov_R_GP: np.ndarray = field(default_factory=lambda: np.eye(3))  # [rad^2] right perturbation of R_GP
     conics: dict = field(default_factory=dict)  # plane "12", "23", "13" in P -> "ellipse" / "hyperbola"
     J_ratios: np.ndarray | None = None  # (J1, J2, J3) / J3 from the Euler fit (None if not estimated)
@@ -62,9 +60,11 @@ def _monomials(u: np.ndarray) -> np.ndarray:
     return np.stack([x * x, y * y, z * z, 2 * x * y, 2 * x * z, 2 * y * z, np.ones_like(x)], axis=1)
 
 
-def fit_pencil(u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def fit_pencil(u: np.ndarray, wt: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Two quadric matrices spanning the fitted pencil, and the singular values of the fit."""
     M = _monomials(u)
+    if wt is not None:
+        M = M * wt[:, None]
     M = M / np.linalg.norm(M, axis=0, keepdims=True)
     _, sv, Vt = np.linalg.svd(M, full_matrices=False)
     return _sym(Vt[-1][:6]), _sym(Vt[-2][:6]), sv
@@ -106,7 +106,7 @@ def joint_diagonalize(mats: list[np.ndarray], sweeps: int = 30) -> np.ndarray:
     return V
 
 
-def central_conic_residual(R: np.ndarray, u: np.ndarray) -> tuple[float, np.ndarray]:
+def central_conic_residual(R: np.ndarray, u: np.ndarray, wt: np.ndarray | None = None) -> tuple[float, np.ndarray]:
     """Relative residual of the diagonal (central conic) fit in the frame R, and the line direction d.
 
     In P the rows [s1, s2, s3, 1] (s = w_P^2) span only 2 dimensions; the residual is the
@@ -114,6 +114,8 @@ def central_conic_residual(R: np.ndarray, u: np.ndarray) -> tuple[float, np.ndar
     """
     s = (u @ R) ** 2
     M = np.hstack([s, np.ones((len(s), 1))])
+    if wt is not None:
+        M = M * wt[:, None]
     M = M / np.linalg.norm(M, axis=0, keepdims=True)
     _, sv, Vt = np.linalg.svd(M, full_matrices=False)
     res = float(np.sqrt((sv[2] ** 2 + sv[3] ** 2) / np.sum(sv**2)))
@@ -159,18 +161,16 @@ def _sign_convention(R: np.ndarray, u: np.ndarray) -> np.ndarray:
     return R
 
 
-def _solve_axes(u: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
-    A1, A2, _ = fit_pencil(u)
+def _solve_axes(u: np.ndarray, wt: np.ndarray | None = None) -> tuple[np.ndarray, float, np.ndarray]:
+    A1, A2, _ = fit_pencil(u, wt)
     V = joint_diagonalize([A1, A2])
 
     def cost(rv):
-        return central_conic_residual(V @ Rotation.from_rotvec(rv).as_matrix(), u)[0]
+        return central_conic_residual(V @ Rotation.from_rotvec(rv).as_matrix(), u, wt)[0]
 
-    opt = minimize(
-        cost, np.zeros(3), method="Nelder-Mead", options={"xatol": 1e-7, "fatol": 1e-12, "maxiter": 400}
-    )
+    opt = minimize(cost, np.zeros(3), method="Nelder-Mead", options={"xatol": 1e-7, "fatol": 1e-12, "maxiter": 400})
     R = V @ Rotation.from_rotvec(opt.x).as_matrix()
-    res, d = central_conic_residual(R, u)
+    res, d = central_conic_residual(R, u, wt)
     return R, res, d
 
 
@@ -217,11 +217,14 @@ def principal_axes(
     max_residual: float = 0.2,
     n_bootstrap: int = 16,
     seed: int = 0,
+    sigma_w: np.ndarray | None = None,
 ) -> PolhodeResult:
     """R_GP from an angular-velocity history `w_G` (N, 3) [rad/s] at times `t_s` (N,) [s].
 
     `J_T` (3x3, optional) is the known inertia in any body frame: only its eigenvalues are used
-    here (to tell the minor from the major axis). Never raises: bad input is a failed result.
+    here (to tell the minor from the major axis). `sigma_w` (N,) [rad/s], optional: per-sample
+    rate uncertainty; rows are weighted by 1/sigma (a degenerate ToF view gives a poor rate).
+    Never raises: bad input is a failed result.
     """
     try:
         t_s = np.asarray(t_s, float).ravel()
@@ -229,6 +232,14 @@ def principal_axes(
         if w.ndim != 2 or w.shape[1] != 3 or len(t_s) != len(w):
             return PolhodeResult(False, f"need t_s (N,) and w_G (N, 3); got {t_s.shape}, {w.shape}")
         keep = np.all(np.isfinite(w), axis=1) & np.isfinite(t_s)
+        wt = None
+        if sigma_w is not None:
+            sw = np.asarray(sigma_w, float).ravel()
+            if len(sw) != len(keep):
+                return PolhodeResult(False, f"sigma_w has {len(sw)} entries for {len(keep)} samples")
+            keep &= np.isfinite(sw) & (sw > 0)
+            wt = 1.0 / sw[keep]
+            wt = wt / wt.max()
         t_s, w = t_s[keep], w[keep]
         if len(w) < min_samples:
             return PolhodeResult(False, f"{len(w)} samples < {min_samples}")
@@ -245,13 +256,13 @@ def principal_axes(
         spread = np.linalg.svd(u - u.mean(0), compute_uv=False) / np.sqrt(len(u))
         if spread[0] < 0.02:
             return _flat_spin(u)
-        R, res, d = _solve_axes(u)
+        R, res, d = _solve_axes(u, wt)
         Rc, why, J_est, how = _order_axes(R, d, u, t_s * scale, J_P)
         if Rc is None:
             return PolhodeResult(False, why, R_GP=R, residual=res)
         Rc = _sign_convention(Rc, u)
         out = PolhodeResult(True, "", R_GP=Rc, residual=res, J_ratios=J_est, axis_from=how)
-        _, dP = central_conic_residual(Rc, u)
+        _, dP = central_conic_residual(Rc, u, wt)
         for a, b in ((0, 1), (1, 2), (0, 2)):
             out.conics[f"{a + 1}{b + 1}"] = "ellipse" if dP[a] * dP[b] < 0 else "hyperbola"
         if res > max_residual:

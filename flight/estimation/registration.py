@@ -44,18 +44,33 @@ class Frame:
     pcd: o3d.geometry.PointCloud
     centroid_H: np.ndarray  # (3,) [m] centroid of the cropped cloud
     n_raw: int  # points that passed the crop
-    fpfh_radius_m: float = 0.1
+    fpfh_radius_m: float = 0.1  # [m]
+    voxel_m: float = 0.015  # [m] of `pcd`; features use twice that
     _feats: np.ndarray | None = None
+
+    _coarse: o3d.geometry.PointCloud | None = None
+
+    def _make_coarse(self) -> None:
+        # features on a 2x coarser cloud: a quarter of the points, same geometry scale
+        vox = 2.0 * self.voxel_m
+        c = self.pcd.voxel_down_sample(vox)
+        c.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2.5 * vox, max_nn=30))
+        c.orient_normals_towards_camera_location(np.zeros(3))
+        f = reg.compute_fpfh_feature(c, o3d.geometry.KDTreeSearchParamHybrid(radius=self.fpfh_radius_m, max_nn=60))
+        self._coarse, self._feats = c, np.asarray(f.data).T.copy()
 
     @property
     def feats(self) -> np.ndarray:
-        """(N, 33) FPFH descriptors, computed on first use (most keyframes only need ICP)."""
+        """(N, 33) FPFH descriptors of `coarse`, computed on first use (most keyframes need only ICP)."""
         if self._feats is None:
-            f = reg.compute_fpfh_feature(
-                self.pcd, o3d.geometry.KDTreeSearchParamHybrid(radius=self.fpfh_radius_m, max_nn=100)
-            )
-            self._feats = np.asarray(f.data).T.copy()
+            self._make_coarse()
         return self._feats
+
+    @property
+    def coarse(self) -> o3d.geometry.PointCloud:
+        if self._coarse is None:
+            self._make_coarse()
+        return self._coarse
 
 
 @dataclass
@@ -133,17 +148,18 @@ def prepare(t_ns: int, pts: np.ndarray, cfg: RegistrationConfig) -> tuple[Frame 
     if cfg.cluster and len(pcd.points) > 0:
         labels = np.asarray(pcd.cluster_dbscan(eps=3.0 * cfg.voxel_m, min_points=4))
         if labels.size and labels.max() >= 0:
-            best = np.bincount(labels[labels >= 0]).argmax()
-            pcd = pcd.select_by_index(np.flatnonzero(labels == best))
+            # keep every sizeable cluster: thin parts (the boom) can split the Target in two, and
+            # picking only the largest would flip between bus and panel; stray returns are tiny
+            sizes = np.bincount(labels[labels >= 0])
+            big = np.flatnonzero(sizes >= cfg.cluster_min_fraction * sizes.max())
+            pcd = pcd.select_by_index(np.flatnonzero(np.isin(labels, big)))
     n = len(pcd.points)
     if n < cfg.min_points:
         return None, f"only {n} points after downsampling and clustering"
-    pcd.estimate_normals(
-        o3d.geometry.KDTreeSearchParamHybrid(radius=cfg.normal_radius_voxels * cfg.voxel_m, max_nn=30)
-    )
+    pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=cfg.normal_radius_voxels * cfg.voxel_m, max_nn=30))
     pcd.orient_normals_towards_camera_location(np.zeros(3))
     centroid = np.asarray(pcd.points).mean(axis=0)
-    return Frame(t_ns, pcd, centroid, pts.shape[0], cfg.fpfh_radius_voxels * cfg.voxel_m), ""
+    return Frame(t_ns, pcd, centroid, pts.shape[0], cfg.fpfh_radius_voxels * cfg.voxel_m, cfg.voxel_m), ""
 
 
 # ---------------------------------------------------------------- robust global registration
@@ -254,13 +270,13 @@ def global_register(src: Frame, dst: Frame, cfg: RegistrationConfig) -> RegResul
     n_corr = len(pairs)
     if n_corr < cfg.min_inliers:
         return RegResult(False, f"{n_corr} feature matches < {cfg.min_inliers}", n_corr=n_corr)
-    a = np.asarray(src.pcd.points)[pairs[:, 0]]
-    b = np.asarray(dst.pcd.points)[pairs[:, 1]]
+    a = np.asarray(src.coarse.points)[pairs[:, 0]]
+    b = np.asarray(dst.coarse.points)[pairs[:, 1]]
     if cfg.global_method == "ransac":
         corr = o3d.utility.Vector2iVector(pairs.astype(np.int32))
         res = reg.registration_ransac_based_on_correspondence(
-            src.pcd,
-            dst.pcd,
+            src.coarse,
+            dst.coarse,
             corr,
             cfg.noise_bound_m,
             reg.TransformationEstimationPointToPoint(False),
@@ -305,17 +321,24 @@ def _adjoint(T: np.ndarray) -> np.ndarray:
     return A
 
 
-def icp_refine(
-    src: Frame, dst: Frame, T0: np.ndarray, cfg: RegistrationConfig, hazcam: HazCamConfig
-) -> RegResult:
+def point_to_plane_information(src: Frame, dst: Frame, T: np.ndarray, corr: np.ndarray) -> np.ndarray:
+    """Information (unit noise) of the point-to-plane residuals n . (T p - q) for a left
+    perturbation [rot, trans] in the dst frame. Unlike a point-to-point information it shows
+    the directions plane-on-plane ICP cannot see (e.g. a turn about the normal of a single face)."""
+    if len(corr) == 0:
+        return np.zeros((6, 6))
+    p = np.asarray(src.pcd.points)[corr[:, 0]] @ T[:3, :3].T + T[:3, 3]
+    n = np.asarray(dst.pcd.normals)[corr[:, 1]]
+    J = np.hstack([np.cross(p, n), n])
+    return J.T @ J
+
+
+def icp_refine(src: Frame, dst: Frame, T0: np.ndarray, cfg: RegistrationConfig, hazcam: HazCamConfig) -> RegResult:
     """Point-to-plane ICP from T0 with the fitness test; covariance from the ICP information."""
-    crit = reg.ICPConvergenceCriteria(
-        relative_fitness=1e-6, relative_rmse=1e-6, max_iteration=cfg.icp_max_iters
+    crit = reg.ICPConvergenceCriteria(relative_fitness=1e-6, relative_rmse=1e-6, max_iteration=cfg.icp_max_iters)
+    res = reg.registration_icp(
+        src.pcd, dst.pcd, cfg.icp_max_dist_m, T0, reg.TransformationEstimationPointToPlane(), crit
     )
-    est = reg.TransformationEstimationPointToPlane()
-    # coarse pass with a wide correspondence gate (pulls in from a few degrees), then the fine one
-    coarse = reg.registration_icp(src.pcd, dst.pcd, 2.5 * cfg.icp_max_dist_m, T0, est, crit)
-    res = reg.registration_icp(src.pcd, dst.pcd, cfg.icp_max_dist_m, coarse.transformation, est, crit)
     T = np.asarray(res.transformation).copy()
     fit, rmse = float(res.fitness), float(res.inlier_rmse)
     n_in = len(res.correspondence_set)
@@ -326,10 +349,10 @@ def icp_refine(
     if rmse > cfg.icp_rmse_max_m:
         out.reason = f"ICP rmse {rmse:.4f} m > {cfg.icp_rmse_max_m}"
         return out
-    info = np.asarray(reg.get_information_matrix_from_point_clouds(src.pcd, dst.pcd, cfg.icp_max_dist_m, T))
+    info = point_to_plane_information(src, dst, T, np.asarray(res.correspondence_set))
     sigma = max(rmse, hazcam.range_sigma_m)
     try:
-        cov_left = sigma * sigma * np.linalg.inv(info)  # left perturbation, dst frame
+        cov_left = cfg.icp_cov_inflation * sigma**2 * np.linalg.inv(info + 1e-12 * np.eye(6))  # left, dst frame
     except np.linalg.LinAlgError:
         out.reason = "ICP information singular (degenerate geometry)"
         return out
@@ -364,6 +387,11 @@ def register(
         return RegResult(False, "; ".join(reasons), n_corr=g.n_corr, n_inliers=g.n_inliers)
     r = icp_refine(src, dst, g.T, cfg, hazcam)
     r.method, r.n_corr = "global+icp", g.n_corr
+    if r.ok and prior is not None:
+        jump = np.degrees(rotation_angle(prior[:3, :3].T @ r.T[:3, :3]))
+        if jump > cfg.prior_max_jump_deg:  # a tumble is smooth: a far-off global answer is a false match
+            r.ok = False
+            r.reason = f"global result {jump:.1f} deg from the prior"
     if not r.ok:
         reasons.append(r.reason)
         r.reason = "; ".join(reasons)
@@ -400,11 +428,11 @@ class TofFrontEnd:
         n = (t_ns - ref.t_ns) / self._last_dt_ns
         if abs(n - 1.0) < 1e-6:
             return self._last_step
-        # scale the constant-rate step by n (log/exp on SE(3) via scipy for the rotation part)
-        from scipy.spatial.transform import Rotation
+        # the constant-rate step to the power n on SE(3) (the camera circles the Target: not linear)
+        import gtsam
 
-        rv = Rotation.from_matrix(self._last_step[:3, :3]).as_rotvec() * n
-        return _to_T(Rotation.from_rotvec(rv).as_matrix(), self._last_step[:3, 3] * n)
+        xi = gtsam.Pose3.Logmap(gtsam.Pose3(self._last_step))
+        return gtsam.Pose3.Expmap(n * xi).matrix()
 
     def process(self, t_ns: int, cloud_H, prior: np.ndarray | None = None) -> FrameResult:
         """Register one keyframe cloud. Never raises: a failure is a rejected result."""

@@ -86,6 +86,10 @@ class Slam:
         self._first_tof_ns: int | None = None
         self._pim = None
         self._kf_of_tof: dict[int, int] = {}  # front-end keyframe index -> graph keyframe
+        self._init = None  # re-initialisation priors after a graph failure
+        self.t0_ns = int(t0_ns)
+        self._rest_done = False
+        self._bias_prior = None  # (mean (6,), sigma (6,)) from the rest calibration
         self.J_T = None if self.cfg.J_T is None else np.array(self.cfg.J_T, float).reshape(3, 3)
         self.R_TP = None
         if self.J_T is not None:
@@ -140,11 +144,20 @@ class Slam:
         """Make a keyframe if one is due at `t_ns`; returns its output (None when none is due)."""
         if t_ns < self.next_kf_ns:
             return None
+        if self.graph.k < 0 and self._init is None and not self._rest_done:
+            rest_ns = s_to_ns(self.cfg.imu.rest_init_s)
+            if rest_ns > 0 and t_ns - self.t0_ns < rest_ns:
+                return None  # still calibrating the biases at rest
+            self._rest_calibration(t_ns)
         try:
             out = self._keyframe(t_ns)
         except Exception as exc:  # noqa: BLE001 - the estimator never raises into the executive
+            import traceback
+
             self.counters["errors"] += 1
-            self._events.append(f"slam error: {type(exc).__name__}: {exc}")
+            self._events.append(f"slam error: {type(exc).__name__}: {exc}".splitlines()[0])
+            self.last_traceback = traceback.format_exc()
+            self._reset_graph()
             out = self.last_output
             if out is not None:
                 out.chaser.health = LOST
@@ -155,6 +168,21 @@ class Slam:
         while self.next_kf_ns <= t_ns:
             self.next_kf_ns += self.period_ns
         return out
+
+    def _rest_calibration(self, t_ns: int) -> None:
+        """Bias priors from the mean IMU reading while at rest (before the first keyframe)."""
+        self._rest_done = True
+        samples = [x for x in self._imu if x[0] <= t_ns]
+        if len(samples) < 10:
+            return
+        a = np.mean([x[1] for x in samples], axis=0)
+        w = np.mean([x[2] for x in samples], axis=0)
+        T = (samples[-1][0] - samples[0][0]) * 1e-9
+        imu = self.cfg.imu
+        sa = imu.accel_noise_density / np.sqrt(T) + imu.accel_bias_rw * np.sqrt(T)
+        sg = imu.gyro_noise_density / np.sqrt(T) + imu.gyro_bias_rw * np.sqrt(T)
+        self._bias_prior = (np.r_[a, w], np.r_[[sa] * 3, [sg] * 3])
+        self._events.append(f"IMU biases initialised at rest over {T:.1f} s")
 
     def _integrate_to(self, t_kf: int) -> None:
         gap_ns = s_to_ns(self.cfg.imu.max_gap_s)
@@ -198,7 +226,7 @@ class Slam:
             cloud = self._cloud
         self._cloud = None
         t_kf = cloud[0] if cloud is not None else int(t_ns)
-        first = self._last_kf_ns is None
+        first = self.graph.k < 0
         if not first:
             self._integrate_to(t_kf)
         tof = None
@@ -223,7 +251,8 @@ class Slam:
                 kwargs = dict(tof_odom=(ref_k, tof.odom.T, tof.odom.cov), range_bearing_H=rb, loops=loops)
                 self.counters["loop_closures"] += len(loops)
         if first:
-            est = self.graph.add_keyframe(t_kf, T_WC0=self.T_WC0, **kwargs)
+            init, self._init = self._init, None
+            est = self.graph.add_keyframe(t_kf, T_WC0=self.T_WC0, init=init, bias_prior=self._bias_prior, **kwargs)
             self._cursor_ns = t_kf
         else:
             est = self.graph.add_keyframe(t_kf, pim=self._pim, **kwargs)
@@ -241,6 +270,27 @@ class Slam:
         self._events = []
         self.last_output = out
         return out
+
+    def _reset_graph(self) -> None:
+        """After a back-end failure: restart the graph from the last good Chaser estimate (covariance
+        inflated) and restart the Target chain (a new G frame, so the principal axes are redone)."""
+        self.graph = TargetChaserGraph(self.cfg.graph, self.cfg.imu, self.cfg.hazcam)
+        self.front = TofFrontEnd(self.cfg.registration, self.cfg.hazcam)
+        self._kf_of_tof = {}
+        self.axes = None
+        self._first_tof_ns = None
+        self._last_polhode_k = -(10**9)
+        self._init = None
+        last = self.last_output
+        if last is not None:
+            c = last.chaser
+            T = np.eye(4)
+            T[:3, :3] = Rotation.from_quat(c.q_WC).as_matrix()
+            T[:3, 3] = c.p_WC
+            self.T_WC0 = T
+            p_WT = last.target.p_WT if last.target is not None else np.asarray(self.cfg.graph.prior_p_WT_m)
+            self._init = (c.v_WC, c.bias, 4.0 * c.cov_pose + 1e-8 * np.eye(6), 4.0 * c.cov_v + 1e-8 * np.eye(3), p_WT)
+        self._events.append("graph restarted from the last estimate; Target chain restarted in a new G frame")
 
     # ------------------------------------------------------------------ outputs
     def _health(self, t_kf: int) -> str:
@@ -277,8 +327,10 @@ class Slam:
         if est.k - self._last_polhode_k < 10:
             return
         self._last_polhode_k = est.k
-        t_s, w_G = self.graph.target_rate_history()
-        res = principal_axes(t_s, w_G, self.J_T, min_samples=pc.min_samples, max_residual=pc.max_residual)
+        t_s, w_G, sigma = self.graph.target_rate_history(pc.rate_baseline)
+        res = principal_axes(
+            t_s, w_G, self.J_T, min_samples=pc.min_samples, max_residual=pc.max_residual, sigma_w=sigma
+        )
         if res.ok and not res.degenerate:
             if self.axes is None:
                 self._events.append("principal axes found: Target estimate snaps from G to T")

@@ -36,9 +36,7 @@ def _frames(c1, c2, cfg):
 
 
 def _err(T, T_true):
-    return np.degrees(rg.rotation_angle(T[:3, :3].T @ T_true[:3, :3])), np.linalg.norm(
-        T[:3, 3] - T_true[:3, 3]
-    )
+    return np.degrees(rg.rotation_angle(T[:3, :3].T @ T_true[:3, :3])), np.linalg.norm(T[:3, 3] - T_true[:3, 3])
 
 
 def test_gnc_tls_rejects_70_percent_outliers():

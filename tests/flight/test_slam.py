@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from flight.estimation.config import PolhodeConfig, SlamConfig
+from flight.estimation.config import ImuConfig, PolhodeConfig, SlamConfig
 from flight.estimation.slam import LOST, VALID, Slam
 from tests.flight.slam_fixtures import IMU_RATE_HZ, Scenario, TargetCamera
 
@@ -24,13 +24,13 @@ def _run(sc: Scenario, cfg: SlamConfig, clouds=True, drop_clouds_after_s=None, b
             assert not slam.add_imu(t_ns + 2, [1.0, 2.0], w_C[i])
         if clouds and i % 62 == 0 and (drop_clouds_after_s is None or sc.t_s[i] < drop_clouds_after_s):
             R_TH, p_TH = sc.T_TH(i)
-            if R_TG is None:
-                R_TG = R_TH
             slam.add_cloud(t_ns, cam.cloud(R_TH, p_TH))
         if bad and i == 310:
             slam.add_cloud(t_ns, np.full((171, 224, 3), np.nan, np.float32))
         out = slam.step(t_ns)
         if out is not None:
+            if R_TG is None:  # G axes = H axes at the first keyframe's cloud
+                R_TG = sc.T_TH(int(round(out.chaser.t_ns * 1e-9 * IMU_RATE_HZ)))[0]
             outs.append(out)
     return slam, outs, R_TG
 
@@ -40,9 +40,7 @@ def _errors(sc, outs, R_TG):
     for o in outs[1:]:
         j = int(round(o.chaser.t_ns * 1e-9 * IMU_RATE_HZ))
         ep = np.linalg.norm(o.chaser.p_WC - sc.p_WC[j])
-        ea = np.degrees(
-            Rotation.from_matrix(sc.R_WC[j].T @ Rotation.from_quat(o.chaser.q_WC).as_matrix()).magnitude()
-        )
+        ea = np.degrees(Rotation.from_matrix(sc.R_WC[j].T @ Rotation.from_quat(o.chaser.q_WC).as_matrix()).magnitude())
         tg = o.target
         R_true = sc.R_WT(j) @ R_TG if tg.frame == "G" else sc.R_WT(j)
         et = np.degrees(Rotation.from_matrix(R_true.T @ Rotation.from_quat(tg.q_WT).as_matrix()).magnitude())
@@ -53,7 +51,8 @@ def _errors(sc, outs, R_TG):
 def test_slam_tracks_chaser_and_target_for_20_s():
     sc = Scenario(duration_s=20.0)
     slam, outs, R_TG = _run(sc, SlamConfig())
-    assert len(outs) == 21 and slam.counters["tof_accepted"] == 21
+    # 5 s of bias calibration at rest, then a keyframe per second from 4.96 s (that cloud) to 19 s
+    assert len(outs) == 16 and slam.counters["tof_accepted"] == 16
     assert all(o.chaser.health == VALID for o in outs[1:])
     med = np.median(_errors(sc, outs, R_TG), axis=0)
     # Bounds: position from the ToF-tied chain (measured ~1.3 cm); Chaser attitude drifts with the
@@ -66,7 +65,7 @@ def test_slam_tracks_chaser_and_target_for_20_s():
 
 def test_bad_input_is_counted_and_never_raises():
     sc = Scenario(duration_s=8.0)
-    slam, outs, _ = _run(sc, SlamConfig(), bad=True)
+    slam, outs, _ = _run(sc, SlamConfig(imu=ImuConfig(rest_init_s=0.0)), bad=True)
     assert slam.counters["imu_rejected"] == 3
     assert slam.counters["clouds_rejected"] >= 1
     assert slam.counters["errors"] == 0
@@ -75,7 +74,7 @@ def test_bad_input_is_counted_and_never_raises():
 
 def test_losing_the_target_turns_health_lost():
     sc = Scenario(duration_s=14.0)
-    cfg = SlamConfig(lost_after_s=5.0)
+    cfg = SlamConfig(lost_after_s=5.0, imu=ImuConfig(rest_init_s=0.0))
     _, outs, _ = _run(sc, cfg, drop_clouds_after_s=4.0)
     assert outs[2].target.health == VALID
     assert outs[-1].target.health == LOST and outs[-1].chaser.health == LOST
@@ -84,7 +83,7 @@ def test_losing_the_target_turns_health_lost():
 def test_imu_gap_is_bridged_and_counted():
     sc = Scenario(duration_s=5.0)
     a_C, w_C = sc.imu(seed=0)
-    slam = Slam(SlamConfig(), T_WC0=sc.T_WC(0))
+    slam = Slam(SlamConfig(imu=ImuConfig(rest_init_s=0.0)), T_WC0=sc.T_WC(0))
     n_out = 0
     for i in range(len(sc.t_s)):
         if 100 <= i < 130:  # ~0.5 s without IMU
@@ -99,7 +98,7 @@ def test_imu_gap_is_bridged_and_counted():
 
 @pytest.mark.slow
 def test_principal_axes_snap_after_the_observation():
-    sc = Scenario(duration_s=75.0)
+    sc = Scenario(duration_s=80.0)
     cfg = SlamConfig(J_T=tuple(sc.J_T.ravel()), polhode=PolhodeConfig(min_observation_s=60.0))
     _, outs, _ = _run(sc, cfg)
     events = [ev for o in outs for ev in o.events]

@@ -93,9 +93,7 @@ def _run_graph(sc: Scenario, tof_sigma_rot=0.003, tof_sigma_t=0.003, seed=0, n_k
         T_rc = np.linalg.inv(Tr) @ Tc
         noise = gtsam.Pose3.Expmap(np.r_[rng.normal(0, tof_sigma_rot, 3), rng.normal(0, tof_sigma_t, 3)])
         T_meas = (gtsam.Pose3(T_rc).compose(noise)).matrix()
-        est = g.add_keyframe(
-            int(round(sc.t_s[i] * 1e9)), pim=pim, tof_odom=(n - 1, T_meas, cov_H), range_bearing_H=rb
-        )
+        est = g.add_keyframe(int(round(sc.t_s[i] * 1e9)), pim=pim, tof_odom=(n - 1, T_meas, cov_H), range_bearing_H=rb)
         R_TG = T_TH[0][0]  # G axes = H axes at the first keyframe
         R_true = sc.R_WT(i) @ R_TG
         e_att = np.degrees(Rotation.from_matrix(R_true.T @ est.R_WG).magnitude())
