@@ -41,9 +41,7 @@ class ChaserBody:
         self._Jl = [[float(v) for v in row] for row in self.J]
         self._Jil = [[float(v) for v in row] for row in self.J_inv]
 
-    def step(
-        self, dt_s: float, F_C: np.ndarray, tau_C: np.ndarray, F_dist_W: np.ndarray | None = None
-    ) -> None:
+    def step(self, dt_s: float, F_C: np.ndarray, tau_C: np.ndarray, F_dist_W: np.ndarray | None = None) -> None:
         """Advance by dt_s [s] with F_C [N], tau_C [N m] constant in C and F_dist_W [N] in W."""
         F_W = (0.0, 0.0, 0.0) if F_dist_W is None else tuple(float(v) for v in F_dist_W)
         F = tuple(float(v) for v in F_C)
@@ -119,7 +117,4 @@ def _rk4(y, h, F, tau, F_W, J, Ji, inv_m):
     k2 = _deriv([a + 0.5 * h * b for a, b in zip(y, k1, strict=True)], F, tau, F_W, J, Ji, inv_m)
     k3 = _deriv([a + 0.5 * h * b for a, b in zip(y, k2, strict=True)], F, tau, F_W, J, Ji, inv_m)
     k4 = _deriv([a + h * b for a, b in zip(y, k3, strict=True)], F, tau, F_W, J, Ji, inv_m)
-    return [
-        a + (h / 6.0) * (b1 + 2 * b2 + 2 * b3 + b4)
-        for a, b1, b2, b3, b4 in zip(y, k1, k2, k3, k4, strict=True)
-    ]
+    return [a + (h / 6.0) * (b1 + 2 * b2 + 2 * b3 + b4) for a, b1, b2, b3, b4 in zip(y, k1, k2, k3, k4, strict=True)]

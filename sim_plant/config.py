@@ -51,9 +51,9 @@ def _check_inertia(J, path: str) -> None:
 
 @dataclass
 class TargetConfig:
-    inertia_T_kgm2: tuple[
-        tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]
-    ] = ENVISAT_INERTIA_T
+    inertia_T_kgm2: tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]] = (
+        ENVISAT_INERTIA_T
+    )
     q_WT0: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 1.0)  # scalar last; facing +x
     w_T0_deg_s: tuple[float, float, float] = (0.0, 3.53, 3.53)  # [deg/s] in T, paper 4.4.1
     p_WT0_m: tuple[float, float, float] = (0.0, -0.75, 0.0)  # [m]
@@ -77,9 +77,9 @@ class ChaserConfig:
     )  # C +x = W -y
     w_C0_rad_s: tuple[float, float, float] = (0.0, 0.0, 0.0)  # [rad/s]
     mass_kg: float | None = field(default=None, metadata=pos("kg"))  # None: assets/astrobee.yaml
-    inertia_C_kgm2: (
-        tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]] | None
-    ) = None
+    inertia_C_kgm2: tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]] | None = (
+        None
+    )
 
     def validate(self) -> None:
         _check_quat(self.q_WC0, f"{PREFIX}.chaser.q_WC0")
@@ -93,9 +93,7 @@ class PropulsionConfig:
     spinup_time_constant_s: float = field(default=1.0, metadata=nonneg("s"))  # impeller speed loop
     initial_impeller_speed_rpm: float = field(default=2500.0, metadata=within(0.0, 2800.0, "rpm"))
     idle_impeller_speed_rpm: float = field(default=0.0, metadata=within(0.0, 2800.0, "rpm"))  # on timeout
-    max_impeller_speed_rpm: float = field(
-        default=2800.0, metadata=within(0.0, 3000.0, "rpm")
-    )  # larger: rejected
+    max_impeller_speed_rpm: float = field(default=2800.0, metadata=within(0.0, 3000.0, "rpm"))  # larger: rejected
     thrust_scale: tuple[float, float] = field(default=(1.0, 1.0), metadata=within(0.0, 2.0, ""))  # per PM
     set_points_only: bool = True  # speeds other than 0 and 2000/2500/2800 rpm are rejected
 
@@ -202,13 +200,9 @@ class PlantConfig:
             if not path.is_file():
                 raise ConfigError(f"{PREFIX}.{name}", f"file not found: {path}")
         if self.propulsion.idle_impeller_speed_rpm > self.propulsion.max_impeller_speed_rpm:
-            raise ConfigError(
-                f"{PREFIX}.propulsion.idle_impeller_speed_rpm", "exceeds max_impeller_speed_rpm"
-            )
+            raise ConfigError(f"{PREFIX}.propulsion.idle_impeller_speed_rpm", "exceeds max_impeller_speed_rpm")
         if self.propulsion.initial_impeller_speed_rpm > self.propulsion.max_impeller_speed_rpm:
-            raise ConfigError(
-                f"{PREFIX}.propulsion.initial_impeller_speed_rpm", "exceeds max_impeller_speed_rpm"
-            )
+            raise ConfigError(f"{PREFIX}.propulsion.initial_impeller_speed_rpm", "exceeds max_impeller_speed_rpm")
 
 
 def load_plant_config(data: dict[str, Any] | None = None, path: str = PREFIX) -> PlantConfig:

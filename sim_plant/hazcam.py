@@ -30,9 +30,7 @@ def primitive_mesh(prim) -> o3d.geometry.TriangleMesh:
         m = o3d.geometry.TriangleMesh.create_box(sx, sy, sz)
         m.translate((-sx / 2, -sy / 2, -sz / 2))
     else:
-        m = o3d.geometry.TriangleMesh.create_cylinder(
-            radius=prim.radius, height=prim.length, resolution=48, split=1
-        )
+        m = o3d.geometry.TriangleMesh.create_cylinder(radius=prim.radius, height=prim.length, resolution=48, split=1)
     T = np.eye(4)
     T[:3, :3] = prim.R_T
     T[:3, 3] = prim.p_T
@@ -103,14 +101,8 @@ class HazCam:
         self._pix = np.arange(self.W * self.H).reshape(self.H, self.W)
         corners = []
         for prim in geometry.primitives:
-            half = (
-                0.5 * prim.size
-                if prim.kind == "box"
-                else np.array([prim.radius, prim.radius, 0.5 * prim.length])
-            )
-            signs = np.array(
-                [[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float
-            )
+            half = 0.5 * prim.size if prim.kind == "box" else np.array([prim.radius, prim.radius, 0.5 * prim.length])
+            signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float)
             corners.append(prim.p_T + (signs * half) @ prim.R_T.T)
         self._corners_T = np.vstack(corners)  # (8 per primitive, 3) bounding-box corners in T
 
@@ -143,9 +135,7 @@ class HazCam:
         dirs_H_T = self.dirs_H_T32 if sel is None else self.dirs_H_T32[:, sel]
         # (3, N) layout: numpy's small-matrix products and column writes are slow on (N, 3)
         dirs_T = R_TH.astype(np.float32) @ dirs_H_T
-        rays = np.concatenate(
-            (np.broadcast_to(o_T.astype(np.float32), (dirs_T.shape[1], 3)), dirs_T.T), axis=1
-        )
+        rays = np.concatenate((np.broadcast_to(o_T.astype(np.float32), (dirs_T.shape[1], 3)), dirs_T.T), axis=1)
         hit = self.scene.cast_rays(o3d.core.Tensor.from_numpy(rays), nthreads=self.nthreads)
         t_hit = hit["t_hit"].numpy()
         n = self.dirs_H.shape[0]

@@ -21,9 +21,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_process_args(ap)  # --scenario, --set, --connect, --listen, --clock
     ap.add_argument("--standalone", action="store_true", help="no flight: zero commands, no lockstep")
     ap.add_argument("--duration-s", type=float, default=None, help="sim seconds to run (default: scenario)")
-    ap.add_argument(
-        "--ack-timeout-s", type=float, default=10.0, help="lockstep wait for flight's TickAck [s]"
-    )
+    ap.add_argument("--ack-timeout-s", type=float, default=10.0, help="lockstep wait for flight's TickAck [s]")
     return ap
 
 

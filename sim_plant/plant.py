@@ -139,13 +139,9 @@ class Plant:
             self.dt_s,
             rng_imu,
             accel_noise_density=pick(ic.accel_noise_density, fi.accel_noise_density) if ic.noise else 0.0,
-            accel_bias_random_walk=pick(ic.accel_bias_random_walk, fi.accel_bias_random_walk)
-            if ic.noise
-            else 0.0,
+            accel_bias_random_walk=pick(ic.accel_bias_random_walk, fi.accel_bias_random_walk) if ic.noise else 0.0,
             gyro_noise_density=pick(ic.gyro_noise_density, fi.gyro_noise_density) if ic.noise else 0.0,
-            gyro_bias_random_walk=pick(ic.gyro_bias_random_walk, fi.gyro_bias_random_walk)
-            if ic.noise
-            else 0.0,
+            gyro_bias_random_walk=pick(ic.gyro_bias_random_walk, fi.gyro_bias_random_walk) if ic.noise else 0.0,
             accel_bias0=rng_imu.standard_normal(3) * a0 if ic.noise else None,
             gyro_bias0=rng_imu.standard_normal(3) * g0 if ic.noise else None,
             accel_saturation=fi.accel_saturation,
@@ -167,9 +163,7 @@ class Plant:
         self.localization = LocalizationStandIn(rng_loc, lc.sigma_p_m, lc.sigma_theta_rad)
         self._loc_sched = RateSchedule(round(NS_PER_S / lc.rate_hz))
         wc = cfg.workspace
-        self.workspace = Workspace(
-            self.geometry, np.asarray(wc.size_m), np.asarray(wc.center_W_m), wc.chaser_radius_m
-        )
+        self.workspace = Workspace(self.geometry, np.asarray(wc.size_m), np.asarray(wc.center_W_m), wc.chaser_radius_m)
         sm = cfg.scripted_motion
         self.scripted = (
             ScriptedMotion(

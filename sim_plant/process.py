@@ -187,8 +187,7 @@ class PlantProcess:
                             plant.t_ns,
                             "LOCKSTEP_ACK_TIMEOUT",
                             msgs.Severity.SEVERITY_WARNING,
-                            f"no TickAck for tick {tick} within {self.ack_timeout_s} s; "
-                            "stepping without a command",
+                            f"no TickAck for tick {tick} within {self.ack_timeout_s} s; stepping without a command",
                         )
                     missing = True
                 else:

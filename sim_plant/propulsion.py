@@ -211,9 +211,7 @@ class PropulsionModule:
         self.idle_omega = idle_speed_rpm * RPM_TO_RAD_S
         w0 = initial_speed_rpm * RPM_TO_RAD_S
         theta_closed = np.full(12, facts.min_angle)
-        self.s = _State(
-            omega=np.full(2, w0), theta=theta_closed.copy(), omega_sp=np.full(2, w0), u_cmd=np.zeros(12)
-        )
+        self.s = _State(omega=np.full(2, w0), theta=theta_closed.copy(), omega_sp=np.full(2, w0), u_cmd=np.zeros(12))
         self._update_thrust_cache()
 
     # -- commands ------------------------------------------------------------------------------

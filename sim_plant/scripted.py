@@ -33,9 +33,7 @@ class ScriptedMotion:
 
     H = 1e-3  # [s] finite-difference step
 
-    def __init__(
-        self, segments: list[Segment], p_WC0: np.ndarray, p_WT0: np.ndarray, z_ref_W=(0.0, 0.0, 1.0)
-    ):
+    def __init__(self, segments: list[Segment], p_WC0: np.ndarray, p_WT0: np.ndarray, z_ref_W=(0.0, 0.0, 1.0)):
         self.segments = list(segments)
         self.starts = np.cumsum([0.0] + [s.duration_s for s in self.segments])
         d = np.asarray(p_WC0, dtype=float) - np.asarray(p_WT0, dtype=float)

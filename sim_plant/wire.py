@@ -35,9 +35,7 @@ def imu_msg(s: ImuSample) -> msgs.ImuSample:
 
 def hazcam_msg(f: HazCamFrame, frame_id: int, range_max_m: float) -> msgs.HazCamFrame:
     h, w, _ = f.points_H.shape
-    m = msgs.HazCamFrame(
-        width=w, height=h, xyz_H=pack_f32(f.points_H), range_max_m=range_max_m, frame_id=frame_id
-    )
+    m = msgs.HazCamFrame(width=w, height=h, xyz_H=pack_f32(f.points_H), range_max_m=range_max_m, frame_id=frame_id)
     m.header.t_sample_ns = f.t_ns
     set_vec3(m.p_CH, f.p_CH)
     set_quat(m.q_CH, f.q_CH)

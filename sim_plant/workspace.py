@@ -54,11 +54,7 @@ class Workspace:
         self._sphere = fcl.CollisionObject(fcl.Sphere(self.r), fcl.Transform())
         self._prims = []
         for pr in geometry.primitives:
-            g = (
-                fcl.Box(*[float(s) for s in pr.size])
-                if pr.kind == "box"
-                else fcl.Cylinder(pr.radius, pr.length)
-            )
+            g = fcl.Box(*[float(s) for s in pr.size]) if pr.kind == "box" else fcl.Cylinder(pr.radius, pr.length)
             self._prims.append((pr.name, pr.R_T, pr.p_T, fcl.CollisionObject(g, fcl.Transform())))
         self._req = fcl.DistanceRequest()
         self._req_signed = fcl.DistanceRequest(enable_signed_distance=True)
@@ -80,9 +76,7 @@ class Workspace:
             if d < best:
                 best, best_name = d, name
         rel = np.asarray(p_WC, dtype=float) - self.center
-        per_face = (
-            np.concatenate([0.5 * self.size - rel, 0.5 * self.size + rel]) - self.r
-        )  # +x,+y,+z,-x,-y,-z
+        per_face = np.concatenate([0.5 * self.size - rel, 0.5 * self.size + rel]) - self.r  # +x,+y,+z,-x,-y,-z
         i = int(np.argmin(per_face))
         wall = ("+x", "+y", "+z", "-x", "-y", "-z")[i]
         return ClearanceReport(
@@ -101,18 +95,14 @@ class Workspace:
             kind = "target_collision_begin" if rep.target_collision else "target_collision_end"
             sev = "error" if rep.target_collision else "info"
             ev.append(
-                PlantEvent(
-                    t_ns, kind, sev, f"Chaser sphere vs Target '{rep.target_nearest}'", rep.target_clearance_m
-                )
+                PlantEvent(t_ns, kind, sev, f"Chaser sphere vs Target '{rep.target_nearest}'", rep.target_clearance_m)
             )
             self._in_target = rep.target_collision
         if rep.wall_collision != self._in_wall:
             kind = "wall_contact_begin" if rep.wall_collision else "wall_contact_end"
             sev = "error" if rep.wall_collision else "info"
             ev.append(
-                PlantEvent(
-                    t_ns, kind, sev, f"Chaser sphere vs JEM wall {rep.wall_nearest}", rep.wall_clearance_m
-                )
+                PlantEvent(t_ns, kind, sev, f"Chaser sphere vs JEM wall {rep.wall_nearest}", rep.wall_clearance_m)
             )
             self._in_wall = rep.wall_collision
         return rep, ev
