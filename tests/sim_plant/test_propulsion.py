@@ -4,6 +4,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.optimize import brentq, lsq_linear
 
 from sim_plant.assets import load_astrobee
@@ -203,3 +205,22 @@ def test_nozzle_servo_rate_limit():
     np.testing.assert_allclose(pm.telemetry(TICK).nozzle_openings, u1, rtol=1e-12)
     pm.step(TICK, TICK)
     np.testing.assert_allclose(pm.telemetry(2 * TICK).nozzle_openings, 1.0)
+
+
+_floats = st.floats(allow_nan=True, allow_infinity=True, width=64)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    t=st.one_of(st.integers(-(2**63), 2**63 - 1), st.floats(), st.none(), st.text(max_size=3)),
+    speed=st.one_of(_floats, st.lists(_floats, max_size=3), st.none(), st.text(max_size=3)),
+    u=st.one_of(st.lists(_floats, max_size=14), st.none(), st.text(max_size=3), _floats),
+)
+def test_any_command_is_accepted_or_rejected_never_raises(t, speed, u):
+    pm = PropulsionModule(FACTS, initial_speed_rpm=2500.0)
+    ok = pm.submit(PmcCommand(t, speed, u), 10**12)
+    F, tau = pm.step(10**12, TICK)
+    assert np.all(np.isfinite(F)) and np.all(np.isfinite(tau))
+    tel = pm.telemetry(10**12)
+    assert tel.commands_accepted + tel.commands_rejected == 1
+    assert ok == (tel.commands_accepted == 1)
