@@ -54,7 +54,7 @@ class TasksConfig:
     demand). A period that is not a multiple of the 16 ms tick releases at the first tick at or
     after each nominal release time."""
 
-    nav: TaskConfig = _task(0.016, 0.006, "hold_last", 0.15)
+    nav: TaskConfig = _task(0.016, 0.006, "degrade", 0.15, 0.1, 5)
     ctl: TaskConfig = _task(0.016, 0.008, "skip_next", 0.40)
     tracker: TaskConfig = _task(0.2, 0.100, "degrade", 7.2, 0.1, 5)
     slam: TaskConfig = _task(1.0, 0.800, "skip_next", 80.0)

@@ -125,8 +125,14 @@ class NavPlaceholder:
         bisect.insort(self._poses, (int(t_ns), self._seq, p, q / nq, sp, sa), key=lambda e: (e[0], e[1]))
 
     # ------------------------------------------------------------------- step
-    def step(self, t_ns: int) -> NavEstimate | None:
-        """Process all inputs with sample time <= t_ns in time order; None until initialised."""
+    def step(self, t_ns: int, coarse: bool = False) -> NavEstimate | None:
+        """Process all inputs with sample time <= t_ns in time order; None until initialised.
+
+        `coarse` (the degraded mode when the task overruns): between consecutive poses the
+        IMU samples are merged into one propagation step with their mean specific force and
+        rate, so the cost no longer grows with the backlog."""
+        if coarse:
+            self._merge_imu(t_ns)
         while True:
             ti = self._imu[0][0] if self._imu else None
             tp = self._poses[0][0] if self._poses else None
@@ -142,6 +148,23 @@ class NavPlaceholder:
         if not self.initialized:
             return None
         return self.estimate()
+
+    def _merge_imu(self, t_ns: int) -> None:
+        """Replace the runs of IMU samples between poses (up to t_ns) by their means."""
+        cuts = sorted({tp for tp, *_ in self._poses if tp <= t_ns} | {t_ns})
+        merged, rest, i = [], list(self._imu), 0
+        for cut in cuts:
+            run = []
+            while i < len(rest) and rest[i][0] <= cut:
+                run.append(rest[i])
+                i += 1
+            if len(run) > 1:
+                a = np.mean([r[2] for r in run], axis=0)
+                g = np.mean([r[3] for r in run], axis=0)
+                merged.append((run[-1][0], run[-1][1], a, g))
+            else:
+                merged += run
+        self._imu = merged + rest[i:]
 
     def estimate(self) -> NavEstimate:
         d = np.sqrt(np.maximum(np.diag(self.P), 0.0))

@@ -180,9 +180,7 @@ class Coordinator:
             return False
         dst = self._table.get((self.state, ev))
         if dst is None:
-            self.rejected.append(
-                Rejection(t_ns, self.state, ev, f"no transition from {self.state.value}: {reason}")
-            )
+            self.rejected.append(Rejection(t_ns, self.state, ev, f"no transition from {self.state.value}: {reason}"))
             return False
         if ev in NEEDS_HEALTHY and not healthy:
             self.rejected.append(
@@ -221,17 +219,11 @@ class Coordinator:
             self._started = True
             self.handle(t_ns, Ev.CMD_START, "auto start (config)", healthy)
         if self.state == S.OBSERVE and t_ns - self.entered_ns >= self.observe_ns:
-            self.handle(
-                t_ns, Ev.OBSERVE_DONE, f"observed for {(t_ns - self.entered_ns) / 1e9:.1f} s", healthy
-            )
+            self.handle(t_ns, Ev.OBSERVE_DONE, f"observed for {(t_ns - self.entered_ns) / 1e9:.1f} s", healthy)
         if self.state == S.WAIT_FOR_START and self.t_start_ns is not None and t_ns >= self.t_start_ns:
-            self.handle(
-                t_ns, Ev.START_TIME_REACHED, f"plan start time {self.t_start_ns / 1e9:.3f} s reached", healthy
-            )
+            self.handle(t_ns, Ev.START_TIME_REACHED, f"plan start time {self.t_start_ns / 1e9:.3f} s reached", healthy)
         if self.state == S.APPROACH and dist_to_mate_m is not None and dist_to_mate_m <= mated_tol_m:
-            self.handle(
-                t_ns, Ev.MATE_REACHED, f"{dist_to_mate_m * 100:.1f} cm from the mating point", healthy
-            )
+            self.handle(t_ns, Ev.MATE_REACHED, f"{dist_to_mate_m * 100:.1f} cm from the mating point", healthy)
 
     # ----------------------------------------------------------------- outputs
     def mode(self) -> Mode:

@@ -123,9 +123,7 @@ class FlightExecutive:
         self.tracker = PdTracker(cfg.station_keeping)
         self.attitude = AttitudeController(cfg.attitude)
         self.alloc = ForceAllocator(cfg.allocation)
-        self.coord = Coordinator(
-            observe_ns=s_to_ns(cfg.coordinator.observe_s), auto_start=cfg.coordinator.auto_start
-        )
+        self.coord = Coordinator(observe_ns=s_to_ns(cfg.coordinator.observe_s), auto_start=cfg.coordinator.auto_start)
         self.monitor = SafetyMonitor(cfg.safety)
         self.watchdog = Watchdog(s_to_ns(cfg.safety.watchdog_timeout_s))
         self.p_WT_prior = np.asarray(cfg.p_WT_prior, float)
@@ -162,7 +160,7 @@ class FlightExecutive:
             )  # fmt: skip
 
         tasks = [
-            spec("nav", LLP, t.nav, self._task_nav),
+            spec("nav", LLP, t.nav, self._task_nav, self._task_nav_degraded),
             spec("ctl", LLP, t.ctl, self._task_ctl),
             spec("tracker", LLP, t.tracker, self._task_tracker, self._task_tracker_degraded),
             spec("slam", MLP, t.slam, self._task_slam),
@@ -170,18 +168,14 @@ class FlightExecutive:
             spec("planner", MLP, t.planner, self._task_planner),
         ]
         kw = {} if cpu_clock_ns is None else {"cpu_clock_ns": cpu_clock_ns}
-        self.sched = Scheduler(
-            tasks, mode=tc.mode, llp_slowdown=tc.llp_slowdown, mlp_slowdown=tc.mlp_slowdown, **kw
-        )
+        self.sched = Scheduler(tasks, mode=tc.mode, llp_slowdown=tc.llp_slowdown, mlp_slowdown=tc.mlp_slowdown, **kw)
 
     # ------------------------------------------------------------------ inputs
     def add_imu(self, t_sample_ns: int, a_C: np.ndarray, w_C: np.ndarray) -> None:
         self._imu.append((int(t_sample_ns), np.asarray(a_C, float), np.asarray(w_C, float)))
 
     def add_pose(self, t_sample_ns: int, p_WC, q_WC, sigma_p: float = 0.0, sigma_att: float = 0.0) -> None:
-        self._poses.append(
-            (int(t_sample_ns), np.asarray(p_WC, float), np.asarray(q_WC, float), sigma_p, sigma_att)
-        )
+        self._poses.append((int(t_sample_ns), np.asarray(p_WC, float), np.asarray(q_WC, float), sigma_p, sigma_att))
 
     def plant_heartbeat(self, t_sample_ns: int, wall_ns: int) -> None:
         self.plant_hb_t_ns = int(t_sample_ns)
@@ -219,9 +213,7 @@ class FlightExecutive:
         was_expired = self.watchdog.expired
         expired = self.watchdog.check(t_ns)
         if expired and not was_expired:
-            self._event(
-                "fatal", "watchdog", "WATCHDOG_EXPIRED", "not serviced: propulsion commands inhibited"
-            )
+            self._event("fatal", "watchdog", "WATCHDOG_EXPIRED", "not serviced: propulsion commands inhibited")
         elif was_expired and not expired:
             self._event("info", "watchdog", "WATCHDOG_SERVICED", "serviced again: commands resume")
         ctl: ControlOutput | None = self.sched.output("ctl")
@@ -241,7 +233,10 @@ class FlightExecutive:
         return self.sched.report(self._t_ns)
 
     # ------------------------------------------------------------------- tasks
-    def _task_nav(self, t_ns: int) -> NavEstimate | None:
+    def _task_nav_degraded(self, t_ns: int) -> NavEstimate | None:
+        return self._task_nav(t_ns, coarse=True)
+
+    def _task_nav(self, t_ns: int, coarse: bool = False) -> NavEstimate | None:
         cutoff = t_ns - LLP_TICK_NS
         keep_i, keep_p = [], []
         for s in self._imu:
@@ -249,7 +244,7 @@ class FlightExecutive:
         for s in self._poses:
             (self.nav.add_pose(*s) if s[0] <= cutoff else keep_p.append(s))
         self._imu, self._poses = keep_i, keep_p
-        est = self.nav.step(cutoff)
+        est = self.nav.step(cutoff, coarse=coarse)
         settled = est is not None and float(np.max(est.sigma_p)) <= self.cfg.station_keeping.settle_sigma_m
         if est is not None and self.p_hold_W is None and est.valid and settled:
             self.p_hold_W = est.p_WC.copy()
@@ -365,9 +360,7 @@ class FlightExecutive:
         for tr in self.coord.drain_transitions():
             self._status_changed = True
             sev = "error" if tr.dst == State.SAFE_HOLD else "warning" if tr.dst == State.ABORT else "info"
-            self._event(
-                sev, "coordinator", tr.dst.value, tr.reason, {"from": tr.src.value, "event": tr.event.value}
-            )
+            self._event(sev, "coordinator", tr.dst.value, tr.reason, {"from": tr.src.value, "event": tr.event.value})
 
     def check_alive(self, wall_ns: int) -> list[ExecEvent]:
         """Between ticks (none arriving): the monitor on the host clock, for a lost plant.
@@ -386,15 +379,11 @@ class FlightExecutive:
         self._take_trips(t_ns, healthy)
         for name, reason in self._commands:
             if not c.command(t_ns, name, reason, healthy):
-                self._event(
-                    "warning", "coordinator", "COMMAND_REJECTED", c.rejected[-1].reason, {"command": name}
-                )
+                self._event("warning", "coordinator", "COMMAND_REJECTED", c.rejected[-1].reason, {"command": name})
         self._commands = []
         for ev, reason in self._injected:
             if not c.handle(t_ns, ev, reason, healthy):
-                self._event(
-                    "warning", "coordinator", "EVENT_REJECTED", c.rejected[-1].reason, {"event": ev.value}
-                )
+                self._event("warning", "coordinator", "EVENT_REJECTED", c.rejected[-1].reason, {"event": ev.value})
         self._injected = []
         c.step(t_ns, healthy)
         if c.state == State.PLAN and self.planner_fn is not None:
@@ -416,6 +405,4 @@ class FlightExecutive:
         self._event_counts[key] = n
         if n <= EVENTS_PER_KIND or n % 100 == 0:
             sev = "error" if e.kind in ("exception", "deadline_miss") else "warning"
-            self._events.append(
-                ExecEvent(e.t_ns, sev, f"sched.{e.task}", e.kind.upper(), e.detail, {"count": str(n)})
-            )
+            self._events.append(ExecEvent(e.t_ns, sev, f"sched.{e.task}", e.kind.upper(), e.detail, {"count": str(n)}))

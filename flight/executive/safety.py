@@ -98,15 +98,11 @@ class SafetyMonitor:
         if x.need_target:
             age = _age(t_ns, x.target_t_ns, self._t0_ns)
             if age > s_to_ns(c.target_stale_s):
-                found["target_stale"] = (
-                    f"no Target estimate for {age / 1e9:.2f} s (limit {c.target_stale_s} s)"
-                )
+                found["target_stale"] = f"no Target estimate for {age / 1e9:.2f} s (limit {c.target_stale_s} s)"
         # --- plant heartbeat: sim-time age of its content, and wall-time age of its arrival
         age = _age(t_ns, x.plant_hb_t_ns, self._t0_ns)
         if age > s_to_ns(c.heartbeat_timeout_s):
-            found["plant_lost"] = (
-                f"plant heartbeat {age / 1e9:.2f} s old in sim time (limit {c.heartbeat_timeout_s} s)"
-            )
+            found["plant_lost"] = f"plant heartbeat {age / 1e9:.2f} s old in sim time (limit {c.heartbeat_timeout_s} s)"
         if wall_ns is not None:
             ref = x.plant_hb_wall_ns if x.plant_hb_wall_ns is not None else self._wall0_ns
             wage = wall_ns - ref

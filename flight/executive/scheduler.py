@@ -71,9 +71,7 @@ class TaskSpec:
         if self.policy not in POLICIES:
             raise ValueError(f"task {self.name}: policy {self.policy!r} not one of {POLICIES}")
         if self.period_ns < 0 or (self.period_ns and self.period_ns < LLP_TICK_NS):
-            raise ValueError(
-                f"task {self.name}: period {self.period_ns} ns must be 0 or at least one LLP tick"
-            )
+            raise ValueError(f"task {self.name}: period {self.period_ns} ns must be 0 or at least one LLP tick")
         if self.budget_ns <= 0:
             raise ValueError(f"task {self.name}: budget must be positive, got {self.budget_ns} ns")
         if self.fixed_cost_ns < 0 or self.degraded_cost_ns < 0:
@@ -365,9 +363,7 @@ class Scheduler:
             if not job.missed:
                 job.missed = True
                 ts.stats.deadline_misses += 1
-                self._event(
-                    t_ns, spec.name, "deadline_miss", f"job released at {job.release_ns} ns still running"
-                )
+                self._event(t_ns, spec.name, "deadline_miss", f"job released at {job.release_ns} ns still running")
             if spec.policy == "hold_last":
                 self._cancel(job, t_ns, "still running at next release")
             else:
@@ -453,9 +449,7 @@ class Scheduler:
             out, ok = fn(t_ns), True
         except Exception as exc:  # noqa: BLE001 - nothing raises out of a flight task
             out, ok = None, False
-            self._event(
-                t_ns, spec.name, "exception", traceback.format_exception_only(type(exc), exc)[-1].strip()
-            )
+            self._event(t_ns, spec.name, "exception", traceback.format_exception_only(type(exc), exc)[-1].strip())
         c1 = self._cpu() if measured else 0
         gc_ns = (self._gc.total_ns() - g0) if self._gc is not None else 0
         if gc_ns:

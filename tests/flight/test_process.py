@@ -1,0 +1,177 @@
+"""The flight executive in closed loop with the plant's truth model, in one process (no bus).
+
+The plant (sim_plant.Plant, the independent truth) is stepped here exactly as the plant
+process would, with the executive's tick protocol: sensors published at t_k are handed to
+flight, flight ticks, its PMC command is applied over [t_k, t_k+1]. Over Zenoh, the same is
+tested in tests/integration/test_flight_plant.py.
+"""
+
+from __future__ import annotations
+
+import hashlib
+
+import numpy as np
+import pytest
+
+from flight.config import flight_config_from_scenario
+from flight.executive.coordinator import Ev, Mode, State
+from flight.executive.executive import FlightExecutive
+from interfaces.config import build
+from interfaces.timebase import LLP_TICK_NS
+from sim_plant.config import PlantConfig
+from sim_plant.plant import Plant
+from sim_plant.propulsion import PmcCommand
+
+LLP_TASKS = ("nav", "ctl", "tracker")
+
+
+def closed_loop(duration_s: float, timing: dict, flight: dict | None = None, *, seed: int = 1,
+                hook=None, feed_sensors=lambda t: True):  # fmt: skip
+    """Run plant + executive; returns (executive, hold errors [m], command digest, events)."""
+    plant = Plant(build(PlantConfig, {"hazcam": {"enabled": False}, "seed": seed}, "plant"))
+    ex = FlightExecutive(flight_config_from_scenario({"timing": timing, "flight": flight or {}}))
+    out = plant.output()
+    h = hashlib.sha256()
+    errs, events = [], []
+    wall = 0
+    for k in range(int(round(duration_s * 1e9 / LLP_TICK_NS))):
+        t = k * LLP_TICK_NS
+        wall += LLP_TICK_NS
+        if feed_sensors(t):
+            if out.imu is not None:
+                ex.add_imu(out.imu.t_ns, out.imu.accel_C, out.imu.gyro_C)
+            if out.localization is not None:
+                loc = out.localization
+                ex.add_pose(loc.t_ns, loc.p_WC, loc.q_WC, loc.sigma_p_m, loc.sigma_theta_rad)
+        ex.plant_heartbeat(t, wall)
+        if hook is not None:
+            hook(ex, t)
+        res = ex.tick(t, wall)
+        events += res.events
+        cmd = None
+        if res.command is not None:
+            cmd = PmcCommand(t, res.command.impeller_rpm, res.command.openings)
+            h.update(np.int64(t).tobytes() + res.command.openings.tobytes())
+        out = plant.step(t, cmd)
+        if ex.p_hold_W is not None:
+            errs.append(np.linalg.norm(out.truth.p_WC - ex.p_hold_W))
+    return ex, np.array(errs), h.hexdigest(), events
+
+
+def by_name(ex):
+    return ex.timing_report().by_name()
+
+
+def test_station_keeping_at_slowdown_10_has_no_llp_misses_and_holds():
+    ex, errs, _, events = closed_loop(30.0, {"mode": "deterministic", "llp_slowdown": 10, "mlp_slowdown": 10})
+    r = by_name(ex)
+    for name in LLP_TASKS:
+        assert r[name].deadline_misses == 0 and r[name].overruns == 0, name
+        assert r[name].runs > 0
+    assert r["ctl"].max_charged_ms == pytest.approx(4.0)  # 0.4 ms fixed cost x 10
+    assert errs.size > 1500 and errs.max() < 0.05
+    assert ex.coord.state == State.IDLE and ex.monitor.healthy
+    assert any(e.code == "HOLD_POINT" for e in events)
+
+
+def test_deterministic_mode_gives_identical_commands_twice():
+    cfg = {"mode": "deterministic", "llp_slowdown": 10, "mlp_slowdown": 10}
+    _, _, d1, _ = closed_loop(10.0, cfg)
+    _, _, d2, _ = closed_loop(10.0, cfg)
+    assert d1 == d2
+    _, _, d3, _ = closed_loop(10.0, cfg, seed=2)  # the digest does depend on the inputs
+    assert d3 != d1
+
+
+def test_overrun_slowdown_counts_misses_policies_act_and_the_chaser_holds():
+    # x30: ctl 12 ms > 8 ms budget and with nav (4.5 ms) past the 16 ms tick; tracker 216 ms.
+    ex, errs, _, events = closed_loop(30.0, {"mode": "deterministic", "llp_slowdown": 30, "mlp_slowdown": 30})
+    r = by_name(ex)
+    assert r["ctl"].deadline_misses > 0 and r["ctl"].overruns > 0
+    assert r["ctl"].skipped > 0  # skip_next acted
+    assert r["tracker"].overruns > 0 and r["tracker"].degraded_runs > 0  # degrade acted
+    assert errs.max() < 0.05
+    codes = {e.code for e in events}
+    assert {"OVERRUN", "DEADLINE_MISS", "SKIPPED"} <= codes
+
+
+def test_stale_navigation_trips_safe_hold_and_inhibits_force():
+    # sensors stop at 12 s: nav goes stale -> SAFE_HOLD with a reason; no force is asked for
+    ex, _, _, events = closed_loop(14.0, {"mode": "deterministic"}, feed_sensors=lambda t: t < 12_000_000_000)
+    assert ex.coord.state == State.SAFE_HOLD
+    assert "nav_stale" in ex.coord.fault
+    trip = [e for e in events if e.code == "TRIP_NAV_STALE"]
+    assert trip and 12.4e9 < trip[0].t_ns < 12.8e9
+    ctl = ex.sched.output("ctl")
+    assert np.all(ctl.setpoint.openings == 0.0)
+
+
+def test_task_exception_is_contained_and_the_watchdog_fails_silent():
+    def hook(ex, t):
+        if t == 8_000_000_000:
+
+            def broken(t_ns):
+                raise RuntimeError("coordinator crashed")
+
+            ex.sched._tasks["coordinator"].spec.fn = broken  # a fault in the MLP supervisor
+
+    ex, _, _, events = closed_loop(10.0, {"mode": "deterministic"}, hook=hook)
+    r = by_name(ex)
+    assert r["coordinator"].exceptions > 0
+    assert any(e.code == "EXCEPTION" and "coordinator crashed" in e.reason for e in events)
+    assert any(e.code == "WATCHDOG_EXPIRED" for e in events)
+    assert ex.watchdog.expired
+    assert ex.tick(10_000_000_000, 10_000_000_000).command is None  # fail silent: no command
+
+
+def test_mission_commands_and_injected_events_drive_the_coordinator():
+    seen = []
+
+    def hook(ex, t):
+        if t == 2_000_000_000:
+            ex.mission_command("start", "test")
+        if t == 4_000_000_000:
+            ex.inject_event(Ev.CHARACTERIZED, "axes found (injected)")
+        if t == 4_992_000_000:  # (a multiple of the 16 ms tick)
+            ex.inject_event(Ev.PLAN_READY, "plan 1 (injected)")
+        seen.append(ex.coord.state)
+
+    flight = {"coordinator": {"observe_s": 1.0}}
+    ex, errs, _, events = closed_loop(6.0, {"mode": "deterministic"}, flight, hook=hook)
+    assert ex.coord.state == State.BOUND
+    path = [e.code for e in events if e.component == "coordinator"]
+    assert path == ["OBSERVE", "CHARACTERIZE", "PLAN", "BOUND"]
+    assert ex.coord.mode() == Mode.HOLD_STANDOFF
+    assert errs.max() < 0.05
+
+
+def test_abort_retreats_to_the_abort_distance():
+    def hook(ex, t):
+        if t == 992_000_000:
+            ex.mission_command("abort", "test")
+
+    flight = {"coordinator": {"abort_retreat_m": 1.7}}
+    ex, _, _, _ = closed_loop(40.0, {"mode": "deterministic"}, flight, hook=hook)
+    assert ex.coord.state == State.ABORT
+    nav = ex.sched.output("nav")
+    d = np.linalg.norm(nav.p_WC - np.asarray(ex.cfg.p_WT_prior))
+    assert d == pytest.approx(1.7, abs=0.05)
+
+
+def test_scheduler_excludes_garbage_collection_from_charged_time():
+    import gc
+
+    from flight.executive.scheduler import LLP, Scheduler, TaskSpec
+
+    def with_gc(t):
+        junk = [[i] for i in range(20000)]
+        for a, b in zip(junk, junk[1:], strict=False):
+            a.append(b)  # reference cycles
+        del junk
+        gc.collect()
+        return 1
+
+    s = Scheduler([TaskSpec("x", LLP, LLP_TICK_NS, 8_000_000, "skip_next", with_gc)], llp_slowdown=1)
+    s.tick(0)
+    r = s.report().by_name()["x"]
+    assert r.gc_excluded_ms > 0.0
