@@ -206,9 +206,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"plant rc {obs.returncodes.get('plant')}, flight rc {obs.returncodes.get('flight')}")
         print(f"{obs.sim_s:.1f} s sim in {obs.wall_s:.1f} s wall; hold error max {out['hold_error_cm']} cm")
         for name in out["misses"]:
-            print(
-                f"  {name:12s} misses {out['misses'][name]:4d}  max charged {out['max_charged_ms'][name]:8.3f} ms"
-            )
+            print(f"  {name:12s} misses {out['misses'][name]:4d}  max charged {out['max_charged_ms'][name]:8.3f} ms")
     print(json.dumps(out))
     return 0 if obs.returncodes.get("plant") == 0 else 1
 

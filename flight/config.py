@@ -37,10 +37,6 @@ class TaskConfig:
     degraded_cost_ms: float = field(default=0.05, metadata=nonneg("ms"))
     degrade_cycles: int = field(default=5, metadata={"range": (1, None)})
 
-    def validate(self) -> None:
-        if 0.0 < self.period_s < 0.016:
-            raise ConfigError("period_s", f"{self.period_s} s is shorter than the 16 ms LLP tick")
-
 
 def _task(period_s, budget_s, policy, cost_ms, degraded_ms=0.05, cycles=5):
     return field(default_factory=lambda: TaskConfig(period_s, budget_s, policy, cost_ms, degraded_ms, cycles))
@@ -60,6 +56,12 @@ class TasksConfig:
     slam: TaskConfig = _task(1.0, 0.800, "skip_next", 80.0)
     coordinator: TaskConfig = _task(0.1, 0.050, "skip_next", 0.2)
     planner: TaskConfig = _task(0.0, 30.0, "skip_next", 1120.0)
+
+    def validate(self) -> None:
+        for name in ("nav", "ctl", "tracker", "slam", "coordinator", "planner"):
+            p = getattr(self, name).period_s
+            if 0.0 < p < 0.016:
+                raise ConfigError(f"timing.tasks.{name}.period_s", f"{p} s is shorter than the 16 ms LLP tick")
 
 
 @dataclass
@@ -147,7 +149,7 @@ class SafetyConfig:
 
     def validate(self) -> None:
         if self.stall_warn_s >= self.stall_fatal_s:
-            raise ConfigError("stall_warn_s", f"must be below stall_fatal_s ({self.stall_fatal_s} s)")
+            raise ConfigError("flight.safety.stall_warn_s", f"must be below stall_fatal_s ({self.stall_fatal_s} s)")
 
 
 @dataclass

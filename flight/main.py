@@ -16,13 +16,9 @@ from interfaces.scenario import add_process_args, scenario_from_args
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(
-        prog="rdv flight", description="Flight executive: LLP/MLP rate groups on the bus."
-    )
+    ap = argparse.ArgumentParser(prog="rdv flight", description="Flight executive: LLP/MLP rate groups on the bus.")
     add_process_args(ap)  # --scenario, --set, --connect, --listen, --clock
-    ap.add_argument(
-        "--duration-s", type=float, default=None, help="sim seconds to run (default: until the plant ends)"
-    )
+    ap.add_argument("--duration-s", type=float, default=None, help="sim seconds to run (default: until the plant ends)")
     ap.add_argument("--start", action="store_true", help="start the mission (IDLE -> OBSERVE) at t = 0")
     return ap
 
@@ -43,9 +39,7 @@ def main(argv: list[str] | None = None) -> int:
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: stop.set())
     holder: dict = {}
-    bus = open_bus(
-        scenario.common.bus, "flight", sim_time_ns=lambda: holder["p"].t_ns if "p" in holder else 0
-    )
+    bus = open_bus(scenario.common.bus, "flight", sim_time_ns=lambda: holder["p"].t_ns if "p" in holder else 0)
     try:
         proc = FlightProcess(
             executive,

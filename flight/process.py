@@ -216,9 +216,7 @@ class FlightProcess:
         except Exception as exc:  # noqa: BLE001 - the loop never dies on an executive error
             self.stats.loop_errors += 1
             text = traceback.format_exception_only(type(exc), exc)[-1].strip()
-            res = TickResult(
-                t, None, None, None, [ExecEvent(t, "error", "flight", "LOOP_ERROR", text)], False
-            )
+            res = TickResult(t, None, None, None, [ExecEvent(t, "error", "flight", "LOOP_ERROR", text)], False)
         self._put("pmc_cmd", self._pmc_msg(res.command, t) if res.command is not None else None, t)
         ack = msgs.TickAck(tick=tk.tick, t_ns=t)
         ack.header.t_sample_ns = t
@@ -274,9 +272,7 @@ class FlightProcess:
 
     @staticmethod
     def _pmc_msg(sp: PmcSetpoint, t_ns: int) -> msgs.PmcCommand:
-        m = msgs.PmcCommand(
-            impeller_speed_rpm=float(sp.impeller_rpm), nozzle_open=[float(u) for u in sp.openings]
-        )
+        m = msgs.PmcCommand(impeller_speed_rpm=float(sp.impeller_rpm), nozzle_open=[float(u) for u in sp.openings])
         m.header.t_sample_ns = t_ns
         return m
 
