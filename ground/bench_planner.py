@@ -43,7 +43,7 @@ def run_queries(
     q, w = sample_tumbles(n, seed, cfg.rate_min_deg_s, cfg.rate_max_deg_s)
     rng = np.random.default_rng(seed + 7)
     J = np.asarray(cfg.J_T, dtype=float)
-    times, cpu, ok, first_try, iters, costs, failures = [], [], [], [], [], [], []
+    times, cpu, ok, first_try, iters, costs, failures, lut_used = [], [], [], [], [], [], [], []
     for i in range(n):
         p0 = np.asarray(cfg.p_WC0, dtype=float).copy()
         if perturb:
@@ -56,12 +56,12 @@ def run_queries(
                 p0 += mag * d / np.linalg.norm(d)
         query = PlanQuery(0, q[i], w[i], J, np.asarray(cfg.p_WT, dtype=float), p0)
         t0, c0 = time.perf_counter(), time.process_time()
-        warm = lut.warm_start(q[i], w[i], J, planner.cfg.start_delays_s) if lut is not None else None
-        res = planner.plan(query, warm)
+        res = planner.plan(query, lut=lut)
         times.append(time.perf_counter() - t0)
         cpu.append(time.process_time() - c0)
         ok.append(res.plan is not None)
         first_try.append(res.plan is not None and res.report.attempts == 1)
+        lut_used.append(res.plan is not None and res.report.warm)
         iters.append(res.report.iterations)
         if res.plan is not None:
             costs.append(res.report.cost)
@@ -80,6 +80,7 @@ def run_queries(
         "first_try": float(np.mean(first_try)),
         "evals_mean": float(np.mean(iters)),
         "cost_mean": float(np.mean(costs)) if costs else float("nan"),
+        "lut_guess_used": float(np.mean(lut_used)),
         "failures": failures[:5],
     }
 
@@ -153,6 +154,7 @@ def main(argv: list[str]) -> int:
         "perturbed_queries": pert["n"],
         "perturbed_failure_rate": 1.0 - pert["success"],
         "perturbed_mean_s": pert["mean_s"],
+        "warm_lut_guess_used": warm["lut_guess_used"],
         "warm_cost_mean_N2s": warm["cost_mean"],
         "cold_cost_mean_N2s": cold["cost_mean"],
         "lut_entries": lut.n_states,
@@ -169,9 +171,7 @@ def main(argv: list[str]) -> int:
         "cpu_count": os.cpu_count(),
     }
     if quick:
-        out["note"] = (
-            f"quick mode: {lut.n_entries}-entry LUT, {n_q} queries per set; not the 1000-query figure"
-        )
+        out["note"] = f"quick mode: {lut.n_entries}-entry LUT, {n_q} queries per set; not the 1000-query figure"
     print(json.dumps(out))
     return 0
 

@@ -46,6 +46,8 @@ class PlannerConfig:
         metadata=nonneg("s"),
     )  # candidate approach start delays after the estimate time
     max_cold_tries: int = field(default=4, metadata=within(1, 100, "1"))  # delays tried on a cold start
+    detour_fallback_m: float = field(default=0.4, metadata=nonneg("m"))  # then detour guesses of this size
+    detour_fallback_delays: int = field(default=2, metadata=within(0, 100, "1"))  # ... at this many delays
     mass_kg: float = field(default=9.58, metadata=pos("kg"))  # Chaser mass
     inertia_C: tuple[float, float, float] = field(default=J_C, metadata=pos("kg m^2"))
     f_max_C: tuple[float, float, float] = field(default=F_MAX_C, metadata=pos("N"))
@@ -59,9 +61,7 @@ class PlannerConfig:
     box_tightening_m: float = field(default=0.05, metadata=nonneg("m"))
     box_includes_radius: bool = False  # True: jem_size_W is the walls, shrink by the Chaser radius too
     collision_margin_m: float = field(default=0.03, metadata=nonneg("m"))  # at via points
-    via_margin_fraction: float = field(
-        default=0.03, metadata=within(0.0, 0.5, "1")
-    )  # NLP vel/force/torque shrink
+    via_margin_fraction: float = field(default=0.03, metadata=within(0.0, 0.5, "1"))  # NLP vel/force/torque shrink
     via_margin_m: float = field(default=0.01, metadata=nonneg("m"))  # NLP position-box shrink
     plume_half_angle_deg: float = field(default=30.0, metadata=within(0.0, 89.0, "deg"))
     plume_min_force_N: float = field(default=0.002, metadata=nonneg("N"))

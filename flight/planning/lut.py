@@ -153,6 +153,28 @@ class Lut:
         """Number of sampled Target states (rows are states x delays)."""
         return int(len(np.unique(self.arrays["entry"])))
 
+    def candidates(
+        self, q_WT0: np.ndarray, w_T0: np.ndarray, J_T: np.ndarray, delays: list[float], max_distance: float = 0.5
+    ) -> dict[str, np.ndarray]:
+        """Per candidate delay: the nearest feasible row by approach-start state, its distance,
+        its stored cost, and whether the match is close (distance <= max_distance, ~rad)."""
+        from flight.planning.target_motion import propagate_fast
+
+        t = np.asarray(delays, dtype=float)
+        order = np.argsort(t)
+        qd, wd = propagate_fast(q_WT0, w_T0, J_T, t[order])
+        D = np.empty((len(t), self.n_entries))
+        D[order] = self._state_distances(qd, wd)
+        D[:, ~self.arrays["feasible"]] = np.inf
+        j = np.argmin(D, axis=1)
+        dist = D[np.arange(len(t)), j]
+        return {"row": j, "dist": dist, "cost": self.arrays["cost"][j], "close": dist <= max_distance}
+
+    def warm_row(self, i: int, delay: float, distance: float) -> WarmStart:
+        return WarmStart(
+            delay, self.arrays["P_free_rel"][i].copy(), self.hash, distance, self.arrays["bc_rel"][i].copy()
+        )
+
     def warm_start(
         self,
         q_WT0: np.ndarray,
@@ -161,37 +183,25 @@ class Lut:
         delays: list[float] | None = None,
         max_distance: float = 0.5,
     ) -> WarmStart | None:
-        """Warm start for a query (start delay + guess); None when the table has no feasible row.
+        """A single warm start (delay + guess); None when the table has no usable row.
 
-        With J_T and the candidate delays: the query's Target is propagated to every delay and
-        matched with the nearest row by approach-start state; among delays whose match lies
-        within `max_distance` (normalised units, ~rad) the one with the cheapest stored solution
-        wins, else the closest match. Without them: the row nearest in initial state.
+        With J_T and the candidate delays: among delays whose nearest row is a close match the
+        one with the cheapest stored solution, else the closest match. Without them: the row
+        nearest in initial state, at its own delay. (The planner's `lut=` path is preferred:
+        it also weighs the minimum-energy bound of every delay.)
         """
         if self.n_entries == 0 or not self.arrays["feasible"].any():
             return None
         if J_T is None or not delays:
             i = self.nearest(q_WT0, w_T0)
             d = float(self.distances(q_WT0, w_T0)[i])
-            return self._warm(float(self.arrays["delay_s"][i]), i, d)
-        from flight.planning.target_motion import propagate_fast
-
-        t = np.asarray(sorted(delays), dtype=float)
-        qd, wd = propagate_fast(q_WT0, w_T0, J_T, t)
-        D = self._state_distances(qd, wd)
-        D[:, ~self.arrays["feasible"]] = np.inf
-        j = np.argmin(D, axis=1)  # nearest row per candidate delay
-        dist = D[np.arange(len(t)), j]
-        close = dist <= max_distance
-        if close.any():
-            cost = np.where(close, self.arrays["cost"][j], np.inf)
-            k = int(np.argmin(cost))
+            return self.warm_row(i, float(self.arrays["delay_s"][i]), d)
+        c = self.candidates(q_WT0, w_T0, J_T, delays, max_distance)
+        if c["close"].any():
+            k = int(np.argmin(np.where(c["close"], c["cost"], np.inf)))
         else:
-            k = int(np.argmin(dist))
-        return self._warm(float(t[k]), int(j[k]), float(dist[k]))
-
-    def _warm(self, delay: float, i: int, d: float) -> WarmStart:
-        return WarmStart(delay, self.arrays["P_free_rel"][i].copy(), self.hash, d, self.arrays["bc_rel"][i].copy())
+            k = int(np.argmin(c["dist"]))
+        return self.warm_row(int(c["row"][k]), float(delays[k]), float(c["dist"][k]))
 
     def check_scenario(self, J_T: np.ndarray, t_f_s: float, n_free: int, degree: int) -> None:
         """Refuse a table built for another inertia (up to scale), approach time or spline."""

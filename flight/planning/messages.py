@@ -80,7 +80,17 @@ def plan_from_msg(m: msgs.MotionPlan) -> PlanReference:
     if not m.dt_s > 0:
         raise msgs.DecodeError(f"MotionPlan.dt_s = {m.dt_s} must be > 0")
     return PlanReference(
-        int(m.plan_id), int(m.t_start_ns), float(m.dt_s), x_T, x_W, u_W, q_C, m.lut_hash,
-        bool(m.report.feasible), convert.npq(m.q_WT0), convert.np3(m.w_T0), convert.np3(m.p_WT),
+        int(m.plan_id),
+        int(m.t_start_ns),
+        float(m.dt_s),
+        x_T,
+        x_W,
+        u_W,
+        q_C,
+        m.lut_hash,
+        bool(m.report.feasible),
+        convert.npq(m.q_WT0),
+        convert.np3(m.w_T0),
+        convert.np3(m.p_WT),
         int(m.t_estimate_ns),
     )

@@ -221,6 +221,18 @@ class Planner:
             P = P + np.sin(np.pi * xi) * detour[None, :]
         return P
 
+    def perpendicular_detours(self, q: PlanQuery, prep: dict, delay: float, p_T_MP, size_m: float) -> list:
+        """Four mid-course offsets perpendicular to the line from the Chaser to the MP at arrival."""
+        R, p_WT, _, _ = self._window(prep, delay)
+        d = p_WT[-1] + R[-1] @ p_T_MP - np.asarray(q.p_WC0, dtype=float)
+        d = d / max(np.linalg.norm(d), 1e-9)
+        a = np.cross(d, [0.0, 0.0, 1.0])
+        if np.linalg.norm(a) < 1e-6:
+            a = np.cross(d, [1.0, 0.0, 0.0])
+        a /= np.linalg.norm(a)
+        b = np.cross(d, a)
+        return [size_m * a, -size_m * a, size_m * b, -size_m * b]
+
     # ------------------------------------------------------------------------------------------
     def prepare(self, q: PlanQuery, delays: list[float]) -> dict:
         """Propagate the nominal Target over every candidate window (one compiled sweep)."""
@@ -246,9 +258,7 @@ class Planner:
         if np.any(p_mp < lim.lo_W) or np.any(p_mp > lim.hi_W):
             return f"MP position {np.round(p_mp, 3).tolist()} m outside the tightened workspace box"
         if np.any(np.abs(v_mp) > lim.v_lim):
-            return (
-                f"MP velocity {np.round(v_mp, 4).tolist()} m/s exceeds the velocity box {lim.v_lim:.3f} m/s"
-            )
+            return f"MP velocity {np.round(v_mp, 4).tolist()} m/s exceeds the velocity box {lim.v_lim:.3f} m/s"
         p0 = np.asarray(q.p_WC0, dtype=float)
         if np.any(p0 < lim.lo_W) or np.any(p0 > lim.hi_W):
             return f"Chaser start {np.round(p0, 3).tolist()} m outside the tightened workspace box"
@@ -262,16 +272,36 @@ class Planner:
             )
         return ""
 
-    def delay_order(self, q: PlanQuery, prep: dict, p_T_MP: np.ndarray, delays: list[float]) -> list[float]:
-        """Cold-start order: MP facing the Chaser's start at arrival first."""
-        p0 = np.asarray(q.p_WC0, dtype=float)
-        scores = []
+    def min_energy_cost(self, bc: np.ndarray) -> float:
+        """Energy [N^2 s] of the minimum-energy spline: a lower bound of the NLP's optimal cost."""
+        H, G, K = self.energy
+        P = self.M_min_energy @ bc
+        val = np.sum(P * (H @ P)) + 2.0 * np.sum(P * (G @ bc)) + np.sum(bc * (K @ bc))
+        return float(val * self.cfg.mass_kg**2)
+
+    def delay_order(
+        self, q: PlanQuery, prep: dict, p_T_MP: np.ndarray, delays: list[float], lut=None
+    ) -> tuple[list[float], dict]:
+        """Start delays, cheapest expected approach first; LUT rows (if given) per delay.
+
+        The expected cost of a delay is the minimum-energy lower bound, raised to the cost of
+        the LUT's nearest row for that delay when that row is a close match (constraints that
+        bite, e.g. a detour around the panel, show up only there).
+        """
+        bounds = []
         for d in delays:
-            R, p, _, _ = self._window(prep, d)
-            r = R[-1] @ p_T_MP
-            s = p0 - p[-1]
-            scores.append(-float(r @ s) / (np.linalg.norm(r) * np.linalg.norm(s) + 1e-12))
-        return [delays[i] for i in np.argsort(scores, kind="stable")]
+            R, p_WT, v_WT, w_T = self._window(prep, d)
+            bounds.append(self.min_energy_cost(self.boundary(q, R[-1], p_WT[-1], v_WT[-1], w_T[-1], d, p_T_MP)))
+        score = np.asarray(bounds)
+        rows = {}
+        if lut is not None and len(delays):
+            cand = lut.candidates(q.q_WT0, q.w_T0, q.J_T, delays)
+            for k, d in enumerate(delays):
+                if cand["close"][k]:
+                    score[k] = max(score[k], cand["cost"][k])
+                    rows[d] = lut.warm_row(int(cand["row"][k]), d, float(cand["dist"][k]))
+        order = [delays[i] for i in np.argsort(score, kind="stable")]
+        return order, rows
 
     # ------------------------------------------------------------------------------------------
     def boundary(self, q: PlanQuery, R_f, p_WTf, v_WTf, w_Tf, delay: float, p_T_MP) -> np.ndarray:
@@ -281,9 +311,7 @@ class Planner:
         v0 = np.asarray(q.v_WC0, dtype=float) if delay == 0 else np.zeros(3)
         return np.vstack([np.asarray(q.p_WC0, dtype=float), v0, p_mp, v_mp])
 
-    def _better_guess(
-        self, q: PlanQuery, prep: dict, delay: float, bc: np.ndarray, guesses: list
-    ) -> np.ndarray:
+    def _better_guess(self, q: PlanQuery, prep: dict, delay: float, bc: np.ndarray, guesses: list) -> np.ndarray:
         """The guess with the smallest total constraint violation (cost breaks ties)."""
         R, p_WT, v_WT, _ = self._window(prep, delay)
         prob = ApproachProblem(self.cfg, self.geom, self.basis, self.energy, R, p_WT, v_WT, bc)
@@ -358,9 +386,7 @@ class Planner:
         try:
             x = opt.optimize(x0)
             code = opt.last_optimize_result()
-            status = {1: "success", 2: "stopval", 3: "ftol", 4: "xtol", 5: "maxeval", 6: "maxtime"}.get(
-                code, str(code)
-            )
+            status = {1: "success", 2: "stopval", 3: "ftol", 4: "xtol", 5: "maxeval", 6: "maxtime"}.get(code, str(code))
             success = code in (1, 3, 4)
         except nlopt.RoundoffLimited:
             x, status, success = None, "roundoff_limited", False
@@ -399,10 +425,7 @@ class Planner:
         plume = (-np.sum(F * u, axis=1) - lim.cos_plume * np.sqrt(Fn**2 + lim.f0_plume**2)) / lim.F_lim
         viol["plume"] = float(plume.max())
         # Collision: fcl where the sphere can touch the Target's bounding ball, else certainly clear.
-        near = (
-            np.linalg.norm(p - traj.p_WT, axis=1)
-            < self.geom.bounding_radius_m + self.geom.chaser_radius_m + 0.05
-        )
+        near = np.linalg.norm(p - traj.p_WT, axis=1) < self.geom.bounding_radius_m + self.geom.chaser_radius_m + 0.05
         sd_min = np.inf
         if np.any(near):
             sd, _ = self.fcl.distances(p[near], traj.R_WT[near], traj.p_WT[near], skip_beyond_m=0.05)
@@ -424,11 +447,15 @@ class Planner:
         warm: WarmStart | None = None,
         detours: list | None = None,
         delays: list[float] | None = None,
+        lut=None,
     ) -> PlanResult:
-        """Plan an approach: the warm start first (if any), then cold tries in delay order.
+        """Plan an approach.
 
-        Multi-start (the LUT builder): `detours` is a list of mid-course offsets [m] (None = the
-        straight line) tried at every delay in `delays`; the cheapest feasible solution is kept.
+        Order of attempts: an explicit `warm` start (its delay and guess) if given; then the
+        candidate delays in `delay_order` (with `lut`, a delay whose LUT match is close starts
+        from that row's solution, else from the minimum-energy spline), up to `max_cold_tries`.
+        Multi-start (the LUT builder): `detours` is a list of mid-course offsets [m] (None = no
+        offset) tried at every delay in `delays`; the cheapest feasible solution is kept.
         """
         t0 = self._now()
         c = self.cfg
@@ -440,9 +467,9 @@ class Planner:
         if warm is not None and warm.delay_s not in cand:
             cand = sorted(cand + [float(warm.delay_s)])
         prep = self.prepare(q, cand)
-        attempts: list[tuple[float, object, bool]] = []
+        attempts: list[tuple[float, object, WarmStart | None]] = []
         if warm is not None:
-            attempts.append((float(warm.delay_s), warm.P_free_rel + np.asarray(q.p_WT, float), True))
+            attempts.append((float(warm.delay_s), warm.P_free_rel + np.asarray(q.p_WT, float), warm))
         reasons: list[str] = []
         usable = []
         for d in cand:
@@ -452,17 +479,26 @@ class Planner:
                 reasons.append(f"delay {d:g} s: {why}")
             else:
                 usable.append(d)
-        order = self.delay_order(q, prep, p_T_MP, usable)
+        order, rows = self.delay_order(q, prep, p_T_MP, usable, lut)
         if detours is None:
             for d in order[: c.max_cold_tries]:
-                attempts.append((d, None, False))
+                if d in rows:
+                    attempts.append((d, rows[d].P_free_rel + np.asarray(q.p_WT, float), rows[d]))
+                else:
+                    attempts.append((d, None, None))
+            # Fallback when the direct guesses fail (e.g. the MP behind the Target): bent guesses
+            # around the line of approach at the most promising delays.
+            if c.detour_fallback_m > 0:
+                for d in order[: c.detour_fallback_delays]:
+                    for off in self.perpendicular_detours(q, prep, d, p_T_MP, c.detour_fallback_m):
+                        attempts.append((d, ("detour", off), None))
         else:
             for d in order:
                 for off in detours:
-                    attempts.append((d, ("detour", off), False))
+                    attempts.append((d, ("detour", off), None))
         evals, n_att = 0, 0
         best: tuple | None = None
-        for delay, P0, is_warm in attempts:
+        for delay, P0, used_warm in attempts:
             if delay not in usable:
                 continue
             R, p_WT, v_WT, w_T = self._window(prep, delay)
@@ -470,10 +506,10 @@ class Planner:
             if P0 is None or isinstance(P0, tuple):
                 off = None if P0 is None else P0[1]
                 P0 = self.min_energy_guess(bc, None if off is None else np.asarray(off, dtype=float))
-            elif warm is not None and warm.bc_rel is not None:
+            elif used_warm is not None and used_warm.bc_rel is not None:
                 # LUT solution corrected linearly for the change of boundary conditions; kept only
                 # if it starts closer to feasibility than the minimum-energy guess.
-                bc_lut = warm.bc_rel.copy()
+                bc_lut = used_warm.bc_rel.copy()
                 bc_lut[[0, 2]] += np.asarray(q.p_WT, dtype=float)
                 P0 = P0 + self.M_min_energy @ (bc - bc_lut)
                 P0 = self._better_guess(q, prep, delay, bc, [P0, self.min_energy_guess(bc)])
@@ -489,7 +525,7 @@ class Planner:
                 reasons.append(
                     f"delay {delay:g} s: solver {info['status']}, check failed on {worst} ({viol[worst]:.3g})"
                 )
-            cand_best = (ok, -cost, delay, x, prob, info, viol, is_warm)
+            cand_best = (ok, -cost, delay, x, prob, info, viol, used_warm)
             if (
                 best is None
                 or (ok and (not best[0] or -cost > best[1]))
@@ -514,7 +550,7 @@ class Planner:
                 n_att,
             )
             return PlanResult(None, rep)
-        ok, negcost, delay, x, prob, info, viol, is_warm = best
+        ok, negcost, delay, x, prob, info, viol, used_warm = best
         rep = SolverReport(
             solver=c.solver,
             status="feasible" if ok else "infeasible",
@@ -528,11 +564,11 @@ class Planner:
             message="" if ok else "; ".join(reasons),
             attempts=n_att,
             delay_s=delay,
-            warm=is_warm,
+            warm=used_warm is not None,
         )
         if not ok:
             return PlanResult(None, rep)
-        plan = self._make_plan(q, delay, x, prob, rep, warm)
+        plan = self._make_plan(q, delay, x, prob, rep, used_warm)
         rep.solve_time_s = self._now() - t0
         return PlanResult(plan, rep)
 
@@ -566,7 +602,7 @@ class Planner:
             u_ref_W=c.mass_kg * a,
             q_WC_ref=pointing_quaternions(p, traj.p_WT),
             q_WT_ref=traj.q_WT,
-            lut_hash=warm.lut_hash if (warm is not None and rep.warm) else "",
+            lut_hash=warm.lut_hash if warm is not None else "",
             report=rep,
             q_WT0=np.asarray(q.q_WT0, dtype=float),
             w_T0=np.asarray(q.w_T0, dtype=float),
