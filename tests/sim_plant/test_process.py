@@ -66,6 +66,7 @@ def test_lockstep_with_flight_stand_in_applies_commands():
             ack_pub.put(a, t_pub_ns=tk.t_ns)
 
         flight.subscribe("plant/clock", on_tick)
+        time.sleep(0.3)  # let the subscriptions reach the plant before its first tick
         th.start()
         th.join(timeout=60)
         assert not th.is_alive() and result["rc"] == 0
@@ -92,6 +93,7 @@ def test_lockstep_without_acks_steps_on_and_reports():
     flight = _connect(ep, "flight")
     try:
         events = flight.queue("plant/events")
+        time.sleep(0.3)
         th.start()
         th.join(timeout=60)
         assert result["rc"] == 0
@@ -108,22 +110,22 @@ def test_rdv_plant_standalone_as_an_os_process():
     import sys
 
     ep = free_local_endpoint()
-    cmd = [sys.executable, "-m", "sim_plant.main", "--standalone", "--clock", "realtime"]
-    cmd += ["--duration-s", "1.6", "--listen", ep]  # paced: 1.6 s of wall time to connect and listen
-    flight = None
-    proc = subprocess.Popen(cmd)
+    # the listener subscribes before the plant process exists; the plant connects to it
+    flight = open_bus(BusConfig(listen=[ep]), "flight")
+    proc = None
     try:
-        flight = _connect(ep, "flight")
         clock = flight.queue("plant/clock")
         events = flight.queue("plant/events")
+        cmd = [sys.executable, "-m", "sim_plant.main", "--standalone", "--clock", "realtime"]
+        cmd += ["--duration-s", "1.6", "--connect", ep]
+        proc = subprocess.Popen(cmd)
         assert proc.wait(timeout=60) == 0
         time.sleep(0.3)
         ticks = [m.tick for m in clock.drain()]
-        # the subscriber may join after the first ticks: what arrived is a consecutive run ending at 100
-        assert ticks and ticks[-1] == 100 and ticks == list(range(ticks[0], 101))
+        # a paced run of 1.6 s: ticks 0..100, the first few may pass before routes are set up
+        assert ticks and ticks[-1] == 100 and ticks == list(range(ticks[0], 101)) and ticks[0] < 50
         assert [e.code for e in events.drain()][-1] == "RUN_COMPLETE"
     finally:
-        if proc.poll() is None:
+        if proc is not None and proc.poll() is None:
             proc.kill()
-        if flight is not None:
-            flight.close()
+        flight.close()
