@@ -144,7 +144,11 @@ class FlightExecutive:
         self._status_changed = True
         self._t_ns = 0
         self._wall_ns: int | None = None
-        self.planner_fn: Callable[[int], Any] | None = None  # the planner issue plugs in here
+        # Plug-in points for the later issues (each called inside its task, so it is charged):
+        self.planner_fn: Callable[[int], Any] | None = None  # planner: t -> plan (MLP, on demand)
+        self.slam_fn: Callable[[int], TargetInfo | None] | None = None  # SLAM: t -> Target estimate
+        # tube MPC: (t, nav, mode, p_ref_W) -> ForceCommand; the PD law stays its degraded fallback
+        self.tracker_fn: Callable[[int, NavEstimate, Mode, np.ndarray], ForceCommand | None] | None = None
         self._build_scheduler(cpu_clock_ns)
 
     # ------------------------------------------------------------------ wiring
@@ -288,7 +292,7 @@ class FlightExecutive:
         co: CoordOutput | None = self.sched.output("coordinator")
         return co.mode if co is not None else Mode.HOLD_STANDOFF
 
-    def _task_tracker(self, t_ns: int) -> ForceCommand | None:
+    def _task_tracker(self, t_ns: int, degraded: bool = False) -> ForceCommand | None:
         nav = self._fresh_nav(t_ns)
         mode = self._mode()
         if nav is None:
@@ -296,12 +300,14 @@ class FlightExecutive:
         if self.p_hold_W is None:  # navigation not settled yet: no force (the Chaser starts at rest)
             return ForceCommand(t_ns, np.zeros(3), mode, np.full(3, np.nan), False)
         p_ref = self._reference(mode, nav)
+        if self.tracker_fn is not None and not degraded:
+            return self.tracker_fn(t_ns, nav, mode, p_ref)
         out = self.tracker.step(t_ns, nav.p_WC, nav.v_WC, p_ref)
         return ForceCommand(t_ns, out.F_W, mode, p_ref.copy(), out.saturated)
 
     def _task_tracker_degraded(self, t_ns: int) -> ForceCommand | None:
-        # The PD law is already the cheap fallback the tube MPC will degrade to.
-        return self._task_tracker(t_ns)
+        # The PD law: the cheap fallback the tube MPC degrades to (and the placeholder until then).
+        return self._task_tracker(t_ns, degraded=True)
 
     def _task_ctl(self, t_ns: int) -> ControlOutput | None:
         nav = self._fresh_nav(t_ns)
@@ -322,6 +328,8 @@ class FlightExecutive:
         return ControlOutput(t_ns, sp, F_W, F_C, att.tau_C, att.err_rad, mode)
 
     def _task_slam(self, t_ns: int) -> TargetInfo:
+        if self.slam_fn is not None:
+            return self.slam_fn(t_ns)
         # PLACEHOLDER until the SLAM issue lands: the configured prior of the Target's centre.
         return TargetInfo(t_ns, self.p_WT_prior.copy(), np.zeros(3), True, "prior")
 

@@ -15,17 +15,22 @@ scheduler counts runs, charged time (max, mean), deadline misses (not finished b
 release, or by its budget for on-demand tasks), overruns (charge above budget), exceptions,
 skipped releases and degraded runs, as F Prime's rate groups report max time and cycle slips.
 
-Overrun policies (what happens when a job is still running at its task's next release, or
-charged more than its budget):
-  - ``skip_next``: the late job runs on; the next release is skipped (its output arrives late).
-  - ``hold_last``: the late job is cancelled and its output dropped; consumers hold the last
-    output that arrived in time; the next release runs normally.
+Overrun policies (what happens when a job is charged more than its budget, or is still
+running at its task's next release, a cycle slip):
+  - ``skip_next``: the late job runs on (its output arrives late); the next release is skipped.
+  - ``hold_last``: a job charged above its budget is cut at the budget and its output dropped;
+    one still running at the next release is cancelled; consumers hold the last output that
+    came in time.
   - ``degrade``: the late job runs on; the next ``degrade_cycles`` releases run the task's
-    cheaper degraded function instead (or, with none, are skipped).
+    cheaper degraded function instead (with none, they are skipped).
 
 Nothing raises out of a task: an exception is caught, counted, reported as an event, and the
-task's fallback applies (``hold_last``/``skip_next``: no new output; ``degrade``: the degraded
-function's output for this release, if it has one).
+task's fallback applies (``hold_last``/``skip_next``: no new output, consumers hold the last;
+``degrade``: the degraded function's output for this release, if it has one).
+
+Host garbage-collection time inside a run is an artefact of running the flight code in
+Python; it is measured with the collector's callbacks, excluded from the charge and reported
+per task (`gc_excluded_ms`).
 """
 
 from __future__ import annotations

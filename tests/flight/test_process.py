@@ -175,3 +175,20 @@ def test_scheduler_excludes_garbage_collection_from_charged_time():
     s.tick(0)
     r = s.report().by_name()["x"]
     assert r.gc_excluded_ms > 0.0
+
+
+def test_failing_tracker_plugin_falls_back_to_the_pd_law():
+    def hook(ex, t):
+        if t == 0:
+
+            def mpc(t_ns, nav, mode, p_ref):
+                raise ValueError("QP infeasible")
+
+            ex.tracker_fn = mpc  # a tube MPC that always fails
+
+    ex, errs, _, events = closed_loop(20.0, {"mode": "deterministic"}, hook=hook)
+    r = by_name(ex)["tracker"]
+    assert r.exceptions > 0 and r.degraded_runs > 0
+    assert r.exceptions + r.degraded_runs >= r.runs  # every release either failed over or ran degraded
+    assert any(e.code == "EXCEPTION" and "QP infeasible" in e.reason for e in events)
+    assert errs.max() < 0.05 and ex.coord.state == State.IDLE
