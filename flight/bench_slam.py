@@ -1,0 +1,317 @@
+"""`rdv bench slam`: the estimator on the plant's sensor data, scored against the plant's truth.
+
+Live (default): starts the plant process (`python -m sim_plant.main`, localization stand-in off)
+in lockstep, subscribes as "flight" to plant/clock, plant/imu, plant/hazcam and plant/truth
+over Zenoh, feeds `flight.estimation.slam.Slam` tick by tick and acknowledges each tick. No
+thrust is commanded (impellers nominal, nozzles closed, every tick): in the case study the
+Chaser holds; in the inspection run the plant's scripted path (lateral arc, vertical arc,
+approach/recede) moves it kinematically.
+`--from-mcap FILE` runs the same estimator on a recorded session instead (plant/* channels).
+
+Scores (paper Table 1 style, medians over keyframes of the L2 error): Chaser position,
+velocity, attitude, rate; Target attitude and rate in T (after the principal axes are found;
+compared modulo the 180 deg turns about principal axes that no angular-velocity history can
+resolve, see polhode.py); principal-axes error (largest angle between estimated and true axis
+lines, final estimate). Keyframe time is host wall time of `Slam.step` calls that made a
+keyframe (registration + graph update + read-out, and the polhode analysis when it runs).
+Last stdout line: one JSON object. Each field is the worse of the scenarios run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from flight.estimation.config import GraphConfig, PolhodeConfig, SlamConfig
+from flight.estimation.polhode import KLEIN
+from flight.estimation.slam import Slam
+from interfaces import msgs
+from interfaces.bus import BusConfig, free_local_endpoint, open_bus
+from interfaces.convert import np3, npq, unpack_f32
+
+# What flight knows of the case study (paper 4.4.1; scenarios/case_study.yaml, plant defaults):
+J_ENVISAT_T = (17023.3, 397.1, -2171.4, 397.1, 124825.7, 344.2, -2171.4, 344.2, 129112.2)  # [kg m^2] Eq. 8
+P_WT_PLACED = (0.0, -0.75, 0.0)  # [m] where the Target was placed (its CoM holds there)
+P_WC_PLACED = (0.0, 0.75, 0.0)  # [m] Chaser placement, 1.5 m along W y
+Q_WC_PLACED = (0.0, 0.0, -0.7071067811865476, 0.7071067811865476)  # C +x towards the Target
+NOMINAL_RPM = 2500.0  # [rpm] assets/astrobee.yaml nominal impeller speed
+TABLE1_HALF = dict(chaser_pos_cm=2.0, chaser_vel_mm_s=2.6, chaser_att_deg=0.5, chaser_omega_deg_s=0.04,
+                   target_att_deg=3.6, target_omega_deg_s=0.31, principal_axes_deg=3.0)
+
+
+@dataclass
+class Truth:
+    p_WC: np.ndarray
+    v_WC: np.ndarray
+    q_WC: np.ndarray
+    w_C: np.ndarray
+    p_WT: np.ndarray
+    q_WT: np.ndarray
+    w_T: np.ndarray
+
+
+@dataclass
+class Run:
+    name: str
+    outputs: list = field(default_factory=list)
+    truth: dict = field(default_factory=dict)
+    kf_ms: list = field(default_factory=list)
+    first_tof_ns: int | None = None
+    events: list = field(default_factory=list)
+    counters: dict = field(default_factory=dict)
+    R_GP_final: np.ndarray | None = None
+
+
+def slam_config(quick: bool) -> SlamConfig:
+    return SlamConfig(
+        J_T=J_ENVISAT_T,
+        graph=GraphConfig(prior_p_WT_m=P_WT_PLACED),
+        polhode=PolhodeConfig(min_observation_s=25.0, min_samples=20) if quick else PolhodeConfig(),
+    )
+
+
+def _T_WC0() -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_quat(Q_WC_PLACED).as_matrix()
+    T[:3, 3] = P_WC_PLACED
+    return T
+
+
+class _Feeder:
+    """Feeds Slam from decoded plant messages and times its keyframes."""
+
+    def __init__(self, run: Run, cfg: SlamConfig):
+        self.run = run
+        self.slam = Slam(cfg, T_WC0=_T_WC0(), t0_ns=0)
+
+    def imu(self, m: msgs.ImuSample) -> None:
+        if m.valid:
+            self.slam.add_imu(int(m.header.t_sample_ns), np3(m.a_C), np3(m.w_C))
+
+    def hazcam(self, m: msgs.HazCamFrame) -> None:
+        cloud = unpack_f32(m.xyz_H, (int(m.height), int(m.width), 3))
+        self.slam.add_cloud(int(m.header.t_sample_ns), cloud)
+
+    def truth(self, m: msgs.TruthState) -> None:
+        self.run.truth[int(m.header.t_sample_ns)] = Truth(
+            np3(m.p_WC), np3(m.v_WC), npq(m.q_WC), np3(m.w_C), np3(m.p_WT), npq(m.q_WT), np3(m.w_T)
+        )
+
+    def step(self, t_ns: int) -> None:
+        t0 = time.perf_counter()
+        out = self.slam.step(t_ns)
+        if out is not None:
+            self.run.kf_ms.append((time.perf_counter() - t0) * 1e3)
+            self.run.outputs.append(out)
+            self.run.events += [(out.chaser.t_ns, e) for e in out.events]
+
+    def finish(self) -> None:
+        s = self.slam
+        self.run.counters = dict(s.counters)
+        self.run.R_GP_final = None if s.axes is None else s.axes.R_GP
+        keys = s.graph.tof_keys
+        self.run.first_tof_ns = s.graph.t_ns[keys[0]] if keys else None
+        self.run.first_centroid_H = s.front.keyframes[min(s.front.keyframes)].centroid_H if s.front.keyframes else None
+
+
+def run_live(name: str, duration_s: float, scripted: bool, quick: bool, log) -> Run:
+    """Plant process in lockstep over Zenoh; this process is "flight"."""
+    run = Run(name)
+    feeder = _Feeder(run, slam_config(quick))
+    ep = free_local_endpoint()
+    bus = open_bus(BusConfig(listen=[ep]), "flight")
+    lock = threading.Lock()
+    inbox: list[tuple[int, object]] = []
+    ticks: list[msgs.ClockTick] = []
+    cv = threading.Condition()
+
+    def push(kind):
+        def cb(m):
+            with lock:
+                inbox.append((kind, m))
+
+        return cb
+
+    def on_tick(m):
+        with cv:
+            ticks.append(m)
+            cv.notify_all()
+
+    bus.subscribe("plant/imu", push(0))
+    bus.subscribe("plant/hazcam", push(1))
+    bus.subscribe("plant/truth", push(2))
+    bus.subscribe("plant/clock", on_tick)
+    ack = bus.publisher("flight/tick_ack")
+    pmc = bus.publisher("flight/pmc_cmd")
+    sets = ["plant.localization.enabled=false", f"plant.scripted_motion.enabled={'true' if scripted else 'false'}"]
+    cmd = [sys.executable, "-m", "sim_plant.main", "--connect", ep, "--duration-s", str(duration_s)]
+    for s in sets:
+        cmd += ["--set", s]
+    plant = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    end_ns = int(round(duration_s * 1e9))
+    last_wall = time.monotonic()
+    try:
+        while True:
+            with cv:
+                cv.wait_for(lambda: bool(ticks), timeout=1.0)
+                batch, ticks[:] = list(ticks), []
+            if not batch:
+                if plant.poll() is not None or time.monotonic() - last_wall > 60.0:
+                    break
+                continue
+            last_wall = time.monotonic()
+            for tk in sorted(batch, key=lambda m: m.tick):
+                t = int(tk.t_ns)
+                with lock:
+                    items, inbox[:] = list(inbox), []
+                for kind, m in sorted(items, key=lambda x: (x[1].header.t_sample_ns, x[0])):
+                    (feeder.imu, feeder.hazcam, feeder.truth)[kind](m)
+                feeder.step(t)
+                # hold: impellers at the nominal set point, nozzles closed (no thrust), every tick
+                c = msgs.PmcCommand(impeller_speed_rpm=NOMINAL_RPM, nozzle_open=[0.0] * 12)
+                c.header.t_sample_ns = t
+                pmc.put(c, t_pub_ns=t)
+                a = msgs.TickAck(tick=tk.tick, t_ns=t)
+                a.header.t_sample_ns = t
+                ack.put(a, t_pub_ns=t)
+                if t >= end_ns:
+                    break
+            if int(batch[-1].t_ns) >= end_ns:
+                break
+    finally:
+        try:
+            plant.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            plant.kill()
+        err = plant.stderr.read() if plant.stderr else ""
+        if plant.returncode not in (0, None):
+            log(f"plant exited {plant.returncode}: {err[-500:]}")
+        bus.close()
+    feeder.finish()
+    return run
+
+
+def run_mcap(path: str, quick: bool) -> Run:
+    """The estimator on a recorded session's plant/imu, plant/hazcam, plant/truth channels."""
+    from mcap.reader import make_reader
+
+    run = Run(path)
+    feeder = _Feeder(run, slam_config(quick))
+    kinds = {"imu": (msgs.ImuSample, feeder.imu), "hazcam": (msgs.HazCamFrame, feeder.hazcam),
+             "truth": (msgs.TruthState, feeder.truth), "clock": (msgs.ClockTick, None)}
+    with open(path, "rb") as f:
+        for _schema, channel, message in make_reader(f).iter_messages(log_time_order=True):
+            parts = channel.topic.split("/")
+            if len(parts) < 2 or parts[-2] != "plant" or parts[-1] not in kinds:
+                continue
+            cls, fn = kinds[parts[-1]]
+            m = cls.FromString(message.data)
+            if fn is None:
+                feeder.step(int(m.t_ns))
+            else:
+                fn(m)
+    feeder.finish()
+    return run
+
+
+def _angle_deg(R: np.ndarray) -> float:
+    return float(np.degrees(Rotation.from_matrix(R).magnitude()))
+
+
+def score(run: Run, J_T: np.ndarray, R_CH: np.ndarray, p_CH: np.ndarray) -> dict:
+    """Median errors of one run against the truth at each keyframe's sample time."""
+    _, R_TP = np.linalg.eigh(J_T)
+    if np.linalg.det(R_TP) < 0:
+        R_TP[:, 2] *= -1
+    ch = {"p": [], "v": [], "a": [], "w": []}
+    tg = {"a": [], "w": []}
+    for out in run.outputs:
+        tr = run.truth.get(out.chaser.t_ns)
+        if tr is None:
+            continue
+        c = out.chaser
+        R_WC = Rotation.from_quat(tr.q_WC).as_matrix()
+        ch["p"].append(np.linalg.norm(c.p_WC - tr.p_WC) * 100)
+        ch["v"].append(np.linalg.norm(c.v_WC - tr.v_WC) * 1000)
+        ch["a"].append(_angle_deg(R_WC.T @ Rotation.from_quat(c.q_WC).as_matrix()))
+        ch["w"].append(np.degrees(np.linalg.norm(c.w_C - tr.w_C)))
+        t = out.target
+        if t is not None and t.frame == "T":
+            R_WT = Rotation.from_quat(tr.q_WT).as_matrix()
+            R_est = Rotation.from_quat(t.q_WT).as_matrix()
+            Ks = [R_TP @ K @ R_TP.T for K in KLEIN]
+            K = min(Ks, key=lambda K: _angle_deg(R_WT.T @ R_est @ K))
+            tg["a"].append(_angle_deg(R_WT.T @ R_est @ K))
+            tg["w"].append(np.degrees(np.linalg.norm(K.T @ t.w_T - tr.w_T)))
+    pa = float("nan")
+    if run.R_GP_final is not None and run.first_tof_ns in run.truth:
+        tr0 = run.truth[run.first_tof_ns]
+        R_TG = Rotation.from_quat(tr0.q_WT).as_matrix().T @ Rotation.from_quat(tr0.q_WC).as_matrix() @ R_CH
+        R_GP_true = R_TG.T @ R_TP
+        cosang = np.abs(np.sum(run.R_GP_final * R_GP_true, axis=0))
+        pa = float(np.degrees(np.arccos(np.clip(cosang, 0.0, 1.0))).max())
+
+    def med(x):
+        return float(np.median(x)) if x else float("nan")
+
+    return dict(
+        chaser_pos_cm=med(ch["p"]), chaser_vel_mm_s=med(ch["v"]), chaser_att_deg=med(ch["a"]),
+        chaser_omega_deg_s=med(ch["w"]), target_att_deg=med(tg["a"]), target_omega_deg_s=med(tg["w"]),
+        principal_axes_deg=pa, keyframes=len(run.outputs), target_keyframes_in_T=len(tg["a"]),
+    )
+
+
+def main(argv: list[str]) -> int:
+    ap = argparse.ArgumentParser(prog="rdv bench slam", description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="case study only, 45 s (polhode after 25 s)")
+    ap.add_argument("--json", action="store_true", help="(the last line is JSON in any case)")
+    ap.add_argument("--from-mcap", action="append", default=[], metavar="FILE", help="recorded session(s)")
+    args = ap.parse_args(argv)
+
+    def log(s: str) -> None:
+        print(s, file=sys.stderr)
+
+    cfg = slam_config(args.quick)
+    R_CH = Rotation.from_quat(cfg.hazcam.q_CH).as_matrix()
+    p_CH = np.array(cfg.hazcam.p_CH_m)
+    J_T = np.array(J_ENVISAT_T).reshape(3, 3)
+    t0 = time.monotonic()
+    runs = []
+    if args.from_mcap:
+        runs = [run_mcap(p, args.quick) for p in args.from_mcap]
+    elif args.quick:
+        runs = [run_live("case_study_hold", 45.0, False, True, log)]
+    else:
+        runs = [run_live("case_study_hold", 120.0, False, False, log), run_live("inspection", 120.0, True, False, log)]
+    scores = {r.name: score(r, J_T, R_CH, p_CH) for r in runs}
+    for name, s in scores.items():
+        log(f"{name}: " + ", ".join(f"{k}={v:.3g}" for k, v in s.items()))
+    for r in runs:
+        snaps = [t * 1e-9 for t, e in r.events if "principal axes found" in e]
+        log(f"{r.name}: counters {r.counters}; principal axes found at {snaps[:1]} s")
+    kf = np.concatenate([np.asarray(r.kf_ms, float) for r in runs]) if runs else np.zeros(0)
+    fields = list(TABLE1_HALF)
+    result = {}
+    for k in fields:
+        vals = [s[k] for s in scores.values()]
+        result[k] = float(np.nanmax(vals)) if np.any(np.isfinite(vals)) else None
+    result["keyframe_ms_median"] = float(np.median(kf)) if kf.size else None
+    result["keyframe_ms_p95"] = float(np.percentile(kf, 95)) if kf.size else None
+    result["targets"] = dict(TABLE1_HALF, keyframe_ms_median=50.0)
+    result["scenarios"] = scores
+    result["quick"] = bool(args.quick)
+    result["wall_s"] = round(time.monotonic() - t0, 1)
+    print(json.dumps(result))
+    return 0 if runs and all(r.outputs for r in runs) else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(sys.argv[1:]))
