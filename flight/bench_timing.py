@@ -186,6 +186,41 @@ def summarize(obs: RunObservation, slowdown: float, duration_s: float, mode: str
     }
 
 
+def plot(obs: RunObservation, path: Path, title: str) -> None:
+    """PNG: charged time per task against budget and period; hold error over the run."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(12, 4.5))
+    if obs.timing is not None:
+        tasks = [t for t in obs.timing.tasks if t.runs > 0]
+        x = np.arange(len(tasks))
+        ax0.bar(x - 0.2, [t.mean_charged_ns / 1e6 for t in tasks], 0.4, label="mean charged")
+        ax0.bar(x + 0.2, [t.max_charged_ns / 1e6 for t in tasks], 0.4, label="max charged")
+        ax0.scatter(x, [t.budget_ns / 1e6 for t in tasks], marker="_", s=900, c="k", label="budget")
+        ax0.scatter(x, [t.period_ns / 1e6 for t in tasks], marker="_", s=900, c="r", label="period")
+        ax0.set_xticks(x, [f"{t.processor} {t.name}\nmiss {t.deadline_misses}" for t in tasks])
+        ax0.set_yscale("log")
+        ax0.set_ylabel("sim time [ms]")
+        ax0.legend(fontsize=8)
+        ax0.set_title(f"charged time ({obs.timing.mode}, slowdown {obs.timing.llp_slowdown:g})")
+    if obs.hold_point is not None and obs.truth:
+        t0 = obs.hold_set_ns or 0
+        tt = np.array([t for t, _ in obs.truth if t >= t0]) / 1e9
+        ax1.plot(tt, obs.hold_errors_m() * 100)
+        ax1.axhline(5.0, color="r", ls="--", label="5 cm")
+        ax1.set_xlabel("sim time [s]")
+        ax1.set_ylabel("|p_WC - hold point| (truth) [cm]")
+        ax1.legend()
+        ax1.set_title("station keeping")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="rdv bench timing", description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="20 s of sim time instead of 60 s")
@@ -193,6 +228,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--slowdown", type=float, default=10.0, help="LLP and MLP slowdown factor")
     ap.add_argument("--mode", choices=["measured", "deterministic"], default="measured")
     ap.add_argument("--duration-s", type=float, default=None)
+    ap.add_argument("--plot", type=Path, default=None, help="write a PNG of the timing budget and hold error")
     args = ap.parse_args(sys.argv[1:] if argv is None else argv)
     duration = args.duration_s or (20.0 if args.quick else 60.0)
     overrides = [
@@ -202,6 +238,9 @@ def main(argv: list[str] | None = None) -> int:
     ]
     obs = run_plant_and_flight(duration, overrides, plant_overrides=["plant.hazcam.enabled=false"])
     out = summarize(obs, args.slowdown, duration, args.mode)
+    if args.plot is not None:
+        plot(obs, args.plot, f"rdv bench timing: {duration:g} s station keeping, plant + flight over Zenoh")
+        out["plot"] = str(args.plot)
     if not args.json:
         print(f"plant rc {obs.returncodes.get('plant')}, flight rc {obs.returncodes.get('flight')}")
         print(f"{obs.sim_s:.1f} s sim in {obs.wall_s:.1f} s wall; hold error max {out['hold_error_cm']} cm")

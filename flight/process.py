@@ -324,12 +324,20 @@ class FlightProcess:
         m = msgs.TimingReport(llp_slowdown=rep.llp_slowdown, mlp_slowdown=rep.mlp_slowdown, mode=rep.mode)
         for tt in rep.tasks:
             m.tasks.add(
-                name=tt.name, processor=tt.processor, period_ns=int(round(tt.period_ms * 1e6)),
-                budget_ns=int(round(tt.budget_ms * 1e6)), runs=tt.runs,
-                max_charged_ns=int(round(tt.max_charged_ms * 1e6)), mean_charged_ns=int(round(tt.mean_charged_ms * 1e6)),
-                last_charged_ns=int(round(tt.last_charged_ms * 1e6)), deadline_misses=tt.deadline_misses,
-                overruns=tt.overruns, skipped=tt.skipped, errors=tt.exceptions, policy=tt.policy,
-            )  # fmt: skip
+                name=tt.name,
+                processor=tt.processor,
+                period_ns=int(round(tt.period_ms * 1e6)),
+                budget_ns=int(round(tt.budget_ms * 1e6)),
+                runs=tt.runs,
+                max_charged_ns=int(round(tt.max_charged_ms * 1e6)),
+                mean_charged_ns=int(round(tt.mean_charged_ms * 1e6)),
+                last_charged_ns=int(round(tt.last_charged_ms * 1e6)),
+                deadline_misses=tt.deadline_misses,
+                overruns=tt.overruns,
+                skipped=tt.skipped,
+                errors=tt.exceptions,
+                policy=tt.policy,
+            )
         m.header.t_sample_ns = t
         self._put("timing", m, t)
 
@@ -352,15 +360,20 @@ class FlightProcess:
 
     def _started_text(self) -> str:
         t = self.ex.cfg.timing
-        return (f"flight executive: clock {'lockstep' if self.lockstep else 'realtime'}, timing {t.mode}, "
-                f"slowdown LLP {t.llp_slowdown} MLP {t.mlp_slowdown}; navigation: PLACEHOLDER (IMU + localization)")  # fmt: skip
+        clock = "lockstep" if self.lockstep else "realtime"
+        return (
+            f"flight executive: clock {clock}, timing {t.mode}, slowdown LLP {t.llp_slowdown} "
+            f"MLP {t.mlp_slowdown}; navigation: PLACEHOLDER (IMU + localization)"
+        )
 
     def _summary(self) -> str:
         s = self.stats
         rep = self.ex.timing_report()
         misses = {t.name: t.deadline_misses for t in rep.tasks}
-        return (f"{s.ticks} ticks, sim {self.t_ns / NS_PER_S:.3f} s, misses {misses}, "
-                f"imu waits timed out {s.imu_wait_timeouts}, dropped {s.ticks_dropped}, errors {s.loop_errors}")  # fmt: skip
+        return (
+            f"{s.ticks} ticks, sim {self.t_ns / NS_PER_S:.3f} s, misses {misses}, imu waits timed out "
+            f"{s.imu_wait_timeouts}, dropped {s.ticks_dropped}, errors {s.loop_errors}"
+        )
 
 
 def hold_error_m(p_WC: np.ndarray, p_hold_W: np.ndarray | None) -> float:

@@ -107,9 +107,7 @@ class PropulsionModel:
     def open_area(self, u: np.ndarray) -> np.ndarray:
         """[m^2] open area of each nozzle at openings u in [0, 1]."""
         th = self.theta_min + np.clip(u, 0.0, 1.0) * (self.theta_max - self.theta_min)
-        return np.maximum(
-            0.0, self.flap_count * self.width * (self.intake_height - self.flap_length * np.cos(th))
-        )
+        return np.maximum(0.0, self.flap_count * self.width * (self.intake_height - self.flap_length * np.cos(th)))
 
 
 class ForceAllocator:

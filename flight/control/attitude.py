@@ -119,9 +119,7 @@ class AttitudeController:
         R_des = pointing_attitude(p_WC, p_WT, R_WC)
         return self.track(R_WC, np.asarray(w_C, float), R_des, self._los_rate(p_WC, p_WT, v_WC, v_WT))
 
-    def track(
-        self, R_WC: np.ndarray, w_C: np.ndarray, R_WC_des: np.ndarray, w_des_W: np.ndarray
-    ) -> AttitudeOutput:
+    def track(self, R_WC: np.ndarray, w_C: np.ndarray, R_WC_des: np.ndarray, w_des_W: np.ndarray) -> AttitudeOutput:
         """Torque to bring R_WC to R_WC_des (with desired rate `w_des_W`, in W)."""
         R_err = R_WC_des.T @ R_WC  # current relative to desired, in the desired frame
         q_err = matrix_to_quat(R_err)  # shortest way: w >= 0

@@ -198,7 +198,6 @@ class NavPlaceholder:
     def _propagate(self, t_ns: int, a_m: np.ndarray, w_m: np.ndarray) -> None:
         """Integrate from self.t_ns to t_ns with the sample (a_m, w_m) held over the interval."""
         dt = (t_ns - self.t_ns) * 1e-9
-        c = self.cfg
         w = w_m - self.bg
         a = a_m - self.ba
         Ra = self.R @ a

@@ -32,9 +32,7 @@ class ForwardModel:
         area = []
         for i, n in enumerate(self.nz):
             th = g["min_open_angle_rad"] + u[i] * (g["max_open_angle_rad"] - g["min_open_angle_rad"])
-            area.append(
-                g["flap_count"] * n["width_m"] * (g["intake_height_m"] - g["flap_length_m"] * np.cos(th))
-            )
+            area.append(g["flap_count"] * n["width_m"] * (g["intake_height_m"] - g["flap_length_m"] * np.cos(th)))
         F, tau = np.zeros(3), np.zeros(3)
         for k in range(2):
             idx = [i for i, n in enumerate(self.nz) if n["module"] == k]
@@ -43,7 +41,7 @@ class ForwardModel:
             def cp(cq):
                 return np.polyval(imp["cq2cp_poly"], cq)
 
-            cq = brentq(lambda c: c * D * h / np.sqrt(2 * cp(c)) - A_k, 1e-12, imp["max_cq"])
+            cq = brentq(lambda c, A_k=A_k: c * D * h / np.sqrt(2 * cp(c)) - A_k, 1e-12, imp["max_cq"])
             dP = cp(cq) * self.rho * omega**2 * D**2
             for i in idx:
                 n = self.nz[i]

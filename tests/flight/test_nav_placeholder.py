@@ -16,9 +16,7 @@ def truth(t: float):
     """Smooth Chaser motion: position, velocity, acceleration in W; attitude and rate."""
     a0, w_p = 0.05, 2 * np.pi / 40.0  # [m], [rad/s]
     p = np.array([a0 * np.sin(w_p * t), -1.5 + a0 * np.cos(w_p * t), 0.02 * np.sin(0.5 * w_p * t)])
-    v = np.array(
-        [a0 * w_p * np.cos(w_p * t), -a0 * w_p * np.sin(w_p * t), 0.01 * w_p * np.cos(0.5 * w_p * t)]
-    )
+    v = np.array([a0 * w_p * np.cos(w_p * t), -a0 * w_p * np.sin(w_p * t), 0.01 * w_p * np.cos(0.5 * w_p * t)])
     acc = np.array([-a0 * w_p**2 * np.sin(w_p * t), -a0 * w_p**2 * np.cos(w_p * t),
                     -0.005 * w_p**2 * np.sin(0.5 * w_p * t)])  # fmt: skip
     w_C = np.array([0.01, -0.02, 0.015])  # [rad/s] constant body rate

@@ -70,9 +70,7 @@ def test_charge_longer_than_a_tick_rounds_up_to_the_tick_after_finish():
 
 
 def test_zero_cost_output_takes_effect_in_the_same_tick():
-    s = Scheduler(
-        [TaskSpec("a", LLP, T, MS, "skip_next", lambda t: t, fixed_cost_ns=0)], mode="deterministic"
-    )
+    s = Scheduler([TaskSpec("a", LLP, T, MS, "skip_next", lambda t: t, fixed_cost_ns=0)], mode="deterministic")
     s.tick(0)
     assert s.output("a") == 0 and s.output_time("a") == 0
 
@@ -216,9 +214,7 @@ def test_exception_with_degrade_policy_falls_back_to_the_degraded_function():
     def bad(t):
         raise ValueError("infeasible")
 
-    s = Scheduler(
-        [TaskSpec("mpc", LLP, 13 * T, 100 * MS, "degrade", bad, lambda t: "pd")], mode="deterministic"
-    )
+    s = Scheduler([TaskSpec("mpc", LLP, 13 * T, 100 * MS, "degrade", bad, lambda t: "pd")], mode="deterministic")
     s.tick(0)
     assert s.output("mpc") == "pd"
     assert s.report().by_name()["mpc"].exceptions == 1
@@ -276,9 +272,7 @@ def _record_run(mode: str) -> tuple[list, str]:
     tasks = [
         TaskSpec("nav", LLP, T, 4 * MS, "hold_last", nav, fixed_cost_ns=150_000),
         TaskSpec("ctl", LLP, T, 8 * MS, "skip_next", ctl, fixed_cost_ns=400_000),
-        TaskSpec(
-            "tracker", LLP, 200 * MS, 100 * MS, "degrade", tracker, lambda t: 0.0, fixed_cost_ns=7_200_000
-        ),
+        TaskSpec("tracker", LLP, 200 * MS, 100 * MS, "degrade", tracker, lambda t: 0.0, fixed_cost_ns=7_200_000),
         TaskSpec("slam", MLP, 1000 * MS, 800 * MS, "skip_next", lambda t: None, fixed_cost_ns=80 * MS),
     ]
     s = Scheduler(tasks, mode=mode, llp_slowdown=10, mlp_slowdown=10, sink=sink, cpu_clock_ns=_no_clock)
