@@ -1,0 +1,680 @@
+"""`rdv replay report SESSION.mcap [--out DIR]`: PNG plots of a recorded session and an index.md.
+
+Figures (paper numbering), each skipped with a note when its data is absent:
+- `fig10_estimates.png`: Chaser position, velocity and attitude error; Target attitude and
+  angular velocity; estimates solid, truth dashed; the principal-axes "snap" marked.
+- `fig08_polhode.png`: the Target angular velocity measured in G and rotated into P with the
+  estimated R_GP (3D and the three plane projections, with the fitted central conics).
+- `fig11_plan.png`: the motion plan in W: position and velocity vs time, 3D path with the Target.
+- `fig13_tube.png`: tube MPC tracking: state, nominal z and reference, tube half-widths as
+  bands; inputs with the tightened bounds.
+- `timing.png`: per task max / mean charged time against the budget, deadline misses.
+`index.md` lists the figures and the headline numbers (MP error against truth, minimum
+clearance, deadline misses, events).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import matplotlib
+import matplotlib.ticker
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from scipy.spatial.transform import Rotation  # noqa: E402
+
+from flight.estimation.polhode import KLEIN, principal_axes  # noqa: E402
+from flight.models.tumble import propagate, quat_to_matrix  # noqa: E402
+from flight.planning.geometry import DEFAULT_GEOMETRY, TargetGeometry, load_geometry  # noqa: E402
+from replay.session_data import SessionData, interp_rows, load_session, nearest_rows  # noqa: E402
+
+# The plant's default Target inertia (paper Eq. 8), used when the session's config names none.
+ENVISAT_J_T = ((17023.3, 397.1, -2171.4), (397.1, 124825.7, 344.2), (-2171.4, 344.2, 129112.2))  # [kg m^2]
+AXES = "xyz"
+COLORS = ("tab:red", "tab:green", "tab:blue", "tab:purple")
+DPI = 110
+FIGURES = {
+    "fig10_estimates.png": "Estimates vs truth (paper Fig. 10)",
+    "fig08_polhode.png": "Polhode before and after alignment (paper Fig. 8)",
+    "fig11_plan.png": "Motion plan in W (paper Fig. 11)",
+    "fig13_tube.png": "Tube MPC tracking (paper Fig. 13)",
+    "timing.png": "Timing budgets per task",
+}
+
+
+@dataclass
+class Report:
+    out_dir: Path
+    figures: dict[str, str] = field(default_factory=dict)   # written file -> caption
+    skipped: dict[str, str] = field(default_factory=dict)   # file -> why not
+    headline: dict[str, object] = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)
+
+
+# ----------------------------------------------------------------------------- helpers
+
+
+def scenario_config(data: SessionData) -> dict:
+    try:
+        return json.loads(data.metadata.get("rdv.session", {}).get("config", "{}")) or {}
+    except (ValueError, TypeError):
+        return {}
+
+
+def target_inertia(data: SessionData) -> np.ndarray:
+    J = scenario_config(data).get("plant", {}).get("target", {}).get("inertia_T_kgm2")
+    return np.asarray(J if J is not None else ENVISAT_J_T, dtype=float).reshape(3, 3)
+
+
+def target_geometry(data: SessionData) -> TargetGeometry:
+    name = scenario_config(data).get("plant", {}).get("target_file")
+    path = DEFAULT_GEOMETRY.parent / name if name else DEFAULT_GEOMETRY
+    return load_geometry(path if path.is_file() else DEFAULT_GEOMETRY)
+
+
+def continuous_quats(q: np.ndarray, ref: np.ndarray | None = None) -> np.ndarray:
+    """Quaternion rows with signs chosen for continuity (or to agree with `ref` row by row)."""
+    q = np.array(q, dtype=float)
+    if ref is not None:
+        flip = np.einsum("ij,ij->i", q, ref) < 0
+        q[flip] *= -1
+        return q
+    for i in range(1, len(q)):
+        if np.all(np.isfinite(q[i])) and np.all(np.isfinite(q[i - 1])) and q[i] @ q[i - 1] < 0:
+            q[i] *= -1
+    return q
+
+
+def rotation_error_deg(q_true: np.ndarray, q_est: np.ndarray) -> np.ndarray:
+    """Angle of R_true^T R_est per row [deg]; NaN where either is invalid."""
+    ok = np.all(np.isfinite(q_true), axis=1) & np.all(np.isfinite(q_est), axis=1)
+    out = np.full(len(q_true), np.nan)
+    if ok.any():
+        rel = Rotation.from_quat(q_true[ok]).inv() * Rotation.from_quat(q_est[ok])
+        out[ok] = np.degrees(rel.magnitude())
+    return out
+
+
+def mp_state(q_WT: np.ndarray, w_T: np.ndarray, p_WT: np.ndarray, v_WT: np.ndarray, p_T_MP: np.ndarray):
+    """Mating point position and velocity in W [m, m/s] from the Target state rows."""
+    R = quat_to_matrix(q_WT)
+    r_W = R @ p_T_MP
+    w_W = np.einsum("...ij,...j->...i", R, w_T)
+    return p_WT + r_W, v_WT + np.cross(w_W, r_W)
+
+
+def mp_error(data: SessionData, t_s: float, p_T_MP: np.ndarray) -> tuple[float, float, float]:
+    """(t used [s], position error [m], velocity error seen in T [m/s]) of the Chaser at the MP, from truth."""
+    tr = data.truth
+    i = int(np.argmin(np.abs(tr.t_s - t_s)))
+    q, w = tr["q_WT"][i], tr["w_T"][i]
+    p_MP, _ = mp_state(q, w, tr["p_WT"][i], tr["v_WT"][i], p_T_MP)
+    R_WT = quat_to_matrix(q)
+    r = tr["p_WC"][i] - tr["p_WT"][i]
+    v_rel_T = R_WT.T @ (tr["v_WC"][i] - tr["v_WT"][i] - np.cross(R_WT @ w, r))  # d/dt of p_TC seen in T
+    return float(tr.t_s[i]), float(np.linalg.norm(tr["p_WC"][i] - p_MP)), float(np.linalg.norm(v_rel_T))
+
+
+def snap_time(data: SessionData) -> float | None:
+    est = data.target_estimate
+    if est is None or not np.any(est["axes_found"]):
+        return None
+    return float(est.t_s[np.argmax(est["axes_found"])])
+
+
+def target_estimate_rows(data: SessionData):
+    """(t, q, w, frame) of the Target estimate: q_WT / w_T once valid, else q_WG / w_G (frame G)."""
+    est = data.target_estimate
+    q = np.where(np.all(np.isfinite(est["q_WT"]), axis=1, keepdims=True), est["q_WT"], est["q_WG"])
+    w = np.where(np.all(np.isfinite(est["w_T"]), axis=1, keepdims=True), est["w_T"], est["w_G"])
+    return est.t_s, q, w
+
+
+def _mark_snap(ax, t_snap: float | None, label: bool = False) -> None:
+    if t_snap is not None:
+        ax.axvline(t_snap, color="k", lw=0.8, ls=":")
+        if label:
+            ax.annotate("principal axes found\n(snap)", (t_snap, 1.0), xycoords=("data", "axes fraction"),
+                        xytext=(4, -4), textcoords="offset points", va="top", fontsize=7)
+
+
+def _save(fig, rep: Report, name: str) -> None:
+    fig.savefig(rep.out_dir / name, dpi=DPI)
+    plt.close(fig)
+    rep.figures[name] = FIGURES[name]
+
+
+def _xyz_lines(ax, t, a, scale=1.0, ls="-", label_prefix="", lw=1.0, alpha=1.0):
+    for j in range(a.shape[1]):
+        lab = f"{label_prefix}{AXES[j] if a.shape[1] == 3 else 'xyzw'[j]}" if label_prefix is not None else None
+        ax.plot(t, a[:, j] * scale, ls=ls, color=COLORS[j], lw=lw, alpha=alpha, label=lab)
+
+
+# ----------------------------------------------------------------------------- figures
+
+
+def fig_estimates(data: SessionData, rep: Report) -> None:
+    name = "fig10_estimates.png"
+    if data.truth is None or (data.nav is None and data.target_estimate is None):
+        rep.skipped[name] = "needs plant/truth and flight/nav or flight/target_estimate"
+        return
+    tr = data.truth
+    t_snap = snap_time(data)
+    fig, axs = plt.subplots(3, 2, figsize=(12, 9), sharex=True)
+    fig.suptitle("Estimates (solid) vs truth (dashed)" + ("" if t_snap is None else f"; snap at {t_snap:.1f} s"))
+    if data.nav is not None:
+        nav = data.nav
+        for ax, key, unit, title in ((axs[0, 0], "p_WC", "m", "Chaser position p_WC in W"),
+                                     (axs[1, 0], "v_WC", "m/s", "Chaser velocity v_WC in W")):
+            _xyz_lines(ax, nav.t_s, nav[key], label_prefix="est ")
+            _xyz_lines(ax, tr.t_s, tr[key], ls="--", label_prefix=None, lw=0.9)
+            ax.plot([], [], "k--", lw=0.9, label="truth")
+            ax.set_ylabel(f"[{unit}]")
+            ax.set_title(title, fontsize=9)
+            ax.legend(fontsize=7, ncol=3, loc="best")
+        q_true = nearest_rows(nav.t_s, tr.t_s, tr["q_WC"])
+        rel = np.full((len(nav), 3), np.nan)
+        ok = np.all(np.isfinite(q_true), 1) & np.all(np.isfinite(nav["q_WC"]), 1)
+        if ok.any():
+            err = Rotation.from_quat(q_true[ok]).inv() * Rotation.from_quat(nav["q_WC"][ok])
+            rel[ok] = np.degrees(err.as_rotvec())
+        _xyz_lines(axs[2, 0], nav.t_s, rel, label_prefix="Log(R^T R_est) ")
+        axs[2, 0].plot(nav.t_s, np.linalg.norm(rel, axis=1), color="k", lw=0.8, label="angle")
+        axs[2, 0].set_ylabel("[deg]")
+        axs[2, 0].set_title("Chaser attitude error (C frame)", fontsize=9)
+        axs[2, 0].legend(fontsize=7, ncol=2)
+    else:
+        for ax in axs[:, 0]:
+            ax.text(0.5, 0.5, "no flight/nav", ha="center", transform=ax.transAxes)
+    if data.target_estimate is not None:
+        t_e, q_e, w_e = target_estimate_rows(data)
+        q_t = continuous_quats(tr["q_WT"])
+        q_e = continuous_quats(q_e, nearest_rows(t_e, tr.t_s, q_t))
+        ax = axs[0, 1]
+        _xyz_lines(ax, t_e, q_e, label_prefix="est q_")
+        _xyz_lines(ax, tr.t_s, q_t, ls="--", label_prefix=None, lw=0.9)
+        ax.plot([], [], "k--", lw=0.9, label="truth")
+        ax.set_ylabel("[1]")
+        ax.set_title("Target attitude q_WT (scalar last; q_WG before the snap)", fontsize=9)
+        ax.legend(fontsize=7, ncol=4)
+        _mark_snap(ax, t_snap, label=True)
+        ax = axs[1, 1]
+        _xyz_lines(ax, t_e, w_e, scale=180 / np.pi, label_prefix="est w_")
+        _xyz_lines(ax, tr.t_s, tr["w_T"], scale=180 / np.pi, ls="--", label_prefix=None, lw=0.9)
+        ax.plot([], [], "k--", lw=0.9, label="truth")
+        ax.set_ylabel("[deg/s]")
+        ax.set_title("Target angular velocity w_T in T (w_G before the snap)", fontsize=9)
+        ax.legend(fontsize=7, ncol=3)
+        _mark_snap(ax, t_snap)
+        ax = axs[2, 1]
+        att = rotation_error_deg(nearest_rows(t_e, tr.t_s, tr["q_WT"]), q_e)
+        werr = np.degrees(np.linalg.norm(w_e - interp_rows(t_e, tr.t_s, tr["w_T"]), axis=1))
+        ax.semilogy(t_e, np.maximum(att, 1e-3), color="tab:orange", label="attitude error [deg]")
+        ax.semilogy(t_e, np.maximum(werr, 1e-4), color="tab:cyan", label="rate error [deg/s]")
+        ax.set_title("Target estimate error vs truth", fontsize=9)
+        ax.set_ylabel("[deg], [deg/s]")
+        ax.legend(fontsize=7)
+        _mark_snap(ax, t_snap)
+    else:
+        for ax in axs[:, 1]:
+            ax.text(0.5, 0.5, "no flight/target_estimate", ha="center", transform=ax.transAxes)
+    for ax in axs[2]:
+        ax.set_xlabel("sim time [s]")
+    for ax in axs.ravel():
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    _save(fig, rep, name)
+
+
+def _fit_central_conic(x: np.ndarray, y: np.ndarray) -> tuple[float, float] | None:
+    """a, b of a x^2 + b y^2 = 1 (a central conic) by least squares."""
+    A = np.stack([x * x, y * y], axis=1)
+    if len(A) < 3:
+        return None
+    coef, *_ = np.linalg.lstsq(A, np.ones(len(A)), rcond=None)
+    return float(coef[0]), float(coef[1])
+
+
+def fig_polhode(data: SessionData, rep: Report) -> None:
+    name = "fig08_polhode.png"
+    est = data.target_estimate
+    if est is None:
+        rep.skipped[name] = "needs flight/target_estimate"
+        return
+    ok = np.all(np.isfinite(est["w_G"]), axis=1)
+    t, w_G = est.t_s[ok], est["w_G"][ok]
+    if len(w_G) < 10:
+        rep.skipped[name] = f"only {len(w_G)} angular velocity samples in G"
+        return
+    q_gp = est["q_GP"][np.all(np.isfinite(est["q_GP"]), axis=1)]
+    J_T = target_inertia(data)
+    if len(q_gp):
+        R_GP = Rotation.from_quat(q_gp[-1]).as_matrix()
+        source = "R_GP from the flight estimate (q_GP)"
+    else:
+        res = principal_axes(t, w_G, J_T)
+        if not res.ok:
+            rep.skipped[name] = f"no q_GP in the session and the polhode fit failed: {res.reason}"
+            return
+        R_GP = res.R_GP
+        source = "R_GP recomputed here (flight.estimation.polhode)"
+    w_P = w_G @ R_GP
+    truth_P = None
+    if data.truth is not None:
+        _, V = np.linalg.eigh(J_T)
+        if np.linalg.det(V) < 0:
+            V[:, 2] = -V[:, 2]
+        wt = interp_rows(t, data.truth.t_s, data.truth["w_T"])
+        good = np.all(np.isfinite(wt), axis=1)
+        if good.sum() >= 3:
+            # the principal frame is defined up to 180 deg turns: pick the one matching the estimate
+            cands = [wt @ V @ K for K in KLEIN]
+            errs = [np.nanmean(np.linalg.norm(c[good] - w_P[good], axis=1)) for c in cands]
+            truth_P = cands[int(np.argmin(errs))]
+    k = 180 / np.pi
+    fig = plt.figure(figsize=(12, 9))
+    fig.suptitle(f"Target polhode (deg/s): measured in G, aligned to P; {source}", fontsize=10)
+    ax = fig.add_subplot(2, 2, 1, projection="3d")
+    ax.plot(*(w_G * k).T, ".-", color="tab:blue", ms=3, lw=0.6, label="measured w_G (G)")
+    ax.plot(*(w_P * k).T, ".-", color="tab:red", ms=3, lw=0.6, label="aligned R_PG w_G (P)")
+    if truth_P is not None:
+        ax.plot(*(truth_P * k).T, "-", color="tab:orange", lw=1.2, label="truth in true P")
+    ax.set_xlabel("x [deg/s]")
+    ax.set_ylabel("y [deg/s]")
+    ax.set_zlabel("z [deg/s]")
+    ax.legend(fontsize=7)
+    for n, (i, j) in enumerate(((0, 1), (1, 2), (0, 2))):
+        ax = fig.add_subplot(2, 2, n + 2)
+        ax.plot(w_P[:, i] * k, w_P[:, j] * k, "o", color="tab:red", ms=3, label="aligned polhode (P)")
+        if truth_P is not None:
+            ax.plot(truth_P[:, i] * k, truth_P[:, j] * k, "-", color="tab:orange", lw=1.2, zorder=3,
+                    label="truth (true P)")
+        conic = _fit_central_conic(w_P[:, i] * k, w_P[:, j] * k)
+        kind = ""
+        if conic is not None:
+            a, b = conic
+            kind = "ellipse" if a > 0 and b > 0 else ("hyperbola" if a * b < 0 else "none")
+            lim = 1.3 * max(np.max(np.abs(w_P[:, [i, j]] * k)), 1e-6)
+            gx, gy = np.meshgrid(np.linspace(-lim, lim, 300), np.linspace(-lim, lim, 300))
+            ax.contour(gx, gy, a * gx**2 + b * gy**2, levels=[1.0], colors="k", linewidths=0.8, linestyles="--")
+            ax.plot([], [], "k--", lw=0.8, label=f"central conic fit ({kind})")
+        ax.axhline(0, color="gray", lw=0.5)
+        ax.axvline(0, color="gray", lw=0.5)
+        ax.set_xlabel(f"w_P{i + 1} [deg/s]")
+        ax.set_ylabel(f"w_P{j + 1} [deg/s]")
+        ax.set_title(f"P plane {i + 1}{j + 1}: {kind}", fontsize=9)
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.legend(fontsize=7, loc="upper right")
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    _save(fig, rep, name)
+
+
+def _target_wireframe(ax, geom: TargetGeometry, R_WT: np.ndarray, p_WT: np.ndarray, color="gray") -> None:
+    """Draw the Target primitives (boxes, cylinders) at a pose as 3D wireframes."""
+    for prim in geom.primitives:
+        if prim.kind == "box":
+            h = prim.half
+            corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * h
+            edges = [(a, b) for a in range(8) for b in range(a + 1, 8) if bin(a ^ b).count("1") == 1]
+            pts = p_WT + (prim.p_T + corners @ prim.R_TL.T) @ R_WT.T
+            for a, b in edges:
+                ax.plot(*pts[[a, b]].T, color=color, lw=0.8)
+        else:
+            r, hl = prim.half[0], prim.half[1]
+            th = np.linspace(0, 2 * np.pi, 25)
+            for zc in (-hl, hl):
+                ring = np.stack([r * np.cos(th), r * np.sin(th), np.full_like(th, zc)], axis=1)
+                pts = p_WT + (prim.p_T + ring @ prim.R_TL.T) @ R_WT.T
+                ax.plot(*pts.T, color=color, lw=0.8)
+
+
+def _set_equal_3d(ax, pts: np.ndarray) -> None:
+    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    if not len(pts):
+        return
+    c, r = pts.mean(0), max(0.5 * np.ptp(pts, axis=0).max(), 0.1)
+    ax.set_xlim(c[0] - r, c[0] + r)
+    ax.set_ylim(c[1] - r, c[1] + r)
+    ax.set_zlim(c[2] - r, c[2] + r)
+
+
+def fig_plan(data: SessionData, rep: Report, geom: TargetGeometry) -> None:
+    name = "fig11_plan.png"
+    plans = [p for p in data.plans if len(p.t_s) and np.all(np.isfinite(p.x_ref_W))]
+    if not plans:
+        rep.skipped[name] = "needs flight/plan"
+        return
+    plan = plans[-1]
+    fig = plt.figure(figsize=(13, 7))
+    fig.suptitle(f"Motion plan {plan.plan_id} in W (published {plan.t_pub_s:.1f} s, start {plan.t_start_s:.1f} s, "
+                 f"{len(plan.t_s)} x {plan.dt_s:.2f} s; {len(plans)} plan(s) in the session)", fontsize=10)
+    a1 = fig.add_subplot(2, 2, 1)
+    a2 = fig.add_subplot(2, 2, 3, sharex=a1)
+    for old in plans[:-1]:
+        _xyz_lines(a1, old.t_s, old.x_ref_W[:, :3], label_prefix=None, lw=0.6, alpha=0.3)
+        _xyz_lines(a2, old.t_s, old.x_ref_W[:, 3:], label_prefix=None, lw=0.6, alpha=0.3)
+    _xyz_lines(a1, plan.t_s, plan.x_ref_W[:, :3], label_prefix="plan ")
+    _xyz_lines(a2, plan.t_s, plan.x_ref_W[:, 3:], label_prefix="plan ")
+    tr = data.truth
+    if tr is not None:
+        sel = (tr.t_s >= plan.t_s[0] - 2) & (tr.t_s <= plan.t_end_s + 2)
+        _xyz_lines(a1, tr.t_s[sel], tr["p_WC"][sel], ls=":", label_prefix=None, lw=0.9)
+        _xyz_lines(a2, tr.t_s[sel], tr["v_WC"][sel], ls=":", label_prefix=None, lw=0.9)
+    a1.set_ylabel("position p_WC [m]")
+    a2.set_ylabel("velocity v_WC [m/s]")
+    a2.set_xlabel("sim time [s]")
+    a1.set_title("(A) position, plan solid" + (", truth dotted" if tr is not None else ""), fontsize=9)
+    a2.set_title("(B) velocity", fontsize=9)
+    for a in (a1, a2):
+        a.legend(fontsize=7, ncol=3)
+        a.grid(alpha=0.3)
+    ax = fig.add_subplot(1, 2, 2, projection="3d")
+    p = plan.x_ref_W[:, :3]
+    ax.plot(*p.T, color="tab:blue", lw=1.5, label="planned Chaser path")
+    ax.scatter(*p[0], color="tab:blue", marker="o", s=20, label="plan start")
+    # the Target at the end of the plan: truth if recorded, else the plan's own tumble prediction
+    pts = [p]
+    if tr is not None and tr.t_s[0] <= plan.t_end_s <= tr.t_s[-1] + 1.0:
+        i = int(np.argmin(np.abs(tr.t_s - plan.t_end_s)))
+        R_WT, p_WT = quat_to_matrix(tr["q_WT"][i]), tr["p_WT"][i]
+        sel = (tr.t_s >= plan.t_s[0]) & (tr.t_s <= plan.t_end_s)
+        mp, _ = mp_state(tr["q_WT"][sel], tr["w_T"][sel], tr["p_WT"][sel], tr["v_WT"][sel], geom.p_T_MP)
+        ax.plot(*tr["p_WC"][sel].T, ":", color="k", lw=1, label="Chaser truth")
+        who = "truth"
+    elif np.all(np.isfinite(plan.q_WT0)) and np.all(np.isfinite(plan.w_T0)):
+        q, w = propagate(plan.q_WT0, plan.w_T0, target_inertia(data),
+                         np.concatenate([[0.0], np.maximum(plan.t_s - plan.t_pub_s, 0.0)]))
+        q, w = q[1:], w[1:]
+        p_WT = plan.p_WT if np.all(np.isfinite(plan.p_WT)) else np.zeros(3)
+        R_WT = quat_to_matrix(q[-1])
+        mp, _ = mp_state(q, w, np.tile(p_WT, (len(q), 1)), np.zeros((len(q), 3)), geom.p_T_MP)
+        who = "plan's tumble prediction"
+    else:
+        R_WT, p_WT, mp, who = None, None, None, ""
+    if R_WT is not None:
+        _target_wireframe(ax, geom, R_WT, p_WT)
+        ax.plot(*mp.T, color="tab:orange", lw=1, label=f"mating point path ({who})")
+        ax.scatter(*mp[-1], color="tab:orange", marker="*", s=60, label="MP at plan end")
+        pts += [mp, p_WT[None]]
+    ax.set_xlabel("x_W [m]")
+    ax.set_ylabel("y_W [m]")
+    ax.set_zlabel("z_W [m]")
+    ax.set_title("(C) 3D path in W, Target at the plan's end", fontsize=9)
+    ax.legend(fontsize=7, loc="upper left")
+    _set_equal_3d(ax, np.vstack(pts))
+    fig.tight_layout()
+    _save(fig, rep, name)
+
+
+def tube_containment(data: SessionData) -> tuple[int, int]:
+    """(rows with |x - z| <= half-width on every axis, rows checked)."""
+    tb = data.tube
+    dev = np.abs(tb["x_W"] - tb["z_W"])
+    ok = np.all(np.isfinite(dev), axis=1) & np.all(np.isfinite(tb["tube_halfwidth"]), axis=1)
+    inside = np.all(dev[ok] <= tb["tube_halfwidth"][ok] * (1 + 1e-9), axis=1)
+    return int(inside.sum()), int(ok.sum())
+
+
+def fig_tube(data: SessionData, rep: Report) -> None:
+    name = "fig13_tube.png"
+    tb = data.tube
+    if tb is None or len(tb) < 2:
+        rep.skipped[name] = "needs flight/tube (tube MPC statuses)"
+        return
+    t = tb.t_s
+    fig, axs = plt.subplots(3, 3, figsize=(13, 9), sharex=True)
+    inside, n = tube_containment(data)
+    fig.suptitle(f"Tube MPC tracking in W: x in z + Z on {inside}/{n} steps "
+                 "(x solid, nominal z green, reference dashed, band z +- tube half-width)", fontsize=10)
+    labels = [("p", "m"), ("v", "m/s")]
+    for row in range(2):
+        for j in range(3):
+            c = 3 * row + j
+            ax = axs[row, j]
+            z, hw = tb["z_W"][:, c], tb["tube_halfwidth"][:, c]
+            ax.fill_between(t, z - hw, z + hw, color="tab:green", alpha=0.2, lw=0, label="z + Z (box)")
+            ax.plot(t, tb["x_W"][:, c], color="tab:red", lw=1.2, label="x (measured)")
+            ax.plot(t, z, color="tab:green", lw=1, label="z (nominal)")
+            ax.plot(t, tb["x_ref_W"][:, c], "k--", lw=0.9, label="x_ref (online-updated)")
+            ax.set_ylabel(f"{labels[row][0]}_{AXES[j]} [{labels[row][1]}]")
+            ax.grid(alpha=0.3)
+    axs[0, 0].legend(fontsize=7)
+    bu = tb["u_tightened_N"]
+    for j in range(3):
+        ax = axs[2, j]
+        ax.plot(t, tb["u_W"][:, j], color="tab:red", lw=1.2, label="u = v + K(x - z)")
+        ax.plot(t, tb["v_W"][:, j], color="tab:green", lw=1, label="v (nominal MPC)")
+        ax.plot(t, tb["u_W"][:, j] - tb["v_W"][:, j], color="tab:purple", lw=0.8, label="K(x - z) (disturbance rej.)")
+        if np.any(np.isfinite(bu)):
+            ax.step(t, bu[:, j], "k:", where="post", lw=0.9, label="tightened bound")
+            ax.step(t, -bu[:, 3 + j], "k:", where="post", lw=0.9)
+        ax.set_ylabel(f"u_{AXES[j]} [N]")
+        ax.set_xlabel("sim time [s]")
+        ax.grid(alpha=0.3)
+    axs[2, 0].legend(fontsize=7)
+    fig.tight_layout()
+    _save(fig, rep, name)
+
+
+def fig_timing(data: SessionData, rep: Report) -> None:
+    name = "timing.png"
+    if not data.timing:
+        rep.skipped[name] = "needs flight/timing"
+        return
+    tasks = sorted(data.timing.values(), key=lambda s: (s.processor, s.name))
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(13, 1.2 + 0.5 * len(tasks) + 2))
+    y = np.arange(len(tasks))
+    mx = np.array([np.nanmax(s.max_charged_s) if np.any(np.isfinite(s.max_charged_s)) else np.nan for s in tasks])
+    mean = np.array([s.mean_charged_s[-1] for s in tasks])
+    budget = np.array([s.budget_s for s in tasks])
+    period = np.array([s.period_s for s in tasks])
+    misses = [int(np.max(s.deadline_misses)) for s in tasks]
+    a1.barh(y, mx * 1e3, height=0.6, color="tab:orange", label="max charged")
+    a1.barh(y, mean * 1e3, height=0.35, color="tab:blue", label="mean charged")
+    a1.scatter(budget * 1e3, y, marker="|", s=300, color="k", label="budget", zorder=3)
+    a1.scatter(period * 1e3, y, marker="|", s=300, color="tab:gray", label="period", zorder=3)
+    for yi, m, s in zip(y, misses, tasks, strict=True):
+        text = f"{m} miss{'es' if m != 1 else ''}, {int(s.runs[-1])} runs"
+        a1.annotate(text, (1, yi), xycoords=("axes fraction", "data"),
+                    xytext=(4, 0), textcoords="offset points", va="center", fontsize=7,
+                    color="tab:red" if m else "k")
+    a1.set_yticks(y, [f"{s.name} ({s.processor})" for s in tasks])
+    a1.set_xscale("log")
+    a1.set_xlabel("charged time per run [ms] (host CPU time x slowdown)")
+    a1.legend(fontsize=7, loc="lower right")
+    a1.grid(alpha=0.3, axis="x")
+    for s in tasks:
+        a2.step(s.t_s, s.deadline_misses, where="post", label=s.name)
+    a2.set_xlabel("sim time [s]")
+    a2.set_ylabel("deadline misses (cumulative) [1]")
+    a2.yaxis.set_major_locator(matplotlib.ticker.MaxNLocator(integer=True))
+    a2.legend(fontsize=7)
+    a2.grid(alpha=0.3)
+    tm = data.timing_meta
+    slow = "" if tm is None else (f" (LLP slowdown {tm['llp_slowdown'][-1]:g}, MLP {tm['mlp_slowdown'][-1]:g}, "
+                                  f"{tm['mode'][-1]})")
+    fig.suptitle("Timing budgets per task" + slow, fontsize=10)
+    fig.tight_layout()
+    _save(fig, rep, name)
+
+
+# ----------------------------------------------------------------------------- headline numbers
+
+
+def headline(data: SessionData, geom: TargetGeometry) -> dict[str, object]:
+    h: dict[str, object] = {}
+    t0, t1 = data.t_range_s
+    h["session_duration_s"] = round(t1 - t0, 3)
+    h["complete_file"] = data.complete
+    h["messages"] = sum(data.counts.values())
+    t_snap = snap_time(data)
+    if t_snap is not None:
+        h["snap_t_s"] = round(t_snap, 3)
+    tr = data.truth
+    if tr is not None and data.plans:
+        plan = data.plans[-1]
+        t_mp = min(plan.t_end_s, float(tr.t_s[-1]))
+        t_used, e_p, e_v = mp_error(data, t_mp, geom.p_T_MP)
+        h["mp_t_s"] = round(t_used, 3)
+        h["mp_pos_err_cm"] = round(100 * e_p, 2)
+        h["mp_vel_err_mm_s"] = round(1000 * e_v, 2)
+        t_used, e_p, e_v = mp_error(data, float(tr.t_s[-1]), geom.p_T_MP)
+        h["mp_pos_err_end_cm"] = round(100 * e_p, 2)
+        h["mp_vel_err_end_mm_s"] = round(1000 * e_v, 2)
+    if tr is not None:
+        c = tr["clearance_m"]
+        if np.any(np.isfinite(c)):
+            i = int(np.nanargmin(c))
+            h["min_clearance_m"] = round(float(c[i]), 4)
+            h["min_clearance_t_s"] = round(float(tr.t_s[i]), 3)
+        h["collision_samples"] = int(np.sum(tr["collision"]))
+    if data.nav is not None and tr is not None:
+        nav = data.nav
+        dp = np.linalg.norm(nav["p_WC"] - interp_rows(nav.t_s, tr.t_s, tr["p_WC"]), axis=1)
+        dv = np.linalg.norm(nav["v_WC"] - interp_rows(nav.t_s, tr.t_s, tr["v_WC"]), axis=1)
+        da = rotation_error_deg(nearest_rows(nav.t_s, tr.t_s, tr["q_WC"]), nav["q_WC"])
+        h["chaser_pos_err_median_cm"] = round(100 * float(np.nanmedian(dp)), 2)
+        h["chaser_vel_err_median_mm_s"] = round(1000 * float(np.nanmedian(dv)), 2)
+        h["chaser_att_err_median_deg"] = round(float(np.nanmedian(da)), 3)
+    if data.target_estimate is not None and tr is not None and t_snap is not None:
+        t_e, q_e, w_e = target_estimate_rows(data)
+        after = t_e >= t_snap
+        att = rotation_error_deg(nearest_rows(t_e[after], tr.t_s, tr["q_WT"]), q_e[after])
+        we = np.linalg.norm(w_e[after] - interp_rows(t_e[after], tr.t_s, tr["w_T"]), axis=1)
+        if np.any(np.isfinite(att)):
+            h["target_att_err_median_deg"] = round(float(np.nanmedian(att)), 3)
+        if np.any(np.isfinite(we)):
+            h["target_rate_err_median_deg_s"] = round(float(np.degrees(np.nanmedian(we))), 4)
+    if data.tube is not None:
+        inside, n = tube_containment(data)
+        h["tube_contained_steps"] = f"{inside}/{n}"
+        h["tube_infeasible_steps"] = int(np.sum(~data.tube["feasible"].astype(bool)))
+    if data.timing:
+        per = {name: int(np.max(s.deadline_misses)) for name, s in data.timing.items()}
+        h["deadline_misses"] = sum(per.values())
+        h["deadline_misses_per_task"] = per
+    h["events"] = len(data.events)
+    warn = [e for e in data.events if e.severity in ("WARNING", "ERROR", "FATAL")]
+    h["events_warning_or_worse"] = len(warn)
+    if data.status is not None:
+        h["final_mission_state"] = str(data.status["state_name"][-1]).removeprefix("MISSION_")
+    return h
+
+
+LABELS = {
+    "session_duration_s": "session duration [s]",
+    "complete_file": "file complete (False: salvaged)",
+    "messages": "messages read",
+    "snap_t_s": "principal axes found (snap) [s]",
+    "mp_t_s": "MP error evaluated at (end of last plan) [s]",
+    "mp_pos_err_cm": "final MP position error [cm]",
+    "mp_vel_err_mm_s": "final MP velocity error, seen in T [mm/s]",
+    "mp_pos_err_end_cm": "MP position error at session end [cm]",
+    "mp_vel_err_end_mm_s": "MP velocity error at session end [mm/s]",
+    "min_clearance_m": "minimum clearance from truth [m]",
+    "min_clearance_t_s": "minimum clearance at [s]",
+    "collision_samples": "truth samples in collision",
+    "chaser_pos_err_median_cm": "Chaser position error, median [cm]",
+    "chaser_vel_err_median_mm_s": "Chaser velocity error, median [mm/s]",
+    "chaser_att_err_median_deg": "Chaser attitude error, median [deg]",
+    "target_att_err_median_deg": "Target attitude error after snap, median [deg]",
+    "target_rate_err_median_deg_s": "Target rate error after snap, median [deg/s]",
+    "tube_contained_steps": "tube MPC steps with x in z + Z",
+    "tube_infeasible_steps": "tube MPC infeasible steps",
+    "deadline_misses": "deadline misses (all tasks)",
+    "deadline_misses_per_task": "deadline misses per task",
+    "events": "events",
+    "events_warning_or_worse": "events of severity warning or worse",
+    "final_mission_state": "final mission state",
+}
+
+
+def write_index(data: SessionData, rep: Report) -> Path:
+    lines = [f"# Session report: `{Path(data.path).name}`", ""]
+    if not data.complete:
+        lines += [f"**Salvaged** from a cut file ({data.salvage_error}); data up to the last complete chunk.", ""]
+    lines += ["## Headline numbers", "", "| quantity | value |", "|---|---|"]
+    for k, v in rep.headline.items():
+        lines.append(f"| {LABELS.get(k, k)} | {v} |")
+    lines += ["", "## Figures", ""]
+    for fname, caption in rep.figures.items():
+        lines += [f"### {caption}", "", f"![{caption}]({fname})", ""]
+    if rep.skipped:
+        lines += ["## Not drawn", ""]
+        lines += [f"- `{f}` ({FIGURES[f]}): skipped, {why}" for f, why in rep.skipped.items()]
+        lines.append("")
+    if rep.notes:
+        lines += ["## Notes", ""] + [f"- {n}" for n in rep.notes] + [""]
+    lines += ["## Streams", "", "| key | messages |", "|---|---|"]
+    lines += [f"| `{k}` | {n} |" for k, n in sorted(data.counts.items())]
+    lines += ["", "## Events", ""]
+    if data.events:
+        lines += ["| t [s] | stream | severity | component | code | reason |", "|---|---|---|---|---|---|"]
+        shown = data.events[:200]
+        for e in shown:
+            reason = e.reason.replace("|", "/").replace("\n", " ")
+            lines.append(f"| {e.t_s:.3f} | {e.topic} | {e.severity} | {e.component} | {e.code} | {reason} |")
+        if len(data.events) > len(shown):
+            lines.append(f"\n({len(data.events) - len(shown)} more events not listed)")
+    else:
+        lines.append("No events recorded.")
+    out = rep.out_dir / "index.md"
+    out.write_text("\n".join(lines) + "\n")
+    return out
+
+
+def make_report(session: str | Path, out_dir: str | Path | None = None) -> Report:
+    """Write the figures and index.md for one session; returns what was written and skipped."""
+    session = Path(session)
+    out = Path(out_dir) if out_dir else session.with_name(session.stem + "_report")
+    out.mkdir(parents=True, exist_ok=True)
+    data = load_session(session)
+    rep = Report(out)
+    geom = target_geometry(data)
+    if data.undecodable:
+        rep.notes.append(f"{data.undecodable} messages did not decode and were left out")
+    for name, fn in (("fig10_estimates.png", lambda: fig_estimates(data, rep)),
+                     ("fig08_polhode.png", lambda: fig_polhode(data, rep)),
+                     ("fig11_plan.png", lambda: fig_plan(data, rep, geom)),
+                     ("fig13_tube.png", lambda: fig_tube(data, rep)),
+                     ("timing.png", lambda: fig_timing(data, rep))):
+        try:
+            fn()
+        except Exception as exc:  # noqa: BLE001 - one bad figure must not cost the others
+            plt.close("all")
+            rep.skipped[name] = f"failed: {type(exc).__name__}: {exc}"
+    try:
+        rep.headline = headline(data, geom)
+    except Exception as exc:  # noqa: BLE001
+        rep.notes.append(f"headline numbers incomplete: {type(exc).__name__}: {exc}")
+    write_index(data, rep)
+    return rep
+
+
+def _fmt(v) -> str:
+    return f"{v:.4g}" if isinstance(v, float) and math.isfinite(v) else str(v)
+
+
+def main(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(prog="rdv replay report", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("session", help="MCAP session file (a cut file is salvaged)")
+    parser.add_argument("--out", default=None, help="output directory (default: <session>_report next to it)")
+    args = parser.parse_args(argv)
+    if not Path(args.session).is_file():
+        parser.error(f"session file not found: {args.session}")
+    rep = make_report(args.session, args.out)
+    print(f"rdv replay report: {len(rep.figures)} figures in {rep.out_dir} (index.md)")
+    for f, why in rep.skipped.items():
+        print(f"  skipped {f}: {why}")
+    for k in ("mp_pos_err_cm", "mp_vel_err_mm_s", "min_clearance_m", "deadline_misses"):
+        if k in rep.headline:
+            print(f"  {LABELS[k]}: {_fmt(rep.headline[k])}")
+    return 0
