@@ -179,6 +179,13 @@ class FlightConfig:
     # point of C in W [m] (None: hold where navigation first puts C).
     p_WT_prior: tuple[float, float, float] = (0.0, -0.75, 0.0)
     p_WC_hold: tuple[float, float, float] | None = None
+    # The 5 Hz LLP force law: "pd" (placeholder station keeping) or "tube_mpc" (the tube MPC of
+    # flight/control/mpc.py on a constant hold reference, with the PD law as its degraded fallback).
+    tracker: str = field(default="pd", metadata={"choices": ("pd", "tube_mpc")})
+    # Disturbance bound the station-keeping tube is designed for, [p (3) m, v (3) m/s] per step.
+    hold_w_max: tuple[float, float, float, float, float, float] = field(
+        default=(0.005, 0.005, 0.005, 0.001, 0.001, 0.001), metadata=nonneg("m, m/s")
+    )
     mpc: TubeMpcConfig = field(default_factory=TubeMpcConfig)  # flight/control/config.py
     planner: PlannerConfig = field(default_factory=PlannerConfig)  # flight/planning/config.py
     slam: SlamConfig = field(default_factory=SlamConfig)  # flight/estimation/config.py

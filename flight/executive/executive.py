@@ -150,6 +150,8 @@ class FlightExecutive:
         # tube MPC: (t, nav, mode, p_ref_W) -> ForceCommand; the PD law stays its degraded fallback
         self.tracker_fn: Callable[[int, NavEstimate, Mode, np.ndarray], ForceCommand | None] | None = None
         self._build_scheduler(cpu_clock_ns)
+        if cfg.tracker == "tube_mpc":
+            self._install_tube_mpc()
 
     # ------------------------------------------------------------------ wiring
     def _build_scheduler(self, cpu_clock_ns) -> None:
@@ -173,6 +175,29 @@ class FlightExecutive:
         ]
         kw = {} if cpu_clock_ns is None else {"cpu_clock_ns": cpu_clock_ns}
         self.sched = Scheduler(tasks, mode=tc.mode, llp_slowdown=tc.llp_slowdown, mlp_slowdown=tc.mlp_slowdown, **kw)
+
+    def _install_tube_mpc(self) -> None:
+        """Station keeping with the tube MPC: a constant reference at the hold point."""
+        from flight.control.mpc import TubeMpc
+        from flight.control.tube import tighten
+
+        r = tighten(self.cfg.mpc.tube, np.asarray(self.cfg.hold_w_max, float))
+        mpc = TubeMpc(self.cfg.mpc, r if r.feasible else None)
+        if mpc.design is None:
+            self._event("error", "executive", "TUBE_INFEASIBLE", f"station-keeping tube: {r.reason}; using PD")
+            return
+        N = mpc.N
+        u_ref = np.zeros((N, 3))
+
+        def track(t_ns: int, nav: NavEstimate, mode: Mode, p_ref: np.ndarray) -> ForceCommand:
+            x_ref = np.tile(np.r_[p_ref, 0.0, 0.0, 0.0], (N + 1, 1))
+            out = mpc.step(t_ns, np.r_[nav.p_WC, nav.v_WC], x_ref, u_ref)
+            for e in out.events:
+                self._event("warning", "tube_mpc", e.code.upper(), e.detail)
+            return ForceCommand(t_ns, out.u_W, mode, p_ref.copy(), out.status != "ok")
+
+        self.mpc = mpc
+        self.tracker_fn = track
 
     # ------------------------------------------------------------------ inputs
     def add_imu(self, t_sample_ns: int, a_C: np.ndarray, w_C: np.ndarray) -> None:

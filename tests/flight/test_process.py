@@ -192,3 +192,11 @@ def test_failing_tracker_plugin_falls_back_to_the_pd_law():
     assert r.exceptions + r.degraded_runs >= r.runs  # every release either failed over or ran degraded
     assert any(e.code == "EXCEPTION" and "QP infeasible" in e.reason for e in events)
     assert errs.max() < 0.05 and ex.coord.state == State.IDLE
+
+
+def test_tube_mpc_station_keeping_option():
+    ex, errs, _, _ = closed_loop(20.0, {"mode": "deterministic"}, {"tracker": "tube_mpc"})
+    assert ex.mpc.counters["ok"] > 0 and ex.mpc.counters["safe_hold"] == 0
+    r = by_name(ex)["tracker"]
+    assert r.exceptions == 0 and r.deadline_misses == 0
+    assert errs.max() < 0.05
