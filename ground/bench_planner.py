@@ -92,6 +92,7 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--queries", type=int, help="number of random Target queries")
     ap.add_argument("--lut-entries", type=int, help="LUT size")
     ap.add_argument("--lut", help="use this LUT file instead of building one (no build timing)")
+    ap.add_argument("--save-lut", help="also write the built LUT to this path")
     args = ap.parse_args(argv)
     quick = args.quick
     cfg = LutBuildConfig()
@@ -124,6 +125,8 @@ def main(argv: list[str]) -> int:
                 lut, lut_build_s = build_lut(cfg, out=Path(tmp) / "lut.npz", log=log)
             else:
                 lut_build_s = build_s[2]
+            if args.save_lut:
+                lut.save(args.save_lut)
         planner = Planner(cfg.planner, clock=time.perf_counter)
         lut.check_scenario(np.asarray(cfg.J_T), cfg.planner.t_f_s, cfg.planner.n_free, cfg.planner.degree)
         # Warm-up: build the compiled CasADi functions outside the timed queries.
@@ -171,7 +174,10 @@ def main(argv: list[str]) -> int:
         "cpu_count": os.cpu_count(),
     }
     if quick:
-        out["note"] = f"quick mode: {lut.n_entries}-entry LUT, {n_q} queries per set; not the 1000-query figure"
+        out["note"] = (
+            f"quick mode: {lut.n_states}-state LUT ({lut.n_entries} rows), {n_q} queries per set; "
+            "not the 1000-query figure"
+        )
     print(json.dumps(out))
     return 0
 

@@ -110,14 +110,18 @@ class Lut:
         mj = json.dumps(meta, sort_keys=True)
         return cls(arrs, meta, content_hash(arrs, mj))
 
-    def save(self, path: str | Path) -> Path:
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
+    def to_bytes(self) -> bytes:
+        """The file content (for a ground queryable serving LUTs by hash)."""
         mj = json.dumps(self.meta, sort_keys=True)
         buf = io.BytesIO()
         np.savez(buf, meta_json=np.array(mj), content_hash=np.array(self.hash), **self.arrays)
+        return buf.getvalue()
+
+    def save(self, path: str | Path) -> Path:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_suffix(path.suffix + ".tmp")
-        tmp.write_bytes(buf.getvalue())
+        tmp.write_bytes(self.to_bytes())
         tmp.replace(path)
         return path
 
@@ -222,27 +226,36 @@ def load_lut(path: str | Path, expected_hash: str | None = None) -> Lut:
     """Read a LUT file; refuse a format version or content hash that does not match (naming both)."""
     path = Path(path)
     try:
-        with np.load(path, allow_pickle=False) as z:
-            files = {k: z[k] for k in z.files}
+        data = path.read_bytes()
     except FileNotFoundError:
         raise LutError(f"LUT file {path} not found") from None
-    except (OSError, ValueError) as exc:
+    except OSError as exc:
         raise LutError(f"LUT file {path} unreadable: {exc}") from None
+    return lut_from_bytes(data, expected_hash, str(path))
+
+
+def lut_from_bytes(data: bytes, expected_hash: str | None = None, name: str = "LUT bytes") -> Lut:
+    """Decode LUT file content (from disk or a ground reply) with the same refusals as `load_lut`."""
+    try:
+        with np.load(io.BytesIO(data), allow_pickle=False) as z:
+            files = {k: z[k] for k in z.files}
+    except (OSError, ValueError, EOFError) as exc:
+        raise LutError(f"LUT {name} unreadable: {exc}") from None
     if "meta_json" not in files or "content_hash" not in files:
-        raise LutError(f"LUT file {path} lacks meta_json/content_hash: not a LUT")
+        raise LutError(f"LUT {name} lacks meta_json/content_hash: not a LUT")
     mj = str(files.pop("meta_json"))
     recorded = str(files.pop("content_hash"))
     meta = json.loads(mj)
     version = meta.get("format_version")
     if version != FORMAT_VERSION:
-        raise LutError(f"LUT {path}: format_version {version} in the file, this planner reads {FORMAT_VERSION}")
+        raise LutError(f"LUT {name}: format_version {version} in the file, this planner reads {FORMAT_VERSION}")
     arrays = {k: files[k] for k in ARRAY_KEYS if k in files}
     missing = [k for k in ARRAY_KEYS if k not in arrays]
     if missing:
-        raise LutError(f"LUT {path}: arrays missing {missing}")
+        raise LutError(f"LUT {name}: arrays missing {missing}")
     actual = content_hash(arrays, mj)
     if actual != recorded:
-        raise LutError(f"LUT {path}: content hash {actual} does not match the recorded hash {recorded}")
+        raise LutError(f"LUT {name}: content hash {actual} does not match the recorded hash {recorded}")
     if expected_hash is not None and actual != expected_hash:
-        raise LutError(f"LUT {path}: content hash {actual}, expected {expected_hash}")
+        raise LutError(f"LUT {name}: content hash {actual}, expected {expected_hash}")
     return Lut(arrays, meta, actual)

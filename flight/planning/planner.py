@@ -1,20 +1,22 @@
 """Online approach planner (paper section 3.3): B-spline NLP to the mating point of a tumbling Target.
 
-`Planner.plan(query, warm)` is a pure computation: no I/O; host time is read only through the
+`Planner.plan(query, lut=...)` is a pure computation: no I/O; host time is read only through the
 clock callable passed in at construction (the executive's CPU clock, or none).
 
 Inputs: a `PlanQuery` (nominal Target estimate q_WT0, w_T0, J_T, p_WT at t_estimate_ns; the
-Chaser state; optionally the MP and t_f) and an optional `WarmStart` from the LUT.
+Chaser state; optionally the MP and t_f) and optionally the loaded `Lut` (or one `WarmStart`).
 Output: a `PlanResult` with a `SolverReport` always, and a `Plan` only when the independent
 fine-grid check (not the solver's flag) finds every constraint satisfied.
 
-Start time: the approach may begin after one of the configured delays. A warm start brings its
-delay from the LUT; a cold start tries the delays in order of how squarely the MP faces the
-Chaser at arrival (a straight-line guess is then least likely to cross the Target), up to
-`max_cold_tries`, and keeps the first independently feasible solution.
+Start time: the approach may begin after one of the configured delays (the Chaser holds at
+rest until then). Delays failing the pre-checks are dropped; the rest are ordered by expected
+cost: the minimum-energy lower bound of each window (a closed form), raised to the cost of the
+LUT's nearest row where that row is a close match. The first `max_cold_tries` delays are solved
+in that order (from the close LUT row's solution, else from the minimum-energy spline), then
+detour guesses at the best delays; the first independently feasible solution is kept.
 
 Solver: NLopt SLSQP with the analytic/algorithmic gradients of `constraints.ApproachProblem`
-(see `ground/bench_planner.py` and docs for the SLSQP vs IPOPT measurement).
+(`flight/planning/README.md` has the SLSQP vs IPOPT measurement).
 """
 
 from __future__ import annotations

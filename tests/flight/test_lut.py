@@ -47,6 +47,14 @@ def test_round_trip_and_hash(tmp_path):
     assert other.hash != lut.hash
 
 
+def test_bytes_round_trip_for_ground_transport():
+    lut = Lut.from_entries(_arrays())
+    back = lutmod.lut_from_bytes(lut.to_bytes(), expected_hash=lut.hash)
+    assert back.hash == lut.hash
+    with pytest.raises(LutError):
+        lutmod.lut_from_bytes(b"not a lut")
+
+
 def test_tampered_content_refused_naming_both_hashes(tmp_path):
     lut = Lut.from_entries(_arrays())
     path = lut.save(tmp_path / "lut.npz")
