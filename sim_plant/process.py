@@ -41,6 +41,7 @@ class _Latest:
         self._cv = threading.Condition()
         self._cmd: msgs.PmcCommand | None = None
         self.acked = -1
+        self.acked_cmd_seq = 0  # PmcCommand seq the latest TickAck vouches for (0 = none)
         self.commands_received = 0
 
     def on_cmd(self, m: msgs.PmcCommand) -> None:
@@ -51,18 +52,25 @@ class _Latest:
 
     def on_ack(self, m: msgs.TickAck) -> None:
         with self._cv:
-            self.acked = max(self.acked, int(m.tick))
+            if int(m.tick) >= self.acked:
+                self.acked = int(m.tick)
+                self.acked_cmd_seq = int(m.pmc_cmd_seq)
             self._cv.notify_all()
 
     def take_cmd(self, t_ns: int | None = None, grace_s: float = 0.0) -> msgs.PmcCommand | None:
-        """The newest command (then cleared). With t_ns, first wait up to grace_s for one stamped
-        at or after t_ns: Zenoh runs the ack and command callbacks on different threads, so the
-        command flight sent before its ack may still be on its way into this process."""
+        """The newest command (then cleared). With t_ns, first wait up to grace_s for the command the
+        ack names (its `pmc_cmd_seq`), or, if the ack names none, one stamped at or after t_ns: Zenoh
+        runs the ack and command callbacks on different threads, so the command flight sent before
+        its ack may still be on its way into this process."""
         with self._cv:
             if t_ns is not None and grace_s > 0:
-                self._cv.wait_for(
-                    lambda: self._cmd is not None and self._cmd.header.t_sample_ns >= t_ns, timeout=grace_s
-                )
+                want = self.acked_cmd_seq
+                if want:
+                    self._cv.wait_for(lambda: self._cmd is not None and self._cmd.header.seq >= want, timeout=grace_s)
+                else:
+                    self._cv.wait_for(
+                        lambda: self._cmd is not None and self._cmd.header.t_sample_ns >= t_ns, timeout=grace_s
+                    )
             m, self._cmd = self._cmd, None
             return m
 
@@ -124,18 +132,19 @@ class PlantProcess:
     def publish(self, out: PlantOutput, tick: int) -> None:
         t = out.t_ns
         p = self.pub
+        tk = msgs.ClockTick(tick=tick, t_ns=t, dt_ns=self.plant.tick_ns, lockstep=self.lockstep)
         if out.imu is not None:
-            p["imu"].put(wire.imu_msg(out.imu), t_pub_ns=t)
+            tk.imu_seq = p["imu"].put(wire.imu_msg(out.imu), t_pub_ns=t)
         if out.hazcam is not None:
             self._frame_id += 1
-            p["hazcam"].put(wire.hazcam_msg(out.hazcam, self._frame_id, self.plant.hazcam.rmax), t_pub_ns=t)
+            tk.hazcam_seq = p["hazcam"].put(wire.hazcam_msg(out.hazcam, self._frame_id, self.plant.hazcam.rmax),
+                                            t_pub_ns=t)
         if out.localization is not None:
-            p["localization"].put(wire.localization_msg(out.localization), t_pub_ns=t)
+            tk.localization_seq = p["localization"].put(wire.localization_msg(out.localization), t_pub_ns=t)
         p["pmc_telemetry"].put(wire.pmc_telemetry_msg(out.pmc), t_pub_ns=t)
         p["truth"].put(wire.truth_msg(out.truth), t_pub_ns=t)
         for e in out.events:
             p["events"].put(wire.event_msg(e), t_pub_ns=t)
-        tk = msgs.ClockTick(tick=tick, t_ns=t, dt_ns=self.plant.tick_ns, lockstep=self.lockstep)
         tk.header.t_sample_ns = t
         p["clock"].put(tk, t_pub_ns=t)
 

@@ -73,11 +73,16 @@ def truth_msg(s: TruthState) -> msgs.TruthState:
     m = msgs.TruthState(
         clearance_m=c.target_clearance_m,
         wall_clearance_m=c.wall_clearance_m,
-        collision=bool(c.target_collision or c.wall_collision),  # any contact; events say which
+        collision=bool(c.target_collision or c.wall_collision),  # any contact
+        collision_target=bool(c.target_collision),
+        collision_wall=bool(c.wall_collision),
     )
     m.header.t_sample_ns = s.t_ns
     for name in ("p_WC", "v_WC", "w_C", "p_WT", "v_WT", "w_T", "F_C", "tau_C"):
         set_vec3(getattr(m, name), getattr(s, name))
+    set_vec3(m.b_acc_C, s.accel_bias_C)
+    set_vec3(m.b_gyro_C, s.gyro_bias_C)
+    set_vec3(m.f_C, s.specific_force_C)
     set_quat(m.q_WC, s.q_WC)
     set_quat(m.q_WT, s.q_WT)
     return m
