@@ -1,4 +1,4 @@
-"""Approach NLP: gradients vs finite differences, constraint functions vs brute force, collision vs sampling."""
+"""Approach NLP: gradients vs finite differences, constraints vs brute force, collision vs sampling."""
 
 import numpy as np
 import pytest
@@ -71,9 +71,11 @@ def test_constraint_values_match_brute_force(planner):
     np.testing.assert_allclose(g["pos"][: 3 * (len(t) - 2)], (p[1:-1] - lim.hi_W).ravel(), atol=1e-12)
     # Torque: line-of-sight rate by finite differences of the pointing direction.
     h = 1e-3
+
     def u_at(tt):
         d = prob.p_WT[0] - spl(tt)
         return d / np.linalg.norm(d, axis=-1, keepdims=True)
+
     tt = t[1:-1]
     u, up, um = u_at(tt), u_at(tt + h), u_at(tt - h)
     w = np.cross(u, (up - um) / (2 * h))
@@ -165,3 +167,24 @@ def test_fast_propagation_matches_flight_model():
     qr, wr = propagate(q0, w0, J_ENVISAT, t, max_step_s=0.01)
     np.testing.assert_allclose(q, qr, atol=1e-7)
     np.testing.assert_allclose(w, wr, atol=1e-9)
+
+
+def test_fcl_backend_matches_analytic_collision_rows(planner):
+    prob, x = _problem(planner, seed=4)
+    prob_f = ApproachProblem(
+        planner.cfg,
+        planner.geom,
+        planner.basis,
+        planner.energy,
+        prob.R_WT,
+        prob.p_WT,
+        prob.v_WT,
+        prob.bc,
+        FclTarget(planner.geom),
+    )
+    g, J = prob.constraints(x)
+    gf, Jf = prob_f.constraints(x)
+    col = prob.split(np.arange(prob.n_con))["collision"]
+    np.testing.assert_allclose(gf[col], g[col], atol=1e-3)  # rows are scaled by 1/0.1 m
+    near = g[col] > -3.0  # within 0.3 m of contact: normals well defined and compared
+    np.testing.assert_allclose(Jf[col][near], J[col][near], atol=1e-2 * np.abs(J[col]).max())

@@ -16,9 +16,7 @@ def test_sample_tumbles_distribution():
 
 
 def test_tiny_dask_build_and_resume(tmp_path):
-    cfg = LutBuildConfig(
-        n_entries=2, chunk_size=1, n_workers=1, build_delays_s=[0.0, 20.0, 40.0, 60.0], detour_m=0.0
-    )
+    cfg = LutBuildConfig(n_entries=2, chunk_size=1, n_workers=1, build_delays_s=[0.0, 20.0, 40.0, 60.0], detour_m=0.0)
     out = tmp_path / "lut.npz"
     logs = []
     lut, wall = build_lut(cfg, out=out, processes=False, log=logs.append)
@@ -38,3 +36,10 @@ def test_tiny_dask_build_and_resume(tmp_path):
 def test_cli_bad_config_names_field(tmp_path, capsys):
     rc = cli(["--set", "lut.n_entries=0", "--out", str(tmp_path / "x.npz")])
     assert rc == 2 and "lut.n_entries" in capsys.readouterr().err
+
+
+def test_cli_config_file_unknown_key_names_field(tmp_path, capsys):
+    cfgfile = tmp_path / "lut.yaml"
+    cfgfile.write_text("lut:\n  n_entries: 2\n  planner:\n    t_f_seconds: 60\n")
+    rc = cli(["--config", str(cfgfile)])
+    assert rc == 2 and "lut.planner.t_f_seconds" in capsys.readouterr().err
