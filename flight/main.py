@@ -46,7 +46,7 @@ def main(argv: list[str] | None = None) -> int:
             bus,
             clock=scenario.common.clock,
             duration_s=args.duration_s,
-            peer_timeout_s=scenario.common.bus.connect_timeout_s or 30.0,
+            peer_timeout_s=max(120.0, scenario.common.bus.connect_timeout_s),  # the plant may start later
             stop=stop,
             log=lambda s: print(s, file=sys.stderr),
         )

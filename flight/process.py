@@ -124,6 +124,7 @@ class FlightProcess:
         duration_s: float | None = None,
         imu_wait_s: float = 0.5,
         idle_exit_s: float = 10.0,
+        linger_s: float = 2.0,
         peer_timeout_s: float = 30.0,
         stop: threading.Event | None = None,
         log: Callable[[str], None] = print,
@@ -136,6 +137,7 @@ class FlightProcess:
         self.end_ns = None if duration_s is None else int(round(duration_s * NS_PER_S))
         self.imu_wait_s = imu_wait_s
         self.idle_exit_s = idle_exit_s
+        self.linger_s = linger_s
         self.peer_timeout_s = peer_timeout_s
         self.stop = stop or threading.Event()
         self.log = log
@@ -165,6 +167,7 @@ class FlightProcess:
         self._publish_events([ExecEvent(0, "info", "flight", "STARTED", self._started_text())])
         last_tick_wall = time.monotonic()
         seen_tick = False
+        done_wall: float | None = None
         while not self.stop.is_set():
             with self.inbox.cv:
                 self.inbox.cv.wait_for(
@@ -174,8 +177,14 @@ class FlightProcess:
                 ticks, self.inbox.ticks = self.inbox.ticks, []
                 done = self.inbox.plant_done
             if not ticks and done is not None:
-                self.log(f"flight: the plant ended the run ({done}); exiting")
-                break
+                # Let the plant close first (a launcher that stops everything when flight exits
+                # would otherwise interrupt the plant's shutdown).
+                if done_wall is None:
+                    done_wall = time.monotonic()
+                if time.monotonic() - done_wall > self.linger_s:
+                    self.log(f"flight: the plant ended the run ({done}); exiting")
+                    break
+                continue
             if not ticks:
                 self._idle()
                 waited = time.monotonic() - last_tick_wall
