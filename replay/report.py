@@ -241,17 +241,24 @@ def _fit_central_conic(x: np.ndarray, y: np.ndarray) -> tuple[float, float] | No
     return float(coef[0]), float(coef[1])
 
 
-def fig_polhode(data: SessionData, rep: Report) -> None:
-    name = "fig08_polhode.png"
+@dataclass
+class Polhode:
+    t_s: np.ndarray
+    w_G: np.ndarray              # (N, 3) [rad/s] measured, in G
+    w_P: np.ndarray              # (N, 3) [rad/s] the same rotated into the estimated P
+    truth_P: np.ndarray | None   # (N, 3) [rad/s] true w_T in the true P (sign member matching w_P)
+    source: str                  # where R_GP came from
+
+
+def aligned_polhode(data: SessionData) -> tuple[Polhode | None, str]:
+    """The polhode before and after alignment (paper Fig. 8), or None and why not."""
     est = data.target_estimate
     if est is None:
-        rep.skipped[name] = "needs flight/target_estimate"
-        return
+        return None, "needs flight/target_estimate"
     ok = np.all(np.isfinite(est["w_G"]), axis=1)
     t, w_G = est.t_s[ok], est["w_G"][ok]
     if len(w_G) < 10:
-        rep.skipped[name] = f"only {len(w_G)} angular velocity samples in G"
-        return
+        return None, f"only {len(w_G)} angular velocity samples in G"
     q_gp = est["q_GP"][np.all(np.isfinite(est["q_GP"]), axis=1)]
     J_T = target_inertia(data)
     if len(q_gp):
@@ -260,8 +267,7 @@ def fig_polhode(data: SessionData, rep: Report) -> None:
     else:
         res = principal_axes(t, w_G, J_T)
         if not res.ok:
-            rep.skipped[name] = f"no q_GP in the session and the polhode fit failed: {res.reason}"
-            return
+            return None, f"no q_GP in the session and the polhode fit failed: {res.reason}"
         R_GP = res.R_GP
         source = "R_GP recomputed here (flight.estimation.polhode)"
     w_P = w_G @ R_GP
@@ -277,6 +283,24 @@ def fig_polhode(data: SessionData, rep: Report) -> None:
             cands = [wt @ V @ K for K in KLEIN]
             errs = [np.nanmean(np.linalg.norm(c[good] - w_P[good], axis=1)) for c in cands]
             truth_P = cands[int(np.argmin(errs))]
+    return Polhode(t, w_G, w_P, truth_P, source), ""
+
+
+def conic_kind(x: np.ndarray, y: np.ndarray) -> tuple[str, tuple[float, float] | None]:
+    conic = _fit_central_conic(x, y)
+    if conic is None:
+        return "none", None
+    a, b = conic
+    return ("ellipse" if a > 0 and b > 0 else ("hyperbola" if a * b < 0 else "none")), conic
+
+
+def fig_polhode(data: SessionData, rep: Report) -> None:
+    name = "fig08_polhode.png"
+    ph, why = aligned_polhode(data)
+    if ph is None:
+        rep.skipped[name] = why
+        return
+    w_G, w_P, truth_P, source = ph.w_G, ph.w_P, ph.truth_P, ph.source
     k = 180 / np.pi
     fig = plt.figure(figsize=(12, 9))
     fig.suptitle(f"Target polhode (deg/s): measured in G, aligned to P; {source}", fontsize=10)
@@ -295,11 +319,9 @@ def fig_polhode(data: SessionData, rep: Report) -> None:
         if truth_P is not None:
             ax.plot(truth_P[:, i] * k, truth_P[:, j] * k, "-", color="tab:orange", lw=1.2, zorder=3,
                     label="truth (true P)")
-        conic = _fit_central_conic(w_P[:, i] * k, w_P[:, j] * k)
-        kind = ""
+        kind, conic = conic_kind(w_P[:, i] * k, w_P[:, j] * k)
         if conic is not None:
             a, b = conic
-            kind = "ellipse" if a > 0 and b > 0 else ("hyperbola" if a * b < 0 else "none")
             lim = 1.3 * max(np.max(np.abs(w_P[:, [i, j]] * k)), 1e-6)
             gx, gy = np.meshgrid(np.linspace(-lim, lim, 300), np.linspace(-lim, lim, 300))
             ax.contour(gx, gy, a * gx**2 + b * gy**2, levels=[1.0], colors="k", linewidths=0.8, linestyles="--")
