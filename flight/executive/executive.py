@@ -142,6 +142,7 @@ class FlightExecutive:
         self._events: list[ExecEvent] = []
         self._event_counts: dict[tuple[str, str], int] = {}
         self._status_changed = True
+        self._tracker_stale = False
         self._t_ns = 0
         self._wall_ns: int | None = None
         # Plug-in points for the later issues (each called inside its task, so it is charged):
@@ -342,7 +343,12 @@ class FlightExecutive:
             # no attitude knowledge: closed nozzles (the tracker already asks for no force)
             sp = self.alloc.allocate(np.zeros(3), np.zeros(3))
             return ControlOutput(t_ns, sp, np.zeros(3), np.zeros(3), np.zeros(3), float("nan"), mode)
-        F_W = np.zeros(3) if fc is None else fc.F_W
+        fc_t = self.sched.output_time("tracker")
+        stale = fc is None or fc_t is None or t_ns - fc_t > 3 * s_to_ns(self.cfg.timing.tasks.tracker.period_s)
+        if stale and fc is not None and not self._tracker_stale:
+            self._event("warning", "executive", "TRACKER_STALE", "5 Hz force older than 3 periods: no force")
+        self._tracker_stale = stale and fc is not None
+        F_W = np.zeros(3) if stale else fc.F_W  # zero-order hold of the 5 Hz force, within limits
         tgt = self._target()
         att = self.attitude.step(t_ns, nav.q_WC, nav.w_C, nav.p_WC, tgt.p_WT, nav.v_WC, tgt.v_WT)
         R_WC = Rotation.from_quat(nav.q_WC).as_matrix()

@@ -200,3 +200,20 @@ def test_tube_mpc_station_keeping_option():
     r = by_name(ex)["tracker"]
     assert r.exceptions == 0 and r.deadline_misses == 0
     assert errs.max() < 0.05
+
+
+def test_every_coordinator_state_has_a_wire_value():
+    from flight.process import mission_state_msg
+    from interfaces import msgs
+
+    values = {mission_state_msg(s) for s in State}
+    assert len(values) == len(State) and msgs.MissionState.MISSION_UNKNOWN not in values
+
+
+def test_flight_main_rejects_bad_config_naming_the_field(capsys):
+    from flight.main import main
+
+    assert main(["--set", "timing.llp_slowdown=-1"]) == 2
+    assert "timing.llp_slowdown" in capsys.readouterr().err
+    assert main(["--set", "flight.tracker=lqr"]) == 2
+    assert "flight.tracker" in capsys.readouterr().err
