@@ -8,8 +8,9 @@ from the hold point flight chose (its HOLD_POINT event), over the run after the 
 was set.
 
 Last stdout line: one JSON object with `slowdown`, `misses` (per task), `max_charged_ms` (per
-task), `hold_error_cm` (max over the run), plus `hold_error_rms_cm`, `overruns`, `wall_s`,
-`realtime_factor` and the run conditions. `--quick` runs 20 s of sim time instead of 60 s.
+task), `hold_error_cm` (max over the run), plus `hold_error_rms_cm`, `nav_error_rms_cm` (the
+placeholder navigation against truth), `overruns`, `wall_s`, `realtime_factor` and the run
+conditions. `--quick` runs 20 s of sim time instead of 60 s.
 """
 
 from __future__ import annotations
@@ -45,6 +46,7 @@ class RunObservation:
     hold_set_ns: int | None = None
     truth: list[tuple[int, np.ndarray]] = field(default_factory=list)  # (t, p_WC)
     commands: list[tuple[int, float, tuple[float, ...]]] = field(default_factory=list)  # (t, rpm, openings)
+    nav: dict[int, np.ndarray] = field(default_factory=dict)  # t_sample -> flight's p_WC estimate
     timing: msgs.TimingReport | None = None
     events: list[msgs.Event] = field(default_factory=list)
     states: list[int] = field(default_factory=list)
@@ -55,6 +57,11 @@ class RunObservation:
             return np.array([])
         t0 = self.hold_set_ns or 0
         return np.array([np.linalg.norm(p - self.hold_point) for t, p in self.truth if t >= t0])
+
+    def nav_errors_m(self) -> np.ndarray:
+        """|estimate - truth| of flight's navigation at the sample times both exist."""
+        truth = dict(self.truth)
+        return np.array([np.linalg.norm(p - truth[t]) for t, p in self.nav.items() if t in truth])
 
     def per_task(self, field_name: str) -> dict:
         if self.timing is None:
@@ -111,6 +118,10 @@ def run_plant_and_flight(
             with lock:
                 obs.commands.append((int(m.header.t_sample_ns), m.impeller_speed_rpm, tuple(m.nozzle_open)))
 
+        def on_nav(m: msgs.ChaserNav) -> None:
+            with lock:
+                obs.nav[int(m.header.t_sample_ns)] = np3(m.p_WC)
+
         def on_timing(m: msgs.TimingReport) -> None:
             with lock:
                 obs.timing = m
@@ -130,6 +141,7 @@ def run_plant_and_flight(
         bus.subscribe("plant/truth", on_truth)
         bus.subscribe("flight/pmc_cmd", on_cmd)
         bus.subscribe("flight/timing", on_timing)
+        bus.subscribe("flight/nav", on_nav)
         bus.subscribe("flight/events", on_event)
         bus.subscribe("flight/status", on_status)
         bus.wait_for_peer("plant", 30.0)
@@ -168,12 +180,14 @@ def run_plant_and_flight(
 
 def summarize(obs: RunObservation, slowdown: float, duration_s: float, mode: str) -> dict:
     err = obs.hold_errors_m()
+    nav = obs.nav_errors_m()
     return {
         "slowdown": slowdown,
         "misses": obs.per_task("deadline_misses"),
         "max_charged_ms": {k: v / 1e6 for k, v in obs.per_task("max_charged_ns").items()},
         "hold_error_cm": float(np.max(err) * 100) if err.size else None,
         "hold_error_rms_cm": float(np.sqrt(np.mean(err**2)) * 100) if err.size else None,
+        "nav_error_rms_cm": float(np.sqrt(np.mean(nav**2)) * 100) if nav.size else None,  # placeholder nav
         "overruns": obs.per_task("overruns"),
         "skipped": obs.per_task("skipped"),
         "timing_mode": mode,
