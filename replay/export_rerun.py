@@ -53,15 +53,20 @@ def _decimate(t: np.ndarray, rate_hz: float) -> np.ndarray:
     return np.unique(np.append(keep, len(t) - 1))
 
 
+def _sim(t_s) -> np.ndarray:
+    """Sim times [s] as exact integer-nanosecond durations (floats would land 1 ns early)."""
+    return np.round(np.asarray(t_s, dtype=float) * 1e9).astype(np.int64).astype("timedelta64[ns]")
+
+
 def _scalars(rec, path: str, t: np.ndarray, values: np.ndarray) -> None:
     ok = np.isfinite(values)
     if ok.any():
-        rec.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, duration=t[ok])],
+        rec.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, duration=_sim(t[ok]))],
                          columns=rr.Scalars.columns(scalars=values[ok]))
 
 
 def _set_time(rec, t_s: float) -> None:
-    rec.set_time(TIMELINE, duration=float(t_s))
+    rec.set_time(TIMELINE, duration=_sim(t_s))
 
 
 def _static_scene(rec, data: SessionData) -> None:
@@ -92,7 +97,7 @@ def _poses(rec, data: SessionData, rate_hz: float) -> None:
         P, Q = tr[p][idx], tr[q][idx]
         ok = np.all(np.isfinite(P), axis=1) & np.all(np.isfinite(Q), axis=1)
         if ok.any():
-            rec.send_columns(ent, indexes=[rr.TimeColumn(TIMELINE, duration=t[ok])],
+            rec.send_columns(ent, indexes=[rr.TimeColumn(TIMELINE, duration=_sim(t[ok]))],
                              columns=rr.Transform3D.columns(translation=P[ok], quaternion=Q[ok]))
     p = tr["p_WC"][np.all(np.isfinite(tr["p_WC"]), axis=1)]
     if len(p) > 1:

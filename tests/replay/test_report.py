@@ -1,0 +1,166 @@
+"""`rdv replay report`: figures and headline numbers of a synthetic session; missing topics; cut files."""
+
+import re
+
+import numpy as np
+import pytest
+
+from flight.models.tumble import quat_to_matrix
+from replay import main as replay_main
+from replay.report import FIGURES, aligned_polhode, conic_kind, main, make_report
+from replay.session_data import interp_rows, load_session, nearest_rows
+from tests.replay.session_fixture import (
+    DEADLINE_MISSES,
+    EVENTS,
+    P_T_MP,
+    P_WT,
+    PLAN_N,
+    SNAP_S,
+    T_END_S,
+    build_session,
+    cut,
+)
+
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.fixture(scope="module")
+def full(tmp_path_factory):
+    d = tmp_path_factory.mktemp("full")
+    fx = build_session(d / "s.mcap")
+    rep = make_report(fx.path, d / "report")
+    return fx, rep
+
+
+def headline_table(index_md: str) -> dict[str, str]:
+    """{label: value} of the index's headline table."""
+    part = index_md.split("## Headline numbers", 1)[1].split("##", 1)[0]
+    rows = re.findall(r"^\| (.+?) \| (.+?) \|$", part, flags=re.M)
+    return {k: v for k, v in rows if k not in ("quantity", "---")}
+
+
+def test_every_figure_is_written_as_a_non_empty_png_and_listed_in_the_index(full):
+    fx, rep = full
+    assert set(rep.figures) == set(FIGURES) and not rep.skipped
+    index = (rep.out_dir / "index.md").read_text()
+    for name in FIGURES:
+        data = (rep.out_dir / name).read_bytes()
+        assert data[:8] == PNG_MAGIC and len(data) > 20_000, name
+        assert f"]({name})" in index
+
+
+def test_headline_numbers_match_values_computed_from_the_fixture(full):
+    fx, rep = full
+    h = headline_table((rep.out_dir / "index.md").read_text())
+    # MP error at the end of the plan, from the fixture's own arrays
+    i = int(np.argmin(np.abs(fx.t_s - fx.plan_t_s[-1])))
+    R = quat_to_matrix(fx.q_WT[i])
+    r = fx.p_WC[i] - P_WT
+    e_p = np.linalg.norm(r - R @ P_T_MP)
+    e_v = np.linalg.norm(R.T @ (fx.v_WC[i] - np.cross(R @ fx.w_T[i], r)))
+    assert float(h["final MP position error [cm]"]) == pytest.approx(100 * e_p, abs=0.006)
+    assert float(h["final MP position error [cm]"]) == pytest.approx(2.0, abs=0.01)  # the fixture's offset
+    assert float(h["final MP velocity error, seen in T [mm/s]"]) == pytest.approx(1000 * e_v, abs=0.006)
+    assert float(h["minimum clearance from truth [m]"]) == pytest.approx(fx.clearance_m.min(), abs=6e-5)
+    assert float(h["minimum clearance at [s]"]) == pytest.approx(fx.t_s[np.argmin(fx.clearance_m)])
+    assert int(h["deadline misses (all tasks)"]) == sum(len(v) for v in DEADLINE_MISSES.values())
+    assert int(h["events"]) == len(EVENTS)
+    assert int(h["events of severity warning or worse"]) == 1
+    assert float(h["principal axes found (snap) [s]"]) == SNAP_S
+    assert h["tube MPC steps with x in z + Z"] == f"{PLAN_N}/{PLAN_N}"
+    assert h["final mission state"] == "MATED"
+    assert float(h["session duration [s]"]) == T_END_S
+    # nav noise of the fixture: 1 cm per axis -> median norm about 1.54 cm
+    assert 1.2 < float(h["Chaser position error, median [cm]"]) < 1.9
+
+
+def test_index_lists_the_events(full):
+    fx, rep = full
+    index = (rep.out_dir / "index.md").read_text()
+    for _t, subject, _sev, comp, code in EVENTS:
+        assert f"| {subject} |" in index and f"| {comp} | {code} |" in index
+
+
+def test_polhode_aligned_to_P_has_the_tri_axial_conics_and_matches_truth(full):
+    fx, _ = full
+    data = load_session(fx.path)
+    ph, why = aligned_polhode(data)
+    assert ph is not None, why
+    assert "q_GP" in ph.source
+    # paper Sec. 4.1: central ellipses in the 12 and 23 planes, a hyperbola in 13
+    kinds = {f"{i + 1}{j + 1}": conic_kind(ph.w_P[:, i], ph.w_P[:, j])[0] for i, j in ((0, 1), (1, 2), (0, 2))}
+    assert kinds == {"12": "ellipse", "23": "ellipse", "13": "hyperbola"}
+    # rotated into P, the measured rate lies on the true one (0.05 deg/s noise per axis)
+    dev = np.degrees(np.linalg.norm(ph.w_P - ph.truth_P, axis=1))
+    assert np.median(dev) < 0.2
+    # unaligned (in G) it does not
+    assert np.median(np.degrees(np.linalg.norm(ph.w_G - ph.truth_P, axis=1))) > 1.0
+
+
+def test_session_data_arrays_and_invalid_fields(full):
+    fx, _ = full
+    data = load_session(fx.path)
+    assert data.complete and data.truth is not None and len(data.truth) == len(fx.t_s)
+    np.testing.assert_allclose(data.truth["p_WC"], fx.p_WC, atol=1e-12)
+    est = data.target_estimate
+    before = est.t_s < SNAP_S
+    assert np.all(np.isnan(est["q_WT"][before])) and np.all(np.isfinite(est["q_WT"][~before]))
+    assert not np.any(est["axes_found"][before]) and np.all(est["axes_found"][~before])
+    assert len(data.plans) == 1 and data.plans[0].x_ref_W.shape == (PLAN_N, 6)
+    np.testing.assert_allclose(data.plans[0].x_ref_W, fx.plan_x_W, atol=1e-12)
+    assert data.timing["slam"].deadline_misses[-1] == 2
+    assert data.hazcam == []  # clouds only on request
+    assert len(load_session(fx.path, hazcam=True).hazcam) == 2
+
+
+def test_interpolation_helpers():
+    t = np.array([0.0, 1.0, 2.0])
+    a = np.array([[0.0], [10.0], [20.0]])
+    np.testing.assert_allclose(interp_rows([0.5, 1.5], t, a), [[5.0], [15.0]])
+    assert np.isnan(interp_rows([3.0], t, a)[0, 0])
+    np.testing.assert_array_equal(nearest_rows([0.4, 0.6, 5.0, -1.0], t, a), [[0.0], [10.0], [20.0], [0.0]])
+
+
+def test_a_session_missing_topics_still_reports_with_notes(tmp_path):
+    fx = build_session(tmp_path / "s.mcap", parts=("truth", "nav", "events"))
+    rep = make_report(fx.path, tmp_path / "r")
+    assert set(rep.figures) == {"fig10_estimates.png"}
+    assert set(rep.skipped) == set(FIGURES) - {"fig10_estimates.png"}
+    index = (rep.out_dir / "index.md").read_text()
+    assert "## Not drawn" in index
+    for name in rep.skipped:
+        assert f"`{name}`" in index
+    h = headline_table(index)
+    assert "final MP position error [cm]" not in h  # no plan: no MP error
+    assert float(h["minimum clearance from truth [m]"]) == pytest.approx(fx.clearance_m.min(), abs=6e-5)
+
+
+def test_a_session_with_only_events_reports(tmp_path):
+    fx = build_session(tmp_path / "s.mcap", parts=("events",))
+    rep = make_report(fx.path, tmp_path / "r")
+    assert rep.figures == {} and set(rep.skipped) == set(FIGURES)
+    assert int(headline_table((rep.out_dir / "index.md").read_text())["events"]) == len(EVENTS)
+
+
+def test_a_cut_file_is_salvaged_and_still_reports(full, tmp_path):
+    fx, _ = full
+    p = cut(fx.path, tmp_path / "cut.mcap", 0.6)
+    rep = make_report(p, tmp_path / "r")
+    index = (rep.out_dir / "index.md").read_text()
+    assert "**Salvaged**" in index
+    assert "fig10_estimates.png" in rep.figures
+    h = headline_table(index)
+    assert h["file complete (False: salvaged)"] == "False"
+    assert 10.0 < float(h["session duration [s]"]) < T_END_S
+
+
+def test_cli_writes_next_to_the_session_by_default_and_dispatches_from_rdv_replay(tmp_path, capsys):
+    p = build_session(tmp_path / "x.mcap", parts=("events", "status")).path  # no figures: fast
+    assert main([str(p)]) == 0
+    assert (tmp_path / "x_report" / "index.md").is_file()
+    assert replay_main.main(["report", str(p), "--out", str(tmp_path / "y")]) == 0
+    assert "MISSION" not in (tmp_path / "y" / "index.md").read_text().split("## Figures")[0]  # state named plainly
+    assert "| final mission state | MATED |" in (tmp_path / "y" / "index.md").read_text()
+    assert "0 figures" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        main([str(tmp_path / "missing.mcap")])
