@@ -43,8 +43,15 @@ P_WT_PLACED = (0.0, -0.75, 0.0)  # [m] where the Target was placed (its CoM hold
 P_WC_PLACED = (0.0, 0.75, 0.0)  # [m] Chaser placement, 1.5 m along W y
 Q_WC_PLACED = (0.0, 0.0, -0.7071067811865476, 0.7071067811865476)  # C +x towards the Target
 NOMINAL_RPM = 2500.0  # [rpm] assets/astrobee.yaml nominal impeller speed
-TABLE1_HALF = dict(chaser_pos_cm=2.0, chaser_vel_mm_s=2.6, chaser_att_deg=0.5, chaser_omega_deg_s=0.04,
-                   target_att_deg=3.6, target_omega_deg_s=0.31, principal_axes_deg=3.0)
+TABLE1_HALF = dict(
+    chaser_pos_cm=2.0,
+    chaser_vel_mm_s=2.6,
+    chaser_att_deg=0.5,
+    chaser_omega_deg_s=0.04,
+    target_att_deg=3.6,
+    target_omega_deg_s=0.31,
+    principal_axes_deg=3.0,
+)
 
 
 @dataclass
@@ -205,8 +212,12 @@ def run_mcap(path: str, quick: bool) -> Run:
 
     run = Run(path)
     feeder = _Feeder(run, slam_config(quick))
-    kinds = {"imu": (msgs.ImuSample, feeder.imu), "hazcam": (msgs.HazCamFrame, feeder.hazcam),
-             "truth": (msgs.TruthState, feeder.truth), "clock": (msgs.ClockTick, None)}
+    kinds = {
+        "imu": (msgs.ImuSample, feeder.imu),
+        "hazcam": (msgs.HazCamFrame, feeder.hazcam),
+        "truth": (msgs.TruthState, feeder.truth),
+        "clock": (msgs.ClockTick, None),
+    }
     with open(path, "rb") as f:
         for _schema, channel, message in make_reader(f).iter_messages(log_time_order=True):
             parts = channel.topic.split("/")
@@ -263,9 +274,15 @@ def score(run: Run, J_T: np.ndarray, R_CH: np.ndarray, p_CH: np.ndarray) -> dict
         return float(np.median(x)) if x else float("nan")
 
     return dict(
-        chaser_pos_cm=med(ch["p"]), chaser_vel_mm_s=med(ch["v"]), chaser_att_deg=med(ch["a"]),
-        chaser_omega_deg_s=med(ch["w"]), target_att_deg=med(tg["a"]), target_omega_deg_s=med(tg["w"]),
-        principal_axes_deg=pa, keyframes=len(run.outputs), target_keyframes_in_T=len(tg["a"]),
+        chaser_pos_cm=med(ch["p"]),
+        chaser_vel_mm_s=med(ch["v"]),
+        chaser_att_deg=med(ch["a"]),
+        chaser_omega_deg_s=med(ch["w"]),
+        target_att_deg=med(tg["a"]),
+        target_omega_deg_s=med(tg["w"]),
+        principal_axes_deg=pa,
+        keyframes=len(run.outputs),
+        target_keyframes_in_T=len(tg["a"]),
     )
 
 

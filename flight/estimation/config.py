@@ -44,6 +44,7 @@ class RegistrationConfig:
     cluster_min_fraction: float = field(default=0.1, metadata=within(0.0, 1.0, ""))  # of the largest
     voxel_m: float = field(default=0.015, metadata=pos("m"))
     normal_radius_voxels: float = field(default=3.0, metadata=pos(""))
+    normal_max_nn: int = field(default=30, metadata=within(3, None, ""))  # neighbours per normal, at most
     fpfh_radius_voxels: float = field(default=6.0, metadata=pos(""))
     min_points: int = field(default=150, metadata=within(3, None, ""))  # after downsampling
     global_method: str = field(default="gnc_tls", metadata={"choices": ("gnc_tls", "ransac")})

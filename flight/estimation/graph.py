@@ -326,7 +326,7 @@ class TargetChaserGraph:
             out.R_WG = R_WG
             Rgc = est.atPose3(G(k)).rotation().matrix()
             try:
-                cx = self.isam.marginalCovariance(X(k))[:3, :3]
+                cx = out.cov_WC[:3, :3]
                 cg = self.isam.marginalCovariance(G(k))[:3, :3]
                 out.cov_R_WG = Rgc @ (cx + cg) @ Rgc.T
             except RuntimeError:
@@ -355,6 +355,15 @@ class TargetChaserGraph:
     def R_WG(self, k: int) -> np.ndarray:
         """Target (geometric frame) attitude at keyframe k: R_WC R_GC^T."""
         return self.estimate.atPose3(X(k)).rotation().matrix() @ self.estimate.atPose3(G(k)).rotation().matrix().T
+
+    def target_attitude_at_rates(self, baseline: int = 1) -> np.ndarray:
+        """R_WG (N, 3, 3) at the midpoints of the intervals of `target_rate_history(baseline)`."""
+        keys, m = self.tof_keys, max(1, int(baseline))
+        out = []
+        for n in range(len(keys) - m):
+            Ri, Rj = self.R_WG(keys[n]), self.R_WG(keys[n + m])
+            out.append(Ri @ gtsam.Rot3.Expmap(0.5 * so3_log(Ri.T @ Rj)).matrix())
+        return np.array(out).reshape(-1, 3, 3)
 
     def target_rate_history(self, baseline: int = 1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(t_s, w_G (N, 3) [rad/s], sigma (N,) [rad/s]) from the current smoothed Target chain (Eq. 20).

@@ -178,6 +178,20 @@ def _order_axes(
     R: np.ndarray, d: np.ndarray, u: np.ndarray, t_s: np.ndarray, J_P: np.ndarray | None
 ) -> tuple[np.ndarray | None, str, np.ndarray | None, str]:
     """Columns of R reordered to (minor, intermediate, major)."""
+    if J_P is not None:
+        # with the inertia known, every axis order is scored by how constant it keeps 2T and
+        # |L|^2 (more robust on noisy data than reading the intermediate axis off the signs of d)
+        best, best_score = None, np.inf
+        for order in ((0, 1, 2), (0, 2, 1), (1, 0, 2), (1, 2, 0), (2, 0, 1), (2, 1, 0)):
+            Rc = R[:, list(order)].copy()
+            if np.linalg.det(Rc) < 0:
+                Rc[:, 2] = -Rc[:, 2]
+            w2 = (u @ Rc) ** 2
+            e, L2 = w2 @ J_P, w2 @ (J_P**2)
+            sc = np.std(e) / np.mean(e) + np.std(L2) / np.mean(L2)
+            if sc < best_score:
+                best, best_score = Rc, sc
+        return best, "", inertia_from_euler(euler_coefficients(t_s, u @ best)), "inertia"
     sg = np.sign(d)
     odd = [i for i in range(3) if np.sum(sg == sg[i]) == 1]
     if len(odd) != 1 or np.min(np.abs(d)) < 1e-9:
@@ -193,13 +207,6 @@ def _order_axes(
         cands.append(Rc)
     k = euler_coefficients(t_s, u @ cands[0])
     J_est = inertia_from_euler(k)
-    if J_P is not None:
-        scores = []
-        for Rc in cands:
-            w2 = (u @ Rc) ** 2
-            e, L2 = w2 @ J_P, w2 @ (J_P**2)
-            scores.append(np.std(e) / np.mean(e) + np.std(L2) / np.mean(L2))
-        return cands[int(np.argmin(scores))], "", J_est, "inertia"
     if J_est is None:
         return None, "Euler fit gives no physical inertia; cannot order the axes", None, ""
     if J_est[0] < J_est[2]:
@@ -271,6 +278,44 @@ def principal_axes(
         return out
     except Exception as exc:  # noqa: BLE001 - flight code reports, never raises
         return PolhodeResult(False, f"polhode error: {type(exc).__name__}: {exc}")
+
+
+def momentum_spread(R_GP: np.ndarray, R_WG: np.ndarray, w_G: np.ndarray, J_P: np.ndarray) -> float:
+    """Relative spread of the angular momentum in W, L_W = R_WG R_GP J_P R_GP^T w_G, over the
+    samples: zero for the true axes (torque-free motion). Uses the attitude history as well."""
+    J_G = R_GP @ np.diag(J_P) @ R_GP.T
+    L = np.einsum("nij,nj->ni", R_WG, w_G @ J_G.T)
+    m = L.mean(axis=0)
+    return float(np.sqrt(np.mean(np.sum((L - m) ** 2, axis=1))) / (np.linalg.norm(m) or 1.0))
+
+
+def refine_with_momentum(
+    R_GP: np.ndarray, R_WG: np.ndarray, w_G: np.ndarray, J_T: np.ndarray, max_turn_deg: float = 30.0
+) -> tuple[np.ndarray, float, float]:
+    """With the inertia known, pick the axis order and refine R_GP so that L_W stays constant.
+
+    The polhode fixes the axes up to order (and, for a near-symmetric body like Envisat, only
+    loosely between the two close inertias); conservation of angular momentum in W resolves
+    that. Returns (R_GP, spread before, spread after). Sign flips (KLEIN) leave L_W unchanged.
+    """
+    J_P = np.sort(np.linalg.eigvalsh(np.asarray(J_T, float)))
+    best, best_s = R_GP, momentum_spread(R_GP, R_WG, w_G, J_P)
+    s0 = best_s
+    for order in ((0, 2, 1), (1, 0, 2), (2, 1, 0), (1, 2, 0), (2, 0, 1)):
+        Rc = R_GP[:, list(order)].copy()
+        if np.linalg.det(Rc) < 0:
+            Rc[:, 2] = -Rc[:, 2]
+        sc = momentum_spread(Rc, R_WG, w_G, J_P)
+        if sc < best_s:
+            best, best_s = Rc, sc
+
+    def cost(rv):
+        return momentum_spread(best @ Rotation.from_rotvec(rv).as_matrix(), R_WG, w_G, J_P)
+
+    opt = minimize(cost, np.zeros(3), method="Nelder-Mead", options={"xatol": 1e-6, "fatol": 1e-10, "maxiter": 300})
+    if opt.fun < best_s and np.degrees(np.linalg.norm(opt.x)) <= max_turn_deg:
+        best, best_s = best @ Rotation.from_rotvec(opt.x).as_matrix(), float(opt.fun)
+    return best, s0, best_s
 
 
 def _flat_spin(u: np.ndarray) -> PolhodeResult:

@@ -156,7 +156,9 @@ def prepare(t_ns: int, pts: np.ndarray, cfg: RegistrationConfig) -> tuple[Frame 
     n = len(pcd.points)
     if n < cfg.min_points:
         return None, f"only {n} points after downsampling and clustering"
-    pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=cfg.normal_radius_voxels * cfg.voxel_m, max_nn=30))
+    pcd.estimate_normals(
+        o3d.geometry.KDTreeSearchParamHybrid(radius=cfg.normal_radius_voxels * cfg.voxel_m, max_nn=cfg.normal_max_nn)
+    )
     pcd.orient_normals_towards_camera_location(np.zeros(3))
     centroid = np.asarray(pcd.points).mean(axis=0)
     return Frame(t_ns, pcd, centroid, pts.shape[0], cfg.fpfh_radius_voxels * cfg.voxel_m, cfg.voxel_m), ""

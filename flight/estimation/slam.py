@@ -20,7 +20,7 @@ from scipy.spatial.transform import Rotation
 
 from flight.estimation.config import SlamConfig
 from flight.estimation.graph import GraphEstimate, TargetChaserGraph, skew
-from flight.estimation.polhode import PolhodeResult, principal_axes
+from flight.estimation.polhode import PolhodeResult, _sign_convention, principal_axes, refine_with_momentum
 from flight.estimation.registration import TofFrontEnd
 from interfaces.timebase import s_to_ns
 
@@ -331,6 +331,11 @@ class Slam:
         res = principal_axes(
             t_s, w_G, self.J_T, min_samples=pc.min_samples, max_residual=pc.max_residual, sigma_w=sigma
         )
+        if res.ok and not res.degenerate and self.J_T is not None:
+            R_WG = self.graph.target_attitude_at_rates(pc.rate_baseline)
+            res.R_GP, s0, s1 = refine_with_momentum(res.R_GP, R_WG, w_G, self.J_T)
+            res.R_GP = _sign_convention(res.R_GP, w_G)
+            self._events.append(f"principal axes refined by momentum conservation: spread {s0:.3f} -> {s1:.3f}")
         if res.ok and not res.degenerate:
             if self.axes is None:
                 self._events.append("principal axes found: Target estimate snaps from G to T")

@@ -108,3 +108,25 @@ def test_bad_input_fails_without_raising():
     w = np.full((50, 3), np.nan)
     r = principal_axes(np.arange(50.0), w)
     assert not r.ok and r.reason
+
+
+def test_momentum_conservation_resolves_the_close_axes_of_envisat():
+    """Start from R_GP with the two close axes (J2 ~ J3) swapped and 2 deg off: the angular
+    momentum in W, constant for the true axes, picks the order and refines the orientation.
+    The swap changes |L_W| by only ~3 % over the run, so the rates must be good to ~0.5 %:
+    0.02 deg/s here (at 0.1 deg/s the criterion no longer separates the close axes)."""
+    from flight.estimation.polhode import momentum_spread, refine_with_momentum
+
+    t = np.arange(0.0, 120.0, 1.0)
+    q, w_T = propagate(np.array([0.0, 0.0, 0.0, 1.0]), np.radians([0.0, 3.53, 3.53]), J_ENVISAT, t)
+    R_TG = Rotation.random(random_state=11).as_matrix()
+    R_WG = Rotation.from_quat(q).as_matrix() @ R_TG
+    rng = np.random.default_rng(11)
+    w_G = w_T @ R_TG + rng.normal(0, np.radians(0.02), w_T.shape)  # R_GT w_T, row-wise
+    ev, R_TP = np.linalg.eigh(J_ENVISAT)
+    R_GP_true = R_TG.T @ R_TP
+    wrong = R_GP_true[:, [0, 2, 1]] @ Rotation.from_rotvec(np.radians([2.0, 0.0, 0.0])).as_matrix()
+    R, s0, s1 = refine_with_momentum(wrong, R_WG, w_G, J_ENVISAT)
+    assert s1 < s0
+    assert np.all(_axis_errors_deg(R, R_GP_true) < 1.0)
+    assert momentum_spread(R_GP_true, R_WG, w_G, ev) < 0.02
