@@ -50,6 +50,9 @@ class TasksConfig:
     demand). A period that is not a multiple of the 16 ms tick releases at the first tick at or
     after each nominal release time."""
 
+    # Deterministic fixed costs (host-equivalent, before the slowdown): tracker 7.2 ms is the
+    # paper's MPC time (4.4.4), slam 80 ms its factor-graph update (4.4.2), planner 1.12 s its
+    # mean plan time (4.4.3); nav, ctl and coordinator are about this code's measured medians.
     nav: TaskConfig = _task(0.016, 0.006, "degrade", 0.15, 0.1, 5)
     ctl: TaskConfig = _task(0.016, 0.008, "skip_next", 0.40)
     tracker: TaskConfig = _task(0.2, 0.100, "degrade", 7.2, 0.1, 5)
