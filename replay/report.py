@@ -144,6 +144,23 @@ def _mark_snap(ax, t_snap: float | None, label: bool = False) -> None:
                         xytext=(4, -4), textcoords="offset points", va="top", fontsize=7)
 
 
+def phase_changes(data: SessionData) -> list[tuple[float, str]]:
+    """(t [s], new state) at each mission state change of flight/status."""
+    st = data.status
+    if st is None:
+        return []
+    names = [str(n).removeprefix("MISSION_") for n in st["state_name"]]
+    return [(float(st.t_s[i]), names[i]) for i in range(len(names)) if i == 0 or names[i] != names[i - 1]]
+
+
+def _mark_phases(ax, phases, label: bool = False) -> None:
+    for t, name in phases:
+        ax.axvline(t, color="0.6", lw=0.6, ls="-", alpha=0.6, zorder=0)
+        if label:
+            ax.annotate(name.lower(), (t, 0.0), xycoords=("data", "axes fraction"), xytext=(2, 2),
+                        textcoords="offset points", rotation=90, fontsize=6, color="0.4", va="bottom")
+
+
 def _save(fig, rep: Report, name: str) -> None:
     fig.savefig(rep.out_dir / name, dpi=DPI)
     plt.close(fig)
@@ -224,10 +241,14 @@ def fig_estimates(data: SessionData, rep: Report) -> None:
     else:
         for ax in axs[:, 1]:
             ax.text(0.5, 0.5, "no flight/target_estimate", ha="center", transform=ax.transAxes)
+    phases = phase_changes(data)
     for ax in axs[2]:
         ax.set_xlabel("sim time [s]")
     for ax in axs.ravel():
         ax.grid(alpha=0.3)
+        _mark_phases(ax, phases, label=ax is axs[2, 1])
+    if phases:
+        fig.text(0.005, 0.005, "grey lines: mission state changes (flight/status)", fontsize=7, color="0.4")
     fig.tight_layout()
     _save(fig, rep, name)
 
@@ -587,7 +608,28 @@ def headline(data: SessionData, geom: TargetGeometry) -> dict[str, object]:
     h["events_warning_or_worse"] = len(warn)
     if data.status is not None:
         h["final_mission_state"] = str(data.status["state_name"][-1]).removeprefix("MISSION_")
+    hashes = artifact_hashes(data)
+    if hashes:
+        h["ground_artifact_hashes"] = "; ".join(f"{k}: {', '.join(v)}" for k, v in hashes.items())
     return h
+
+
+def artifact_hashes(data: SessionData) -> dict[str, list[str]]:
+    """Content hashes of ground artifacts the flight stamped into its messages, by where they were seen."""
+    out: dict[str, list[str]] = {}
+
+    def add(kind: str, values) -> None:
+        vals = sorted({str(v) for v in values if str(v)})
+        if vals:
+            out[kind] = vals
+
+    add("plan lut_hash", [p.lut_hash for p in data.plans])
+    if data.tube is not None:
+        add("tube tube_hash", data.tube["tube_hash"])
+        add("tube ucbound_hash", data.tube["ucbound_hash"])
+    if data.status is not None:
+        add("status content_hashes", data.status["content_hashes"])
+    return out
 
 
 LABELS = {
@@ -615,6 +657,7 @@ LABELS = {
     "events": "events",
     "events_warning_or_worse": "events of severity warning or worse",
     "final_mission_state": "final mission state",
+    "ground_artifact_hashes": "ground artifact hashes used",
 }
 
 

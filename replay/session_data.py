@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from mcap.reader import make_reader
 
 from interfaces import msgs
 from interfaces.convert import unpack_f32
@@ -205,32 +206,27 @@ def load_session(path: str | Path, hazcam: bool = False, hazcam_stride: int = 1,
     event_keys = {topic(s).key for s in EVENT_SUBJECTS}
     wanted = [k for n, k in keys.items() if n != "hazcam" or hazcam] + sorted(event_keys)
     data = SessionData(path=path, complete=True)
-    try:
-        records = list(read_session(path, topics=wanted))
-        try:
-            data.metadata = read_metadata(path)
-        except Exception:  # noqa: BLE001 - metadata is optional
-            pass
-    except Exception:  # noqa: BLE001 - no footer / cut file: salvage what is there
-        res = salvage(path)
-        wanted_set = set(wanted)
-        records = [r for r in res.messages if r.topic in wanted_set]
-        data.complete = False
-        data.salvage_error = res.error or "no summary section"
-        data.metadata = res.metadata
+    records = _records(path, data)
+    wanted_set = set(wanted)
 
     truth = _Collector(["p_WC", "v_WC", "q_WC", "w_C", "p_WT", "v_WT", "q_WT", "w_T",
                         "clearance_m", "wall_clearance_m", "collision", "F_C", "tau_C"])
     nav = _Collector(["p_WC", "v_WC", "q_WC", "w_C", "sigma_p_W", "sigma_v_W", "sigma_att_C", "health"])
     est = _Collector(["q_WT", "w_T", "q_WG", "w_G", "q_GP", "p_WT", "axes_found", "inertia_ratios", "health"])
     tube = _Collector(["z_W", "x_W", "x_ref_W", "tube_halfwidth", "u_tightened_N", "x_tightened", "v_W",
-                       "u_W", "w_max", "feasible", "margin", "solve_ms", "status"])
-    status = _Collector(["state", "state_name", "armed", "reason"])
+                       "u_W", "w_max", "feasible", "margin", "solve_ms", "status", "tube_hash", "ucbound_hash"])
+    status = _Collector(["state", "state_name", "armed", "reason", "content_hashes"])
     tmeta = _Collector(["llp_slowdown", "mlp_slowdown", "mode"])
     tasks: dict[str, dict] = {}
     hz_i = 0
     for rec in records:
         data.counts[rec.topic] = data.counts.get(rec.topic, 0) + 1
+        if rec.topic not in wanted_set:
+            continue
+        if rec.topic == keys["hazcam"]:
+            hz_i += 1
+            if not hazcam or (hz_i - 1) % max(1, hazcam_stride):
+                continue  # clouds are large: decode only the frames kept
         try:
             m = rec.decode()
         except msgs.DecodeError:
@@ -259,7 +255,7 @@ def load_session(path: str | Path, hazcam: bool = False, hazcam_stride: int = 1,
                      tube_halfwidth=_arr(m.tube_halfwidth, 6), u_tightened_N=_arr(m.u_tightened_N, 6),
                      x_tightened=_arr(m.x_tightened, 12), v_W=_arr(m.v_W, 3), u_W=_arr(m.u_W, 3),
                      w_max=_arr(m.w_max, 6), feasible=bool(m.feasible), margin=m.margin, solve_ms=m.solve_ms,
-                     status=m.status)
+                     status=m.status, tube_hash=m.tube_hash, ucbound_hash=m.ucbound_hash)
             zh = np.asarray(m.z_horizon_W, dtype=float)
             data.tube_horizons.append(zh.reshape(-1, 6) if zh.size and zh.size % 6 == 0 else np.zeros((0, 6)))
         elif k == keys["timing"]:
@@ -272,17 +268,15 @@ def load_session(path: str | Path, hazcam: bool = False, hazcam_stride: int = 1,
         elif k == keys["status"]:
             status.add(t, state=int(m.state), state_name=msgs.MissionState.Name(m.state)
                        if m.state in msgs.MissionState.values() else str(m.state), armed=bool(m.armed),
-                       reason=m.reason)
+                       reason=m.reason, content_hashes=m.content_hashes)
         elif k in event_keys:
             sev = msgs.Severity.Name(m.severity) if m.severity in msgs.Severity.values() else str(m.severity)
             data.events.append(EventRow(t, k.split("/", 2)[-1], sev.removeprefix("SEVERITY_"), m.component,
                                         m.code, m.reason, dict(m.data)))
-        elif hazcam and k == keys["hazcam"]:
-            hz_i += 1
-            if (hz_i - 1) % max(1, hazcam_stride) == 0:
-                cloud = _cloud(m, t, hazcam_max_points)
-                if cloud is not None:
-                    data.hazcam.append(cloud)
+        elif k == keys["hazcam"]:
+            cloud = _cloud(m, t, hazcam_max_points)
+            if cloud is not None:
+                data.hazcam.append(cloud)
 
     data.truth, data.nav, data.target_estimate = truth.series(), nav.series(), est.series()
     data.tube, data.status, data.timing_meta = tube.series(), status.series(), tmeta.series()
@@ -299,6 +293,28 @@ def load_session(path: str | Path, hazcam: bool = False, hazcam_stride: int = 1,
             np.where(rows[:, 1] >= 0, rows[:, 1] * 1e-9, np.nan), np.where(rows[:, 2] >= 0, rows[:, 2] * 1e-9, np.nan),
             rows[:, 3], rows[:, 4], rows[:, 5], rows[:, 6], rows[:, 7])
     return data
+
+
+def _records(path: str, data: SessionData):
+    """The session's messages: streamed from a complete file, else salvaged (and `data` says so)."""
+    try:
+        with open(path, "rb") as f:
+            complete = make_reader(f).get_summary() is not None
+    except FileNotFoundError:
+        raise
+    except Exception:  # noqa: BLE001 - a cut file fails in several ways
+        complete = False
+    if complete:
+        try:
+            data.metadata = read_metadata(path)
+        except Exception:  # noqa: BLE001 - metadata is optional
+            pass
+        return read_session(path)
+    res = salvage(path)
+    data.complete = False
+    data.salvage_error = res.error or "no summary section"
+    data.metadata = res.metadata
+    return res.messages
 
 
 def _plan(m, rec) -> Plan:

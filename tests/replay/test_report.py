@@ -69,6 +69,7 @@ def test_headline_numbers_match_values_computed_from_the_fixture(full):
     assert float(h["principal axes found (snap) [s]"]) == SNAP_S
     assert h["tube MPC steps with x in z + Z"] == f"{PLAN_N}/{PLAN_N}"
     assert h["final mission state"] == "MATED"
+    assert h["ground artifact hashes used"] == "plan lut_hash: lut-abc; tube tube_hash: tube-1; tube ucbound_hash: w-1"
     assert float(h["session duration [s]"]) == T_END_S
     # nav noise of the fixture: 1 cm per axis -> median norm about 1.54 cm
     assert 1.2 < float(h["Chaser position error, median [cm]"]) < 1.9
