@@ -197,7 +197,7 @@ class ForceAllocator:
         idx, G = self._branch[k]
         if g > G[-1] * (1.0 + 1e-12):
             return 0.0
-        j = int(np.searchsorted(G, g))
+        j = min(int(np.searchsorted(G, g)), len(G) - 1)  # g within rounding of G[-1] is the end point
         if j == 0:
             return float(self._dp1[idx[0]])
         f = (g - G[j - 1]) / (G[j] - G[j - 1])

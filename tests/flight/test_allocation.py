@@ -126,3 +126,18 @@ def test_bad_wrench_gives_a_closed_command_not_an_exception(alloc):
     assert sp.saturated and np.all(sp.openings == 0.0)
     sp = alloc.allocate(np.zeros(2), np.zeros(3))
     assert sp.saturated and np.all(sp.openings == 0.0)
+
+
+def test_wrench_at_the_end_of_the_fan_curve_does_not_raise():
+    """Regression: a capacity within rounding of the curve's last point indexed past its end."""
+    from flight.control.allocation import ForceAllocator
+
+    a = ForceAllocator()
+    F = np.array([-0.09281473187879452, 0.10888499957495837, 0.01932384633617823])
+    tau = np.array([-0.0003100211530749925, 0.00797647530496969, -0.008279751278779947])
+    sp = a.allocate(F, tau)
+    assert np.all((sp.openings >= 0) & (sp.openings <= 1))
+    rng = np.random.default_rng(0)
+    for _ in range(2000):
+        sp = a.allocate(rng.uniform(-0.3, 0.3, 3), rng.uniform(-0.02, 0.02, 3))
+        assert np.all(np.isfinite(sp.openings))
