@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 import rerun as rr
+import rerun.blueprint as rrb
 from scipy.spatial.transform import Rotation
 
 from flight.models.tumble import quat_to_matrix
@@ -34,6 +35,20 @@ from replay.session_data import HazCamCloud, SessionData, interp_rows, load_sess
 CHASER_HALF_M = 0.16  # [m] half edge of the Astrobee-sized body box drawn for the Chaser
 TIMELINE = "sim"
 LEVELS = {"INFO": "INFO", "WARNING": "WARN", "ERROR": "ERROR", "FATAL": "CRITICAL"}
+
+
+def blueprint() -> rrb.Blueprint:
+    """Default layout: the 3D scene beside estimate-vs-truth plots, events below."""
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Vertical(rrb.Spatial3DView(origin="world", name="W (true poses)"),
+                         rrb.TextLogView(origin="events", name="events"), row_shares=[4, 1]),
+            rrb.Vertical(rrb.TimeSeriesView(origin="plots/chaser", name="Chaser: est vs truth"),
+                         rrb.TimeSeriesView(origin="plots/target", name="Target: est vs truth"),
+                         rrb.TimeSeriesView(origin="plots/errors", name="errors"),
+                         rrb.TimeSeriesView(origin="plots/tube", name="tube MPC")),
+            column_shares=[3, 2]),
+        collapse_panels=False)
 
 
 def cloud_in_W(cloud: HazCamCloud, p_WC: np.ndarray, q_WC: np.ndarray) -> np.ndarray:
@@ -206,7 +221,7 @@ def _events(rec, data: SessionData) -> None:
                                      level=LEVELS.get(e.severity, "INFO")))
 
 
-def export(session: str | Path, out: str | Path, rate_hz: float = 20.0, hazcam_stride: int = 1,
+def export(session: str | Path, out: str | Path, rate_hz: float = 20.0, hazcam_stride: int = 5,
            hazcam_max_points: int = 5000) -> dict:
     """Write the rerun recording; returns counts of what was logged."""
     data = load_session(session, hazcam=True, hazcam_stride=hazcam_stride, hazcam_max_points=hazcam_max_points)
@@ -215,7 +230,7 @@ def export(session: str | Path, out: str | Path, rate_hz: float = 20.0, hazcam_s
     rec = rr.RecordingStream("rdv_replay", recording_id=Path(session).stem)
     rec.set_log_time_enabled(False)  # only the sim timeline: the export is the same whenever it runs
     rec.set_log_tick_enabled(False)
-    rec.save(str(out))
+    rec.save(str(out), default_blueprint=blueprint())
     try:
         _static_scene(rec, data)
         _poses(rec, data, rate_hz)
@@ -237,7 +252,8 @@ def main(argv: list[str]) -> int:
     parser.add_argument("session", help="MCAP session file (a cut file is salvaged)")
     parser.add_argument("--rerun", required=True, metavar="OUT.rrd", help="rerun recording to write")
     parser.add_argument("--rate-hz", type=float, default=20.0, help="max rate of poses and scalars (0 = all)")
-    parser.add_argument("--hazcam-stride", type=int, default=1, help="keep every N-th HazCam frame")
+    parser.add_argument("--hazcam-stride", type=int, default=5,
+                        help="keep every N-th HazCam frame (default 5: 1 Hz of the 5 Hz camera)")
     parser.add_argument("--hazcam-max-points", type=int, default=5000, help="points kept per HazCam frame")
     args = parser.parse_args(argv)
     if not Path(args.session).is_file():

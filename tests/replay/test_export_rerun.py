@@ -17,7 +17,7 @@ def exported(tmp_path_factory):
     d = tmp_path_factory.mktemp("rrd")
     fx = build_session(d / "s.mcap")
     out = d / "s.rrd"
-    counts = export(fx.path, out)
+    counts = export(fx.path, out, hazcam_stride=1)
     return fx, out, counts
 
 
@@ -63,6 +63,7 @@ def test_recording_reads_back_with_the_scene_and_the_plots(exported):
     assert len(column(ents["/world/mpc/tube"], "Boxes3D:centers")) == PLAN_N
     assert len(column(ents["/events"], "TextLog:text")) == len(EVENTS)
     assert counts["hazcam_frames"] == 2 and counts["plans"] == 1
+    assert rrc.RrdReader(out).blueprints()  # a default layout travels with the recording
 
 
 def test_hazcam_clouds_are_placed_in_W_with_the_true_chaser_pose(exported):
@@ -93,8 +94,8 @@ def test_decimate_caps_the_rate_and_keeps_the_ends():
 
 def test_a_cut_session_and_a_session_without_truth_export(exported, tmp_path):
     fx, _, _ = exported
-    c = export(cut(fx.path, tmp_path / "cut.mcap", 0.5), tmp_path / "cut.rrd")
-    assert not c["complete_file"] and c["bytes"] > 10_000
+    c = export(cut(fx.path, tmp_path / "cut.mcap", 0.5), tmp_path / "cut.rrd")  # default stride 5
+    assert not c["complete_file"] and c["bytes"] > 10_000 and c["hazcam_frames"] == 1
     assert "/world/target" in chunks_by_entity(tmp_path / "cut.rrd")
     s = build_session(tmp_path / "ev.mcap", parts=("events", "plan"))
     assert main([str(s.path), "--rerun", str(tmp_path / "ev.rrd")]) == 0
