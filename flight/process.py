@@ -330,7 +330,8 @@ class FlightProcess:
 
     def _publish_timing(self, t: int) -> None:
         rep = self.ex.timing_report()
-        m = msgs.TimingReport(llp_slowdown=rep.llp_slowdown, mlp_slowdown=rep.mlp_slowdown, mode=rep.mode)
+        m = msgs.TimingReport(llp_slowdown=rep.llp_slowdown, mlp_slowdown=rep.mlp_slowdown, mode=rep.mode,
+                              llp_utilization=rep.llp_utilization, mlp_utilization=rep.mlp_utilization)
         for tt in rep.tasks:
             m.tasks.add(
                 name=tt.name,
@@ -346,6 +347,10 @@ class FlightProcess:
                 skipped=tt.skipped,
                 errors=tt.exceptions,
                 policy=tt.policy,
+                max_response_ns=int(round(tt.max_response_ms * 1e6)),
+                cancelled=tt.cancelled,
+                degraded_runs=tt.degraded_runs,
+                gc_excluded_ns=int(round(tt.gc_excluded_ms * 1e6)),
             )
         m.header.t_sample_ns = t
         self._put("timing", m, t)
