@@ -269,6 +269,31 @@ class Polhode:
     w_P: np.ndarray              # (N, 3) [rad/s] the same rotated into the estimated P
     truth_P: np.ndarray | None   # (N, 3) [rad/s] true w_T in the true P (sign member matching w_P)
     source: str                  # where R_GP came from
+    R_GP: np.ndarray             # estimated principal axes (columns) in G
+    R_GP_true: np.ndarray | None = None   # true principal axes in G (via truth and the G estimate)
+    axes_err_deg: float = float("nan")    # angle between them, modulo the 180 deg axis symmetry
+
+
+def true_axes_in_G(data: SessionData, R_GP: np.ndarray, J_T: np.ndarray) -> tuple[np.ndarray | None, float]:
+    """True principal axes in G, R_GT R_TP with R_GT = mean of R_WG_est^T R_WT_true, and the axes error."""
+    est, tr = data.target_estimate, data.truth
+    if tr is None:
+        return None, float("nan")
+    ok = np.all(np.isfinite(est["q_WG"]), axis=1)
+    if ok.sum() < 3:
+        return None, float("nan")
+    q_true = nearest_rows(est.t_s[ok], tr.t_s, tr["q_WT"])
+    good = np.all(np.isfinite(q_true), axis=1)
+    if good.sum() < 3:
+        return None, float("nan")
+    R_GT = (Rotation.from_quat(est["q_WG"][ok][good]).inv() * Rotation.from_quat(q_true[good])).mean().as_matrix()
+    _, V = np.linalg.eigh(J_T)
+    if np.linalg.det(V) < 0:
+        V[:, 2] = -V[:, 2]
+    cands = [R_GT @ V @ K for K in KLEIN]
+    errs = [np.degrees(Rotation.from_matrix(R_GP.T @ c).magnitude()) for c in cands]
+    i = int(np.argmin(errs))
+    return cands[i], float(errs[i])
 
 
 def aligned_polhode(data: SessionData) -> tuple[Polhode | None, str]:
@@ -304,7 +329,8 @@ def aligned_polhode(data: SessionData) -> tuple[Polhode | None, str]:
             cands = [wt @ V @ K for K in KLEIN]
             errs = [np.nanmean(np.linalg.norm(c[good] - w_P[good], axis=1)) for c in cands]
             truth_P = cands[int(np.argmin(errs))]
-    return Polhode(t, w_G, w_P, truth_P, source), ""
+    R_GP_true, err = true_axes_in_G(data, R_GP, J_T)
+    return Polhode(t, w_G, w_P, truth_P, source, R_GP, R_GP_true, err), ""
 
 
 def conic_kind(x: np.ndarray, y: np.ndarray) -> tuple[str, tuple[float, float] | None]:
@@ -324,12 +350,21 @@ def fig_polhode(data: SessionData, rep: Report) -> None:
     w_G, w_P, truth_P, source = ph.w_G, ph.w_P, ph.truth_P, ph.source
     k = 180 / np.pi
     fig = plt.figure(figsize=(12, 9))
-    fig.suptitle(f"Target polhode (deg/s): measured in G, aligned to P; {source}", fontsize=10)
+    err = "" if not np.isfinite(ph.axes_err_deg) else f"; principal axes error {ph.axes_err_deg:.2f} deg"
+    fig.suptitle(f"Target polhode (deg/s): measured in G, aligned to P; {source}{err}", fontsize=10)
     ax = fig.add_subplot(2, 2, 1, projection="3d")
     ax.plot(*(w_G * k).T, ".-", color="tab:blue", ms=3, lw=0.6, label="measured w_G (G)")
     ax.plot(*(w_P * k).T, ".-", color="tab:red", ms=3, lw=0.6, label="aligned R_PG w_G (P)")
     if truth_P is not None:
         ax.plot(*(truth_P * k).T, "-", color="tab:orange", lw=1.2, label="truth in true P")
+    # principal axes in G: estimated (thin, long) and true (bold, short), as the paper's Fig. 8(C)
+    scale = 1.2 * np.max(np.abs(w_G * k))
+    for R, lw, f, lab in ((ph.R_GP, 0.8, 1.0, "estimated P axes in G"), (ph.R_GP_true, 2.5, 0.6, "true P axes in G")):
+        if R is None:
+            continue
+        for c in range(3):
+            ax.plot(*np.stack([np.zeros(3), R[:, c] * scale * f]).T, color=COLORS[c], lw=lw,
+                    label=lab if c == 0 else None)
     ax.set_xlabel("x [deg/s]")
     ax.set_ylabel("y [deg/s]")
     ax.set_zlabel("z [deg/s]")
@@ -595,6 +630,12 @@ def headline(data: SessionData, geom: TargetGeometry) -> dict[str, object]:
             h["target_att_err_median_deg"] = round(float(np.nanmedian(att)), 3)
         if np.any(np.isfinite(we)):
             h["target_rate_err_median_deg_s"] = round(float(np.degrees(np.nanmedian(we))), 4)
+    try:
+        ph, _ = aligned_polhode(data)
+    except Exception:  # noqa: BLE001 - a headline number, not worth the report
+        ph = None
+    if ph is not None and np.isfinite(ph.axes_err_deg):
+        h["principal_axes_err_deg"] = round(ph.axes_err_deg, 3)
     if data.tube is not None:
         inside, n = tube_containment(data)
         h["tube_contained_steps"] = f"{inside}/{n}"
@@ -650,6 +691,7 @@ LABELS = {
     "chaser_att_err_median_deg": "Chaser attitude error, median [deg]",
     "target_att_err_median_deg": "Target attitude error after snap, median [deg]",
     "target_rate_err_median_deg_s": "Target rate error after snap, median [deg/s]",
+    "principal_axes_err_deg": "principal axes error (R_GP vs truth, mod 180 deg turns) [deg]",
     "tube_contained_steps": "tube MPC steps with x in z + Z",
     "tube_infeasible_steps": "tube MPC infeasible steps",
     "deadline_misses": "deadline misses (all tasks)",

@@ -4,6 +4,7 @@ import re
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from flight.models.tumble import quat_to_matrix
 from replay import main as replay_main
@@ -94,8 +95,20 @@ def test_polhode_aligned_to_P_has_the_tri_axial_conics_and_matches_truth(full):
     # rotated into P, the measured rate lies on the true one (0.05 deg/s noise per axis)
     dev = np.degrees(np.linalg.norm(ph.w_P - ph.truth_P, axis=1))
     assert np.median(dev) < 0.2
+    # the estimated axes are the true ones (the fixture publishes the exact R_GP; 1 deg noise on q_WG)
+    assert ph.axes_err_deg < 0.5
     # unaligned (in G) it does not
     assert np.median(np.degrees(np.linalg.norm(ph.w_G - ph.truth_P, axis=1))) > 1.0
+
+
+def test_principal_axes_error_sees_a_wrong_R_GP(full):
+    fx, _ = full
+    data = load_session(fx.path)
+    q = data.target_estimate["q_GP"]
+    ok = np.all(np.isfinite(q), axis=1)
+    q[ok] = (Rotation.from_quat(q[ok]) * Rotation.from_rotvec(np.radians([0.0, 10.0, 0.0]))).as_quat()
+    ph, _ = aligned_polhode(data)
+    assert ph.axes_err_deg == pytest.approx(10.0, abs=0.5)
 
 
 def test_session_data_arrays_and_invalid_fields(full):
