@@ -417,17 +417,29 @@ def _set_equal_3d(ax, pts: np.ndarray) -> None:
     pts = pts[np.all(np.isfinite(pts), axis=1)]
     if not len(pts):
         return
-    c, r = pts.mean(0), max(0.5 * np.ptp(pts, axis=0).max(), 0.1)
+    lo, hi = pts.min(0), pts.max(0)
+    c, r = 0.5 * (lo + hi), max(0.5 * float(np.max(hi - lo)), 0.1)
     ax.set_xlim(c[0] - r, c[0] + r)
     ax.set_ylim(c[1] - r, c[1] + r)
     ax.set_zlim(c[2] - r, c[2] + r)
+
+
+def plan_mp_path(plan, J_T: np.ndarray, p_T_MP: np.ndarray):
+    """(MP positions (K, 3) [m] in W, q_WT (K, 4)) over the plan, from the Target estimate the plan used."""
+    if not (np.all(np.isfinite(plan.q_WT0)) and np.all(np.isfinite(plan.w_T0))):
+        return None
+    q, w = propagate(plan.q_WT0, plan.w_T0, J_T, np.concatenate([[0.0], np.maximum(plan.t_s - plan.t_estimate_s, 0.0)]))
+    q, w = q[1:], w[1:]
+    p_WT = plan.p_WT if np.all(np.isfinite(plan.p_WT)) else np.zeros(3)
+    mp, _ = mp_state(q, w, np.tile(p_WT, (len(q), 1)), np.zeros((len(q), 3)), p_T_MP)
+    return mp, q
 
 
 def fig_plan(data: SessionData, rep: Report, geom: TargetGeometry) -> None:
     name = "fig11_plan.png"
     plans = [p for p in data.plans if len(p.t_s) and np.all(np.isfinite(p.x_ref_W))]
     if not plans:
-        rep.skipped[name] = "needs flight/plan"
+        rep.skipped[name] = "needs flight/plan (with a valid x_ref_W)"
         return
     plan = plans[-1]
     fig = plt.figure(figsize=(13, 7))
@@ -466,13 +478,9 @@ def fig_plan(data: SessionData, rep: Report, geom: TargetGeometry) -> None:
         mp, _ = mp_state(tr["q_WT"][sel], tr["w_T"][sel], tr["p_WT"][sel], tr["v_WT"][sel], geom.p_T_MP)
         ax.plot(*tr["p_WC"][sel].T, ":", color="k", lw=1, label="Chaser truth")
         who = "truth"
-    elif np.all(np.isfinite(plan.q_WT0)) and np.all(np.isfinite(plan.w_T0)):
-        q, w = propagate(plan.q_WT0, plan.w_T0, target_inertia(data),
-                         np.concatenate([[0.0], np.maximum(plan.t_s - plan.t_pub_s, 0.0)]))
-        q, w = q[1:], w[1:]
-        p_WT = plan.p_WT if np.all(np.isfinite(plan.p_WT)) else np.zeros(3)
-        R_WT = quat_to_matrix(q[-1])
-        mp, _ = mp_state(q, w, np.tile(p_WT, (len(q), 1)), np.zeros((len(q), 3)), geom.p_T_MP)
+    elif (pred := plan_mp_path(plan, target_inertia(data), geom.p_T_MP)) is not None:
+        mp, q = pred
+        R_WT, p_WT = quat_to_matrix(q[-1]), mp[-1] - quat_to_matrix(q[-1]) @ geom.p_T_MP
         who = "plan's tumble prediction"
     else:
         R_WT, p_WT, mp, who = None, None, None, ""

@@ -77,6 +77,7 @@ class Plan:
     solver_status: str
     feasible: bool
     solve_time_s: float
+    t_estimate_s: float      # [s] time of the Target estimate (q_WT0, w_T0) the plan used
 
     @property
     def t_end_s(self) -> float:
@@ -330,7 +331,8 @@ def _plan(m, rec) -> Plan:
     t_pub = ns_to_s(m.header.t_pub_ns if m.header.t_pub_ns > 0 else rec.publish_time_ns)
     return Plan(t_pub, int(m.plan_id), t0, dt, t0 + dt * np.arange(n), rows(m.x_ref_W, 6), rows(m.x_ref_T, 6),
                 rows(m.u_ref_W, 3), np.asarray(_q(m, "q_WT0")), np.asarray(_v3(m, "w_T0")),
-                np.asarray(_v3(m, "p_WT")), m.lut_hash, rep.status, bool(rep.feasible), rep.solve_time_s)
+                np.asarray(_v3(m, "p_WT")), m.lut_hash, rep.status, bool(rep.feasible), rep.solve_time_s,
+                ns_to_s(m.t_estimate_ns) if m.t_estimate_ns > 0 else t_pub)
 
 
 def _cloud(m, t: float, max_points: int) -> HazCamCloud | None:

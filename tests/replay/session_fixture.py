@@ -163,7 +163,7 @@ def build_session(path: str | Path, parts: tuple[str, ...] = ALL_PARTS, seed: in
             add(ti, "flight/target_estimate", m, "flight")
     if "plan" in parts:
         m = msgs.MotionPlan(plan_id=1, t_start_ns=s_to_ns(PLAN_T0_S), dt_s=PLAN_DT_S, n_steps=PLAN_N,
-                            lut_hash="lut-abc", t_estimate_ns=s_to_ns(SNAP_S))
+                            lut_hash="lut-abc", t_estimate_ns=s_to_ns(PLAN_PUB_S))
         m.x_ref_W.extend(plan_x.ravel().tolist())
         m.x_ref_T.extend(np.zeros(6 * PLAN_N).tolist())
         m.u_ref_W.extend(np.zeros(3 * PLAN_N).tolist())

@@ -8,11 +8,12 @@ from scipy.spatial.transform import Rotation
 
 from flight.models.tumble import quat_to_matrix
 from replay import main as replay_main
-from replay.report import FIGURES, aligned_polhode, conic_kind, main, make_report
+from replay.report import FIGURES, aligned_polhode, conic_kind, main, make_report, plan_mp_path
 from replay.session_data import interp_rows, load_session, nearest_rows
 from tests.replay.session_fixture import (
     DEADLINE_MISSES,
     EVENTS,
+    J_T,
     P_T_MP,
     P_WT,
     PLAN_N,
@@ -109,6 +110,13 @@ def test_principal_axes_error_sees_a_wrong_R_GP(full):
     q[ok] = (Rotation.from_quat(q[ok]) * Rotation.from_rotvec(np.radians([0.0, 10.0, 0.0]))).as_quat()
     ph, _ = aligned_polhode(data)
     assert ph.axes_err_deg == pytest.approx(10.0, abs=0.5)
+
+
+def test_plan_tumble_prediction_puts_the_mating_point_at_the_plan_end(full):
+    fx, _ = full
+    data = load_session(fx.path)
+    mp, _q = plan_mp_path(data.plans[0], J_T, P_T_MP)
+    np.testing.assert_allclose(mp[-1], fx.plan_x_W[-1, :3], atol=1e-4)  # the fixture's plan ends on the MP
 
 
 def test_session_data_arrays_and_invalid_fields(full):
