@@ -1,0 +1,204 @@
+"""rdv campaign: deterministic case generation within the spec, outcome fields, and real tiny campaigns."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ground import campaign as cp
+from ground.campaign_config import CampaignSpec, ChaserSpec, TumbleSpec
+from interfaces.config import ConfigError, build
+
+
+def _spec(**kw) -> CampaignSpec:
+    return replace(cp.load_spec()[0], **kw)
+
+
+def test_repository_spec_loads():
+    spec, path = cp.load_spec()
+    assert spec.n >= 20 and path.name == "campaign.yaml"
+    assert cp.scenario_path(spec, path).name == "case_study.yaml"
+
+
+def test_cases_are_deterministic_and_within_the_spec():
+    spec = _spec(
+        tumble=TumbleSpec(axis="sphere", rate_deg_s=(1.5, 4.0)),
+        chaser=ChaserSpec(p_WC0_nominal_m=(0.0, 0.75, 0.0), offset_half_width_m=(0.1, 0.05, 0.0)),
+    )
+    a = [cp.draw_case(spec, 11, i) for i in range(300)]
+    b = [cp.draw_case(spec, 11, i) for i in reversed(range(300))][::-1]
+    assert a == b  # a pure function of (spec, master seed, id): order and N do not matter
+    assert a != [cp.draw_case(spec, 12, i) for i in range(300)]
+    w = np.array([c.w_T0_deg_s for c in a])
+    rate = np.linalg.norm(w, axis=1)
+    assert np.all(rate >= 1.5 - 1e-8) and np.all(rate <= 4.0 + 1e-8)
+    assert np.allclose(rate, [c.rate_deg_s for c in a])
+    off = np.array([c.chaser_offset_m for c in a])
+    assert np.all(np.abs(off) <= np.array([0.1, 0.05, 0.0]) + 1e-12)
+    assert np.allclose(np.array([c.p_WC0_m for c in a]) - off, [0.0, 0.75, 0.0], atol=2e-9)
+    assert all(c.q_WT0 == (0.0, 0.0, 0.0, 1.0) for c in a)
+    assert len({c.seed for c in a}) == 300
+    # directions cover the sphere: mean near zero, every octant hit
+    d = w / rate[:, None]
+    assert np.linalg.norm(d.mean(axis=0)) < 0.2
+    assert len({tuple(np.sign(x)) for x in d}) == 8
+
+
+def test_cone_fixed_and_uniform_attitude_modes():
+    axis = (0.0, 0.0, 1.0)
+    cone = _spec(tumble=TumbleSpec(axis="cone", axis_T=axis, cone_half_angle_deg=20.0, rate_deg_s=(3.0, 3.0)))
+    ang = [
+        math.degrees(math.acos(c.w_T0_deg_s[2] / c.rate_deg_s)) for c in (cp.draw_case(cone, 3, i) for i in range(200))
+    ]
+    assert max(ang) <= 20.0 + 1e-4 and max(ang) > 15.0
+    fixed = _spec(tumble=TumbleSpec(axis="fixed", axis_T=(0.0, 2.0, 2.0), rate_deg_s=(3.53 * math.sqrt(2),) * 2))
+    assert np.allclose(cp.draw_case(fixed, 3, 5).w_T0_deg_s, [0.0, 3.53, 3.53], atol=1e-8)
+    uni = _spec(target_attitude="uniform")
+    qs = np.array([cp.draw_case(uni, 3, i).q_WT0 for i in range(200)])
+    assert np.allclose(np.linalg.norm(qs, axis=1), 1.0, atol=1e-8) and np.all(qs[:, 3] >= 0)
+    # switching the attitude option leaves the other draws of each case unchanged
+    base = cp.draw_case(_spec(), 3, 7)
+    other = cp.draw_case(uni, 3, 7)
+    assert (base.seed, base.w_T0_deg_s, base.p_WC0_m) == (other.seed, other.w_T0_deg_s, other.p_WC0_m)
+
+
+def test_case_overrides_parse_back_to_the_drawn_values():
+    from interfaces.config import parse_override
+
+    c = cp.draw_case(_spec(target_attitude="uniform"), 5, 2)
+    got = dict((".".join(k), v) for k, v in map(parse_override, c.overrides()))
+    assert got["seed"] == c.seed
+    assert got["plant.target.w_T0_deg_s"] == list(c.w_T0_deg_s)
+    assert got["plant.target.q_WT0"] == list(c.q_WT0)
+    assert got["plant.chaser.p_WC0_m"] == list(c.p_WC0_m)
+
+
+def test_bad_spec_names_the_field():
+    with pytest.raises(ConfigError, match=r"campaign\.tumble\.rate_deg_s"):
+        build(CampaignSpec, {"tumble": {"rate_deg_s": [5.0, 2.0]}}, "campaign")
+    with pytest.raises(ConfigError, match=r"campaign\.tumble\.axs"):
+        build(CampaignSpec, {"tumble": {"axs": "sphere"}}, "campaign")
+    with pytest.raises(ConfigError, match=r"campaign\.processes"):
+        build(CampaignSpec, {"processes": ["plant", "planner"]}, "campaign")
+    assert cp.main(["--rerun", "x"]) == 2
+
+
+def test_rerun_lists_exactly_the_same_case(capsys):
+    assert cp.main(["--list", "--n", "20"]) == 0
+    all_cases = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert cp.main(["--list", "--rerun", "17"]) == 0
+    again = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert again == [all_cases[17]]
+    spec, _ = cp.load_spec()
+    assert again[0]["w_T0_deg_s"] == list(cp.draw_case(spec, spec.seed, 17).w_T0_deg_s)
+
+
+def _summary(**kw):
+    s = {
+        "run_dir": "x",
+        "returncodes": {"recorder": 0, "ground": 0, "flight": 0, "plant": 0},
+        "wall_s": 10.0,
+        "session": "x/session.mcap",
+        "session_bytes": 100,
+        "sim_time_s": 2.0,
+        "final_state": "MISSION_OBSERVE",
+        "final_reason": "r",
+        "events": [],
+        "messages": {"a": 1},
+    }
+    s.update(kw)
+    return s
+
+
+def test_outcome_keeps_success_and_completion_apart(tmp_path):
+    o = cp.outcome(_summary(), 0, 100.0, False, tmp_path)
+    assert (o["status"], o["success"], o["completed"], o["passed"], o["errors"]) == ("completed", None, True, True, [])
+    assert o["metrics"] == {"session_bytes": 100}
+    o = cp.outcome(_summary(success=False, mp_pos_err_cm=7.5), 0, 100.0, False, tmp_path)
+    assert (o["status"], o["success"], o["completed"], o["passed"]) == ("failure", False, True, False)
+    assert o["metrics"]["mp_pos_err_cm"] == 7.5
+    o = cp.outcome(_summary(success={"success": True, "min_clearance_m": 0.2}), 0, 100.0, False, tmp_path)
+    assert o["status"] == "success" and o["metrics"]["success.min_clearance_m"] == 0.2
+    (tmp_path / "plant.log").write_text("Traceback\nValueError: boom\n")
+    o = cp.outcome(_summary(returncodes={"plant": 1, "flight": -2}), 1, 100.0, False, tmp_path)
+    assert o["status"] == "incomplete" and not o["completed"]
+    assert len(o["errors"]) == 1 and "plant exited 1" in o["errors"][0] and "boom" in o["errors"][0]
+    o = cp.outcome(_summary(wall_s=100.5), 0, 100.0, False, tmp_path)
+    assert o["status"] == "incomplete" and "limit" in o["errors"][0]
+    o = cp.outcome(_summary(session_error="McapError: cut"), 0, 100.0, False, tmp_path)
+    assert not o["completed"] and "unreadable" in o["errors"][0]
+    o = cp.outcome(None, 2, 100.0, False, tmp_path)
+    assert o["status"] == "error" and "exited 2" in o["errors"][0]
+
+
+def test_rates_count_only_measured_successes():
+    rows = [
+        {"case_id": 0, "success": True, "completed": True, "passed": True, "wall_s": 2.0},
+        {"case_id": 1, "success": None, "completed": True, "passed": True, "wall_s": 4.0},
+        {"case_id": 2, "success": False, "completed": True, "passed": False, "wall_s": 3.0},
+    ]
+    r = cp.rates(rows)
+    assert r["success_rate"] == 0.5 and r["n_success_measured"] == 2
+    assert r["completion_rate"] == 1.0 and r["failed_case_ids"] == [2] and r["wall_s_mean"] == 3.0
+    assert cp.rates(rows[1:2])["success_rate"] is None
+
+
+def _read_csv(out: Path) -> list[dict]:
+    with open(out / "campaign.csv", newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def test_tiny_campaign_on_a_local_cluster_then_resume_and_rerun(tmp_path, capsys):
+    """Two real 4-process runs of 2 s sim time on a 1-worker LocalCluster; resume runs nothing."""
+    out = tmp_path / "camp"
+    common = ["--n", "2", "--out", str(out), "--set", "duration_s=2"]
+    args = common + ["--seed", "5"]
+    assert cp.main(args + ["--workers", "1"]) == 0
+    doc = json.loads((out / "campaign.json").read_text())
+    assert doc["rates"]["n_cases"] == 2 and doc["rates"]["n_completed"] == 2 and doc["rates"]["success_rate"] is None
+    spec, _ = cp.load_spec()
+    for row in doc["cases"]:
+        case = cp.draw_case(spec, 5, row["case_id"])
+        assert row["params"]["w_T0_deg_s"] == list(case.w_T0_deg_s)
+        assert row["status"] == "completed" and row["completed"] and row["success"] is None
+        assert row["sim_time_s"] == pytest.approx(2.0, abs=0.05)
+        assert row["final_state"] is not None
+        run_dir = Path(row["run_dir"])
+        assert (run_dir / "summary.json").is_file() and (run_dir / "session.mcap").stat().st_size > 0
+        assert f"seed={case.seed}" in row["command"]
+    rows = _read_csv(out)
+    assert [r["case_id"] for r in rows] == ["0", "1"] and {r["status"] for r in rows} == {"completed"}
+    first = (out / "campaign.csv").read_text()
+    capsys.readouterr()
+
+    assert cp.main(args + ["--workers", "0"]) == 0  # resume: both cases are in the table
+    assert "2 already in the table, 0 to run" in capsys.readouterr().out
+    assert (out / "campaign.csv").read_text() == first
+
+    assert cp.main(common + ["--seed", "6", "--workers", "0"]) == 2  # another campaign in the same table is refused
+
+    # rerun case 1 alone (serially, in this process): same parameters, a new row
+    old = doc["cases"][1]
+    assert cp.main(args + ["--workers", "0", "--rerun", "1"]) == 0
+    new = json.loads((out / "campaign.json").read_text())["cases"]
+    assert len(new) == 2 and new[0] == doc["cases"][0]
+    assert new[1]["params"] == old["params"] and new[1]["command"] == old["command"]
+
+
+def test_a_failing_case_keeps_its_directory(tmp_path):
+    """A plant config error: the case is tabulated as incomplete, its logs stay for inspection."""
+    out = tmp_path / "bad"
+    rc = cp.main(
+        ["--n", "1", "--out", str(out), "--workers", "0", "--set", "duration_s=1", "--set", "plant.hazcam.rate_hz=1000"]
+    )
+    assert rc == 1
+    row = json.loads((out / "campaign.json").read_text())["cases"][0]
+    assert row["status"] == "incomplete" and not row["passed"]
+    assert any("plant exited" in e and "rate_hz" in e for e in row["errors"]), row["errors"]
+    assert (Path(row["run_dir"]) / "plant.log").read_text()
