@@ -36,6 +36,8 @@ from replay.session_data import SessionData, interp_rows, load_session, nearest_
 
 # The plant's default Target inertia (paper Eq. 8), used when the session's config names none.
 ENVISAT_J_T = ((17023.3, 397.1, -2171.4), (397.1, 124825.7, 344.2), (-2171.4, 344.2, 129112.2))  # [kg m^2]
+MP_TOL_M = 0.05  # [m] issue 8 success: within 5 cm of the MP ...
+MP_TOL_M_S = 0.01  # [m/s] ... and 1 cm/s (in the Target's rotating frame)
 AXES = "xyz"
 COLORS = ("tab:red", "tab:green", "tab:blue", "tab:purple")
 DPI = 110
@@ -109,16 +111,31 @@ def mp_state(q_WT: np.ndarray, w_T: np.ndarray, p_WT: np.ndarray, v_WT: np.ndarr
     return p_WT + r_W, v_WT + np.cross(w_W, r_W)
 
 
-def mp_error(data: SessionData, t_s: float, p_T_MP: np.ndarray) -> tuple[float, float, float]:
-    """(t used [s], position error [m], velocity error seen in T [m/s]) of the Chaser at the MP, from truth."""
+def mp_errors(data: SessionData, p_T_MP: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(t [s], position error [m], velocity error seen in T [m/s]) of the Chaser w.r.t. the MP, from truth."""
     tr = data.truth
-    i = int(np.argmin(np.abs(tr.t_s - t_s)))
-    q, w = tr["q_WT"][i], tr["w_T"][i]
-    p_MP, _ = mp_state(q, w, tr["p_WT"][i], tr["v_WT"][i], p_T_MP)
-    R_WT = quat_to_matrix(q)
-    r = tr["p_WC"][i] - tr["p_WT"][i]
-    v_rel_T = R_WT.T @ (tr["v_WC"][i] - tr["v_WT"][i] - np.cross(R_WT @ w, r))  # d/dt of p_TC seen in T
-    return float(tr.t_s[i]), float(np.linalg.norm(tr["p_WC"][i] - p_MP)), float(np.linalg.norm(v_rel_T))
+    R = quat_to_matrix(tr["q_WT"])
+    p_MP, _ = mp_state(tr["q_WT"], tr["w_T"], tr["p_WT"], tr["v_WT"], p_T_MP)
+    r = tr["p_WC"] - tr["p_WT"]
+    w_W = np.einsum("nij,nj->ni", R, tr["w_T"])
+    v_rel_W = tr["v_WC"] - tr["v_WT"] - np.cross(w_W, r)  # d/dt of p_TC seen in T, expressed in W
+    return tr.t_s, np.linalg.norm(tr["p_WC"] - p_MP, axis=1), np.linalg.norm(v_rel_W, axis=1)
+
+
+def mp_error(data: SessionData, t_s: float, p_T_MP: np.ndarray) -> tuple[float, float, float]:
+    """(t used [s], position error [m], velocity error seen in T [m/s]) at the truth sample nearest t_s."""
+    t, e_p, e_v = mp_errors(data, p_T_MP)
+    i = int(np.argmin(np.abs(t - t_s)))
+    return float(t[i]), float(e_p[i]), float(e_v[i])
+
+
+def final_hold_s(t: np.ndarray, ok: np.ndarray) -> float:
+    """Length [s] of the last run of `ok` samples that reaches the end of the series (0 if the last is not ok)."""
+    if not len(ok) or not ok[-1]:
+        return 0.0
+    bad = np.flatnonzero(~ok)
+    start = t[bad[-1] + 1] if len(bad) else t[0]
+    return float(t[-1] - start)
 
 
 def snap_time(data: SessionData) -> float | None:
@@ -614,6 +631,9 @@ def headline(data: SessionData, geom: TargetGeometry) -> dict[str, object]:
         t_used, e_p, e_v = mp_error(data, float(tr.t_s[-1]), geom.p_T_MP)
         h["mp_pos_err_end_cm"] = round(100 * e_p, 2)
         h["mp_vel_err_end_mm_s"] = round(1000 * e_v, 2)
+        t_all, ep_all, ev_all = mp_errors(data, geom.p_T_MP)
+        ok = (ep_all <= MP_TOL_M) & (ev_all <= MP_TOL_M_S)
+        h["mp_hold_s"] = round(final_hold_s(t_all, ok), 3)
     if tr is not None:
         c = tr["clearance_m"]
         if np.any(np.isfinite(c)):
@@ -690,6 +710,7 @@ LABELS = {
     "mp_pos_err_cm": "final MP position error [cm]",
     "mp_vel_err_mm_s": "final MP velocity error, seen in T [mm/s]",
     "mp_pos_err_end_cm": "MP position error at session end [cm]",
+    "mp_hold_s": "held within 5 cm and 1 cm/s of the MP until the end for [s]",
     "mp_vel_err_end_mm_s": "MP velocity error at session end [mm/s]",
     "min_clearance_m": "minimum clearance from truth [m]",
     "min_clearance_t_s": "minimum clearance at [s]",

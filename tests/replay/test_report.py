@@ -8,7 +8,7 @@ from scipy.spatial.transform import Rotation
 
 from flight.models.tumble import quat_to_matrix
 from replay import main as replay_main
-from replay.report import FIGURES, aligned_polhode, conic_kind, main, make_report, plan_mp_path
+from replay.report import FIGURES, aligned_polhode, conic_kind, final_hold_s, main, make_report, plan_mp_path
 from replay.session_data import interp_rows, load_session, nearest_rows
 from tests.replay.session_fixture import (
     DEADLINE_MISSES,
@@ -63,6 +63,9 @@ def test_headline_numbers_match_values_computed_from_the_fixture(full):
     assert float(h["final MP position error [cm]"]) == pytest.approx(100 * e_p, abs=0.006)
     assert float(h["final MP position error [cm]"]) == pytest.approx(2.0, abs=0.01)  # the fixture's offset
     assert float(h["final MP velocity error, seen in T [mm/s]"]) == pytest.approx(1000 * e_v, abs=0.006)
+    # the fixture's Chaser sits 2 cm off the MP from the plan end on; it enters 5 cm / 1 cm/s somewhat earlier
+    hold = float(h["held within 5 cm and 1 cm/s of the MP until the end for [s]"])
+    assert T_END_S - fx.plan_t_s[-1] <= hold < T_END_S - fx.plan_t_s[0]
     assert float(h["minimum clearance from truth [m]"]) == pytest.approx(fx.clearance_m.min(), abs=6e-5)
     assert float(h["minimum clearance at [s]"]) == pytest.approx(fx.t_s[np.argmin(fx.clearance_m)])
     assert int(h["deadline misses (all tasks)"]) == sum(len(v) for v in DEADLINE_MISSES.values())
@@ -133,6 +136,13 @@ def test_session_data_arrays_and_invalid_fields(full):
     assert data.timing["slam"].deadline_misses[-1] == 2
     assert data.hazcam == []  # clouds only on request
     assert len(load_session(fx.path, hazcam=True).hazcam) == 2
+
+
+def test_final_hold_counts_the_last_run_only():
+    t = np.arange(10.0)
+    assert final_hold_s(t, np.array([1, 1, 0, 0, 1, 1, 1, 1, 1, 1], bool)) == 5.0
+    assert final_hold_s(t, np.ones(10, bool)) == 9.0
+    assert final_hold_s(t, np.array([1] * 9 + [0], bool)) == 0.0
 
 
 def test_interpolation_helpers():
