@@ -621,9 +621,9 @@ def headline(data: SessionData, geom: TargetGeometry) -> dict[str, object]:
     if t_snap is not None:
         h["snap_t_s"] = round(t_snap, 3)
     tr = data.truth
-    if tr is not None and data.plans:
-        plan = data.plans[-1]
-        t_mp = min(plan.t_end_s, float(tr.t_s[-1]))
+    plans = [p for p in data.plans if len(p.t_s) and np.isfinite(p.t_end_s)]
+    if tr is not None and plans:
+        t_mp = min(plans[-1].t_end_s, float(tr.t_s[-1]))
         t_used, e_p, e_v = mp_error(data, t_mp, geom.p_T_MP)
         h["mp_t_s"] = round(t_used, 3)
         h["mp_pos_err_cm"] = round(100 * e_p, 2)
