@@ -97,8 +97,9 @@ def main(argv: list[str]) -> int:
     quick = args.quick
     cfg = LutBuildConfig()
     if quick:
-        cfg.n_entries, cfg.chunk_size, cfg.build_delays_s = 6, 1, [0.0, 24.0, 48.0]
-        n_q = 12
+        # Small enough for 60 s on two shared cores: 4 states x 2 delays, no detour multi-start.
+        cfg.n_entries, cfg.chunk_size, cfg.build_delays_s, cfg.detour_m = 4, 1, [0.0, 30.0], 0.0
+        n_q = 10
     else:
         cfg.n_entries, cfg.chunk_size = 200, 4
         n_q = 1000
@@ -108,18 +109,21 @@ def main(argv: list[str]) -> int:
         n_q = args.queries
     log = (lambda *a: print(*a, file=sys.stderr)) if args.json else print
     build_s: dict[int, float] = {}
-    scaling_entries = min(cfg.n_entries, 6 if quick else 40)
+    scaling_entries = min(cfg.n_entries, 4 if quick else 40)
     with tempfile.TemporaryDirectory(prefix="rdv_lut_") as tmp:
-        lut_build_s = None
+        lut_build_s, same_hash = None, None
         if args.lut:
             lut = load_lut(args.lut)
         else:
             # Scaling: the same entries on 1 and on 2 workers (separate output, nothing resumed).
             full_n = cfg.n_entries
             cfg.n_entries = scaling_entries
+            hashes = {}
             for nw in (1, 2):
                 cfg.n_workers = nw
                 lut, build_s[nw] = build_lut(cfg, out=Path(tmp) / f"scaling_{nw}w.npz", log=log)
+                hashes[nw] = lut.hash
+            same_hash = hashes[1] == hashes[2]
             cfg.n_entries, cfg.n_workers = full_n, 2
             if full_n != scaling_entries:
                 lut, lut_build_s = build_lut(cfg, out=Path(tmp) / "lut.npz", log=log)
@@ -168,6 +172,7 @@ def main(argv: list[str]) -> int:
         "lut_build_1w_s": build_s.get(1),
         "lut_build_2w_s": build_s.get(2),
         "lut_scaling_entries": scaling_entries if build_s else None,
+        "lut_1w_2w_same_hash": same_hash,
         "lut_hash": lut.hash,
         "sigma_convention": "3sigma = 3 * std of per-query time; *_s wall, *_cpu_* process CPU",
         "load_avg_1min": os.getloadavg()[0],

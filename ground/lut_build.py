@@ -185,7 +185,9 @@ def build_lut(
             "n_free": np.array(pc.n_free),
         }
     )
-    meta = {"build_key": key, "config": cfg_dict, "geometry_sha256": Planner(pc).geom.digest}
+    # Execution resources (workers, output path) stay out of the content: 1 and 2 workers give one hash.
+    content_cfg = {k: v for k, v in cfg_dict.items() if k not in ("n_workers", "out")}
+    meta = {"build_key": key, "config": content_cfg, "geometry_sha256": Planner(pc).geom.digest}
     lut = Lut.from_entries(arrays, meta)
     lut.save(out)
     n_ok = int(arrays["feasible"].sum())
