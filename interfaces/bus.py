@@ -13,10 +13,13 @@ from __future__ import annotations
 import atexit
 import collections
 import json
+import os
+import stat
 import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import zenoh
 from google.protobuf.message import Message
@@ -52,12 +55,46 @@ class BusConfig:
     heartbeat_period_s: float = field(default=0.1, metadata=pos("s"))
     query_timeout_s: float = field(default=5.0, metadata=pos("s"))
     connect_timeout_s: float = field(default=10.0, metadata=nonneg("s"))
+    # Authentication and access control (interfaces/security.py writes these files; docs/security.md).
+    user: str = ""                      # Zenoh usrpwd user name; "" = no authentication
+    password_file: str = ""             # file holding this user's password (mode 0600); never the password itself
+    auth_dictionary_file: str = ""      # "user:password" lines of the peers allowed to connect to us (0600)
+    acl_file: str = ""                  # JSON access_control policy of this process's session
+    acl_trace_log: bool = False         # log every ACL decision (Zenoh TRACE, on stdout): diagnosis only, costly
+
+    @property
+    def authenticated(self) -> bool:
+        return bool(self.user)
 
     def validate(self) -> None:
         for name in ("listen", "connect"):
             for i, ep in enumerate(getattr(self, name)):
                 if "/" not in ep:
                     raise ConfigError(f"bus.{name}[{i}]", f"endpoint {ep!r} must look like tcp/127.0.0.1:7447")
+        if self.user:
+            for name in ("password_file", "auth_dictionary_file"):
+                self._check_private_file(f"bus.{name}", getattr(self, name))
+            if self.multicast_scouting:
+                # A peer found by scouting is one we would connect to, and Zenoh cannot tell
+                # who is on the other end of a connection we opened (see docs/security.md).
+                raise ConfigError("bus.multicast_scouting", "must be false when bus.user is set")
+        elif self.password_file or self.auth_dictionary_file:
+            raise ConfigError("bus.user", "is empty but a password or dictionary file is given")
+        if self.acl_file and not Path(self.acl_file).is_file():
+            raise ConfigError("bus.acl_file", f"{self.acl_file!r} is not a file")
+
+    @staticmethod
+    def _check_private_file(name: str, path: str) -> None:
+        """A secret file must exist and be readable by its owner only (like ssh's key check)."""
+        if not path:
+            raise ConfigError(name, "is required when bus.user is set")
+        try:
+            mode = os.stat(path).st_mode
+        except OSError as exc:
+            raise ConfigError(name, f"cannot read {path!r}: {exc.strerror}") from None
+        if mode & 0o077:
+            raise ConfigError(name, f"{path!r} has mode {stat.S_IMODE(mode):04o}; "
+                                    "must not be readable by group or others")
 
 
 def zenoh_config(cfg: BusConfig) -> zenoh.Config:
@@ -69,6 +106,25 @@ def zenoh_config(cfg: BusConfig) -> zenoh.Config:
     # lets peers that only know a common neighbour connect to each other directly.
     conf.insert_json5("listen/endpoints", json.dumps(list(cfg.listen) or ["tcp/127.0.0.1:0"]))
     conf.insert_json5("connect/endpoints", json.dumps(list(cfg.connect)))
+    if cfg.user:
+        cfg.validate()
+        password = Path(cfg.password_file).read_text().strip()
+        if not password:
+            raise ConfigError("bus.password_file", f"{cfg.password_file!r} is empty")
+        conf.insert_json5("transport/auth/usrpwd", json.dumps(
+            {"user": cfg.user, "password": password, "dictionary_file": cfg.auth_dictionary_file}))
+        # Zenoh knows who is on the other end only of connections it accepted; connecting to
+        # peers that gossip advertises would open links to unidentified peers, so only the
+        # configured endpoints are dialled (`rdv run` gives every process all of them).
+        conf.insert_json5("scouting/gossip/enabled", "false")
+    if cfg.acl_file:
+        try:
+            policy = json.loads(Path(cfg.acl_file).read_text())
+        except (OSError, ValueError) as exc:
+            raise ConfigError("bus.acl_file", f"cannot load {cfg.acl_file!r}: {exc}") from None
+        conf.insert_json5("access_control", json.dumps(policy))
+        if cfg.acl_trace_log:
+            zenoh.init_log_from_env_or("error,zenoh::net::routing::interceptor::access_control=trace")
     return conf
 
 

@@ -1,0 +1,257 @@
+"""Per-run Zenoh credentials and the access-control policy of each process, derived from the topology.
+
+`generate_run_credentials(run_dir, processes)` makes `<run_dir>/secrets/` (mode 0700) holding one
+random password per process (`<name>.password`, 0600), the user/password dictionary every
+process checks connecting peers against (`dictionary.txt`, 0600) and each process's Zenoh
+`access_control` policy (`<name>.acl.json`). `ProcessCredentials.overrides()` gives the
+`--set bus.*=` arguments that point a process at its files: paths only, never a password.
+
+The policy is computed from `interfaces/topics.py`, so a topic added there is covered:
+- a put (or delete) on a topic's key is accepted only from the topic's publisher (and from
+  `replay`, which re-publishes recordings, as `Bus.publisher` allows);
+- a reply or queryable on a query topic only from its server; liveliness tokens and schema
+  replies only from the process they name; the recorder may not query services;
+- truth (`plant/truth`) never reaches flight: flight's own session drops it on ingress, and
+  the plant refuses flight's subscription to it and does not send it to flight;
+- every process refuses to send puts on keys it does not own (a guard against its own code).
+
+Zenoh identifies the remote user only on connections it accepted (the usrpwd handshake
+authenticates the connecting side to the listening side, not the reverse), so the policy is a
+deny list per authenticated user with `default_permission: allow`, and authenticated
+processes dial only their configured endpoints (gossip off, `BusConfig.zenoh_config`).
+docs/security.md discusses what this does and does not protect against.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import secrets
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from interfaces import msgs
+from interfaces.topics import PROCESSES, TOPICS, Topic, key_of
+
+SECRETS_DIR = "secrets"
+DICTIONARY = "dictionary.txt"
+REPUBLISHER = "replay"   # may put any pubsub topic (offline re-publication of a recording)
+SUBSCRIBE_ONLY = ("recorder",)
+
+# Who may ask each query service; a query topic not listed may be asked by every process
+# except the subscribe-only ones.
+QUERY_CLIENTS: dict[str, tuple[str, ...]] = {"ground/ucbound": ("flight",)}
+# Streams a process must never receive (evaluation-only data).
+WITHHELD: dict[str, tuple[str, ...]] = {"plant/truth": ("flight",)}
+
+
+# -- who may do what (the topology as rules) ----------------------------------------------------
+def may_put(process: str, t: Topic) -> bool:
+    return t.kind == "pubsub" and (t.publisher == process or process == REPUBLISHER)
+
+
+def may_serve(process: str, t: Topic) -> bool:
+    return t.kind == "query" and t.publisher == process
+
+
+def may_query(process: str, t: Topic) -> bool:
+    if t.kind != "query":
+        return False
+    clients = QUERY_CLIENTS.get(t.subject)
+    return process in clients if clients is not None else process not in SUBSCRIBE_ONLY
+
+
+def may_receive(process: str, t: Topic) -> bool:
+    return process not in WITHHELD.get(t.subject, ())
+
+
+def _rule(rule_id: str, messages: list[str], flows: list[str], keys: list[str]) -> dict:
+    return {"id": rule_id, "messages": messages, "flows": flows, "permission": "deny", "key_exprs": sorted(set(keys))}
+
+
+def acl_policy(process: str, topics: dict[str, Topic] | None = None,
+               users: tuple[str, ...] = PROCESSES) -> dict:
+    """The Zenoh `access_control` section of `process`'s session (JSON-ready dict).
+
+    Rules are applied by this session to messages it exchanges with each remote user; the
+    remote's identity is its authenticated usrpwd name.
+    """
+    topics = TOPICS if topics is None else topics
+    tlist = list(topics.values())
+    # Zenoh 1.10 takes the first subject that allows a message, so with `default_permission:
+    # allow` a deny holds only if the link matches no other subject: one subject per user, no
+    # wildcard subject, and this process's own restraints repeated in every user's policy.
+    subjects = [{"id": f"user:{u}", "usernames": [u]} for u in users]
+    own = []
+    keys = [t.key for t in tlist if not may_receive(process, t)]
+    if keys:
+        own.append(_rule("self:withheld-in", ["put"], ["ingress"], keys))
+    keys = [t.key for t in tlist if not may_put(process, t)]
+    if keys:
+        own.append(_rule("self:foreign-puts-out", ["put", "delete"], ["egress"], keys))
+    rules: list[dict] = list(own)
+    policies: list[dict] = []
+
+    for u in users:
+        mine: list[dict] = []
+        keys = [t.key for t in tlist if not may_put(u, t)]   # nobody puts on a query topic's key
+        if keys:
+            mine.append(_rule(f"{u}:foreign-puts", ["put", "delete"], ["ingress"], keys))
+        keys = [t.key for t in tlist if t.kind == "query" and not may_serve(u, t)]
+        keys += [key_of(f"{p}/schema") for p in users if p != u]
+        mine.append(_rule(f"{u}:foreign-services", ["declare_queryable", "reply"], ["ingress"], keys))
+        mine.append(_rule(f"{u}:foreign-tokens", ["liveliness_token"], ["ingress"],
+                          [key_of(f"{p}/alive") for p in users if p != u]))
+        keys = [t.key for t in tlist if t.kind == "query" and not may_query(u, t)]
+        if keys:
+            mine.append(_rule(f"{u}:queries", ["query"], ["ingress"], keys))
+        # What this user must never receive: refuse its subscription and do not send it.
+        keys = [t.key for t in tlist if not may_receive(u, t)]
+        if keys and u != process:
+            mine.append(_rule(f"{u}:withheld-out", ["put"], ["egress"], keys))
+            mine.append(_rule(f"{u}:withheld-sub", ["declare_subscriber"], ["ingress"], keys))
+        rules += mine
+        policies.append({"id": f"deny:{u}", "rules": [r["id"] for r in own + mine], "subjects": [f"user:{u}"]})
+    return {"enabled": True, "default_permission": "allow", "rules": rules, "subjects": subjects,
+            "policies": policies}
+
+
+# -- files --------------------------------------------------------------------------------------
+def write_private(path: Path, text: str) -> None:
+    """Create `path` with mode 0600 from the start (no window where it is world-readable)."""
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    try:
+        os.fchmod(fd, 0o600)
+        os.write(fd, text.encode())
+    finally:
+        os.close(fd)
+
+
+@dataclass(frozen=True)
+class ProcessCredentials:
+    user: str
+    password_file: Path
+    dictionary_file: Path
+    acl_file: Path
+
+    def overrides(self) -> list[str]:
+        """`--set` values that configure a process's bus with these files (paths, not secrets)."""
+        return [f"bus.user={self.user}", f"bus.password_file={self.password_file}",
+                f"bus.auth_dictionary_file={self.dictionary_file}", f"bus.acl_file={self.acl_file}"]
+
+    def bus_fields(self) -> dict:
+        """The same as BusConfig keyword arguments (in-process sessions, tests)."""
+        return {"user": self.user, "password_file": str(self.password_file),
+                "auth_dictionary_file": str(self.dictionary_file), "acl_file": str(self.acl_file)}
+
+
+@dataclass(frozen=True)
+class RunCredentials:
+    directory: Path
+    processes: dict[str, ProcessCredentials]
+
+    def __getitem__(self, name: str) -> ProcessCredentials:
+        return self.processes[name]
+
+
+def generate_run_credentials(run_dir: str | Path, processes=PROCESSES,
+                             topics: dict[str, Topic] | None = None) -> RunCredentials:
+    """Fresh random passwords and policies for `processes` under `<run_dir>/secrets` (0700)."""
+    unknown = sorted(set(processes) - set(PROCESSES))
+    if unknown:
+        raise ValueError(f"unknown process {unknown}; known: {list(PROCESSES)}")
+    d = Path(run_dir) / SECRETS_DIR
+    d.mkdir(parents=True, exist_ok=True)
+    os.chmod(d, 0o700)
+    passwords = {p: secrets.token_urlsafe(32) for p in processes}
+    dictionary = d / DICTIONARY
+    write_private(dictionary, "".join(f"{p}:{pw}\n" for p, pw in passwords.items()))
+    out = {}
+    for p, pw in passwords.items():
+        pw_file = d / f"{p}.password"
+        write_private(pw_file, pw + "\n")
+        acl_file = d / f"{p}.acl.json"
+        write_private(acl_file, json.dumps(acl_policy(p, topics), indent=1))
+        out[p] = ProcessCredentials(p, pw_file, dictionary, acl_file)
+    return RunCredentials(d, out)
+
+
+# -- latency with and without authentication + ACL ----------------------------------------------
+def _role_sender(ep: str, n: int, rate_hz: float, fields: str) -> None:
+    from interfaces.bus import BusConfig, open_bus
+
+    bus = open_bus(BusConfig(connect=[ep], **json.loads(fields)), "flight")
+    pub = bus.publisher("flight/tick_ack")
+    time.sleep(1.0)
+    period = 1.0 / rate_hz
+    next_t = time.monotonic()
+    for i in range(1, n + 1):
+        next_t += period
+        while time.monotonic() < next_t:
+            pass
+        pub.put(msgs.TickAck(tick=i, t_ns=time.monotonic_ns()), t_pub_ns=i)
+    time.sleep(0.5)
+    bus.close()
+
+
+def measure_latency(secure: bool, n: int = 2000, rate_hz: float = 500.0) -> dict:
+    """One-way `flight/tick_ack` latency between two OS processes (shared CLOCK_MONOTONIC)."""
+    import subprocess
+    import tempfile
+
+    import numpy as np
+
+    from interfaces.bus import BusConfig, free_local_endpoint, open_bus
+
+    with tempfile.TemporaryDirectory() as tmp:
+        creds = generate_run_credentials(tmp, ("flight", "ground")) if secure else None
+        ep = free_local_endpoint()
+        bus = open_bus(BusConfig(listen=[ep], **(creds["ground"].bus_fields() if creds else {})), "ground")
+        lat: list[int] = []
+        bus.subscribe("flight/tick_ack", lambda m: lat.append(time.monotonic_ns() - m.t_ns))
+        fields = json.dumps(creds["flight"].bus_fields() if creds else {})
+        proc = subprocess.Popen([sys.executable, "-m", "interfaces.security", "--role-sender", ep,
+                                 str(n), str(rate_hz), fields])
+        try:
+            proc.wait(timeout=n / rate_hz + 30)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+            bus.close()
+    us = np.array(lat) / 1e3
+    return {"secure": secure, "received": len(lat), "sent": n,
+            "latency_us_median": float(np.median(us)) if len(us) else None,
+            "latency_us_p99": float(np.percentile(us, 99)) if len(us) else None}
+
+
+def main(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(prog="python -m interfaces.security", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--policy", metavar="PROCESS", help="print the ACL policy of a process")
+    parser.add_argument("--bench", action="store_true", help="control latency, insecure vs authenticated+ACL")
+    parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--role-sender", nargs=4, help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    if args.role_sender:
+        ep, n, rate, fields = args.role_sender
+        _role_sender(ep, int(n), float(rate), fields)
+        return 0
+    if args.policy:
+        print(json.dumps(acl_policy(args.policy), indent=1))
+        return 0
+    if args.bench:
+        n = 1000 if args.quick else 5000
+        rows = [measure_latency(False, n), measure_latency(True, n), measure_latency(False, n),
+                measure_latency(True, n)]
+        for r in rows:
+            print(json.dumps(r))
+        return 0
+    parser.print_help()
+    return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(sys.argv[1:]))
