@@ -12,7 +12,7 @@ Scores (paper Table 1 style, medians over keyframes of the L2 error): Chaser pos
 velocity, attitude, rate; Target attitude and rate in T (after the principal axes are found;
 compared modulo the 180 deg turns about principal axes that no angular-velocity history can
 resolve, see polhode.py); principal-axes error (largest angle between estimated and true axis
-lines, final estimate). Keyframe time is host wall time of `Slam.step` calls that made a
+lines in W at the last keyframe). Keyframe time is host wall time of `Slam.step` calls that made a
 keyframe (registration + graph update + read-out, and the polhode analysis when it runs).
 Last stdout line: one JSON object. Each field is the worse of the scenarios run.
 """
@@ -262,12 +262,15 @@ def score(run: Run, J_T: np.ndarray, R_CH: np.ndarray, p_CH: np.ndarray) -> dict
             K = min(Ks, key=lambda K: _angle_deg(R_WT.T @ R_est @ K))
             tg["a"].append(_angle_deg(R_WT.T @ R_est @ K))
             tg["w"].append(np.degrees(np.linalg.norm(K.T @ t.w_T - tr.w_T)))
+    # principal axes in W at the last keyframe (R_WG R_GP vs R_WT R_TP): independent of how the
+    # estimated G frame itself has drifted from the first cloud's camera frame
     pa = float("nan")
-    if run.R_GP_final is not None and run.first_tof_ns in run.truth:
-        tr0 = run.truth[run.first_tof_ns]
-        R_TG = Rotation.from_quat(tr0.q_WT).as_matrix().T @ Rotation.from_quat(tr0.q_WC).as_matrix() @ R_CH
-        R_GP_true = R_TG.T @ R_TP
-        cosang = np.abs(np.sum(run.R_GP_final * R_GP_true, axis=0))
+    last = [o for o in run.outputs if o.target is not None and o.target.frame == "T" and o.chaser.t_ns in run.truth]
+    if last:
+        o = last[-1]
+        R_WP_est = Rotation.from_quat(o.target.q_WT).as_matrix() @ R_TP
+        R_WP_true = Rotation.from_quat(run.truth[o.chaser.t_ns].q_WT).as_matrix() @ R_TP
+        cosang = np.abs(np.sum(R_WP_est * R_WP_true, axis=0))
         pa = float(np.degrees(np.arccos(np.clip(cosang, 0.0, 1.0))).max())
 
     def med(x):

@@ -41,10 +41,12 @@ class RegistrationConfig:
     gate_min_m: float = field(default=0.3, metadata=nonneg("m"))  # range gate about the Target
     gate_max_m: float = field(default=3.0, metadata=pos("m"))
     cluster: bool = True  # Euclidean clustering drops stray returns
-    cluster_min_fraction: float = field(default=0.1, metadata=within(0.0, 1.0, ""))  # of the largest
-    voxel_m: float = field(default=0.015, metadata=pos("m"))
-    normal_radius_voxels: float = field(default=3.0, metadata=pos(""))
-    normal_max_nn: int = field(default=30, metadata=within(3, None, ""))  # neighbours per normal, at most
+    cluster_min_fraction: float = field(default=0.02, metadata=within(0.0, 1.0, ""))  # of the largest
+    voxel_m: float = field(default=0.015, metadata=pos("m"))  # clustering / feature scale
+    icp_voxel_m: float = field(default=0.01, metadata=nonneg("m"))  # ICP cloud; 0 = full resolution
+    cluster_eps_m: float = field(default=0.045, metadata=pos("m"))  # DBSCAN neighbourhood
+    normal_radius_m: float = field(default=0.045, metadata=pos("m"))
+    normal_max_nn: int = field(default=40, metadata=within(3, None, ""))  # neighbours per normal, at most
     fpfh_radius_voxels: float = field(default=6.0, metadata=pos(""))
     min_points: int = field(default=150, metadata=within(3, None, ""))  # after downsampling
     global_method: str = field(default="gnc_tls", metadata={"choices": ("gnc_tls", "ransac")})
@@ -59,6 +61,8 @@ class RegistrationConfig:
     prior_max_jump_deg: float = field(default=10.0, metadata=pos("deg"))  # ICP result this far from prior: distrust
     loop_closure_every: int = field(default=5, metadata=within(0, None, "keyframes"))  # 0 = off
     loop_closure_min_inliers: int = field(default=25, metadata=within(3, None, ""))
+    loop_closure_min_fitness: float = field(default=0.8, metadata=within(0.0, 1.0, ""))
+    loop_closure_max_turn_deg: float = field(default=20.0, metadata=pos("deg"))  # predicted view change
     loop_closure_min_age: int = field(default=10, metadata=within(1, None, "keyframes"))
     max_keyframes_kept: int = field(default=400, metadata=within(1, None, ""))
     # neighbouring points share normals (estimated over ~3 voxels), so ICP residuals are not

@@ -51,7 +51,7 @@ class Frame:
     _coarse: o3d.geometry.PointCloud | None = None
 
     def _make_coarse(self) -> None:
-        # features on a 2x coarser cloud: a quarter of the points, same geometry scale
+        # features on a coarser cloud (2 voxels): few hundred points, same geometry scale
         vox = 2.0 * self.voxel_m
         c = self.pcd.voxel_down_sample(vox)
         c.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2.5 * vox, max_nn=30))
@@ -142,23 +142,31 @@ def crop_cloud(cloud_H, cfg: RegistrationConfig, hazcam: HazCamConfig) -> tuple[
 
 
 def prepare(t_ns: int, pts: np.ndarray, cfg: RegistrationConfig) -> tuple[Frame | None, str]:
-    """Downsample, keep the largest cluster, estimate normals (FPFH features are computed lazily)."""
+    """Cluster, (optionally) downsample, estimate normals; FPFH features are computed lazily.
+
+    ICP runs on `icp_voxel_m` points (0: the full-resolution cloud). Measured on the plant's
+    clouds (40 s of the case study, 1 s pairs): a 1.5 cm ICP voxel and dropping clusters under
+    10 % of the largest (the panel seen edge-on, the antenna) biased the turn about the
+    boresight (0.87 deg rms about z); 1 cm and keeping clusters down to 2 % give 0.22 deg rms
+    per axis with no bias."""
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
-    pcd = pcd.voxel_down_sample(cfg.voxel_m)
+    if cfg.icp_voxel_m > 0:
+        pcd = pcd.voxel_down_sample(cfg.icp_voxel_m)
     if cfg.cluster and len(pcd.points) > 0:
-        labels = np.asarray(pcd.cluster_dbscan(eps=3.0 * cfg.voxel_m, min_points=4))
+        # cluster on a coarse copy (cheap), then keep the fine points of the kept clusters
+        coarse = pcd.voxel_down_sample(cfg.voxel_m)
+        labels = np.asarray(coarse.cluster_dbscan(eps=cfg.cluster_eps_m, min_points=4))
         if labels.size and labels.max() >= 0:
             # keep every sizeable cluster: thin parts (the boom) can split the Target in two, and
             # picking only the largest would flip between bus and panel; stray returns are tiny
             sizes = np.bincount(labels[labels >= 0])
-            big = np.flatnonzero(sizes >= cfg.cluster_min_fraction * sizes.max())
-            pcd = pcd.select_by_index(np.flatnonzero(np.isin(labels, big)))
+            big = np.isin(labels, np.flatnonzero(sizes >= cfg.cluster_min_fraction * sizes.max()))
+            _, nn = cKDTree(np.asarray(coarse.points)).query(np.asarray(pcd.points), k=1)
+            pcd = pcd.select_by_index(np.flatnonzero(big[nn]))
     n = len(pcd.points)
     if n < cfg.min_points:
         return None, f"only {n} points after downsampling and clustering"
-    pcd.estimate_normals(
-        o3d.geometry.KDTreeSearchParamHybrid(radius=cfg.normal_radius_voxels * cfg.voxel_m, max_nn=cfg.normal_max_nn)
-    )
+    pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=cfg.normal_radius_m, max_nn=cfg.normal_max_nn))
     pcd.orient_normals_towards_camera_location(np.zeros(3))
     centroid = np.asarray(pcd.points).mean(axis=0)
     return Frame(t_ns, pcd, centroid, pts.shape[0], cfg.fpfh_radius_voxels * cfg.voxel_m, cfg.voxel_m), ""
@@ -436,11 +444,17 @@ class TofFrontEnd:
         xi = gtsam.Pose3.Logmap(gtsam.Pose3(self._last_step))
         return gtsam.Pose3.Expmap(n * xi).matrix()
 
-    def process(self, t_ns: int, cloud_H, prior: np.ndarray | None = None) -> FrameResult:
-        """Register one keyframe cloud. Never raises: a failure is a rejected result."""
+    def process(
+        self, t_ns: int, cloud_H, prior: np.ndarray | None = None, loop_priors: dict | None = None
+    ) -> FrameResult:
+        """Register one keyframe cloud. Never raises: a failure is a rejected result.
+
+        `loop_priors` {keyframe index: predicted T_old_cur (H)}: older keyframes the back end
+        predicts to overlap; a loop closure is then tried locally (ICP from that prediction)
+        instead of by features against a random keyframe."""
         t0 = time.perf_counter()
         try:
-            out = self._process(t_ns, cloud_H, prior)
+            out = self._process(t_ns, cloud_H, prior, loop_priors)
         except Exception as exc:  # noqa: BLE001 - flight code must not raise into the executive
             out = FrameResult(False, f"front end error: {type(exc).__name__}: {exc}", t_ns=t_ns)
         if not out.accepted:
@@ -448,7 +462,7 @@ class TofFrontEnd:
         out.elapsed_ms = (time.perf_counter() - t0) * 1e3
         return out
 
-    def _process(self, t_ns: int, cloud_H, prior: np.ndarray | None) -> FrameResult:
+    def _process(self, t_ns: int, cloud_H, prior: np.ndarray | None, loop_priors: dict | None = None) -> FrameResult:
         cfg = self.cfg
         pts, why = crop_cloud(cloud_H, cfg, self.hazcam)
         if pts is None:
@@ -476,12 +490,18 @@ class TofFrontEnd:
         self._last_dt_ns = t_ns - ref.t_ns
         out.index = self._add_keyframe(frame)
         if cfg.loop_closure_every > 0 and out.index % cfg.loop_closure_every == 0:
-            old = [k for k in self.keyframes if k <= out.index - cfg.loop_closure_min_age]
-            if old:
-                k = int(self._rng.choice(old))
-                lc = self.try_loop_closure(frame, self.keyframes[k])
-                if lc is not None:
-                    out.loops.append(LoopClosure(k, lc))
+            guided = {k: T for k, T in (loop_priors or {}).items() if k in self.keyframes}
+            guided = {k: T for k, T in guided.items() if k <= out.index - cfg.loop_closure_min_age}
+            if guided:
+                # a random one of the older keyframes that the estimate says look the same way
+                k = int(self._rng.choice(sorted(guided)))
+                lc = self.try_loop_closure(frame, self.keyframes[k], guided[k])
+            else:
+                old = [k for k in self.keyframes if k <= out.index - cfg.loop_closure_min_age]
+                k = int(self._rng.choice(old)) if old else -1
+                lc = self.try_loop_closure(frame, self.keyframes[k]) if old else None
+            if lc is not None:
+                out.loops.append(LoopClosure(k, lc))
         return out
 
     def try_loop_closure(self, cur: Frame, old: Frame, prior: np.ndarray | None = None) -> RegResult | None:
@@ -489,8 +509,11 @@ class TofFrontEnd:
         if not g.ok or (prior is None and g.n_inliers < self.cfg.loop_closure_min_inliers):
             return None
         r = icp_refine(cur, old, g.T, self.cfg, self.hazcam)
-        if not r.ok:
+        if not r.ok or r.fitness < self.cfg.loop_closure_min_fitness:
             return None
+        if prior is not None:
+            if np.degrees(rotation_angle(prior[:3, :3].T @ r.T[:3, :3])) > self.cfg.prior_max_jump_deg:
+                return None
         r.method, r.n_corr, r.n_inliers = "loop", g.n_corr, g.n_inliers
         return r
 

@@ -105,6 +105,7 @@ class Slam:
             keyframes=0,
             tof_accepted=0,
             loop_closures=0,
+            loop_candidates=0,
             errors=0,
             clouds_unused=0,
         )
@@ -231,7 +232,9 @@ class Slam:
             self._integrate_to(t_kf)
         tof = None
         if cloud is not None:
-            tof = self.front.process(t_kf, cloud[1])
+            priors = self._loop_priors()
+            self.counters["loop_candidates"] += len(priors)
+            tof = self.front.process(t_kf, cloud[1], loop_priors=priors)
             if not tof.accepted:
                 self.counters["clouds_rejected"] += 1
                 self._events.append(f"cloud rejected: {tof.reason}")
@@ -270,6 +273,31 @@ class Slam:
         self._events = []
         self.last_output = out
         return out
+
+    def _loop_priors(self) -> dict:
+        """Older keyframes whose view the current estimate says is within a few tens of degrees of
+        the next one (constant-rate prediction of the Chaser pose in G), with predicted T_old_cur in H."""
+        g, cfg = self.graph, self.cfg.registration
+        if cfg.loop_closure_every <= 0 or len(g.tof_keys) < 2:
+            return {}
+        import gtsam
+        from gtsam.symbol_shorthand import G
+
+        try:
+            k1, k0 = g.tof_keys[-1], g.tof_keys[-2]
+            P1, P0 = g.estimate.atPose3(G(k1)), g.estimate.atPose3(G(k0))
+            pred = P1.compose(P0.between(P1))  # G_T_C at the next keyframe
+            out = {}
+            inv_front = {v: k for k, v in self._kf_of_tof.items()}
+            for k in g.tof_keys[: -cfg.loop_closure_min_age]:
+                rel = g.estimate.atPose3(G(k)).between(pred)
+                if np.degrees(np.linalg.norm(gtsam.Rot3.Logmap(rel.rotation()))) < cfg.loop_closure_max_turn_deg:
+                    T_H = g.T_CH.inverse().compose(rel).compose(g.T_CH).matrix()
+                    if k in inv_front:
+                        out[inv_front[k]] = T_H
+            return out
+        except RuntimeError:
+            return {}
 
     def _reset_graph(self) -> None:
         """After a back-end failure: restart the graph from the last good Chaser estimate (covariance
