@@ -22,6 +22,7 @@ from pathlib import Path
 
 from interfaces.bus import free_local_endpoint
 from interfaces.scenario import REPO_ROOT, load_scenario
+from interfaces.security import RunCredentials, generate_run_credentials
 
 START_ORDER = ("recorder", "ground", "flight", "plant")
 
@@ -56,6 +57,15 @@ def _command(name: str, scenario: str, overrides: list[str], listen: str, connec
     return cmd
 
 
+def secure_extra(run_dir: Path, processes, extra: dict[str, list[str]] | None) -> tuple[RunCredentials, dict]:
+    """Fresh credentials under `run_dir/secrets`, and each process's `--set bus.*` arguments (paths only)."""
+    creds = generate_run_credentials(run_dir, [p for p in START_ORDER if p in processes])
+    merged = {k: list(v) for k, v in (extra or {}).items()}
+    for name, c in creds.processes.items():
+        merged[name] = merged.get(name, []) + [a for o in c.overrides() for a in ("--set", o)]
+    return creds, merged
+
+
 def start_processes(scenario: str, overrides: list[str], run_dir: Path, processes=START_ORDER,
                     extra: dict[str, list[str]] | None = None) -> list[RunningProcess]:
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -87,9 +97,18 @@ def stop_processes(procs: list[RunningProcess], grace_s: float = 15.0) -> dict[s
 
 
 def run(scenario: str, overrides: list[str], run_dir: Path, timeout_s: float,
-        processes=START_ORDER, extra: dict[str, list[str]] | None = None) -> RunResult:
+        processes=START_ORDER, extra: dict[str, list[str]] | None = None, secure: bool = False) -> RunResult:
+    """Start, wait, stop. `secure`: per-run Zenoh credentials and access control (interfaces/security.py)."""
     t0 = time.monotonic()
-    procs = start_processes(scenario, overrides, run_dir, processes, extra)
+    creds = None
+    if secure:
+        creds, extra = secure_extra(run_dir, processes, extra)
+    try:
+        procs = start_processes(scenario, overrides, run_dir, processes, extra)
+    except BaseException:
+        if creds is not None:
+            creds.remove_secrets()
+        raise
     by_name = {p.name: p for p in procs}
     ender = by_name.get("plant") or by_name.get("flight") or procs[-1]
     try:
@@ -99,6 +118,8 @@ def run(scenario: str, overrides: list[str], run_dir: Path, timeout_s: float,
             time.sleep(0.2)
     finally:
         codes = stop_processes(procs)
+        if creds is not None:
+            creds.remove_secrets()
     return RunResult(run_dir, run_dir / "session.mcap", codes, time.monotonic() - t0)
 
 
@@ -138,7 +159,23 @@ def summarise(result: RunResult) -> dict:
         "final_reason": last_status.reason if last_status else None,
         "events": events,
     })
+    summary.update(evaluate_session(result.session, result.wall_s))
     return summary
+
+
+def evaluate_session(session: Path, wall_s: float, timeout_s: float = 600.0) -> dict:
+    """Truth-based success fields (`replay.evaluate`), run as a subprocess: interfaces may not
+    import replay (the dependency direction), and a subprocess keeps the launcher's own imports
+    light. Returns {"evaluation_error": ...} when it fails."""
+    cmd = [sys.executable, "-m", "replay.evaluate", str(session), "--wall-s", repr(float(wall_s)), "--json"]
+    try:
+        cp = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s, cwd=str(REPO_ROOT))
+        lines = [ln for ln in cp.stdout.splitlines() if ln.strip()]
+        if cp.returncode != 0 or not lines:
+            return {"evaluation_error": (cp.stderr or cp.stdout).strip().splitlines()[-1:]}
+        return json.loads(lines[-1])
+    except (subprocess.TimeoutExpired, OSError, json.JSONDecodeError) as exc:
+        return {"evaluation_error": f"{type(exc).__name__}: {exc}"}
 
 
 def main(argv: list[str]) -> int:
@@ -149,6 +186,8 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--out-dir", default=None, help="run directory (default runs/<name>-<UTC time>)")
     parser.add_argument("--timeout-s", type=float, default=3600.0, help="wall-clock limit of the whole run")
     parser.add_argument("--processes", default=",".join(START_ORDER), help="comma-separated subset to start")
+    parser.add_argument("--insecure", action="store_true",
+                        help="no Zenoh authentication or access control (docs/security.md)")
     args = parser.parse_args(argv)
     overrides = list(args.overrides) + ([f"clock={args.clock}"] if args.clock else [])
     scenario = load_scenario(args.scenario, overrides)  # validate before starting anything
@@ -159,7 +198,11 @@ def main(argv: list[str]) -> int:
     if unknown:
         parser.error(f"unknown process {sorted(unknown)}; choose from {list(START_ORDER)}")
     print(f"rdv run: {scenario.common.name} ({scenario.common.clock}) -> {run_dir}", flush=True)
-    result = run(str(Path(args.scenario).resolve()), overrides, run_dir.resolve(), args.timeout_s, processes)
+    if not args.insecure:
+        print(f"rdv run: Zenoh user/password authentication and access control on (credentials in "
+              f"{run_dir / 'secrets'}, removed at the end; --insecure to turn off)", flush=True)
+    result = run(str(Path(args.scenario).resolve()), overrides, run_dir.resolve(), args.timeout_s, processes,
+                 secure=not args.insecure)
     summary = summarise(result)
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
     print(json.dumps({k: v for k, v in summary.items() if k != "messages"}, indent=2))

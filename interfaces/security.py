@@ -156,6 +156,12 @@ class RunCredentials:
     def __getitem__(self, name: str) -> ProcessCredentials:
         return self.processes[name]
 
+    def remove_secrets(self) -> None:
+        """Delete the passwords and the dictionary once the run is over (the policies stay)."""
+        for c in self.processes.values():
+            c.password_file.unlink(missing_ok=True)
+            c.dictionary_file.unlink(missing_ok=True)
+
 
 def generate_run_credentials(run_dir: str | Path, processes=PROCESSES,
                              topics: dict[str, Topic] | None = None) -> RunCredentials:
@@ -244,10 +250,16 @@ def main(argv: list[str]) -> int:
         return 0
     if args.bench:
         n = 1000 if args.quick else 5000
-        rows = [measure_latency(False, n), measure_latency(True, n), measure_latency(False, n),
-                measure_latency(True, n)]
+        rows = [measure_latency(secure, n) for _ in range(2) for secure in (False, True)]  # interleaved
         for r in rows:
             print(json.dumps(r))
+        out = {"control_msgs": n}
+        for secure, name in ((False, "insecure"), (True, "secure")):
+            mine = [r for r in rows if r["secure"] == secure]
+            out[f"{name}_latency_us_median"] = min(r["latency_us_median"] or float("inf") for r in mine)
+            out[f"{name}_latency_us_p99"] = min(r["latency_us_p99"] or float("inf") for r in mine)
+            out[f"{name}_drops"] = sum(r["sent"] - r["received"] for r in mine)
+        print(json.dumps(out))
         return 0
     parser.print_help()
     return 2

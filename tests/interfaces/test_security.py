@@ -372,3 +372,22 @@ bus.close()
     r = json.loads(out.stdout.strip().splitlines()[-1])
     assert r == {"alive": True, "problems": []}
 
+
+
+def test_rdv_run_passes_paths_not_passwords(tmp_path):
+    from interfaces.launch import _command, secure_extra
+    from interfaces.scenario import DEFAULT_SCENARIO, load_scenario
+
+    creds, extra = secure_extra(tmp_path, ("recorder", "flight", "plant"), {"flight": ["--x"]})
+    assert set(extra) == {"recorder", "flight", "plant"} and extra["flight"][0] == "--x"
+    for name in ("recorder", "flight", "plant"):
+        argv = _command(name, str(DEFAULT_SCENARIO), [], "tcp/127.0.0.1:1", [], tmp_path, extra)
+        password = creds[name].password_file.read_text().strip()
+        assert not any(password in a for a in argv)
+        sets = [argv[i + 1] for i, a in enumerate(argv) if a == "--set"]
+        bus = load_scenario(DEFAULT_SCENARIO, sets).common.bus
+        bus.validate()
+        assert bus.user == name and Path(bus.acl_file) == creds[name].acl_file
+    creds.remove_secrets()
+    left = {f.name for f in (tmp_path / SECRETS_DIR).iterdir()}
+    assert left == {"recorder.acl.json", "flight.acl.json", "plant.acl.json"}
