@@ -61,6 +61,9 @@ class BusConfig:
     auth_dictionary_file: str = ""      # "user:password" lines of the peers allowed to connect to us (0600)
     acl_file: str = ""                  # JSON access_control policy of this process's session
     acl_trace_log: bool = False         # log every ACL decision (Zenoh TRACE, on stdout): diagnosis only, costly
+    tls_root_ca: str = ""               # CA certificate (PEM) that signed every peer's certificate; "" = no TLS
+    tls_certificate: str = ""           # this process's certificate (CN = process name), used to listen and connect
+    tls_private_key: str = ""           # its private key (mode 0600)
 
     @property
     def authenticated(self) -> bool:
@@ -80,6 +83,15 @@ class BusConfig:
                 raise ConfigError("bus.multicast_scouting", "must be false when bus.user is set")
         elif self.password_file or self.auth_dictionary_file:
             raise ConfigError("bus.user", "is empty but a password or dictionary file is given")
+        if self.tls_root_ca:
+            for name in ("tls_certificate", "tls_root_ca"):
+                if not Path(getattr(self, name)).is_file():
+                    raise ConfigError(f"bus.{name}", f"{getattr(self, name)!r} is not a file")
+            self._check_private_file("bus.tls_private_key", self.tls_private_key)
+            for name in ("listen", "connect"):
+                for i, ep in enumerate(getattr(self, name)):
+                    if not ep.startswith(("tls/", "quic/")):
+                        raise ConfigError(f"bus.{name}[{i}]", f"endpoint {ep!r} must be tls/... with bus.tls_root_ca")
         if self.acl_file and not Path(self.acl_file).is_file():
             raise ConfigError("bus.acl_file", f"{self.acl_file!r} is not a file")
 
@@ -117,6 +129,16 @@ def zenoh_config(cfg: BusConfig) -> zenoh.Config:
         # peers that gossip advertises would open links to unidentified peers, so only the
         # configured endpoints are dialled (`rdv run` gives every process all of them).
         conf.insert_json5("scouting/gossip/enabled", "false")
+    if cfg.tls_root_ca:
+        cfg.validate()
+        # Mutual TLS: each side checks the other's certificate against the run's CA, and the
+        # ACL can name the peer by its certificate's common name on both ends of a link.
+        conf.insert_json5("transport/link/tls", json.dumps({
+            "root_ca_certificate": cfg.tls_root_ca, "enable_mtls": True, "verify_name_on_connect": True,
+            "listen_certificate": cfg.tls_certificate, "listen_private_key": cfg.tls_private_key,
+            "connect_certificate": cfg.tls_certificate, "connect_private_key": cfg.tls_private_key}))
+        if not cfg.listen:
+            conf.insert_json5("listen/endpoints", json.dumps(["tls/127.0.0.1:0"]))
     if cfg.acl_file:
         try:
             policy = json.loads(Path(cfg.acl_file).read_text())

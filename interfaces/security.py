@@ -28,6 +28,8 @@ import argparse
 import json
 import os
 import secrets
+import shutil
+import subprocess
 import sys
 import time
 from dataclasses import dataclass
@@ -73,18 +75,21 @@ def _rule(rule_id: str, messages: list[str], flows: list[str], keys: list[str]) 
 
 
 def acl_policy(process: str, topics: dict[str, Topic] | None = None,
-               users: tuple[str, ...] = PROCESSES) -> dict:
+               users: tuple[str, ...] = PROCESSES, identity: str = "usernames") -> dict:
     """The Zenoh `access_control` section of `process`'s session (JSON-ready dict).
 
-    Rules are applied by this session to messages it exchanges with each remote user; the
-    remote's identity is its authenticated usrpwd name.
+    Rules are applied by this session to messages it exchanges with each remote process,
+    named by its usrpwd user (`identity="usernames"`, known only on links the remote opened)
+    or by its TLS certificate's common name (`"cert_common_names"`, known on both ends).
     """
+    if identity not in ("usernames", "cert_common_names"):
+        raise ValueError(f"identity must be usernames or cert_common_names, not {identity!r}")
     topics = TOPICS if topics is None else topics
     tlist = list(topics.values())
     # Zenoh 1.10 takes the first subject that allows a message, so with `default_permission:
     # allow` a deny holds only if the link matches no other subject: one subject per user, no
     # wildcard subject, and this process's own restraints repeated in every user's policy.
-    subjects = [{"id": f"user:{u}", "usernames": [u]} for u in users]
+    subjects = [{"id": f"user:{u}", identity: [u]} for u in users]
     own = []
     keys = [t.key for t in tlist if not may_receive(process, t)]
     if keys:
@@ -136,16 +141,20 @@ class ProcessCredentials:
     password_file: Path
     dictionary_file: Path
     acl_file: Path
-
-    def overrides(self) -> list[str]:
-        """`--set` values that configure a process's bus with these files (paths, not secrets)."""
-        return [f"bus.user={self.user}", f"bus.password_file={self.password_file}",
-                f"bus.auth_dictionary_file={self.dictionary_file}", f"bus.acl_file={self.acl_file}"]
+    tls: tuple[Path, Path, Path] | None = None   # (CA certificate, certificate, private key)
 
     def bus_fields(self) -> dict:
-        """The same as BusConfig keyword arguments (in-process sessions, tests)."""
-        return {"user": self.user, "password_file": str(self.password_file),
-                "auth_dictionary_file": str(self.dictionary_file), "acl_file": str(self.acl_file)}
+        """BusConfig keyword arguments pointing at these files (paths, never a secret)."""
+        out = {"user": self.user, "password_file": str(self.password_file),
+               "auth_dictionary_file": str(self.dictionary_file), "acl_file": str(self.acl_file)}
+        if self.tls:
+            out.update(tls_root_ca=str(self.tls[0]), tls_certificate=str(self.tls[1]),
+                       tls_private_key=str(self.tls[2]))
+        return out
+
+    def overrides(self) -> list[str]:
+        """The same as `--set bus.<field>=<path>` values for a process's command line."""
+        return [f"bus.{k}={v}" for k, v in self.bus_fields().items()]
 
 
 @dataclass(frozen=True)
@@ -157,15 +166,54 @@ class RunCredentials:
         return self.processes[name]
 
     def remove_secrets(self) -> None:
-        """Delete the passwords and the dictionary once the run is over (the policies stay)."""
+        """Delete the passwords, the dictionary and private keys once the run is over (policies stay)."""
         for c in self.processes.values():
             c.password_file.unlink(missing_ok=True)
             c.dictionary_file.unlink(missing_ok=True)
+            if c.tls:
+                c.tls[2].unlink(missing_ok=True)
+        (self.directory / "ca.key").unlink(missing_ok=True)
+
+
+def _openssl(*args: str) -> None:
+    # umask 077: private keys are never readable by others, not even for an instant
+    subprocess.run(["openssl", *args], check=True, capture_output=True, preexec_fn=lambda: os.umask(0o077))
+
+
+def make_tls_material(d: Path, processes, hosts=("127.0.0.1", "localhost")) -> dict[str, tuple[Path, Path, Path]]:
+    """A per-run CA and one certificate per process (CN = process name, SANs = `hosts`), via openssl.
+
+    For several machines, `hosts` must list every address or name the peers dial.
+    """
+    if shutil.which("openssl") is None:
+        raise RuntimeError("TLS material needs the openssl command")
+    ca_key, ca = d / "ca.key", d / "ca.pem"
+    _openssl("req", "-x509", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:P-256", "-nodes", "-days", "2",
+             "-keyout", str(ca_key), "-out", str(ca), "-subj", "/CN=rdv-run-ca")
+    san = ",".join(f"IP:{h}" if h.replace(".", "").isdigit() or ":" in h else f"DNS:{h}" for h in hosts)
+    out = {}
+    for p in processes:
+        key, csr, cert, ext = d / f"{p}.key", d / f"{p}.csr", d / f"{p}.pem", d / f"{p}.ext"
+        _openssl("req", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:P-256", "-nodes", "-keyout", str(key),
+                 "-out", str(csr), "-subj", f"/CN={p}")
+        write_private(ext, f"subjectAltName={san}\nbasicConstraints=CA:FALSE\nkeyUsage=digitalSignature\n"
+                           "extendedKeyUsage=serverAuth,clientAuth\n")
+        _openssl("x509", "-req", "-in", str(csr), "-CA", str(ca), "-CAkey", str(ca_key), "-set_serial",
+                 str(secrets.randbits(63)), "-days", "2", "-out", str(cert), "-extfile", str(ext))
+        csr.unlink()
+        ext.unlink()
+        out[p] = (ca, cert, key)
+    return out
 
 
 def generate_run_credentials(run_dir: str | Path, processes=PROCESSES,
-                             topics: dict[str, Topic] | None = None) -> RunCredentials:
-    """Fresh random passwords and policies for `processes` under `<run_dir>/secrets` (0700)."""
+                             topics: dict[str, Topic] | None = None, tls: bool = False,
+                             hosts=("127.0.0.1", "localhost")) -> RunCredentials:
+    """Fresh random passwords and policies for `processes` under `<run_dir>/secrets` (0700).
+
+    `tls`: also a per-run CA and mutual-TLS certificates, and policies that name peers by
+    certificate common name (then both ends of every link know who the other is).
+    """
     unknown = sorted(set(processes) - set(PROCESSES))
     if unknown:
         raise ValueError(f"unknown process {unknown}; known: {list(PROCESSES)}")
@@ -175,13 +223,15 @@ def generate_run_credentials(run_dir: str | Path, processes=PROCESSES,
     passwords = {p: secrets.token_urlsafe(32) for p in processes}
     dictionary = d / DICTIONARY
     write_private(dictionary, "".join(f"{p}:{pw}\n" for p, pw in passwords.items()))
+    certs = make_tls_material(d, processes, hosts) if tls else {}
     out = {}
     for p, pw in passwords.items():
         pw_file = d / f"{p}.password"
         write_private(pw_file, pw + "\n")
         acl_file = d / f"{p}.acl.json"
-        write_private(acl_file, json.dumps(acl_policy(p, topics), indent=1))
-        out[p] = ProcessCredentials(p, pw_file, dictionary, acl_file)
+        policy = acl_policy(p, topics, identity="cert_common_names" if tls else "usernames")
+        write_private(acl_file, json.dumps(policy, indent=1))
+        out[p] = ProcessCredentials(p, pw_file, dictionary, acl_file, certs.get(p))
     return RunCredentials(d, out)
 
 
@@ -205,7 +255,6 @@ def _role_sender(ep: str, n: int, rate_hz: float, fields: str) -> None:
 
 def measure_latency(secure: bool, n: int = 2000, rate_hz: float = 500.0) -> dict:
     """One-way `flight/tick_ack` latency between two OS processes (shared CLOCK_MONOTONIC)."""
-    import subprocess
     import tempfile
 
     import numpy as np

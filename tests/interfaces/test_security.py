@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import stat
 import subprocess
 import sys
@@ -259,21 +260,17 @@ def test_wrong_password_sees_nothing_and_reaches_no_one(creds, tmp_path):
                   subscribe=["plant/imu"], raw_publish=["flight/pmc_cmd"], start_delay_s=0.5, duration_s=2.0),
             Party("flight", _bus(creds, "flight", connect=[ep]), subscribe=["plant/imu"],
                   publish=["flight/pmc_cmd"], start_delay_s=0.5, duration_s=2.0),
+            Party("ground", _bus(None, "ground", connect=[ep]), subscribe=["plant/imu"],   # no credentials
+                  raw_publish=["flight/pmc_cmd"], start_delay_s=0.5, duration_s=2.0),
         ]
 
-    p, bad, good = _run([plant], others)
+    p, bad, good, anon = _run([plant], others)
     assert bad["peers"] == 0 and bad["got"] == {}
+    assert anon["peers"] == 0 and anon["got"] == {}
+    assert "flight/pmc_cmd:ground-raw" not in p["by_source"]
     assert good["got"].get("plant/imu", 0) > 10           # the same setup with the right password works
     assert p["by_source"].get("flight/pmc_cmd:flight", 0) > 10
     assert "flight/pmc_cmd:flight-raw" not in p["by_source"]
-
-
-def test_no_credentials_at_all_is_refused(creds):
-    ep = free_local_endpoint()
-    plant = Party("plant", _bus(creds, "plant", listen=ep), publish=["plant/imu"], start_delay_s=1.0)
-    p, anon = _run([plant], lambda: [Party("ground", _bus(None, "ground", connect=[ep]), subscribe=["plant/imu"],
-                                           duration_s=1.5)])
-    assert anon["peers"] == 0 and anon["got"] == {} and p["peers"] == 0
 
 
 @pytest.mark.parametrize("plant_dials", [False, True], ids=["intruder-dials-plant", "plant-dials-flight"])
@@ -391,3 +388,45 @@ def test_rdv_run_passes_paths_not_passwords(tmp_path):
     creds.remove_secrets()
     left = {f.name for f in (tmp_path / SECRETS_DIR).iterdir()}
     assert left == {"recorder.acl.json", "flight.acl.json", "plant.acl.json"}
+
+
+# -- mutual TLS (certificates from a per-run CA made with openssl) ----------------------------
+def _tls_ep() -> str:
+    return free_local_endpoint().replace("tcp/", "tls/")
+
+
+@pytest.fixture()
+def tls_creds(tmp_path):
+    if shutil.which("openssl") is None:
+        pytest.skip("openssl not installed")
+    return generate_run_credentials(tmp_path / "tls", ("plant", "flight", "ground"), tls=True)
+
+
+def test_tls_names_the_peer_also_on_links_we_dialled(tls_creds):
+    """With certificates the plant knows who is on a link it opened itself, so even an intruder
+    the plant dials (valid ground certificate) cannot command the Chaser."""
+    ep_flight, ep_ground, ep_plant = _tls_ep(), _tls_ep(), _tls_ep()
+    flight = Party("flight", _bus(tls_creds, "flight", listen=ep_flight), publish=["flight/pmc_cmd"],
+                   start_delay_s=1.5, duration_s=1.5)
+    intruder = Party("ground", _bus(tls_creds, "ground", listen=ep_ground), raw_publish=["flight/pmc_cmd"],
+                     start_delay_s=1.5, duration_s=1.5)
+    results = _run([flight, intruder], lambda: [
+        Party("plant", _bus(tls_creds, "plant", listen=ep_plant, connect=[ep_flight, ep_ground]),
+              subscribe=["flight/pmc_cmd"], start_delay_s=0.2, duration_s=3.0)])
+    p = results[2]
+    assert p["peers"] == 2
+    assert p["by_source"].get("flight/pmc_cmd:flight", 0) > 20
+    assert "flight/pmc_cmd:ground-raw" not in p["by_source"]
+    policy = json.loads(tls_creds["plant"].acl_file.read_text())
+    assert all(set(s) == {"id", "cert_common_names"} for s in policy["subjects"])
+
+
+def test_tls_certificate_from_another_ca_is_refused(tls_creds, tmp_path):
+    other = generate_run_credentials(tmp_path / "other", ("flight",), tls=True)
+    ep = _tls_ep()
+    plant = Party("plant", _bus(tls_creds, "plant", listen=ep), publish=["plant/imu"], start_delay_s=1.0)
+    fields = dict(other["flight"].bus_fields(), password_file=str(tls_creds["flight"].password_file),
+                  auth_dictionary_file=str(tls_creds["flight"].dictionary_file))   # right password, wrong CA
+    _, f = _run([plant], lambda: [Party("flight", dict(fields, connect=[ep], listen=[]), subscribe=["plant/imu"],
+                                        duration_s=1.5)])
+    assert f["peers"] == 0 and f["got"] == {}
