@@ -20,19 +20,21 @@ one in this process (debugging). A progress line is printed per finished case.
 
 Outcomes. A case's directory keeps `summary.json` (written by `rdv run`), one log per process,
 `run.log` (rdv run's own output) and `session.mcap`. Two outcome fields are kept apart:
-- `success`: the run's own verdict, copied from summary.json's `success` key when the pipeline
-  provides it (measured against truth by the pipeline); empty when it does not. The campaign
-  never invents one.
+- `success`: the run's own verdict, copied from summary.json's `success` key (the pipeline
+  measures it against truth, `replay.evaluate`, with its reasons in `why`); empty when the
+  summary has none. The campaign never invents one.
 - `completed`: the run ended by itself (not by the wall-clock limit), no process failed (exit
   code 0 or stopped by SIGINT) and the session is readable.
 `status` is `success` / `failure` when `success` is known, otherwise `completed` / `incomplete`;
-`error` when `rdv run` did not produce a summary at all. The success rate is over the cases
-that report `success`; the completion rate over all cases.
+`error` when `rdv run` did not produce a summary at all. A case `passed` when it succeeded, or,
+without a verdict, completed. The success rate is over the cases that report `success`; the
+completion rate over all cases. The exit code is 0 only when every case in the table passed.
 
 Table. `DIR/campaign.json` (header, rates, one record per case) and `DIR/campaign.csv` (one row
-per case: id, parameters, outcome, scalar fields of the run summary, wall time, run dir and the
-exact `rdv run` command that reproduces the case). Both are rewritten after every finished case,
-so an interrupted campaign resumes: cases already in the table are skipped unless `--force`.
+per case: id, status, parameters, outcome, every other scalar field of the run summary as
+`summary.<key>`, wall time, run dir and the `rdv run` command, run from the repository root,
+that reproduces the case). Both are rewritten after every finished case, so an interrupted
+campaign resumes: cases already in the table are skipped unless `--force`.
 The table belongs to one campaign (master seed, randomisation, base scenario content, common
 overrides, processes: the `campaign_key`); a different one is refused unless `--force`, which
 then starts a new table.
@@ -53,7 +55,7 @@ import socket
 import subprocess
 import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -66,7 +68,7 @@ from interfaces.scenario import REPO_ROOT, load_scenario
 DEFAULT_SPEC = REPO_ROOT / "scenarios" / "campaign.yaml"
 TABLE_JSON = "campaign.json"
 TABLE_CSV = "campaign.csv"
-STOP_GRACE_S = 60.0  # [s] after rdv run's own limit, before the campaign stops it itself
+STOP_GRACE_S = 120.0  # [s] after rdv run's own limit (its stop takes up to 4 x 20 s), before we stop it
 OK_EXIT = (0, None, -signal.SIGINT)  # a process stopped by rdv run's SIGINT did not fail
 
 
@@ -308,6 +310,7 @@ def outcome(summary: dict | None, rc: int | None, timeout_s: float, killed: bool
             "passed": False,
             "final_state": None,
             "final_reason": None,
+            "why": [],
             "sim_time_s": None,
             "run_wall_s": None,
             "rdv_run_exit": rc,
@@ -331,14 +334,12 @@ def outcome(summary: dict | None, rc: int | None, timeout_s: float, killed: bool
         errors.append(f"rdv run exited {rc}")
 
     success = summary.get("success")
-    metrics: dict[str, Any] = {}
     if isinstance(success, dict):  # a verdict with its measurements
-        metrics.update({f"success.{k}": v for k, v in success.items() if _scalar(v) and k != "success"})
         success = success.get("success")
     if not isinstance(success, bool):
         success = None
-    skip = {"run_dir", "session", "session_error", "final_state", "final_reason", "sim_time_s", "wall_s", "success"}
-    metrics.update({k: v for k, v in summary.items() if k not in skip and _scalar(v)})
+    why = summary.get("why")  # the pipeline's reasons for its verdict
+    metrics = summary_metrics(summary)
     if success is not None:
         status, passed = ("success" if success else "failure"), success
     else:
@@ -350,6 +351,7 @@ def outcome(summary: dict | None, rc: int | None, timeout_s: float, killed: bool
         "passed": passed,
         "final_state": summary.get("final_state"),
         "final_reason": summary.get("final_reason"),
+        "why": [str(w) for w in why] if isinstance(why, list) else ([str(why)] if why else []),
         "sim_time_s": summary.get("sim_time_s"),
         "run_wall_s": run_wall,
         "rdv_run_exit": rc,
@@ -358,8 +360,44 @@ def outcome(summary: dict | None, rc: int | None, timeout_s: float, killed: bool
     }
 
 
+NOT_METRICS = {
+    "run_dir",
+    "session",
+    "session_error",
+    "final_state",
+    "final_reason",
+    "sim_time_s",
+    "wall_s",
+    "returncodes",
+    "messages",
+    "events",
+    "why",
+}
+
+
+def summary_metrics(summary: dict[str, Any]) -> dict[str, Any]:
+    """The run summary's other scalar fields (and lists of scalars), one level of mappings flattened (`a.b`).
+
+    Whatever measurements the pipeline adds to summary.json (errors at the MP, clearance,
+    violations, deadline misses) thus reach the table without the campaign knowing them.
+    """
+    out: dict[str, Any] = {}
+    for k, v in summary.items():
+        if k in NOT_METRICS:
+            continue
+        if isinstance(v, dict):
+            out.update({f"{k}.{kk}": vv for kk, vv in v.items() if _plain(vv) and not (k == kk == "success")})
+        elif _plain(v) and k != "success":
+            out[k] = v
+    return out
+
+
 def _scalar(v: Any) -> bool:
     return v is None or isinstance(v, (bool, int, float, str))
+
+
+def _plain(v: Any) -> bool:
+    return _scalar(v) or (isinstance(v, list) and all(_scalar(x) for x in v))
 
 
 # --------------------------------------------------------------------------- the table
@@ -401,6 +439,7 @@ CSV_HEAD = (
     "completed",
     "final_state",
     "final_reason",
+    "why",
     "sim_time_s",
     "wall_s",
     "run_wall_s",
@@ -539,7 +578,8 @@ def _execute(jobs, scheduler, workers, out, header, rows, log) -> dict[str, Any]
         stats = write_table(out, header, rows)
         el = time.monotonic() - t0
         left = el / n_done * (len(jobs) - n_done)
-        err = f"; {row['errors'][0][:160]}" if row["errors"] else ""
+        note = (row["errors"] or row.get("why") or [""])[0]
+        err = f"; {note[:160]}" if note else ""
         log(
             f"[campaign] {n_done}/{len(jobs)} case {row['case_id']}: {row['status']} "
             f"(final state {row['final_state']}, sim {row['sim_time_s']} s, wall {row['wall_s']} s){err}; "
@@ -622,6 +662,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--n", type=int, help="number of cases (default: the spec's n, or quick.n with --quick)")
     ap.add_argument("--seed", type=int, help="master seed (default: the spec's seed)")
     ap.add_argument("--spec", default=str(DEFAULT_SPEC), help="randomisation spec YAML (a `campaign:` section)")
+    ap.add_argument(
+        "--scenario", help="base scenario YAML instead of the spec's (e.g. scenarios/case_study_short.yaml)"
+    )
     ap.add_argument("--scheduler", help="Dask scheduler address; default: an embedded LocalCluster")
     ap.add_argument("--workers", type=int, help="LocalCluster workers (default: spec, else cores // 2; 0: serial)")
     ap.add_argument("--out", help="output directory (default runs/campaign[-quick]-s<seed>)")
@@ -646,6 +689,8 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     try:
         spec, spec_path = load_spec(args.spec)
+        if args.scenario:
+            spec = replace(spec, scenario=str(Path(args.scenario).resolve()))
         if args.n is not None and args.n < 1:
             raise ConfigError("--n", f"must be >= 1, got {args.n}")
         if args.workers is not None and args.workers < 0:

@@ -32,7 +32,7 @@ class TumbleSpec:
     axis: Literal["sphere", "cone", "fixed"] = "sphere"  # direction uniform on the sphere / in a cap / axis_T
     axis_T: tuple[float, float, float] = (0.0, 0.7071067811865476, 0.7071067811865476)  # case study's direction
     cone_half_angle_deg: float = field(default=30.0, metadata=within(0.0, 180.0, "deg"))
-    rate_deg_s: tuple[float, float] = field(default=(2.0, 5.0), metadata=nonneg("deg/s"))  # |w_T0| uniform
+    rate_deg_s: tuple[float, float] = field(default=(4.5, 5.5), metadata=nonneg("deg/s"))  # |w_T0|; the LUT's range
 
     def validate(self) -> None:
         if not np.linalg.norm(self.axis_T) > 1e-9:

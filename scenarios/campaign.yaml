@@ -14,7 +14,7 @@ campaign:
     axis: sphere                 # sphere: uniform direction | cone: within cone_half_angle_deg of axis_T | fixed
     axis_T: [0.0, 0.7071067811865476, 0.7071067811865476]  # the case study's direction
     cone_half_angle_deg: 30.0    # [deg]
-    rate_deg_s: [2.0, 5.0]       # [deg/s] |w_T0| uniform; inside the warm-start LUT's 1-5 deg/s
+    rate_deg_s: [4.5, 5.5]       # [deg/s] |w_T0| uniform; the range of assets/case_study_lut.npz (case study: 4.99)
   target_attitude: identity      # q_WT0: identity (the case study's) | uniform on SO(3)
   chaser:
     p_WC0_nominal_m: [0.0, 0.75, 0.0]     # [m] the case study's start (plant.chaser.p_WC0_m)

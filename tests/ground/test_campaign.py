@@ -125,6 +125,15 @@ def test_outcome_keeps_success_and_completion_apart(tmp_path):
     assert o["metrics"]["mp_pos_err_cm"] == 7.5
     o = cp.outcome(_summary(success={"success": True, "min_clearance_m": 0.2}), 0, 100.0, False, tmp_path)
     assert o["status"] == "success" and o["metrics"]["success.min_clearance_m"] == 0.2
+    o = cp.outcome(
+        _summary(verdict={"collisions": 0, "path": [1, 2], "deep": {"x": 1}}, why=["never MATED"]),
+        0,
+        100.0,
+        False,
+        tmp_path,
+    )
+    assert o["metrics"] == {"session_bytes": 100, "verdict.collisions": 0, "verdict.path": [1, 2]}  # no counts
+    assert o["why"] == ["never MATED"]
     (tmp_path / "plant.log").write_text("Traceback\nValueError: boom\n")
     o = cp.outcome(_summary(returncodes={"plant": 1, "flight": -2}), 1, 100.0, False, tmp_path)
     assert o["status"] == "incomplete" and not o["completed"]
@@ -154,51 +163,60 @@ def _read_csv(out: Path) -> list[dict]:
         return list(csv.DictReader(f))
 
 
-def test_tiny_campaign_on_a_local_cluster_then_resume_and_rerun(tmp_path, capsys):
-    """Two real 4-process runs of 2 s sim time on a 1-worker LocalCluster; resume runs nothing."""
+def _expected_status(summary: dict, completed: bool) -> str:
+    if isinstance(summary.get("success"), bool):
+        return "success" if summary["success"] else "failure"
+    return "completed" if completed else "incomplete"
+
+
+def test_tiny_campaign_on_a_local_cluster_then_resume(tmp_path, capsys):
+    """Two real 4-process runs of 2 s sim time on a 1-worker LocalCluster; resuming runs nothing.
+
+    The flight pipeline is switched off: this tests the campaign machinery, not the mission."""
     out = tmp_path / "camp"
-    common = ["--n", "2", "--out", str(out), "--set", "duration_s=2"]
+    common = ["--n", "2", "--out", str(out), "--set", "duration_s=2", "--set", "flight.pipeline.enabled=false"]
     args = common + ["--seed", "5"]
-    assert cp.main(args + ["--workers", "1"]) == 0
+    rc = cp.main(args + ["--workers", "1"])
     doc = json.loads((out / "campaign.json").read_text())
-    assert doc["rates"]["n_cases"] == 2 and doc["rates"]["n_completed"] == 2 and doc["rates"]["success_rate"] is None
+    assert rc == (0 if doc["rates"]["n_passed"] == 2 else 1)
+    assert doc["rates"]["n_cases"] == 2 and doc["rates"]["n_completed"] == 2
     spec, _ = cp.load_spec()
     for row in doc["cases"]:
         case = cp.draw_case(spec, 5, row["case_id"])
         assert row["params"]["w_T0_deg_s"] == list(case.w_T0_deg_s)
-        assert row["status"] == "completed" and row["completed"] and row["success"] is None
-        assert row["sim_time_s"] == pytest.approx(2.0, abs=0.05)
-        assert row["final_state"] is not None
         run_dir = Path(row["run_dir"])
-        assert (run_dir / "summary.json").is_file() and (run_dir / "session.mcap").stat().st_size > 0
-        assert f"seed={case.seed}" in row["command"]
+        summary = json.loads((run_dir / "summary.json").read_text())
+        assert row["completed"] and row["errors"] == []
+        assert row["success"] == (summary["success"] if isinstance(summary.get("success"), bool) else None)
+        assert row["status"] == _expected_status(summary, True)
+        assert row["sim_time_s"] == pytest.approx(2.0, abs=0.05) and row["final_state"] is not None
+        assert (run_dir / "session.mcap").stat().st_size > 0
+        assert f"seed={case.seed}" in row["command"] and row["wall_s"] > 0
     rows = _read_csv(out)
-    assert [r["case_id"] for r in rows] == ["0", "1"] and {r["status"] for r in rows} == {"completed"}
+    assert [r["case_id"] for r in rows] == ["0", "1"]
+    assert [r["status"] for r in rows] == [r["status"] for r in doc["cases"]]
     first = (out / "campaign.csv").read_text()
     capsys.readouterr()
 
-    assert cp.main(args + ["--workers", "0"]) == 0  # resume: both cases are in the table
+    cp.main(args + ["--workers", "0"])  # resume: both cases are in the table
     assert "2 already in the table, 0 to run" in capsys.readouterr().out
     assert (out / "campaign.csv").read_text() == first
-
-    assert cp.main(common + ["--seed", "6", "--workers", "0"]) == 2  # another campaign in the same table is refused
-
-    # rerun case 1 alone (serially, in this process): same parameters, a new row
-    old = doc["cases"][1]
-    assert cp.main(args + ["--workers", "0", "--rerun", "1"]) == 0
-    new = json.loads((out / "campaign.json").read_text())["cases"]
-    assert len(new) == 2 and new[0] == doc["cases"][0]
-    assert new[1]["params"] == old["params"] and new[1]["command"] == old["command"]
+    assert cp.main(common + ["--seed", "6", "--workers", "0"]) == 2  # another campaign in this table: refused
 
 
-def test_a_failing_case_keeps_its_directory(tmp_path):
-    """A plant config error: the case is tabulated as incomplete, its logs stay for inspection."""
+def test_a_failing_case_keeps_its_directory_and_reruns_alone(tmp_path):
+    """A plant config error: tabulated as not completed, logs kept; `--rerun 0` repeats exactly it."""
     out = tmp_path / "bad"
-    rc = cp.main(
-        ["--n", "1", "--out", str(out), "--workers", "0", "--set", "duration_s=1", "--set", "plant.hazcam.rate_hz=1000"]
-    )
-    assert rc == 1
+    args = ["--n", "1", "--out", str(out), "--workers", "0", "--set", "duration_s=1"]
+    args += ["--set", "plant.hazcam.rate_hz=1000"]
+    assert cp.main(args) == 1
     row = json.loads((out / "campaign.json").read_text())["cases"][0]
-    assert row["status"] == "incomplete" and not row["passed"]
+    assert not row["completed"] and not row["passed"] and row["status"] in ("failure", "incomplete")
     assert any("plant exited" in e and "rate_hz" in e for e in row["errors"]), row["errors"]
-    assert (Path(row["run_dir"]) / "plant.log").read_text()
+    assert "rate_hz" in (Path(row["run_dir"]) / "plant.log").read_text()
+
+    (Path(row["run_dir"]) / "marker").write_text("old run")
+    assert cp.main(args + ["--rerun", "0"]) == 1
+    again = json.loads((out / "campaign.json").read_text())["cases"]
+    assert len(again) == 1 and again[0]["params"] == row["params"] and again[0]["command"] == row["command"]
+    assert not (Path(row["run_dir"]) / "marker").exists()  # a fresh run directory
