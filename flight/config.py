@@ -165,6 +165,59 @@ class CoordinatorConfig:
     abort_retreat_m: float = field(default=1.5, metadata=pos("m"))  # distance from the Target after ABORT
 
 
+J_ENVISAT_T = (17023.3, 397.1, -2171.4, 397.1, 124825.7, 344.2, -2171.4, 344.2, 129112.2)  # [kg m^2] Eq. 8, in T
+
+
+@dataclass
+class BoundConfig:
+    """BOUND phase: the ground uncertainty-bound query and the tube design (paper 3.4-3.5)."""
+
+    sigma: float = field(default=3.0, metadata=pos(""))  # confidence level the tube is designed for
+    sigma_levels: tuple[float, ...] = (3.0, 2.0, 1.0)  # table asked of ground (the declared fallbacks)
+    n_trials: int = field(default=1000, metadata={"range": (1, 10_000_000)})
+    inertia_rel_sigma: float = field(default=0.0, metadata=nonneg(""))
+    timeout_s: float = field(default=120.0, metadata=pos("s"))  # wall-clock wait for the ground reply
+    # Declared fallback when ground does not answer (or answers ok=false): this conservative
+    # W bound [p (3) m, v (3) m/s per MPC step]; an empty tuple re-observes instead.
+    fallback_w_max: tuple[float, ...] = (0.01, 0.01, 0.01, 0.003, 0.003, 0.003)
+
+
+@dataclass
+class PipelineConfig:
+    """The rendezvous pipeline (flight/pipeline/): SLAM, characterisation, plan, bound, approach.
+
+    Off by default (the executive then runs its placeholders: Target prior, injected events).
+    `nav_source` picks the Chaser's navigation for control: "localization" (the IMU filter with
+    Astrobee's map-based localization, legitimate on the ISS) or "slam" (the IMU filter fed with
+    SLAM's Chaser poses at 1 Hz instead of localization). SLAM always estimates the Target."""
+
+    enabled: bool = False
+    nav_source: str = field(default="localization", metadata={"choices": ("localization", "slam")})
+    J_T: tuple[float, ...] = J_ENVISAT_T  # [kg m^2] Target inertia in T (known a priori, paper 4.4.1)
+    p_WC0: tuple[float, float, float] = (0.0, 0.75, 0.0)  # [m] Chaser placement (SLAM's prior)
+    q_WC0: tuple[float, float, float, float] = (0.0, 0.0, -0.7071067811865476, 0.7071067811865476)
+    characterize_timeout_s: float = field(default=60.0, metadata=pos("s"))  # no axes by then: re-observe
+    lut_path: str = ""  # relative to the repository root; "" = cold start (declared, an event)
+    lut_sha256: str = ""  # expected content hash of the LUT ("" = accept the file's own hash)
+    # The approach starts at least this long after the plan request: the planner's response
+    # time on the loaded MLP plus the ground bound round trip (the start delays are offset by it).
+    plan_lead_s: float = field(default=75.0, metadata=nonneg("s"))
+    bound: BoundConfig = field(default_factory=BoundConfig)
+    mate_tol_m: float = field(default=0.03, metadata=pos("m"))  # estimated distance to the MP at the end
+    mate_wait_s: float = field(default=20.0, metadata=nonneg("s"))  # after the plan's end, then SAFE_HOLD
+    mated_hold_s: float = field(default=10.0, metadata=nonneg("s"))  # hold at the MP, then mission complete
+    exit_when_complete: bool = True  # the flight process ends after MATED + hold (rdv run then ends)
+
+    def validate(self) -> None:
+        if len(self.J_T) != 9:
+            raise ConfigError("flight.pipeline.J_T", f"needs 9 entries, got {len(self.J_T)}")
+        import numpy as np
+
+        J = np.asarray(self.J_T, float).reshape(3, 3)
+        if not np.allclose(J, J.T) or np.any(np.linalg.eigvalsh(J) <= 0):
+            raise ConfigError("flight.pipeline.J_T", "not symmetric positive definite")
+
+
 @dataclass
 class FlightConfig:
     """Everything the flight process needs."""
@@ -192,6 +245,7 @@ class FlightConfig:
     mpc: TubeMpcConfig = field(default_factory=TubeMpcConfig)  # flight/control/config.py
     planner: PlannerConfig = field(default_factory=PlannerConfig)  # flight/planning/config.py
     slam: SlamConfig = field(default_factory=SlamConfig)  # flight/estimation/config.py
+    pipeline: PipelineConfig = field(default_factory=PipelineConfig)  # flight/pipeline/
 
 
 def flight_config_from_scenario(raw: dict[str, Any]) -> FlightConfig:

@@ -6,6 +6,7 @@ import argparse
 import signal
 import sys
 import threading
+import time
 
 from flight.config import flight_config_from_scenario
 from flight.executive.executive import FlightExecutive
@@ -33,7 +34,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if args.start:
         cfg.coordinator.auto_start = True
-    executive = FlightExecutive(cfg, realtime=scenario.common.clock == "realtime")
+    executive = FlightExecutive(cfg, realtime=scenario.common.clock == "realtime", host_clock_s=time.perf_counter)
     stop = threading.Event()
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM):

@@ -34,7 +34,7 @@ from flight.executive.coordinator import State
 from flight.executive.executive import ExecEvent, FlightExecutive, TickResult
 from interfaces import msgs
 from interfaces.bus import Bus
-from interfaces.convert import np3, npq, set_quat, set_vec3
+from interfaces.convert import matrix, np3, npq, set_quat, set_vec3, unpack_f32
 from interfaces.timebase import NS_PER_S
 
 _SEVERITY = {
@@ -62,6 +62,8 @@ class ProcessStats:
     imu_wait_timeouts: int = 0
     loop_errors: int = 0
     publish_errors: int = 0
+    bad_frames: int = 0
+    bound_queries: int = 0
 
 
 class _Inbox:
@@ -77,6 +79,12 @@ class _Inbox:
         self.hb: tuple[int, int] | None = None  # (plant sim time, host monotonic ns)
         self.plant_done: str | None = None  # the plant's RUN_COMPLETE / RUN_STOPPED reason
         self.rpm: list[float] | None = None
+        self.hazcam: list[msgs.HazCamFrame] = []  # decoded by the loop (SLAM uses one per keyframe)
+
+    def on_hazcam(self, m: msgs.HazCamFrame) -> None:
+        with self.cv:
+            self.hazcam.append(m)
+            del self.hazcam[:-8]
 
     def on_tick(self, m: msgs.ClockTick) -> None:
         with self.cv:
@@ -149,8 +157,10 @@ class FlightProcess:
         self._next_report_ns = 0
         self._pub = {
             s: bus.publisher(f"flight/{s}")
-            for s in ("pmc_cmd", "tick_ack", "nav", "ft_cmd", "timing", "status", "events")
+            for s in ("pmc_cmd", "tick_ack", "nav", "ft_cmd", "timing", "status", "events", "target_estimate",
+                      "plan", "tube")
         }
+        self._plan_id = 0
         ib = self.inbox
         bus.subscribe("plant/clock", ib.on_tick)
         bus.subscribe("plant/imu", ib.on_imu)
@@ -159,6 +169,8 @@ class FlightProcess:
         bus.subscribe("plant/pmc_telemetry", ib.on_telemetry)
         bus.subscribe("ground/mission_cmd", ib.on_command)
         bus.subscribe("plant/events", ib.on_plant_event)
+        if executive.pipe is not None:
+            bus.subscribe("plant/hazcam", ib.on_hazcam)
         bus.state_fn = self._process_state
 
     # ---------------------------------------------------------------- loop
@@ -207,6 +219,11 @@ class FlightProcess:
                 self._step(tk)
                 if self.end_ns is not None and self.t_ns >= self.end_ns:
                     self.stop.set()
+                if self.ex.mission_complete and self.ex.cfg.pipeline.exit_when_complete:
+                    self.log(f"flight: mission complete at sim {self.t_ns / NS_PER_S:.3f} s; exiting")
+                    self._publish_status(self.t_ns)
+                    self.stop.set()
+                    break
         self._publish_timing(self.t_ns)
         self._publish_events([ExecEvent(self.t_ns, "info", "flight", "STOPPED", self._summary())])
         return 0
@@ -226,6 +243,7 @@ class FlightProcess:
             self.stats.loop_errors += 1
             text = traceback.format_exception_only(type(exc), exc)[-1].strip()
             res = TickResult(t, None, None, None, [ExecEvent(t, "error", "flight", "LOOP_ERROR", text)], False)
+        self._bound_query(t)
         self._put("pmc_cmd", self._pmc_msg(res.command, t) if res.command is not None else None, t)
         ack = msgs.TickAck(tick=tk.tick, t_ns=t)
         ack.header.t_sample_ns = t
@@ -253,6 +271,13 @@ class FlightProcess:
             poses, ib.poses = ib.poses, []
             cmds, ib.commands = ib.commands, []
             hb, rpm = ib.hb, ib.rpm
+            cams, ib.hazcam = ib.hazcam, []
+        for cam in cams:
+            try:
+                cloud = unpack_f32(cam.xyz_H, (int(cam.height), int(cam.width), 3))
+                self.ex.add_cloud(int(cam.header.t_sample_ns), cloud)
+            except Exception:  # noqa: BLE001 - a malformed frame is dropped and counted
+                self.stats.bad_frames += 1
         for m in imu:
             if m.valid:
                 self.ex.add_imu(m.header.t_sample_ns, np3(m.a_C), np3(m.w_C))
@@ -309,11 +334,89 @@ class FlightProcess:
             m.header.t_sample_ns = n.t_ns
             self._put("nav", m, t)
         self._publish_events(res.events)
+        if res.outputs:
+            self._publish_pipeline(res.outputs, t)
         if res.status_changed or t >= self._next_report_ns:
             self._publish_status(t)
         if t >= self._next_report_ns:
             self._publish_timing(t)
             self._next_report_ns = t + self._report_ns
+
+    def _bound_query(self, t: int) -> None:
+        """BOUND: ask ground's ucbound queryable and hand the reply (or a timeout) to the executive.
+
+        In lockstep this blocks the tick (the plant waits for the ack, so sim time pauses while
+        ground computes) and the run stays deterministic; in realtime it blocks the loop too,
+        and the ticks missed meanwhile are dropped and counted."""
+        from flight.pipeline.bound_client import query_msg, reply_from_msg
+
+        q = self.ex.take_bound_query()
+        if q is None:
+            return
+        self.stats.bound_queries += 1
+        try:
+            reply = self.bus.query("ground/ucbound", query_msg(q), timeout_s=q.timeout_s)
+        except Exception as exc:  # noqa: BLE001 - a failed query is a missing reply (declared fallback)
+            self._publish_events([ExecEvent(t, "warning", "flight", "UCBOUND_QUERY_ERROR", repr(exc))])
+            reply = None
+        self.ex.bound_reply(reply_from_msg(reply, q.request_id))
+
+    def _publish_pipeline(self, outputs, t: int) -> None:
+        for kind, data in outputs:
+            try:
+                if kind == "target":
+                    self._put("target_estimate", self._target_msg(data), t)
+                elif kind == "plan":
+                    from flight.planning.messages import plan_to_msg
+
+                    self._plan_id += 1
+                    m = plan_to_msg(data, self._plan_id)
+                    m.header.t_sample_ns = int(data.t_estimate_ns)
+                    self._put("plan", m, t)
+                elif kind == "tube":
+                    self._put("tube", self._tube_msg(data), t)
+            except Exception:  # noqa: BLE001
+                self.stats.publish_errors += 1
+
+    @staticmethod
+    def _target_msg(e) -> msgs.TargetEstimate:
+        m = msgs.TargetEstimate(axes_found=bool(e.axes_found))
+        if e.frame == "T":
+            set_quat(m.q_WT, e.q_WT)
+            set_vec3(m.w_T, e.w_T)
+            if e.R_GP is not None:
+                from scipy.spatial.transform import Rotation
+
+                set_quat(m.q_GP, Rotation.from_matrix(e.R_GP).as_quat())
+        else:
+            set_quat(m.q_WG, e.q_WT)
+            set_vec3(m.w_G, e.w_T)
+        set_vec3(m.p_WT, e.p_WT)
+        m.cov_att_T.CopyFrom(matrix(np.asarray(e.Sigma_q, float)))
+        m.cov_w_T.CopyFrom(matrix(np.asarray(e.Sigma_w, float)))
+        if e.J_ratios is not None:
+            set_vec3(m.inertia_ratios, e.J_ratios)
+        m.health = {"valid": msgs.Health.HEALTH_VALID, "degraded": msgs.Health.HEALTH_DEGRADED,
+                    "lost": msgs.Health.HEALTH_LOST}.get(e.health, msgs.Health.HEALTH_UNKNOWN)  # fmt: skip
+        m.header.t_sample_ns = int(e.t_ns)
+        return m
+
+    @staticmethod
+    def _tube_msg(s) -> msgs.TubeStatus:
+        m = msgs.TubeStatus(tube_hash=s.tube_hash, ucbound_hash=s.ucbound_hash, feasible=bool(s.feasible),
+                            margin=float(s.margin), status=s.status)  # fmt: skip
+        m.z_W.extend(np.asarray(s.z_W, float).tolist())
+        m.x_W.extend(np.asarray(s.x_W, float).tolist())
+        m.x_ref_W.extend(np.asarray(s.x_ref_W, float).tolist())
+        m.v_W.extend(np.asarray(s.v_W, float).tolist())
+        m.u_W.extend(np.asarray(s.u_W, float).tolist())
+        m.w_max.extend(np.asarray(s.w_max, float).tolist())
+        u = np.asarray(s.u_tightened, float)
+        m.u_tightened_N.extend(np.r_[u, u].tolist())
+        if s.z_horizon_W is not None:
+            m.z_horizon_W.extend(np.asarray(s.z_horizon_W, float).ravel().tolist())
+        m.header.t_sample_ns = int(s.t_ns)
+        return m
 
     def _publish_status(self, t: int) -> None:
         st = self.ex.coord.status(t)
@@ -357,6 +460,8 @@ class FlightProcess:
 
     def _publish_events(self, events: list[ExecEvent]) -> None:
         for e in events:
+            if e.component in ("coordinator", "pipeline"):
+                self.log(f"flight: {e.t_ns / NS_PER_S:.2f} s {e.code}: {e.reason[:200]}")
             m = msgs.Event(severity=_SEVERITY.get(e.severity, msgs.Severity.SEVERITY_UNKNOWN),
                            component=e.component, code=e.code, reason=e.reason)  # fmt: skip
             for k, v in e.data.items():
@@ -377,7 +482,9 @@ class FlightProcess:
         clock = "lockstep" if self.lockstep else "realtime"
         return (
             f"flight executive: clock {clock}, timing {t.mode}, slowdown LLP {t.llp_slowdown} "
-            f"MLP {t.mlp_slowdown}; navigation: PLACEHOLDER (IMU + localization)"
+            f"MLP {t.mlp_slowdown}; navigation: "
+            + (f"pipeline, Chaser nav from {self.ex.cfg.pipeline.nav_source}, SLAM for the Target"
+               if self.ex.pipe is not None else "PLACEHOLDER (IMU + localization)")
         )
 
     def _summary(self) -> str:

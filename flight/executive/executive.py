@@ -77,6 +77,7 @@ class TargetInfo:
     v_WT: np.ndarray  # [m/s]
     valid: bool
     source: str = "prior"
+    estimate: Any = None  # pipeline: the full `flight.estimation.slam.TargetEstimate`
 
 
 @dataclass
@@ -110,13 +111,15 @@ class TickResult:
     nav: NavEstimate | None
     events: list[ExecEvent]
     status_changed: bool
+    outputs: list[tuple[str, Any]] = field(default_factory=list)  # pipeline: ("target"|"plan"|"tube", data)
 
 
 class FlightExecutive:
     """Components + scheduler + blackboard; see module docstring. No I/O, no clock reads."""
 
     def __init__(self, cfg: FlightConfig | None = None, realtime: bool = False,
-                 cpu_clock_ns: Callable[[], int] | None = None):  # fmt: skip
+                 cpu_clock_ns: Callable[[], int] | None = None,
+                 host_clock_s: Callable[[], float] | None = None):  # fmt: skip
         self.cfg = cfg = cfg or FlightConfig()
         self.realtime = realtime
         self.nav = NavPlaceholder(cfg.nav)
@@ -153,6 +156,13 @@ class FlightExecutive:
         self._build_scheduler(cpu_clock_ns)
         if cfg.tracker == "tube_mpc":
             self._install_tube_mpc()
+        # The rendezvous pipeline (flight/pipeline/): SLAM, characterisation, plan, bound, approach.
+        # host_clock_s only reports the planner's solve time (it decides nothing).
+        self.pipe = None
+        if cfg.pipeline.enabled:
+            from flight.pipeline.mission import MissionPipeline
+
+            self.pipe = MissionPipeline(self, host_clock_s)
 
     # ------------------------------------------------------------------ wiring
     def _build_scheduler(self, cpu_clock_ns) -> None:
@@ -203,8 +213,30 @@ class FlightExecutive:
     # ------------------------------------------------------------------ inputs
     def add_imu(self, t_sample_ns: int, a_C: np.ndarray, w_C: np.ndarray) -> None:
         self._imu.append((int(t_sample_ns), np.asarray(a_C, float), np.asarray(w_C, float)))
+        if self.pipe is not None:
+            self.pipe.add_imu(t_sample_ns, a_C, w_C)
+
+    def add_cloud(self, t_sample_ns: int, cloud_H) -> None:
+        """A HazCam cloud (organized (H, W, 3) float32 in H); only the pipeline's SLAM uses it."""
+        if self.pipe is not None:
+            self.pipe.add_cloud(int(t_sample_ns), cloud_H)
+
+    @property
+    def mission_complete(self) -> bool:
+        return self.pipe is not None and self.pipe.complete
+
+    def take_bound_query(self):
+        """The ground uncertainty-bound query to send now (None: nothing to ask)."""
+        return None if self.pipe is None else self.pipe.take_bound_query()
+
+    def bound_reply(self, reply) -> None:
+        """The ground reply (or the process's timeout reply), taken by the next coordinator run."""
+        if self.pipe is not None:
+            self.pipe.bound_reply(reply)
 
     def add_pose(self, t_sample_ns: int, p_WC, q_WC, sigma_p: float = 0.0, sigma_att: float = 0.0) -> None:
+        if self.pipe is not None and self.cfg.pipeline.nav_source == "slam":
+            return  # SLAM's Chaser poses replace the localization updates
         self._poses.append((int(t_sample_ns), np.asarray(p_WC, float), np.asarray(q_WC, float), sigma_p, sigma_att))
 
     def plant_heartbeat(self, t_sample_ns: int, wall_ns: int) -> None:
@@ -257,7 +289,10 @@ class FlightExecutive:
             cmd = ctl.setpoint
         ev, self._events = self._events, []
         changed, self._status_changed = self._status_changed, False
-        return TickResult(t_ns, cmd, ctl, self.sched.output("nav"), ev, changed)
+        outs: list = []
+        if self.pipe is not None:
+            outs, self.pipe.outputs = self.pipe.outputs, []
+        return TickResult(t_ns, cmd, ctl, self.sched.output("nav"), ev, changed, outs)
 
     def timing_report(self) -> TimingReport:
         return self.sched.report(self._t_ns)
@@ -325,6 +360,10 @@ class FlightExecutive:
             return ForceCommand(t_ns, np.zeros(3), mode, np.full(3, np.nan), False)
         if self.p_hold_W is None:  # navigation not settled yet: no force (the Chaser starts at rest)
             return ForceCommand(t_ns, np.zeros(3), mode, np.full(3, np.nan), False)
+        if self.pipe is not None and mode in (Mode.TRACK_PLAN, Mode.HOLD_MATE) and not degraded:
+            fc = self.pipe.track(t_ns, nav, mode)
+            if fc is not None:
+                return fc
         p_ref = self._reference(mode, nav)
         if self.tracker_fn is not None and not degraded:
             return self.tracker_fn(t_ns, nav, mode, p_ref)
@@ -359,12 +398,16 @@ class FlightExecutive:
         return ControlOutput(t_ns, sp, F_W, F_C, att.tau_C, att.err_rad, mode)
 
     def _task_slam(self, t_ns: int) -> TargetInfo:
+        if self.pipe is not None:
+            return self.pipe.task_slam(t_ns)
         if self.slam_fn is not None:
             return self.slam_fn(t_ns)
         # PLACEHOLDER until the SLAM issue lands: the configured prior of the Target's centre.
         return TargetInfo(t_ns, self.p_WT_prior.copy(), np.zeros(3), True, "prior")
 
     def _task_planner(self, t_ns: int) -> Any:
+        if self.pipe is not None:
+            return self.pipe.task_planner(t_ns)
         return None if self.planner_fn is None else self.planner_fn(t_ns)
 
     def _safety_inputs(self, t_ns: int) -> SafetyInputs:
@@ -424,7 +467,12 @@ class FlightExecutive:
             if not c.handle(t_ns, ev, reason, healthy):
                 self._event("warning", "coordinator", "EVENT_REJECTED", c.rejected[-1].reason, {"event": ev.value})
         self._injected = []
-        c.step(t_ns, healthy)
+        if self.pipe is not None:
+            self.pipe.coordinate(t_ns, healthy)
+            dist = self.pipe.mate_distance(t_ns) if c.state == State.APPROACH else None
+            c.step(t_ns, healthy, dist, self.cfg.pipeline.mate_tol_m)
+        else:
+            c.step(t_ns, healthy)
         if c.state == State.PLAN and self.planner_fn is not None:
             self.sched.request("planner", t_ns)
         self._transition_events()

@@ -1,0 +1,117 @@
+"""The tracker during APPROACH and MATED (LLP, 5 Hz): tube MPC on the re-rotated plan.
+
+Inputs: the plan (body-frame reference relative to the Target's centre of mass, in T), the
+tube (a feasible `TighteningResult` from the BOUND phase), each new Target attitude estimate
+(online reference updates, `flight.control.reference.ReferenceUpdater`), and per step the
+Chaser state from navigation. Output: the W-frame force and a `TubeSample` for telemetry.
+After the plan's end the reference holds the plan's last body-frame point (the mating point)
+co-rotating with the Target: that is the MATED hold.
+
+Timing: the tracker task's period is 0.2 s, released at the first 16 ms tick at or after each
+nominal time (12/13 ticks alternately); the MPC's dt is 0.2 s and the reference window is
+indexed by sim time (nearest plan sample), so the alternation shifts the window by at most
+one 8 ms half-tick, inside the tube's disturbance budget.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from flight.control.config import TubeMpcConfig
+from flight.control.mpc import TubeMpc
+from flight.control.reference import ReferenceUpdater, rerotate
+from flight.control.tube import TighteningResult
+from flight.models.tumble import propagate
+
+
+@dataclass
+class TubeSample:
+    """One MPC step, the shape of `msgs.TubeStatus`."""
+
+    t_ns: int
+    x_W: np.ndarray
+    z_W: np.ndarray
+    x_ref_W: np.ndarray
+    v_W: np.ndarray
+    u_W: np.ndarray
+    z_horizon_W: np.ndarray | None
+    status: str
+    feasible: bool
+    tube_hash: str
+    ucbound_hash: str
+    w_max: np.ndarray
+    u_tightened: np.ndarray
+    margin: float
+
+
+class ApproachTask:
+    def __init__(self, cfg: TubeMpcConfig, J_T, mass_kg: float):
+        self.cfg = cfg
+        self.J_T = np.asarray(J_T, float).reshape(3, 3)
+        self.mass_kg = mass_kg
+        self.mpc = TubeMpc(cfg)
+        self.ref: ReferenceUpdater | None = None
+        self.plan = None
+        self.tightening: TighteningResult | None = None
+        self.ucbound_hash = ""
+        self._est: tuple[int, np.ndarray, np.ndarray] | None = None
+
+    @property
+    def ready(self) -> bool:
+        return self.ref is not None and self.mpc.design is not None and self._est is not None
+
+    def set_plan(self, plan, p_WT) -> bool:
+        ref = ReferenceUpdater(self.J_T, self.mass_kg, p_WT)
+        if not ref.set_plan(plan.t_start_ns, plan.dt_s, plan.x_ref_T[:, :3], plan.x_ref_T[:, 3:]):
+            return False
+        self.ref, self.plan = ref, plan
+        if self._est is not None:
+            ref.update_estimate(*self._est)
+        return True
+
+    def set_tube(self, tightening: TighteningResult, ucbound_hash: str) -> bool:
+        if not self.mpc.set_tube(tightening):
+            return False
+        self.tightening = tightening
+        self.ucbound_hash = ucbound_hash
+        return True
+
+    def update_estimate(self, t_ns: int, q_WT, w_T) -> bool:
+        self._est = (int(t_ns), np.asarray(q_WT, float), np.asarray(w_T, float))
+        return self.ref.update_estimate(*self._est) if self.ref is not None else True
+
+    def mp_W(self, t_ns: int, p_T_MP) -> np.ndarray | None:
+        """[m] the mating point in W at t_ns by the newest Target estimate (None before one)."""
+        if self._est is None or self.ref is None:
+            return None
+        t_e, q, w = self._est
+        span = (t_ns - t_e) * 1e-9
+        if span > 0:
+            qs, ws = propagate(q, w, self.J_T, np.array([0.0, span]))
+            q, w = qs[-1], ws[-1]
+        return rerotate(np.asarray(p_T_MP, float), np.zeros(3), q, w, self.ref.p_WT)[:3]
+
+    def end_ns(self) -> int | None:
+        if self.plan is None:
+            return None
+        return int(self.plan.t_start_ns) + int(round(float(self.plan.t_s[-1]) * 1e9))
+
+    def step(self, t_ns: int, p_WC, v_WC) -> tuple[np.ndarray, TubeSample | None, list[tuple[str, str]]]:
+        """Force in W [N], the telemetry sample, and (code, detail) events."""
+        if not self.ready:
+            return np.zeros(3), None, [("approach_not_ready", "no plan, tube or Target estimate")]
+        win = self.ref.window(t_ns, self.mpc.N)
+        if win is None:
+            return np.zeros(3), None, [("no_reference", "reference window unavailable")]
+        x_ref, u_ref = win
+        x = np.r_[np.asarray(p_WC, float), np.asarray(v_WC, float)]
+        out = self.mpc.step(t_ns, x, x_ref, u_ref)
+        r = self.tightening
+        sample = TubeSample(
+            t_ns, x, np.asarray(out.z, float), x_ref[0], np.asarray(out.v, float), np.asarray(out.u_W, float),
+            out.z_plan, str(out.status), not out.safe_hold_request, self.mpc.tube_hash, self.ucbound_hash,
+            np.asarray(r.w_max, float), np.asarray(r.u_tightened, float), float(r.margin),
+        )  # fmt: skip
+        return np.asarray(out.u_W, float), sample, [(e.code, e.detail) for e in out.events]

@@ -1,0 +1,291 @@
+"""The pipeline phases as the executive's tasks run them (paper 4.4): CHARACTERIZE .. MATED.
+
+`MissionPipeline` owns the four adapters (estimation, planning, approach; the bound query is
+data handed to the process) and is called from the executive's tasks:
+  slam task (MLP 1 Hz)      `task_slam`: SLAM keyframe -> TargetInfo (+ the full estimate);
+  planner task (MLP, on demand) `task_planner`: the plan from the characterised estimate;
+  coordinator task (10 Hz)  `coordinate`: raises the phase events from the task outputs that
+                            have taken effect (CHARACTERIZED, PLAN_READY/FAILED, BOUND_READY/
+                            INFEASIBLE), designs the tube from the ground reply, ends MATED;
+  tracker task (LLP 5 Hz)   `track`: tube MPC on the re-rotated plan (APPROACH and MATED).
+I/O stays in the process: `take_bound_query()` hands it the ground query, `bound_reply()`
+gives the executive the answer (in lockstep the process blocks the tick while ground
+computes, so sim time pauses and the run stays deterministic).
+Nothing raises: failures take the coordinator's declared transitions, with an event.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from flight.control.tube import tighten_with_response
+from flight.executive.coordinator import Ev, Mode, State
+from flight.pipeline.approach_task import ApproachTask
+from flight.pipeline.bound_client import BoundQuery, BoundReply, make_query
+from flight.pipeline.estimation_task import EstimationTask
+from flight.pipeline.planning_task import PlanningTask
+from interfaces.timebase import LLP_TICK_NS, s_to_ns
+
+if TYPE_CHECKING:
+    from flight.executive.executive import FlightExecutive
+
+
+def _fmt(v) -> str:
+    return ",".join(repr(float(x)) for x in np.asarray(v, float).ravel())
+
+
+class MissionPipeline:
+    def __init__(self, ex: FlightExecutive, host_clock_s=None):
+        self.ex = ex
+        cfg = ex.cfg
+        pc = self.pcfg = cfg.pipeline
+        self.J_T = np.asarray(pc.J_T, float).reshape(3, 3)
+        self.est = EstimationTask(cfg.slam, self.J_T, pc.p_WC0, pc.q_WC0)
+        self.planning = PlanningTask(cfg.planner, self.J_T, pc.lut_path, pc.lut_sha256, pc.plan_lead_s,
+                                     clock=host_clock_s)  # fmt: skip
+        self.approach = ApproachTask(cfg.mpc, self.J_T, cfg.planner.mass_kg)
+        self.p_T_MP = np.asarray(self.planning.planner.geom.p_T_MP, float)
+        self.imu: list[tuple[int, np.ndarray, np.ndarray]] = []
+        self.clouds: list[tuple[int, Any]] = []  # received, not yet one tick old (bounded)
+        self.outputs: list[tuple[str, Any]] = []  # ("target"|"plan"|"tube", data) for the process
+        self.complete = False
+        self._axes_reported = False
+        self._applied_est_t: int | None = None
+        self._reset_phase()
+        ex._event("info", "pipeline", "LUT_LOADED" if self.planning.lut_ok else "LUT_COLD_START",
+                  self.planning.lut_status, {"lut_hash": self.planning.lut_hash})  # fmt: skip
+        ex._event("info", "pipeline", "NAV_SOURCE", f"Chaser navigation for control: {pc.nav_source}",
+                  {"nav_source": pc.nav_source})  # fmt: skip
+
+    def _reset_phase(self) -> None:
+        self.char_est = None
+        self.plan = None
+        self._plan_req_ns: int | None = None
+        self._query: BoundQuery | None = None
+        self._query_sent = False
+        self._reply: BoundReply | None = None
+        self._request_id = getattr(self, "_request_id", 0)
+        self._state_seen = None
+
+    # ------------------------------------------------------------------ inputs
+    def add_imu(self, t_ns: int, a_C, w_C) -> None:
+        self.imu.append((int(t_ns), np.asarray(a_C, float), np.asarray(w_C, float)))
+
+    def add_cloud(self, t_ns: int, cloud) -> None:
+        self.clouds.append((int(t_ns), cloud))
+        if len(self.clouds) > 16:
+            self.clouds.sort(key=lambda c: c[0])
+            del self.clouds[:-16]
+
+    def take_bound_query(self) -> BoundQuery | None:
+        """The ground query to send (once), for the process."""
+        if self._query is not None and not self._query_sent:
+            self._query_sent = True
+            return self._query
+        return None
+
+    def bound_reply(self, reply: BoundReply) -> None:
+        if self._query is not None and reply.request_id == self._query.request_id:
+            self._reply = reply
+
+    # ------------------------------------------------------------------- slam
+    def task_slam(self, t_ns: int):
+        from flight.executive.executive import TargetInfo
+
+        cutoff = t_ns - LLP_TICK_NS
+        keep = []
+        for s in sorted(self.imu, key=lambda x: x[0]):
+            (self.est.add_imu(*s) if s[0] <= cutoff else keep.append(s))
+        self.imu = keep
+        ready = sorted((c for c in self.clouds if c[0] <= cutoff), key=lambda c: c[0])
+        if ready:
+            self.est.add_cloud(*ready[-1])  # SLAM uses the newest cloud per keyframe
+        self.clouds = [c for c in self.clouds if c[0] > cutoff]
+        out = self.est.step(t_ns)
+        ex = self.ex
+        for e in out.events:
+            ex._event("info", "slam", "SLAM", e)
+        tgt = out.target
+        if out.new_keyframe and tgt is not None:
+            self.outputs.append(("target", tgt))
+            if tgt.axes_found and not self._axes_reported:
+                self._axes_reported = True
+                ex._event("info", "slam", "TARGET_AXES_FOUND", "principal axes found: the estimate snaps from G to T",
+                          {"q_WT": _fmt(tgt.q_WT), "w_T": _fmt(tgt.w_T), "R_GP": _fmt(tgt.R_GP)})  # fmt: skip
+        if self.pcfg.nav_source == "slam" and out.new_keyframe and EstimationTask.chaser_valid(out.chaser):
+            c = out.chaser
+            s_p, s_att = EstimationTask.chaser_pose_sigma(c)
+            ex._poses.append((int(c.t_ns), c.p_WC.copy(), c.q_WC.copy(), s_p, s_att))
+        if EstimationTask.usable(tgt):
+            return TargetInfo(t_ns, np.asarray(tgt.p_WT, float), np.zeros(3), True, "slam", estimate=tgt)
+        return TargetInfo(t_ns, ex.p_WT_prior.copy(), np.zeros(3), True, "prior")
+
+    def _effective_estimate(self):
+        info = self.ex.sched.output("slam")
+        est = getattr(info, "estimate", None)
+        if EstimationTask.usable(est) and est.frame == "T" and est.axes_found:
+            return est
+        return None
+
+    # ---------------------------------------------------------------- planner
+    def task_planner(self, t_ns: int):
+        est = self.char_est
+        hold = self.ex.p_hold_W
+        nav = self.ex._fresh_nav(t_ns)
+        if est is None or (hold is None and nav is None):
+            return None
+        newest = self._effective_estimate()
+        if newest is not None:
+            est = newest
+        p0 = hold if hold is not None else nav.p_WC
+        res = self.planning.plan(int(est.t_ns), est.q_WT, est.w_T, est.p_WT, p0)
+        return (t_ns, est, res)
+
+    # ------------------------------------------------------------ coordinator
+    def coordinate(self, t_ns: int, healthy: bool) -> None:
+        c, ex = self.ex.coord, self.ex
+        if c.state != self._state_seen:
+            if c.state == State.OBSERVE and self._state_seen is not None:
+                self._reset_phase()
+            self._state_seen = c.state
+        if c.state == State.CHARACTERIZE:
+            est = self._effective_estimate()
+            if est is not None:
+                self.char_est = est
+                sq = np.sqrt(np.diag(est.Sigma_q))
+                sw = np.sqrt(np.diag(est.Sigma_w))
+                ex._event("info", "pipeline", "TARGET_CHARACTERIZED",
+                          f"attitude and rate in T; sigma_q {np.degrees(sq).round(2).tolist()} deg, "
+                          f"sigma_w {np.degrees(sw).round(3).tolist()} deg/s",
+                          {"q_WT": _fmt(est.q_WT), "w_T": _fmt(est.w_T), "p_WT": _fmt(est.p_WT),
+                           "Sigma_q": _fmt(est.Sigma_q), "Sigma_w": _fmt(est.Sigma_w),
+                           "J_ratios": _fmt(est.J_ratios if est.J_ratios is not None else [])})  # fmt: skip
+                c.handle(t_ns, Ev.CHARACTERIZED, "principal axes found; Target estimate in T", healthy)
+            elif t_ns - c.entered_ns > s_to_ns(self.pcfg.characterize_timeout_s):
+                c.handle(t_ns, Ev.CHARACTERIZE_FAILED, "no principal axes within the timeout: re-observe", healthy)
+        elif c.state == State.PLAN:
+            self._coordinate_plan(t_ns, healthy)
+        elif c.state == State.BOUND:
+            self._coordinate_bound(t_ns, healthy)
+        elif c.state == State.APPROACH:
+            end = self.approach.end_ns()
+            if end is not None and t_ns > end + s_to_ns(self.pcfg.mate_wait_s):
+                d = self.mate_distance(t_ns)
+                c.handle(t_ns, Ev.FAULT, f"mating point not reached {self.pcfg.mate_wait_s} s after the plan end "
+                         f"(estimated distance {d if d is None else round(d, 3)} m)", healthy)  # fmt: skip
+        elif c.state == State.MATED and not self.complete:
+            if t_ns - c.entered_ns >= s_to_ns(self.pcfg.mated_hold_s):
+                self.complete = True
+                ex._event("info", "pipeline", "MISSION_COMPLETE",
+                          f"held the mating point for {self.pcfg.mated_hold_s} s")  # fmt: skip
+
+    def _coordinate_plan(self, t_ns: int, healthy: bool) -> None:
+        c, ex = self.ex.coord, self.ex
+        if self._plan_req_ns is None:
+            self._plan_req_ns = t_ns
+            ex.sched.request("planner", t_ns)
+            ex._event("info", "pipeline", "PLAN_REQUESTED",
+                      f"start delays offset by {self.pcfg.plan_lead_s} s; {self.planning.lut_status}")  # fmt: skip
+            return
+        out = ex.sched.output("planner")
+        st = ex.sched.output_sample_time("planner")
+        if out is None or st is None or st < self._plan_req_ns:
+            budget = ex.cfg.timing.tasks.planner.budget_s
+            if t_ns - self._plan_req_ns > s_to_ns(3.0 * budget):
+                c.handle(t_ns, Ev.PLAN_FAILED, f"no plan within {3 * budget:.0f} s", healthy)
+            return
+        _, est, res = out
+        rep = res.report
+        data = {"lut_hash": res.plan.lut_hash if res.plan is not None else "", "status": rep.status,
+                "solve_time_s": repr(rep.solve_time_s), "cost": repr(rep.cost), "attempts": str(rep.attempts),
+                "iterations": str(rep.iterations), "delay_s": repr(rep.delay_s), "warm": str(rep.warm)}  # fmt: skip
+        if res.plan is None:
+            ex._event("warning", "pipeline", "PLAN_FAILED", f"planner: {rep.status}: {rep.message[:300]}", data)
+            c.handle(t_ns, Ev.PLAN_FAILED, f"planner: {rep.status}", healthy)
+            return
+        plan = res.plan
+        if int(plan.t_start_ns) <= t_ns:
+            ex._event("warning", "pipeline", "PLAN_FAILED", "plan start time already passed", data)
+            c.handle(t_ns, Ev.PLAN_FAILED, "plan start time already passed", healthy)
+            return
+        self.plan = plan
+        self.approach.set_plan(plan, est.p_WT)
+        self.outputs.append(("plan", plan))
+        data["t_start_ns"] = str(plan.t_start_ns)
+        ex._event("info", "pipeline", "PLAN_READY",
+                  f"start at {plan.t_start_ns / 1e9:.2f} s (delay {rep.delay_s:.1f} s after the estimate), "
+                  f"{'warm (LUT)' if rep.warm else 'cold'} start, cost {rep.cost:.4g} N^2 s", data)  # fmt: skip
+        self._request_id += 1
+        self._query = make_query(self._request_id, plan, est.q_WT, est.w_T, est.t_ns, est.p_WT, est.Sigma_q,
+                                 est.Sigma_w, self.J_T, self.pcfg.bound, ex.cfg.slam.graph.keyframe_period_s,
+                                 ex.cfg.seed)  # fmt: skip
+        self._query_sent = False
+        self._reply = None
+        c.handle(t_ns, Ev.PLAN_READY, f"plan {self._request_id} feasible", healthy)
+
+    def _coordinate_bound(self, t_ns: int, healthy: bool) -> None:
+        c, ex = self.ex.coord, self.ex
+        rep = self._reply
+        if rep is None:
+            return
+        self._reply = None
+        bc = self.pcfg.bound
+        table, source, h = rep.table, "ground", rep.content_hash
+        if not rep.ok:
+            if len(bc.fallback_w_max) == 6:
+                table, source, h = {float(bc.sigma): np.asarray(bc.fallback_w_max, float)}, "fallback", ""
+                ex._event("warning", "pipeline", "BOUND_FALLBACK",
+                          f"{rep.error}: using the configured conservative w_max", {"w_max": _fmt(bc.fallback_w_max)})
+            else:
+                ex._event("error", "pipeline", "BOUND_FAILED", rep.error)
+                c.handle(t_ns, Ev.BOUND_INFEASIBLE, f"no bound: {rep.error}", healthy)
+                return
+        sigma = float(bc.sigma) if float(bc.sigma) in table else max(s for s in table if np.isfinite(s))
+        r = tighten_with_response(ex.cfg.mpc.tube, table, sigma)
+        data = {"ucbound_hash": h, "bound_source": source, "tube_hash": r.tube_hash, "sigma": repr(r.sigma),
+                "action": r.action, "w_max": _fmt(r.w_max), "margin": repr(r.margin),
+                "n_trials": str(rep.n_trials), "compute_s": repr(rep.compute_s)}  # fmt: skip
+        if not r.feasible or not self.approach.set_tube(r, h):
+            ex._event("error", "pipeline", "TUBE_INFEASIBLE", r.reason, data)
+            c.handle(t_ns, Ev.BOUND_INFEASIBLE, f"tube: {r.reason}", healthy)
+            return
+        if self.plan is None or int(self.plan.t_start_ns) <= t_ns:
+            ex._event("warning", "pipeline", "BOUND_LATE", "plan start time passed while bounding", data)
+            c.handle(t_ns, Ev.BOUND_INFEASIBLE, "plan start time passed while bounding", healthy)
+            return
+        c.set_start_time(int(self.plan.t_start_ns))
+        ex._event("info", "pipeline", "BOUND_READY",
+                  f"tube at sigma {r.sigma} ({r.action}), margin {r.margin:.3g}; bound from {source}", data)
+        c.handle(t_ns, Ev.BOUND_READY, f"tube designed at sigma {r.sigma}", healthy)
+
+    def mate_distance(self, t_ns: int) -> float | None:
+        """[m] estimated Chaser distance to the MP, once the plan's time is over (else None)."""
+        end = self.approach.end_ns()
+        nav = self.ex._fresh_nav(t_ns)
+        if end is None or t_ns < end or nav is None:
+            return None
+        mp = self.approach.mp_W(t_ns, self.p_T_MP)
+        return None if mp is None else float(np.linalg.norm(nav.p_WC - mp))
+
+    # ----------------------------------------------------------------- tracker
+    def track(self, t_ns: int, nav, mode: Mode):
+        from flight.executive.executive import ForceCommand
+
+        info = self.ex.sched.output("slam")
+        est = getattr(info, "estimate", None)
+        if est is not None and est.frame == "T" and est.t_ns != self._applied_est_t:
+            self._applied_est_t = est.t_ns
+            self.approach.update_estimate(int(est.t_ns), est.q_WT, est.w_T)
+        F, sample, events = self.approach.step(t_ns, nav.p_WC, nav.v_WC)
+        for code, detail in events:
+            self.ex._event("warning", "tube_mpc", code.upper(), detail)
+        if sample is None:
+            return None
+        self.outputs.append(("tube", sample))
+        if not sample.feasible:
+            self.ex.inject_event(Ev.FAULT, f"tube MPC: {sample.status}")
+        return ForceCommand(t_ns, F, mode, sample.x_ref_W[:3].copy(), sample.status != "ok")
+
+

@@ -1,0 +1,38 @@
+# A shortened case study for CI: 40 s observation (polhode after 30 s), otherwise the
+# section 4.4 case study of scenarios/case_study.yaml (60 s approach, LUT warm start, ground bound).
+name: case_study_short
+seed: 7
+clock: lockstep            # lockstep (deterministic, faster than real time) or realtime
+duration_s: 330.0          # [s] plant end (flight ends the run at MATED + 10 s)
+bus:
+  heartbeat_period_s: 0.1  # [s]
+timing:
+  llp_slowdown: 10.0       # emulated ARM slowdown of the LLP (paper's assumption)
+  mlp_slowdown: 10.0
+  # Fixed task costs (flight/config.py, the paper's times) keep lockstep runs reproducible.
+  mode: deterministic
+  tasks:
+    # SLAM takes ~80 % of the emulated MLP, so the 11.2 s plan finishes ~60 s after its
+    # request: the planner's budget is declared for that response time.
+    planner: {period_s: 0.0, budget_s: 90.0, policy: skip_next, fixed_cost_ms: 1120.0}
+recorder:
+  flush_period_s: 0.5      # [s] a recorder crash loses at most about this much data
+flight:
+  pipeline:
+    enabled: true
+    # Chaser navigation for control: Astrobee's map-based localization with the IMU filter
+    # (1 cm / 0.01 rad); SLAM's Chaser estimate is ~2 cm (bench slam), so it is the Target
+    # that SLAM estimates here. nav_source: slam feeds SLAM's Chaser poses instead.
+    nav_source: localization
+    lut_path: assets/case_study_lut.npz   # built by `rdv ground lut build` (8 tumbles x 12 delays)
+    lut_sha256: cbcf586ac8d4173e83a38eb05751c0263a0f36ebe0dfd27c4d23a6fc6e3c2a24
+    plan_lead_s: 75.0      # [s] plan response on the loaded MLP + the ground bound
+  coordinator:
+    observe_s: 40.0        # [s] shortened (paper: 120 s)
+    auto_start: false      # ground sends START (ground.mission.start_at_s)
+  slam:
+    graph:
+      prior_p_WT_m: [0.0, -0.75, 0.0]   # [m] where the Target was placed
+    polhode:
+      min_observation_s: 30.0   # [s] shortened (default 60 s)
+      min_samples: 20
