@@ -13,7 +13,8 @@ velocity, attitude, rate; Target attitude and rate in T (after the principal axe
 compared modulo the 180 deg turns about principal axes that no angular-velocity history can
 resolve, see polhode.py); principal-axes error (largest angle between estimated and true axis
 lines in W at the last keyframe). Keyframe time is host wall time of `Slam.step` calls that made a
-keyframe (registration + graph update + read-out, and the polhode analysis when it runs).
+keyframe (registration + graph update + read-out, and the polhode analysis when it runs);
+`keyframe_cpu_ms_median` is the process CPU time of the same calls (host load inflates wall time).
 Last stdout line: one JSON object. Each field is the worse of the scenarios run.
 """
 
@@ -71,6 +72,7 @@ class Run:
     outputs: list = field(default_factory=list)
     truth: dict = field(default_factory=dict)
     kf_ms: list = field(default_factory=list)
+    kf_cpu_ms: list = field(default_factory=list)
     first_tof_ns: int | None = None
     events: list = field(default_factory=list)
     counters: dict = field(default_factory=dict)
@@ -113,10 +115,11 @@ class _Feeder:
         )
 
     def step(self, t_ns: int) -> None:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         out = self.slam.step(t_ns)
         if out is not None:
             self.run.kf_ms.append((time.perf_counter() - t0) * 1e3)
+            self.run.kf_cpu_ms.append((time.process_time() - c0) * 1e3)
             self.run.outputs.append(out)
             self.run.events += [(out.chaser.t_ns, e) for e in out.events]
 
@@ -325,6 +328,9 @@ def main(argv: list[str]) -> int:
         result[k] = float(np.nanmax(vals)) if np.any(np.isfinite(vals)) else None
     result["keyframe_ms_median"] = float(np.median(kf)) if kf.size else None
     result["keyframe_ms_p95"] = float(np.percentile(kf, 95)) if kf.size else None
+    # process CPU time of the same calls (all threads of this process): less sensitive to a shared host
+    cpu = np.concatenate([np.asarray(r.kf_cpu_ms, float) for r in runs]) if runs else np.zeros(0)
+    result["keyframe_cpu_ms_median"] = float(np.median(cpu)) if cpu.size else None
     result["targets"] = dict(TABLE1_HALF, keyframe_ms_median=50.0)
     result["scenarios"] = scores
     result["quick"] = bool(args.quick)

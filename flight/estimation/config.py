@@ -129,7 +129,7 @@ class PolhodeConfig:
     min_samples: int = field(default=40, metadata=within(10, None, ""))
     min_observation_s: float = field(default=60.0, metadata=nonneg("s"))
     max_residual: float = field(default=0.2, metadata=pos(""))  # relative conic-fit residual accepted
-    rate_baseline: int = field(default=5, metadata=within(1, None, "keyframes"))  # Eq. 20 over this many
+    rate_baseline: int = field(default=10, metadata=within(1, None, "keyframes"))  # Eq. 20 over this many
 
 
 @dataclass

@@ -1,7 +1,8 @@
 """ToF front end: HazCam clouds to Target-relative pose odometry, loop closures, range and bearing.
 
-Per keyframe cloud (organized (171, 224, 3) float32 in H, NaN = no return): range gate and
-largest-cluster crop to the Target, voxel downsample, normals, FPFH features. Registration of the
+Per keyframe cloud (organized (171, 224, 3) float32 in H, NaN = no return): range gate, Euclidean
+clusters (stray returns dropped), a 1 cm cloud with normals for ICP, FPFH features on a coarser
+copy computed only when needed. Registration of the
 current cloud (source) onto the reference keyframe (target) gives `T_ref_cur` (x_ref = T x_cur,
 both in H at their own times), i.e. the Chaser's motion relative to the Target's geometric frame G.
 
@@ -9,17 +10,20 @@ Strategy (paper Sec. 3.2.2.1, TEASER++ in spirit):
 1. local: point-to-plane ICP seeded with the prior (constant-rate prediction: the last odometry);
 2. if the local result fails its fitness test (fitness, rmse, jump from the prior): global
    registration over mutual-nearest FPFH correspondences, then ICP from that;
-3. every `loop_closure_every` keyframes, a randomly chosen older keyframe is tried the same
-   global way; it is kept only if enough correspondences are TLS inliers and ICP agrees.
+3. every `loop_closure_every` keyframes, a loop closure: a random one of the older keyframes the
+   back end predicts to overlap (ICP from that prediction), or else a random older keyframe by
+   the global way; kept only if ICP fitness is high (and enough TLS inliers for the global way).
 
 Global solver: `gnc_tls` (default) prunes correspondences to a maximum pairwise-consistent set
 (greedy clique on the length-preserving graph, as TEASER++ does exactly) and solves rotation and
 translation by graduated non-convexity with a truncated least squares cost (Yang et al. 2020).
-`ransac` is Open3D's feature-matching RANSAC with a tight inlier distance. Measured on the
-synthetic HazCam clouds of tests/flight (1.5 m range, 1 cm depth noise, 20 deg rotation, 5 %
-flying pixels, 2 cores): GNC-TLS + ICP and RANSAC + ICP reach the same accuracy after ICP
-(~0.1 deg / 1-2 mm), GNC-TLS in ~3-6 ms per solve vs ~20-60 ms for RANSAC at 99.9 % confidence, and
-GNC-TLS is deterministic; hence the default. Bad input never raises: it is rejected with a reason.
+`ransac` is Open3D's correspondence RANSAC with a tight inlier distance. Measured on the
+synthetic HazCam clouds of tests/flight (1.5 m range, 1 cm depth noise, 5 % flying pixels, 4 random
+motions per case, 2 shared cores; matching included): at 5-20 deg both reach the same accuracy after
+ICP (0.2-1.9 deg, sampling-limited), both fail some 40 deg cases; GNC-TLS took 13-37 ms, RANSAC
+26-77 ms at 99.9 % confidence, and GNC-TLS is deterministic: hence the default. Global registration
+is only the fallback and the loop-closure search; most keyframes need only the local ICP.
+Bad input never raises: it is rejected with a reason.
 """
 
 from __future__ import annotations
