@@ -19,12 +19,18 @@ def request_from_wire(m: msgs.UcBoundRequest) -> UcBoundRequest:
     for name in ("cov_att_T", "cov_w_T", "J_T"):
         if len(getattr(m, name)) != 9:
             raise ValueError(f"{name}: must have 9 entries (3x3 row-major), got {len(getattr(m, name))}")
+    for name in ("cov_att_update_T", "cov_w_update_T"):
+        if len(getattr(m, name)) not in (0, 9):
+            raise ValueError(f"{name}: must be empty or have 9 entries, got {len(getattr(m, name))}")
+    upd_q = np.asarray(m.cov_att_update_T, float).reshape(3, 3) if len(m.cov_att_update_T) else None
+    upd_w = np.asarray(m.cov_w_update_T, float).reshape(3, 3) if len(m.cov_w_update_T) else None
     sigmas = tuple(m.sigma_levels) or ((m.sigma_level,) if m.sigma_level > 0 else (3.0,))
     return UcBoundRequest(
         p_T=x[:, :3], v_T=x[:, 3:], q_WT0=npq(m.q_WT0), w_T0=np3(m.w_T0),
         J_T=np.asarray(m.J_T, float).reshape(3, 3),
         Sigma_q=np.asarray(m.cov_att_T, float).reshape(3, 3), Sigma_w=np.asarray(m.cov_w_T, float).reshape(3, 3),
         dt_s=m.dt_s, update_period_s=m.update_period_s, online_updates=m.update_period_s > 0,
+        Sigma_q_update=upd_q, Sigma_w_update=upd_w,
         sigma_J_rel=m.inertia_rel_sigma, n_trials=int(m.n_trials) or 1000, sigmas=sigmas,
         seed=int(m.seed), request_id=str(m.request_id),
     )
