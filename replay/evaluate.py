@@ -1,0 +1,167 @@
+"""Success of a rendezvous session against TRUTH (plant/truth; flight never reads it).
+
+Criteria (issue 8, paper 4.4):
+  - mated: flight entered MATED (its transition event), and the truth covers the 10 s hold;
+  - at the end of the approach (MATED entry) and throughout the following `hold_s`, the Chaser's
+    centre is within `pos_tol_m` (5 cm) and `vel_tol_m_s` (1 cm/s) of the mating point in the
+    Target's rotating frame T: p_T = R_WT^T (p_WC - p_WT), v_T = R_WT^T (v_WC - v_WT) - w_T x p_T;
+    `mp_pos_err_cm` / `mp_vel_err_mm_s` are the worst values over that window;
+  - no collision (truth collision flag: rising edges counted), minimum clearance reported;
+  - no constraint violation, counted as episodes (rising edges) per kind:
+      speed     |v_WC| per axis of W above v_max (0.1 m/s, paper 2.3), truth;
+      force     commanded F_C (flight/ft_cmd) above the thrust box F_MAX_C per axis of C;
+      workspace truth wall clearance below 0 (the Chaser sphere outside the JEM walls);
+  - every ground artifact used is named by its hash in the log: the LUT (when one was loaded),
+    the uncertainty bound (when it came from ground) and the tube design.
+`evaluate(path, wall_s)` returns the summary fields; `python -m replay.evaluate SESSION
+[--wall-s S] [--json]` prints them (the last line is JSON), as `rdv run`'s summary uses it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+from mcap.reader import make_reader
+from scipy.spatial.transform import Rotation
+
+from flight.planning.config import F_MAX_C
+from flight.planning.geometry import load_geometry
+from interfaces import msgs
+from interfaces.topics import topic
+from replay.session_data import load_session
+
+V_MAX_M_S = 0.1  # [m/s] per axis of W (paper 2.3)
+POS_TOL_M = 0.05  # [m]
+VEL_TOL_M_S = 0.01  # [m/s]
+HOLD_S = 10.0  # [s]
+
+
+def _episodes(flags: np.ndarray) -> int:
+    f = np.asarray(flags, bool)
+    if f.size == 0:
+        return 0
+    return int(f[0]) + int(np.count_nonzero(f[1:] & ~f[:-1]))
+
+
+def _ft_cmd_force(path: str) -> np.ndarray:
+    key = topic("flight/ft_cmd").key
+    out = []
+    with open(path, "rb") as f:
+        try:
+            for _, _ch, m in make_reader(f).iter_messages(topics=[key]):
+                c = msgs.ForceTorqueCommand.FromString(m.data)
+                out.append((c.F_C.x, c.F_C.y, c.F_C.z))
+        except Exception:  # noqa: BLE001 - a cut file: what was read counts
+            pass
+    return np.asarray(out, float).reshape(-1, 3)
+
+
+def mp_errors(truth, p_T_MP: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """[m], [m/s] Chaser distance to the MP and speed relative to the rotating frame T, per truth row."""
+    R_WT = Rotation.from_quat(truth["q_WT"]).as_matrix()
+    R_TW = np.transpose(R_WT, (0, 2, 1))
+    p_T = np.einsum("kij,kj->ki", R_TW, truth["p_WC"] - truth["p_WT"])
+    v_T = np.einsum("kij,kj->ki", R_TW, truth["v_WC"] - truth["v_WT"]) - np.cross(truth["w_T"], p_T)
+    return np.linalg.norm(p_T - p_T_MP, axis=1), np.linalg.norm(v_T, axis=1)
+
+
+def evaluate(path: str | Path, wall_s: float | None = None, hold_s: float = HOLD_S) -> dict:
+    path = str(path)
+    d = load_session(path)
+    out: dict = {"success": False, "mp_pos_err_cm": None, "mp_vel_err_mm_s": None, "min_clearance_m": None,
+                 "collisions": None, "constraint_violations": None, "deadline_misses": None,
+                 "realtime_factor": None, "mcap_bytes": Path(path).stat().st_size}  # fmt: skip
+    why: list[str] = []
+    ev = [e for e in d.events if e.topic == "flight/events"]
+    t_mated = next((e.t_s for e in ev if e.component == "coordinator" and e.code == "MATED"), None)
+    complete = any(e.code == "MISSION_COMPLETE" for e in ev)
+    tr = d.truth
+    sim_s = float(tr.t_s[-1]) if tr is not None and len(tr) else 0.0
+    out["sim_time_s"] = round(sim_s, 3)
+    if wall_s:
+        out["realtime_factor"] = round(sim_s / wall_s, 3)
+    if tr is None or not len(tr):
+        out["why"] = ["no truth in the session"]
+        return out
+    clr = tr["clearance_m"]
+    out["min_clearance_m"] = None if not np.any(np.isfinite(clr)) else round(float(np.nanmin(clr)), 4)
+    out["collisions"] = _episodes(tr["collision"])
+    v = np.abs(tr["v_WC"])
+    F = _ft_cmd_force(path)
+    viol = {
+        "speed": _episodes(np.any(v > V_MAX_M_S, axis=1)),
+        "force": _episodes(np.any(np.abs(F) > np.asarray(F_MAX_C) * (1 + 1e-9), axis=1)) if len(F) else 0,
+        "workspace": _episodes(np.nan_to_num(tr["wall_clearance_m"], nan=1.0) < 0.0),
+    }
+    out["constraint_violations"] = int(sum(viol.values()))
+    out["violations"] = viol
+    out["max_speed_m_s"] = round(float(np.max(v)), 4)
+    misses = {name: int(ts.deadline_misses[-1]) for name, ts in d.timing.items() if len(ts.deadline_misses)}
+    out["deadline_misses"] = int(sum(misses.values()))
+    out["deadline_misses_by_task"] = misses
+    # ground artifacts used, from the flight events
+    arts: dict[str, str] = {}
+    for e in ev:
+        if e.code == "LUT_LOADED":
+            arts["lut"] = e.data.get("lut_hash", "")
+        elif e.code == "LUT_COLD_START":
+            arts.setdefault("lut", "none (cold start, declared)")
+        elif e.code == "BOUND_READY":
+            src = e.data.get("bound_source", "")
+            arts["ucbound"] = e.data.get("ucbound_hash", "") if src == "ground" else f"none ({src}, declared)"
+            arts["tube"] = e.data.get("tube_hash", "")
+    out["artifacts"] = arts
+    missing = [k for k in ("lut", "ucbound", "tube") if not arts.get(k)]
+    if missing:
+        why.append(f"artifact hashes missing from the log: {missing}")
+    if t_mated is None:
+        why.append("never MATED")
+    else:
+        p_T_MP = np.asarray(load_geometry().p_T_MP, float)
+        pe, ve = mp_errors(tr, p_T_MP)
+        win = (tr.t_s >= t_mated - 1e-9) & (tr.t_s <= t_mated + hold_s + 1e-9)
+        covered = tr.t_s[-1] >= t_mated + hold_s - 0.02
+        out["t_mated_s"] = round(t_mated, 3)
+        if np.any(win):
+            out["mp_pos_err_cm"] = round(float(np.max(pe[win])) * 100, 3)
+            out["mp_vel_err_mm_s"] = round(float(np.max(ve[win])) * 1000, 3)
+            i0 = int(np.argmax(win))
+            out["mp_pos_err_at_mate_cm"] = round(float(pe[i0]) * 100, 3)
+        if not covered:
+            why.append(f"truth ends {tr.t_s[-1] - t_mated:.2f} s after MATED: hold of {hold_s} s not covered")
+        if out["mp_pos_err_cm"] is None or out["mp_pos_err_cm"] > POS_TOL_M * 100:
+            why.append(f"position error {out['mp_pos_err_cm']} cm > {POS_TOL_M * 100} cm")
+        if out["mp_vel_err_mm_s"] is None or out["mp_vel_err_mm_s"] > VEL_TOL_M_S * 1000:
+            why.append(f"velocity error {out['mp_vel_err_mm_s']} mm/s > {VEL_TOL_M_S * 1000} mm/s")
+    if not complete:
+        why.append("no MISSION_COMPLETE event")
+    if out["collisions"]:
+        why.append(f"{out['collisions']} collisions")
+    if out["constraint_violations"]:
+        why.append(f"constraint violations {viol}")
+    out["success"] = not why
+    out["why"] = why
+    return out
+
+
+def main(argv: list[str]) -> int:
+    ap = argparse.ArgumentParser(prog="python -m replay.evaluate", description=__doc__.splitlines()[0])
+    ap.add_argument("session")
+    ap.add_argument("--wall-s", type=float, default=None, help="wall-clock duration of the run [s]")
+    ap.add_argument("--json", action="store_true", help="only the JSON line")
+    args = ap.parse_args(argv)
+    res = evaluate(args.session, args.wall_s)
+    if not args.json:
+        for k, v in res.items():
+            print(f"{k}: {v}")
+    print(json.dumps(res, default=lambda x: None if isinstance(x, float) and math.isnan(x) else str(x)))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(sys.argv[1:]))
