@@ -76,6 +76,8 @@ class _Inbox:
         self.poses: list[msgs.LocalizationPose] = []
         self.commands: list[msgs.MissionCommand] = []
         self.newest_imu_ns = -1
+        self.hazcam_seq = 0  # newest header.seq received (the clock names each tick's seqs)
+        self.loc_seq = 0
         self.hb: tuple[int, int] | None = None  # (plant sim time, host monotonic ns)
         self.plant_done: str | None = None  # the plant's RUN_COMPLETE / RUN_STOPPED reason
         self.rpm: list[float] | None = None
@@ -85,6 +87,8 @@ class _Inbox:
         with self.cv:
             self.hazcam.append(m)
             del self.hazcam[:-8]
+            self.hazcam_seq = max(self.hazcam_seq, int(m.header.seq))
+            self.cv.notify_all()
 
     def on_tick(self, m: msgs.ClockTick) -> None:
         with self.cv:
@@ -100,6 +104,8 @@ class _Inbox:
     def on_pose(self, m: msgs.LocalizationPose) -> None:
         with self.cv:
             self.poses.append(m)
+            self.loc_seq = max(self.loc_seq, int(m.header.seq))
+            self.cv.notify_all()
 
     def on_command(self, m: msgs.MissionCommand) -> None:
         with self.cv:
@@ -232,8 +238,15 @@ class FlightProcess:
         t = int(tk.t_ns)
         self.t_ns = t
         if self.lockstep:
-            with self.inbox.cv:
-                ok = self.inbox.cv.wait_for(lambda: self.inbox.newest_imu_ns >= t, timeout=self.imu_wait_s)
+            ib = self.inbox
+            want_cam = int(tk.hazcam_seq) if self.ex.pipe is not None else 0
+            want_loc = int(tk.localization_seq)
+            with ib.cv:
+                # The IMU of this tick, and the HazCam frame and localization pose the clock names
+                # (other QoS classes: Zenoh orders nothing across keys), so the data used is the
+                # same whatever the transport's timing: deterministic runs stay reproducible.
+                ok = ib.cv.wait_for(lambda: ib.newest_imu_ns >= t and ib.hazcam_seq >= want_cam
+                                    and ib.loc_seq >= want_loc, timeout=self.imu_wait_s)  # fmt: skip
             if not ok:
                 self.stats.imu_wait_timeouts += 1
         self._drain_inputs()

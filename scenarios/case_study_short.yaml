@@ -1,4 +1,4 @@
-# A shortened case study for CI: 40 s observation (polhode after 30 s), otherwise the
+# A shortened case study for CI: 60 s observation (polhode after 45 s), otherwise the
 # section 4.4 case study of scenarios/case_study.yaml (60 s approach, LUT warm start, ground bound).
 name: case_study_short
 seed: 7
@@ -28,11 +28,11 @@ flight:
     lut_sha256: cbcf586ac8d4173e83a38eb05751c0263a0f36ebe0dfd27c4d23a6fc6e3c2a24
     plan_lead_s: 75.0      # [s] plan response on the loaded MLP + the ground bound
   coordinator:
-    observe_s: 40.0        # [s] shortened (paper: 120 s)
+    observe_s: 60.0        # [s] shortened (paper: 120 s)
     auto_start: false      # ground sends START (ground.mission.start_at_s)
   slam:
     graph:
       prior_p_WT_m: [0.0, -0.75, 0.0]   # [m] where the Target was placed
     polhode:
-      min_observation_s: 30.0   # [s] shortened (default 60 s)
+      min_observation_s: 45.0   # [s] shortened (default 60 s)
       min_samples: 20

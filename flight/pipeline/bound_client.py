@@ -3,7 +3,9 @@
 `BoundQuery` (built by the executive from the plan and the Target statistics) and
 `BoundReply` are plain data; `query_msg` / `reply_from_msg` convert them for the process
 wiring (flight/process.py does the blocking query; the executive gets the reply as input).
-The Target state sent is the estimate propagated to the plan's start (the plan's x_ref_T
+The update-error covariances are measured in flight from the innovations of consecutive
+SLAM estimates (`EstimationTask.update_covariance`); without enough of them ground uses the
+estimate's own covariances. The Target state sent is the estimate propagated to the plan's start (the plan's x_ref_T
 starts there), with the estimate's covariances (not grown by the propagation: the online
 updates at `update_period_s` are what the bound models).
 """
@@ -30,6 +32,8 @@ class BoundQuery:
     p_WT: np.ndarray  # [m]
     Sigma_q: np.ndarray  # (3, 3) [rad^2]
     Sigma_w: np.ndarray  # (3, 3) [rad^2/s^2]
+    Sigma_q_update: np.ndarray | None  # (3, 3) [rad^2] error of each online estimate (None: Sigma_q)
+    Sigma_w_update: np.ndarray | None  # (3, 3) [rad^2/s^2]
     J_T: np.ndarray  # (3, 3) [kg m^2]
     sigma: float
     sigma_levels: tuple[float, ...]
@@ -53,13 +57,15 @@ class BoundReply:
 
 
 def make_query(request_id: int, plan, est_q_WT, est_w_T, est_t_ns: int, p_WT, Sigma_q, Sigma_w, J_T,
-               bcfg, update_period_s: float, seed: int) -> BoundQuery:  # fmt: skip
+               bcfg, update_period_s: float, seed: int, update_cov=None) -> BoundQuery:  # fmt: skip
     span = max(0.0, (int(plan.t_start_ns) - int(est_t_ns)) * 1e-9)
     qs, ws = propagate(np.asarray(est_q_WT, float), np.asarray(est_w_T, float), J_T, np.array([0.0, span]))
     return BoundQuery(
         request_id=int(request_id), dt_s=float(plan.dt_s), x_ref_T=np.asarray(plan.x_ref_T, float),
         q_WT0=qs[-1], w_T0=ws[-1], p_WT=np.asarray(p_WT, float), Sigma_q=np.asarray(Sigma_q, float),
-        Sigma_w=np.asarray(Sigma_w, float), J_T=np.asarray(J_T, float).reshape(3, 3), sigma=float(bcfg.sigma),
+        Sigma_w=np.asarray(Sigma_w, float),
+        Sigma_q_update=None if update_cov is None else np.asarray(update_cov[0], float),
+        Sigma_w_update=None if update_cov is None else np.asarray(update_cov[1], float), J_T=np.asarray(J_T, float).reshape(3, 3), sigma=float(bcfg.sigma),
         sigma_levels=tuple(float(s) for s in bcfg.sigma_levels), n_trials=int(bcfg.n_trials),
         update_period_s=float(update_period_s), inertia_rel_sigma=float(bcfg.inertia_rel_sigma), seed=int(seed),
         timeout_s=float(bcfg.timeout_s),
@@ -77,6 +83,9 @@ def query_msg(q: BoundQuery) -> msgs.UcBoundRequest:
     m.cov_att_T.extend(q.Sigma_q.ravel().tolist())
     m.cov_w_T.extend(q.Sigma_w.ravel().tolist())
     m.J_T.extend(q.J_T.ravel().tolist())
+    if q.Sigma_q_update is not None and q.Sigma_w_update is not None:
+        m.cov_att_update_T.extend(q.Sigma_q_update.ravel().tolist())
+        m.cov_w_update_T.extend(q.Sigma_w_update.ravel().tolist())
     m.sigma_levels.extend(q.sigma_levels)
     return m
 

@@ -16,6 +16,17 @@ from scipy.spatial.transform import Rotation
 
 from flight.estimation.config import SlamConfig
 from flight.estimation.slam import LOST, VALID, ChaserNav, Slam, TargetEstimate
+from flight.models.tumble import propagate
+from flight.planning.geometry import TargetGeometry, load_geometry, sphere_sdf
+
+N_INNOVATIONS = 30  # consecutive-update innovations kept for the update-error statistics
+N_FIT_CLOUDS = 5  # keyframe clouds kept (in G) for the principal-axis sign choice
+N_FIT_POINTS = 400  # points per cloud used for it
+FIT_CLIP_M = 0.3  # [m] point-to-surface distances clipped here (a point far off counts, not unboundedly)
+FIT_HYSTERESIS = 0.3  # the other x sign must fit this much better (relative) to switch
+# The 180 deg turns about principal axes that no angular-velocity history can tell apart.
+AXIS_FLIPS = (np.diag([1.0, 1.0, 1.0]), np.diag([1.0, -1.0, -1.0]), np.diag([-1.0, 1.0, -1.0]),
+              np.diag([-1.0, -1.0, 1.0]))  # fmt: skip
 
 
 @dataclass
@@ -31,7 +42,7 @@ class EstimationOutput:
 class EstimationTask:
     """Holds the SLAM estimator; `step(t_ns)` runs a keyframe when one is due."""
 
-    def __init__(self, cfg: SlamConfig, J_T, p_WC0, q_WC0):
+    def __init__(self, cfg: SlamConfig, J_T, p_WC0, q_WC0, geometry: TargetGeometry | None = None):
         if cfg.J_T is None:  # the Target inertia is known a priori (paper 4.4.1)
             cfg = replace(cfg, J_T=tuple(float(v) for v in np.asarray(J_T, float).ravel()))
         T = np.eye(4)
@@ -42,24 +53,146 @@ class EstimationTask:
         self.chaser: ChaserNav | None = None
         self.n_estimates = 0  # Target estimates produced (a new one bumps the count)
         self.axes_t_ns: int | None = None  # when the principal axes were first found
+        self.J_T = np.asarray(J_T, float).reshape(3, 3)
+        self.innovations: list[np.ndarray] = []  # (6,) [rad, rad/s] new estimate minus prediction, in T
+        # Principal-axis sign choice by the known Target geometry (see `_choose_flip`).
+        self.geom = geometry or load_geometry()
+        self.R_CH = Rotation.from_quat(np.asarray(cfg.hazcam.q_CH, float)).as_matrix()
+        self.p_CH = np.asarray(cfg.hazcam.p_CH_m, float)
+        _, R_TP = np.linalg.eigh(self.J_T)
+        if np.linalg.det(R_TP) < 0:
+            R_TP[:, 2] *= -1
+        self.R_TP = R_TP
+        self.flip = 0  # index into AXIS_FLIPS applied to SLAM's T frame
+        self.flip_scores: np.ndarray | None = None
+        self._fit_pts_G: list[np.ndarray] = []
+        self._last_cloud: tuple[int, np.ndarray] | None = None
+        self.events: list[str] = []
+        self._rng = np.random.default_rng(0)
 
     def add_imu(self, t_ns: int, a_C, w_C) -> None:
         self.slam.add_imu(t_ns, a_C, w_C)
 
     def add_cloud(self, t_ns: int, cloud_H) -> None:
         self.slam.add_cloud(t_ns, cloud_H)
+        self._last_cloud = (int(t_ns), cloud_H)
 
-    def step(self, t_ns: int) -> EstimationOutput:
+    def step(self, t_ns: int, chaser_pose=None) -> EstimationOutput:
+        """`chaser_pose` (p_WC, q_WC): the control navigation's pose, used (when given) to place
+        the cloud's points for the principal-axis sign choice (more accurate than SLAM's)."""
         out = self.slam.step(t_ns)
         if out is None:
             return EstimationOutput(t_ns, self.target, self.chaser, False)
         self.chaser = out.chaser
-        if out.target is not None:
-            self.target = out.target
+        events = list(out.events)
+        if out.target is not None and out.target.frame == "T" and out.target.R_GP is not None:
+            self._fit_sample(out.target, out.chaser, chaser_pose)
+            events += self._choose_flip()
+            tgt = self._flipped(out.target)
+        else:
+            tgt = out.target
+            if out.target is not None and out.target.frame == "G":
+                self._fit_pts_G = []
+        if tgt is not None and tgt is not self.target:
+            self._innovation(self.target, tgt)
+            self.target = tgt
             self.n_estimates += 1
             if out.target.axes_found and self.axes_t_ns is None:
                 self.axes_t_ns = int(out.target.t_ns)
-        return EstimationOutput(t_ns, self.target, self.chaser, True, list(out.events), dict(out.counters))
+        return EstimationOutput(t_ns, self.target, self.chaser, True, events, dict(out.counters))
+
+    # ---------------------------------------------------- principal-axis signs
+    def _R_GT(self, est: TargetEstimate) -> np.ndarray:
+        return est.R_GP @ self.R_TP.T
+
+    def _fit_sample(self, est: TargetEstimate, chaser: ChaserNav | None, pose=None) -> None:
+        """Target points of this keyframe's cloud, in G (fixed to the Target's body)."""
+        lc = self._last_cloud
+        if lc is None or (chaser is None and pose is None) or lc[0] != int(est.t_ns):
+            return
+        p_WC, q_WC = (chaser.p_WC, chaser.q_WC) if pose is None else pose
+        pts = np.asarray(lc[1], float).reshape(-1, 3)
+        pts = pts[np.all(np.isfinite(pts), axis=1)]
+        if len(pts) < 20:
+            return
+        R_WC = Rotation.from_quat(q_WC).as_matrix()
+        p_W = p_WC + (pts @ self.R_CH.T + self.p_CH) @ R_WC.T
+        p_WT = np.asarray(est.p_WT, float)
+        near = np.linalg.norm(p_W - p_WT, axis=1) < 1.2 * self.geom.bounding_radius_m
+        p_W = p_W[near]
+        if len(p_W) < 20:
+            return
+        if len(p_W) > N_FIT_POINTS:
+            p_W = p_W[self._rng.choice(len(p_W), N_FIT_POINTS, replace=False)]
+        R_WT = Rotation.from_quat(est.q_WT).as_matrix()  # SLAM's (unflipped) T
+        p_T = (p_W - p_WT) @ R_WT
+        self._fit_pts_G.append(p_T @ self._R_GT(est).T)
+        del self._fit_pts_G[:-N_FIT_CLOUDS]
+        self._fit_R_GT = self._R_GT(est)
+
+    def _choose_flip(self) -> list[str]:
+        """Choose the sign of the principal axis T x (the mating point's side) by the known geometry.
+
+        The Target is strongly asymmetric along x (the solar array beyond -x), so under the wrong
+        sign the array's points land where there is no surface. Score per variant: the mean
+        point-to-surface distance clipped at FIT_CLIP_M over the last clouds. Only the x sign is
+        chosen (variants 0 / 2); the 180 deg turn about x (variants 0 / 1, which the geometry
+        hardly tells apart) keeps SLAM's convention. A switch needs the other sign to fit better
+        by FIT_HYSTERESIS (the plan and the tube are built in one frame choice); an event."""
+        if not self._fit_pts_G:
+            return []
+        p_T = np.vstack(self._fit_pts_G) @ self._fit_R_GT  # G -> SLAM's T
+        scores = []
+        n = len(p_T)
+        eye = np.broadcast_to(np.eye(3), (n, 3, 3))
+        for D in AXIS_FLIPS:
+            F = self.R_TP @ D @ self.R_TP.T
+            sd, _ = sphere_sdf(self.geom, p_T @ F, eye, np.zeros((n, 3)))  # F^T p_T, F symmetric
+            d = np.abs(np.min(sd + self.geom.chaser_radius_m, axis=1))
+            scores.append(float(np.mean(np.minimum(d, FIT_CLIP_M))))
+        self.flip_scores = np.asarray(scores)
+        keep = min(scores[0], scores[1]) if self.flip == 0 else min(scores[2], scores[3])
+        other = min(scores[2], scores[3]) if self.flip == 0 else min(scores[0], scores[1])
+        if not other < (1.0 - FIT_HYSTERESIS) * keep:
+            return []
+        best = 2 if self.flip == 0 else 0
+        old, self.flip = self.flip, best
+        return [f"principal-axis signs by the Target geometry: variant {old} -> {best} "
+                f"(median surface distance [m] {np.round(scores, 4).tolist()})"]  # fmt: skip
+
+    def _flipped(self, est: TargetEstimate) -> TargetEstimate:
+        if self.flip == 0:
+            return est
+        D = AXIS_FLIPS[self.flip]
+        F = self.R_TP @ D @ self.R_TP.T
+        R_WT = Rotation.from_quat(est.q_WT).as_matrix() @ F
+        return replace(est, q_WT=Rotation.from_matrix(R_WT).as_quat(), w_T=F @ est.w_T,
+                       Sigma_q=F @ est.Sigma_q @ F, Sigma_w=F @ est.Sigma_w @ F, R_GP=est.R_GP @ D)  # fmt: skip
+
+    def _innovation(self, prev: TargetEstimate | None, new: TargetEstimate) -> None:
+        """New T-frame estimate minus the previous one propagated to its time (rotation vector in T)."""
+        if prev is None or prev.frame != "T" or new.frame != "T" or new.t_ns <= prev.t_ns:
+            return
+        if not (self.usable(prev) and self.usable(new)):
+            return
+        qs, ws = propagate(prev.q_WT, prev.w_T, self.J_T, np.array([0.0, (new.t_ns - prev.t_ns) * 1e-9]))
+        R_pred = Rotation.from_quat(qs[-1])
+        d_th = (R_pred.inv() * Rotation.from_quat(new.q_WT)).as_rotvec()
+        d_w = np.asarray(new.w_T, float) - ws[-1]
+        self.innovations.append(np.r_[d_th, d_w])
+        del self.innovations[:-N_INNOVATIONS]
+
+    def update_covariance(self, min_samples: int = 5) -> tuple[np.ndarray, np.ndarray] | None:
+        """Error covariance of each online estimate, from the consecutive-update innovations.
+
+        If each estimate's error were independent with covariance S, the innovation would have
+        2 S; so S = E[d d^T] / 2 (second moment: a drift between updates counts too). Includes
+        the jumps of the principal-axes re-fits. None until `min_samples` innovations exist."""
+        if len(self.innovations) < min_samples:
+            return None
+        D = np.asarray(self.innovations)
+        M = D.T @ D / len(D) / 2.0
+        return M[:3, :3].copy(), M[3:, 3:].copy()
 
     @staticmethod
     def usable(est: TargetEstimate | None) -> bool:

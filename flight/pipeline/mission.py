@@ -103,7 +103,8 @@ class MissionPipeline:
         if ready:
             self.est.add_cloud(*ready[-1])  # SLAM uses the newest cloud per keyframe
         self.clouds = [c for c in self.clouds if c[0] > cutoff]
-        out = self.est.step(t_ns)
+        nav = self.ex._fresh_nav(t_ns)
+        out = self.est.step(t_ns, None if nav is None else (nav.p_WC, nav.q_WC))
         ex = self.ex
         for e in out.events:
             ex._event("info", "slam", "SLAM", e)
@@ -220,7 +221,13 @@ class MissionPipeline:
         self._request_id += 1
         self._query = make_query(self._request_id, plan, est.q_WT, est.w_T, est.t_ns, est.p_WT, est.Sigma_q,
                                  est.Sigma_w, self.J_T, self.pcfg.bound, ex.cfg.slam.graph.keyframe_period_s,
-                                 ex.cfg.seed)  # fmt: skip
+                                 ex.cfg.seed, self.est.update_covariance())  # fmt: skip
+        uq = self._query.Sigma_q_update
+        ex._event("info", "pipeline", "BOUND_REQUESTED",
+                  f"ucbound query {self._request_id}: {self.pcfg.bound.n_trials} trials, sigma levels "
+                  f"{list(self.pcfg.bound.sigma_levels)}, update error "
+                  + ("from the estimate covariance" if uq is None else
+                     f"{np.degrees(np.sqrt(np.diag(uq))).round(3).tolist()} deg (measured innovations)"))
         self._query_sent = False
         self._reply = None
         c.handle(t_ns, Ev.PLAN_READY, f"plan {self._request_id} feasible", healthy)
