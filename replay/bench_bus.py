@@ -38,6 +38,9 @@ def _role_control(ep: str, n: int, rate_hz: float) -> None:
     next_t = time.monotonic()
     for i in range(1, n + 1):
         next_t += period
+        ahead = next_t - time.monotonic()
+        if ahead > 3e-4:
+            time.sleep(ahead - 3e-4)  # sleep most of the period, spin only the last 0.3 ms
         while time.monotonic() < next_t:
             pass
         pub.put(msgs.TickAck(tick=i, t_ns=time.monotonic_ns()), t_pub_ns=i)
