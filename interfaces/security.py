@@ -253,7 +253,10 @@ def _role_sender(ep: str, n: int, rate_hz: float, fields: str) -> None:
     bus.close()
 
 
-def measure_latency(secure: bool, n: int = 2000, rate_hz: float = 500.0) -> dict:
+MODES = ("insecure", "usrpwd_acl", "tls_usrpwd_acl")
+
+
+def measure_latency(mode: str, n: int = 2000, rate_hz: float = 500.0) -> dict:
     """One-way `flight/tick_ack` latency between two OS processes (shared CLOCK_MONOTONIC)."""
     import tempfile
 
@@ -262,8 +265,11 @@ def measure_latency(secure: bool, n: int = 2000, rate_hz: float = 500.0) -> dict
     from interfaces.bus import BusConfig, free_local_endpoint, open_bus
 
     with tempfile.TemporaryDirectory() as tmp:
-        creds = generate_run_credentials(tmp, ("flight", "ground")) if secure else None
+        creds = generate_run_credentials(tmp, ("flight", "ground"), tls=mode.startswith("tls")) \
+            if mode != "insecure" else None
         ep = free_local_endpoint()
+        if mode.startswith("tls"):
+            ep = ep.replace("tcp/", "tls/")
         bus = open_bus(BusConfig(listen=[ep], **(creds["ground"].bus_fields() if creds else {})), "ground")
         lat: list[int] = []
         bus.subscribe("flight/tick_ack", lambda m: lat.append(time.monotonic_ns() - m.t_ns))
@@ -277,7 +283,7 @@ def measure_latency(secure: bool, n: int = 2000, rate_hz: float = 500.0) -> dict
                 proc.kill()
             bus.close()
     us = np.array(lat) / 1e3
-    return {"secure": secure, "received": len(lat), "sent": n,
+    return {"mode": mode, "received": len(lat), "sent": n,
             "latency_us_median": float(np.median(us)) if len(us) else None,
             "latency_us_p99": float(np.percentile(us, 99)) if len(us) else None}
 
@@ -286,28 +292,40 @@ def main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="python -m interfaces.security", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--policy", metavar="PROCESS", help="print the ACL policy of a process")
-    parser.add_argument("--bench", action="store_true", help="control latency, insecure vs authenticated+ACL")
+    parser.add_argument("--bench", action="store_true", help="control latency: insecure, usrpwd+ACL, mTLS+usrpwd+ACL")
     parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--generate", metavar="DIR", help="write credentials for --processes under DIR/secrets")
+    parser.add_argument("--processes", default="recorder,ground,flight,plant", help="comma-separated")
+    parser.add_argument("--tls", action="store_true", help="with --generate: also a CA and mTLS certificates")
+    parser.add_argument("--hosts", default="127.0.0.1,localhost",
+                        help="with --tls: addresses/names peers dial, put in every certificate")
     parser.add_argument("--role-sender", nargs=4, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.role_sender:
         ep, n, rate, fields = args.role_sender
         _role_sender(ep, int(n), float(rate), fields)
         return 0
+    if args.generate:
+        names = tuple(n.strip() for n in args.processes.split(",") if n.strip())
+        creds = generate_run_credentials(args.generate, names, tls=args.tls,
+                                         hosts=tuple(h.strip() for h in args.hosts.split(",") if h.strip()))
+        for name, c in creds.processes.items():
+            print(name + ": " + " ".join(f"--set {o}" for o in c.overrides()))
+        return 0
     if args.policy:
         print(json.dumps(acl_policy(args.policy), indent=1))
         return 0
     if args.bench:
         n = 1000 if args.quick else 5000
-        rows = [measure_latency(secure, n) for _ in range(2) for secure in (False, True)]  # interleaved
+        rows = [measure_latency(mode, n) for _ in range(2) for mode in MODES]  # interleaved against load drift
         for r in rows:
             print(json.dumps(r))
-        out = {"control_msgs": n}
-        for secure, name in ((False, "insecure"), (True, "secure")):
-            mine = [r for r in rows if r["secure"] == secure]
-            out[f"{name}_latency_us_median"] = min(r["latency_us_median"] or float("inf") for r in mine)
-            out[f"{name}_latency_us_p99"] = min(r["latency_us_p99"] or float("inf") for r in mine)
-            out[f"{name}_drops"] = sum(r["sent"] - r["received"] for r in mine)
+        out: dict = {"control_msgs": n, "rate_hz": 500.0}
+        for mode in MODES:
+            mine = [r for r in rows if r["mode"] == mode]
+            out[f"{mode}_latency_us_median"] = min(r["latency_us_median"] or float("inf") for r in mine)
+            out[f"{mode}_latency_us_p99"] = min(r["latency_us_p99"] or float("inf") for r in mine)
+            out[f"{mode}_drops"] = sum(r["sent"] - r["received"] for r in mine)
         print(json.dumps(out))
         return 0
     parser.print_help()

@@ -58,10 +58,17 @@ for k in a.get("raw_subscribe", []):
 pubs = {s: bus.publisher(s) for s in a.get("publish", [])}
 raws = {s: bus.raw_publisher(topic(s).key) for s in a.get("raw_publish", [])}
 print("READY", flush=True)
-time.sleep(a.get("start_delay_s", 1.0))
-peers = len(list(bus.session.info.peers_zid()))   # before anyone leaves
+
+def npeers():
+    return len(list(bus.session.info.peers_zid()))
+
+deadline = time.monotonic() + 20.0
+while npeers() < a.get("wait_peers", 0) and time.monotonic() < deadline:   # everyone expected is connected
+    time.sleep(0.02)
+time.sleep(a.get("start_delay_s", 0.3))   # declarations propagate
+peers = npeers()
 sent = collections.Counter()
-t_end = time.monotonic() + a.get("duration_s", 1.5)
+t_end = time.monotonic() + a.get("duration_s", 1.0)
 i = 0
 while time.monotonic() < t_end and (pubs or raws):
     i += 1
@@ -74,7 +81,12 @@ while time.monotonic() < t_end and (pubs or raws):
         p.put(msgs.encode(m))
         sent[s] += 1
     time.sleep(0.02)
-time.sleep(a.get("tail_s", 0.5) if (pubs or raws) else max(0.0, t_end - time.monotonic()) + a.get("tail_s", 0.5))
+if a.get("until_alone"):   # a listener: stay until the publishers have gone (duration_s bounds it)
+    while time.monotonic() < t_end and npeers() > 0:
+        time.sleep(0.02)
+elif not (pubs or raws):
+    time.sleep(max(0.0, t_end - time.monotonic()))
+time.sleep(a.get("tail_s", 0.3))
 print("RESULT " + json.dumps({"got": got, "by_source": by_source, "sent": sent, "peers": peers,
                               "rejected": bus.stats.total_rejected()}), flush=True)
 bus.close()
@@ -247,21 +259,27 @@ def test_a_topic_added_to_the_topology_is_covered():
 
 
 # -- real processes ---------------------------------------------------------------------------
+# Publishers start when the peers they expect are connected (`wait_peers`); listeners stay
+# until everyone has left (`until_alone`, bounded by `duration_s`), so no fixed start-up guess.
+def listen(peers: int = 1) -> dict:
+    return dict(until_alone=True, wait_peers=peers, duration_s=15.0)
+
+
 def test_wrong_password_sees_nothing_and_reaches_no_one(creds, tmp_path):
     ep = free_local_endpoint()
     wrong = tmp_path / "wrong.password"
     write_private(wrong, "not-the-password\n")
-    plant = Party("plant", _bus(creds, "plant", listen=ep), subscribe=["flight/pmc_cmd"],
-                  publish=["plant/imu"], start_delay_s=1.5, duration_s=1.5)
+    plant = Party("plant", _bus(creds, "plant", listen=ep), subscribe=["flight/pmc_cmd"], publish=["plant/imu"],
+                  wait_peers=1, duration_s=2.0)
 
     def others():
         return [
             Party("flight", _bus(creds, "flight", connect=[ep], password_file=str(wrong)),
-                  subscribe=["plant/imu"], raw_publish=["flight/pmc_cmd"], start_delay_s=0.5, duration_s=2.0),
+                  subscribe=["plant/imu"], raw_publish=["flight/pmc_cmd"], duration_s=2.0),
             Party("flight", _bus(creds, "flight", connect=[ep]), subscribe=["plant/imu"],
-                  publish=["flight/pmc_cmd"], start_delay_s=0.5, duration_s=2.0),
+                  publish=["flight/pmc_cmd"], wait_peers=1, duration_s=1.5),
             Party("ground", _bus(None, "ground", connect=[ep]), subscribe=["plant/imu"],   # no credentials
-                  raw_publish=["flight/pmc_cmd"], start_delay_s=0.5, duration_s=2.0),
+                  raw_publish=["flight/pmc_cmd"], duration_s=2.0),
         ]
 
     p, bad, good, anon = _run([plant], others)
@@ -282,17 +300,18 @@ def test_valid_user_without_permission_cannot_command_the_chaser(creds, plant_di
     """
     ep_plant, ep_flight = free_local_endpoint(), free_local_endpoint()
     flight = Party("flight", _bus(creds, "flight", listen=ep_flight), publish=["flight/pmc_cmd"],
-                   start_delay_s=2.0, duration_s=1.5)
+                   wait_peers=2 if plant_dials else 1, duration_s=1.5)
     plant = Party("plant", _bus(creds, "plant", listen=ep_plant, connect=[ep_flight] if plant_dials else []),
-                  subscribe=["flight/pmc_cmd"], start_delay_s=2.0, duration_s=1.5, tail_s=1.0)
+                  subscribe=["flight/pmc_cmd"], **listen(2))
 
     def others():
-        intruder = Party("ground", _bus(creds, "ground", connect=[ep_plant, ep_flight]),
-                         raw_publish=["flight/pmc_cmd"], start_delay_s=1.0, duration_s=2.0)
+        # an intruder does not load our policy for itself: only the receivers' sessions stop it
+        intruder = Party("ground", _bus(creds, "ground", connect=[ep_plant, ep_flight], acl_file=""),
+                         raw_publish=["flight/pmc_cmd"], wait_peers=2, duration_s=1.5)
         if plant_dials:
             return [intruder]
         return [intruder, Party("flight", _bus(creds, "flight", connect=[ep_plant]), publish=["flight/pmc_cmd"],
-                                start_delay_s=1.0, duration_s=2.0)]
+                                wait_peers=1, duration_s=1.5)]
 
     results = _run([flight, plant], others)
     p, intruder = results[1], results[2]
@@ -304,16 +323,15 @@ def test_valid_user_without_permission_cannot_command_the_chaser(creds, plant_di
 @pytest.mark.parametrize("flight_dials", [True, False], ids=["flight-dials-plant", "plant-dials-flight"])
 def test_flight_never_receives_truth(creds, flight_dials):
     ep_plant, ep_flight = free_local_endpoint(), free_local_endpoint()
-    flight_kw = dict(subscribe=["plant/truth", "plant/imu"], raw_subscribe=["rdv/@v1/plant/**"], duration_s=3.0)
+    flight_kw = dict(subscribe=["plant/truth", "plant/imu"], raw_subscribe=["rdv/@v1/plant/**"], **listen())
     listeners = []
     if not flight_dials:   # rdv run's direction: the plant dials flight, flight's own session drops truth
         listeners.append(Party("flight", _bus(creds, "flight", listen=ep_flight), **flight_kw))
     listeners.append(Party("plant", _bus(creds, "plant", listen=ep_plant, connect=[] if flight_dials else [ep_flight]),
-                           publish=["plant/truth", "plant/imu"], start_delay_s=2.0, duration_s=1.5))
+                           publish=["plant/truth", "plant/imu"], wait_peers=3 if flight_dials else 2, duration_s=1.2))
 
     def others():
-        out = [Party("recorder", _bus(creds, "recorder", connect=[ep_plant]), raw_subscribe=["rdv/@v1/**"],
-                     duration_s=3.0)]
+        out = [Party("recorder", _bus(creds, "recorder", connect=[ep_plant]), raw_subscribe=["rdv/@v1/**"], **listen())]
         if flight_dials:
             out.append(Party("flight", _bus(creds, "flight", connect=[ep_plant]), **flight_kw))
             # flight's credentials without flight's own policy: the plant alone must withhold truth
@@ -339,9 +357,9 @@ def test_denied_attempts_are_visible_only_in_zenoh_trace_log(creds):
     `bus.acl_trace_log` the session's log (Zenoh writes it to stdout) names each denied message."""
     ep = free_local_endpoint()
     plant = Party("plant", _bus(creds, "plant", listen=ep, acl_trace_log=True), subscribe=["flight/pmc_cmd"],
-                  start_delay_s=1.0, duration_s=2.0)
-    p, _ = _run([plant], lambda: [Party("ground", _bus(creds, "ground", connect=[ep]),
-                                        raw_publish=["flight/pmc_cmd"], start_delay_s=0.5, duration_s=1.0)])
+                  **listen(1))
+    p, _ = _run([plant], lambda: [Party("ground", _bus(creds, "ground", connect=[ep], acl_file=""),
+                                        raw_publish=["flight/pmc_cmd"], wait_peers=1, duration_s=1.0)])
     assert p["got"] == {}
     denied = [ln for ln in plant.stdout.splitlines()
               if "unauthorized" in ln and "Put (ingress)" in ln and TOPICS["flight/pmc_cmd"].key in ln]
@@ -368,7 +386,6 @@ bus.close()
         flight.kill()
     r = json.loads(out.stdout.strip().splitlines()[-1])
     assert r == {"alive": True, "problems": []}
-
 
 
 def test_rdv_run_passes_paths_not_passwords(tmp_path):
@@ -407,12 +424,12 @@ def test_tls_names_the_peer_also_on_links_we_dialled(tls_creds):
     the plant dials (valid ground certificate) cannot command the Chaser."""
     ep_flight, ep_ground, ep_plant = _tls_ep(), _tls_ep(), _tls_ep()
     flight = Party("flight", _bus(tls_creds, "flight", listen=ep_flight), publish=["flight/pmc_cmd"],
-                   start_delay_s=1.5, duration_s=1.5)
-    intruder = Party("ground", _bus(tls_creds, "ground", listen=ep_ground), raw_publish=["flight/pmc_cmd"],
-                     start_delay_s=1.5, duration_s=1.5)
+                   wait_peers=1, duration_s=1.5)
+    intruder = Party("ground", _bus(tls_creds, "ground", listen=ep_ground, acl_file=""), raw_publish=["flight/pmc_cmd"],
+                     wait_peers=1, duration_s=1.5)
     results = _run([flight, intruder], lambda: [
         Party("plant", _bus(tls_creds, "plant", listen=ep_plant, connect=[ep_flight, ep_ground]),
-              subscribe=["flight/pmc_cmd"], start_delay_s=0.2, duration_s=3.0)])
+              subscribe=["flight/pmc_cmd"], **listen(2))])
     p = results[2]
     assert p["peers"] == 2
     assert p["by_source"].get("flight/pmc_cmd:flight", 0) > 20
@@ -421,10 +438,22 @@ def test_tls_names_the_peer_also_on_links_we_dialled(tls_creds):
     assert all(set(s) == {"id", "cert_common_names"} for s in policy["subjects"])
 
 
+def test_usrpwd_alone_cannot_name_a_peer_we_dialled(creds):
+    """The limitation the TLS test above removes, kept as a characterisation of Zenoh 1.10: a
+    link the plant opened carries no user name, so the deny rules do not apply to it. This is
+    why authenticated sessions dial only their configured endpoints (gossip off)."""
+    ep = free_local_endpoint()
+    intruder = Party("ground", _bus(creds, "ground", listen=ep, acl_file=""), raw_publish=["flight/pmc_cmd"],
+                     wait_peers=1, duration_s=1.5)
+    _, p = _run([intruder], lambda: [Party("plant", _bus(creds, "plant", connect=[ep]), subscribe=["flight/pmc_cmd"],
+                                           **listen(1))])
+    assert p["peers"] == 1 and p["by_source"].get("flight/pmc_cmd:ground-raw", 0) > 20
+
+
 def test_tls_certificate_from_another_ca_is_refused(tls_creds, tmp_path):
     other = generate_run_credentials(tmp_path / "other", ("flight",), tls=True)
     ep = _tls_ep()
-    plant = Party("plant", _bus(tls_creds, "plant", listen=ep), publish=["plant/imu"], start_delay_s=1.0)
+    plant = Party("plant", _bus(tls_creds, "plant", listen=ep), publish=["plant/imu"], duration_s=2.5)
     fields = dict(other["flight"].bus_fields(), password_file=str(tls_creds["flight"].password_file),
                   auth_dictionary_file=str(tls_creds["flight"].dictionary_file))   # right password, wrong CA
     _, f = _run([plant], lambda: [Party("flight", dict(fields, connect=[ep], listen=[]), subscribe=["plant/imu"],
