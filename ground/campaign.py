@@ -55,6 +55,7 @@ import socket
 import subprocess
 import sys
 import time
+from collections import Counter
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -426,6 +427,7 @@ def rates(rows: list[dict[str, Any]]) -> dict[str, Any]:
         "n_completed": n_comp,
         "completion_rate": round(n_comp / len(rows), 4) if rows else None,
         "n_passed": sum(1 for r in rows if r.get("passed")),
+        "by_status": dict(sorted(Counter(str(r.get("status")) for r in rows).items())),
         "failed_case_ids": [r["case_id"] for r in rows if not r.get("passed")],
         "wall_s_mean": round(float(np.mean(walls)), 2) if walls else None,
         "wall_s_max": round(float(np.max(walls)), 2) if walls else None,

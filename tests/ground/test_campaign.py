@@ -155,6 +155,10 @@ def test_rates_count_only_measured_successes():
     r = cp.rates(rows)
     assert r["success_rate"] == 0.5 and r["n_success_measured"] == 2
     assert r["completion_rate"] == 1.0 and r["failed_case_ids"] == [2] and r["wall_s_mean"] == 3.0
+    assert r["by_status"] == {"None": 3}  # rows without a status are counted too
+    for row, status in zip(rows, ("success", "completed", "failure"), strict=True):
+        row["status"] = status
+    assert cp.rates(rows)["by_status"] == {"completed": 1, "failure": 1, "success": 1}
     assert cp.rates(rows[1:2])["success_rate"] is None
 
 
