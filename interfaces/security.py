@@ -18,8 +18,10 @@ The policy is computed from `interfaces/topics.py`, so a topic added there is co
 Zenoh identifies the remote user only on connections it accepted (the usrpwd handshake
 authenticates the connecting side to the listening side, not the reverse), so the policy is a
 deny list per authenticated user with `default_permission: allow`, and authenticated
-processes dial only their configured endpoints (gossip off, `BusConfig.zenoh_config`).
-docs/security.md discusses what this does and does not protect against.
+processes dial only their configured endpoints (gossip off, `zenoh_config`). With `tls=True`
+a per-run CA and mutual-TLS certificates are made too, and the policy names peers by
+certificate common name, which both ends of every link know. docs/security.md discusses what
+this does and does not protect against, and how to run across machines.
 """
 
 from __future__ import annotations
