@@ -1,0 +1,67 @@
+"""Estimation adapter: update-error statistics from innovations; the geometry picks the T x sign."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from flight.config import J_ENVISAT_T
+from flight.estimation.config import SlamConfig
+from flight.estimation.slam import TargetEstimate
+from flight.models.tumble import propagate
+from flight.pipeline.estimation_task import AXIS_FLIPS, EstimationTask
+
+
+def _task():
+    return EstimationTask(SlamConfig(), np.reshape(J_ENVISAT_T, (3, 3)), (0.0, 0.75, 0.0),
+                          (0.0, 0.0, -0.7071067811865476, 0.7071067811865476))  # fmt: skip
+
+
+def _est(t_ns, q, w):
+    return TargetEstimate(t_ns, "T", q, w, np.zeros(3), np.eye(3) * 1e-4, np.eye(3) * 1e-6, R_GP=np.eye(3),
+                          axes_found=True)  # fmt: skip
+
+
+def test_update_covariance_is_half_the_innovation_second_moment():
+    task = _task()
+    J = task.J_T
+    rng = np.random.default_rng(1)
+    q, w = np.array([0.0, 0.0, 0.0, 1.0]), np.array([0.0, 0.0616, 0.0616])
+    sig = 0.01  # [rad] per-estimate error
+    prev = None
+    for k in range(400):
+        qs, ws = propagate(q, w, J, np.array([0.0, 1.0]))
+        q, w = qs[-1], ws[-1]
+        e = rng.normal(0, sig, 3)
+        est = _est(k * 1_000_000_000, (Rotation.from_quat(q) * Rotation.from_rotvec(e)).as_quat(), w.copy())
+        task._innovation(prev, est)
+        prev = est
+    Sq, Sw = task.update_covariance()
+    # the innovation of two independent errors has 2 sigma^2; +-20 % for 30 samples
+    assert np.all(np.abs(np.sqrt(np.diag(Sq)) / sig - 1.0) < 0.35), np.sqrt(np.diag(Sq))
+    assert np.max(np.abs(Sw)) < 1e-12
+
+
+def _surface_points(task, n=600, seed=0):
+    """Points on the Target geometry's surface facing +y of W (what a camera there sees), in T."""
+    rng = np.random.default_rng(seed)
+    pts = []
+    for pr in task.geom.primitives:
+        u = rng.uniform(-1, 1, (n, 3)) * pr.half if pr.kind == "box" else rng.uniform(-1, 1, (n, 3)) * 0.01
+        u[:, 2 if pr.kind == "box" and pr.half[2] < 0.02 else 1] = pr.half[2 if pr.half[2] < 0.02 else 1] \
+            if pr.kind == "box" else 0.0  # fmt: skip
+        pts.append(u @ pr.R_TL.T + pr.p_T)
+    return np.vstack(pts)
+
+
+def test_geometry_flips_a_wrong_x_sign_and_keeps_a_right_one():
+    task = _task()
+    p_T_true = _surface_points(task)
+    for true_variant, expect in ((0, 0), (2, 2)):
+        task.flip = 0
+        # SLAM's T differs from the true T by the flip: p_T(slam) = F p_T(true)
+        F = task.R_TP @ AXIS_FLIPS[true_variant] @ task.R_TP.T
+        task._fit_pts_G = [p_T_true @ F]
+        task._fit_R_GT = np.eye(3)
+        task._choose_flip()
+        assert task.flip == expect, task.flip_scores

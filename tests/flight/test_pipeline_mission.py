@@ -1,0 +1,89 @@
+"""BOUND phase of the pipeline: the ground reply, its absence, an infeasible tube (declared responses)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from flight.config import FlightConfig
+from flight.executive.coordinator import State, Transition
+from flight.executive.executive import FlightExecutive
+from flight.pipeline.bound_client import BoundReply
+
+
+class _Plan:
+    t_start_ns = 200_000_000_000
+    dt_s = 0.2
+    t_s = np.arange(11) * 0.2
+    x_ref_T = np.column_stack([np.linspace(1.5, 0.55, 11), np.zeros((11, 5))])
+
+
+def _in_bound(fallback=(0.01, 0.01, 0.01, 0.003, 0.003, 0.003)):
+    cfg = FlightConfig()
+    cfg.pipeline.enabled = True
+    cfg.pipeline.bound.fallback_w_max = tuple(fallback)
+    ex = FlightExecutive(cfg)
+    c = ex.coord
+    c.state, c.entered_ns = State.BOUND, 100_000_000_000
+    c.history.append(Transition(c.entered_ns, State.PLAN, "PLAN_READY", State.BOUND, "test"))
+    p = ex.pipe
+    p._state_seen = State.BOUND
+    p.plan = _Plan()
+    p._query = type("Q", (), {"request_id": 1})()
+    return ex, p
+
+
+def _codes(ex):
+    return [e.code for e in ex._events]
+
+
+def test_ground_bound_designs_the_tube_and_waits_for_the_start():
+    ex, p = _in_bound()
+    p.bound_reply(BoundReply(1, True, "", {3.0: np.array([0.005] * 3 + [0.001] * 3)}, "cd" * 32, 1000, 0.2))
+    p.coordinate(101_000_000_000, True)
+    assert ex.coord.state == State.WAIT_FOR_START and ex.coord.t_start_ns == _Plan.t_start_ns
+    ready = [e for e in ex._events if e.code == "BOUND_READY"][0]
+    assert ready.data["ucbound_hash"] == "cd" * 32 and len(ready.data["tube_hash"]) == 64
+    assert p.approach.mpc.design is not None
+
+
+def test_a_reply_for_another_request_is_ignored():
+    ex, p = _in_bound()
+    p.bound_reply(BoundReply(2, True, "", {3.0: np.zeros(6)}, "x"))
+    p.coordinate(101_000_000_000, True)
+    assert ex.coord.state == State.BOUND
+
+
+@pytest.mark.parametrize("sigmas", [(3.0,), (3.0, 2.0, 1.0)])
+def test_infeasible_at_every_level_reobserves(sigmas):
+    ex, p = _in_bound()
+    p.bound_reply(BoundReply(1, True, "", {s: np.array([0.5] * 3 + [0.1] * 3) * s for s in sigmas}, "ab" * 32))
+    p.coordinate(101_000_000_000, True)
+    assert ex.coord.state == State.OBSERVE and "TUBE_INFEASIBLE" in _codes(ex)
+
+
+def test_lower_sigma_is_the_declared_response():
+    ex, p = _in_bound()
+    table = {3.0: np.array([0.5] * 3 + [0.1] * 3), 2.0: np.array([0.005] * 3 + [0.001] * 3)}
+    p.bound_reply(BoundReply(1, True, "", table, "ab" * 32))
+    p.coordinate(101_000_000_000, True)
+    ready = [e for e in ex._events if e.code == "BOUND_READY"][0]
+    assert ex.coord.state == State.WAIT_FOR_START and ready.data["action"] == "shrink_sigma"
+
+
+def test_no_reply_uses_the_configured_fallback_or_reobserves():
+    ex, p = _in_bound()
+    p.bound_reply(BoundReply(1, False, "no reply from ground/ucbound (timeout)"))
+    p.coordinate(101_000_000_000, True)
+    assert ex.coord.state == State.WAIT_FOR_START and "BOUND_FALLBACK" in _codes(ex)
+    ex, p = _in_bound(fallback=())
+    p.bound_reply(BoundReply(1, False, "no reply"))
+    p.coordinate(101_000_000_000, True)
+    assert ex.coord.state == State.OBSERVE and "BOUND_FAILED" in _codes(ex)
+
+
+def test_start_time_passed_while_bounding_reobserves():
+    ex, p = _in_bound()
+    p.bound_reply(BoundReply(1, True, "", {3.0: np.array([0.005] * 3 + [0.001] * 3)}, "cd" * 32))
+    p.coordinate(_Plan.t_start_ns + 1, True)
+    assert ex.coord.state == State.OBSERVE and "BOUND_LATE" in _codes(ex)
