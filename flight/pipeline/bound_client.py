@@ -65,7 +65,8 @@ def make_query(request_id: int, plan, est_q_WT, est_w_T, est_t_ns: int, p_WT, Si
         q_WT0=qs[-1], w_T0=ws[-1], p_WT=np.asarray(p_WT, float), Sigma_q=np.asarray(Sigma_q, float),
         Sigma_w=np.asarray(Sigma_w, float),
         Sigma_q_update=None if update_cov is None else np.asarray(update_cov[0], float),
-        Sigma_w_update=None if update_cov is None else np.asarray(update_cov[1], float), J_T=np.asarray(J_T, float).reshape(3, 3), sigma=float(bcfg.sigma),
+        Sigma_w_update=None if update_cov is None else np.asarray(update_cov[1], float),
+        J_T=np.asarray(J_T, float).reshape(3, 3), sigma=float(bcfg.sigma),
         sigma_levels=tuple(float(s) for s in bcfg.sigma_levels), n_trials=int(bcfg.n_trials),
         update_period_s=float(update_period_s), inertia_rel_sigma=float(bcfg.inertia_rel_sigma), seed=int(seed),
         timeout_s=float(bcfg.timeout_s),
@@ -106,5 +107,3 @@ def reply_from_msg(m: msgs.UcBoundReply | None, request_id: int) -> BoundReply:
     if not table or any(not np.all(np.isfinite(v)) for s, v in table.items() if math.isfinite(s)):
         return BoundReply(request_id, False, f"malformed reply: {len(levels)} levels, {len(w)} table entries")
     return BoundReply(request_id, True, "", table, m.content_hash, int(m.n_trials), float(m.compute_s))
-
-

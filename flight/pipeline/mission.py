@@ -223,11 +223,18 @@ class MissionPipeline:
                                  est.Sigma_w, self.J_T, self.pcfg.bound, ex.cfg.slam.graph.keyframe_period_s,
                                  ex.cfg.seed, self.est.update_covariance())  # fmt: skip
         uq = self._query.Sigma_q_update
-        ex._event("info", "pipeline", "BOUND_REQUESTED",
-                  f"ucbound query {self._request_id}: {self.pcfg.bound.n_trials} trials, sigma levels "
-                  f"{list(self.pcfg.bound.sigma_levels)}, update error "
-                  + ("from the estimate covariance" if uq is None else
-                     f"{np.degrees(np.sqrt(np.diag(uq))).round(3).tolist()} deg (measured innovations)"))
+        ex._event(
+            "info",
+            "pipeline",
+            "BOUND_REQUESTED",
+            f"ucbound query {self._request_id}: {self.pcfg.bound.n_trials} trials, sigma levels "
+            f"{list(self.pcfg.bound.sigma_levels)}, update error "
+            + (
+                "from the estimate covariance"
+                if uq is None
+                else f"{np.degrees(np.sqrt(np.diag(uq))).round(3).tolist()} deg (measured innovations)"
+            ),
+        )
         self._query_sent = False
         self._reply = None
         c.handle(t_ns, Ev.PLAN_READY, f"plan {self._request_id} feasible", healthy)
@@ -243,8 +250,13 @@ class MissionPipeline:
         if not rep.ok:
             if len(bc.fallback_w_max) == 6:
                 table, source, h = {float(bc.sigma): np.asarray(bc.fallback_w_max, float)}, "fallback", ""
-                ex._event("warning", "pipeline", "BOUND_FALLBACK",
-                          f"{rep.error}: using the configured conservative w_max", {"w_max": _fmt(bc.fallback_w_max)})
+                ex._event(
+                    "warning",
+                    "pipeline",
+                    "BOUND_FALLBACK",
+                    f"{rep.error}: using the configured conservative w_max",
+                    {"w_max": _fmt(bc.fallback_w_max)},
+                )
             else:
                 ex._event("error", "pipeline", "BOUND_FAILED", rep.error)
                 c.handle(t_ns, Ev.BOUND_INFEASIBLE, f"no bound: {rep.error}", healthy)
@@ -263,8 +275,13 @@ class MissionPipeline:
             c.handle(t_ns, Ev.BOUND_INFEASIBLE, "plan start time passed while bounding", healthy)
             return
         c.set_start_time(int(self.plan.t_start_ns))
-        ex._event("info", "pipeline", "BOUND_READY",
-                  f"tube at sigma {r.sigma} ({r.action}), margin {r.margin:.3g}; bound from {source}", data)
+        ex._event(
+            "info",
+            "pipeline",
+            "BOUND_READY",
+            f"tube at sigma {r.sigma} ({r.action}), margin {r.margin:.3g}; bound from {source}",
+            data,
+        )
         c.handle(t_ns, Ev.BOUND_READY, f"tube designed at sigma {r.sigma}", healthy)
 
     def mate_distance(self, t_ns: int) -> float | None:
@@ -294,5 +311,3 @@ class MissionPipeline:
         if not sample.feasible:
             self.ex.inject_event(Ev.FAULT, f"tube MPC: {sample.status}")
         return ForceCommand(t_ns, F, mode, sample.x_ref_W[:3].copy(), sample.status != "ok")
-
-
