@@ -63,6 +63,7 @@ class PlannerConfig:
     collision_margin_m: float = field(default=0.03, metadata=nonneg("m"))  # at via points
     via_margin_fraction: float = field(default=0.03, metadata=within(0.0, 0.5, "1"))  # NLP vel/force/torque shrink
     via_margin_m: float = field(default=0.01, metadata=nonneg("m"))  # NLP position-box shrink
+    via_margin_plume_deg: float = field(default=2.0, metadata=within(0.0, 30.0, "deg"))  # NLP cone widening
     plume_half_angle_deg: float = field(default=30.0, metadata=within(0.0, 89.0, "deg"))
     plume_min_force_N: float = field(default=0.002, metadata=nonneg("N"))
     solver: str = field(default="nlopt_slsqp", metadata={"choices": ("nlopt_slsqp", "ipopt")})

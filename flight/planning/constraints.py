@@ -66,7 +66,7 @@ def limits_from_config(cfg: PlannerConfig, chaser_radius_m: float, for_nlp: bool
         tau_lim=cfg.torque_fraction * min(cfg.tau_max_C) * s,
         J_max=max(cfg.inertia_C),
         J_min=min(cfg.inertia_C),
-        cos_plume=float(np.cos(np.deg2rad(cfg.plume_half_angle_deg))),
+        cos_plume=float(np.cos(np.deg2rad(cfg.plume_half_angle_deg + (cfg.via_margin_plume_deg if for_nlp else 0.0)))),
         f0_plume=cfg.plume_min_force_N,
         margin=cfg.collision_margin_m,
     )
