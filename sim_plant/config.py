@@ -178,6 +178,30 @@ class ScriptedMotionConfig:
 
 
 @dataclass
+class FaultsConfig:
+    """Sensor fault injection (sim_plant/faults.py, issue 9). Defaults: no faults."""
+
+    hazcam_drop_p: float = field(default=0.0, metadata=within(0.0, 1.0, ""))  # probability a frame is lost
+    drop_from_s: float = field(default=0.0, metadata=nonneg("s"))
+    drop_until_s: float | None = field(default=None, metadata=nonneg("s"))  # None: to the end
+    imu_stuck_at_s: float | None = field(default=None, metadata=nonneg("s"))  # None: never stuck
+    imu_stuck_for_s: float = field(default=1.0, metadata=pos("s"))
+    nan_burst_at_s: tuple[float, ...] = field(default=(), metadata=nonneg("s"))
+    nan_burst_ticks: int = field(default=5, metadata={"range": (1, 100_000)})
+    nan_sensors: tuple[Literal["imu", "hazcam", "localization"], ...] = ("imu",)
+    delay_s: float = field(default=0.0, metadata=within(0.0, 10.0, "s"))  # e.g. 0.2
+    delay_from_s: float = field(default=0.0, metadata=nonneg("s"))
+    delay_until_s: float | None = field(default=None, metadata=nonneg("s"))
+    delay_sensors: tuple[Literal["imu", "hazcam", "localization"], ...] = ("hazcam", "localization")
+
+    def validate(self) -> None:
+        for a, b in (("drop_from_s", "drop_until_s"), ("delay_from_s", "delay_until_s")):
+            hi = getattr(self, b)
+            if hi is not None and hi <= getattr(self, a):
+                raise ConfigError(f"{PREFIX}.faults.{b}", f"must be after {a} ({getattr(self, a)} s)")
+
+
+@dataclass
 class PlantConfig:
     seed: int = field(default=0, metadata=nonneg(""))
     astrobee_file: str = "astrobee.yaml"  # in assets/ (or a path)
@@ -191,6 +215,7 @@ class PlantConfig:
     workspace: WorkspaceConfig = field(default_factory=WorkspaceConfig)
     disturbance: DisturbanceConfig = field(default_factory=DisturbanceConfig)
     scripted_motion: ScriptedMotionConfig = field(default_factory=ScriptedMotionConfig)
+    faults: FaultsConfig = field(default_factory=FaultsConfig)
 
     def validate(self) -> None:
         from .assets import resolve_asset  # local: assets imports nothing from config

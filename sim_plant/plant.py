@@ -13,6 +13,7 @@ at the current time without stepping (t = 0 at start).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -21,6 +22,7 @@ from interfaces.timebase import LLP_TICK_NS, NS_PER_S
 from .assets import AstrobeeFacts, TargetGeometry, load_astrobee, load_target_geometry
 from .chaser import ChaserBody
 from .config import PlantConfig
+from .faults import SensorFaults
 from .hazcam import HazCam, HazCamFrame
 from .imu import ImuModel, ImuSample
 from .localization import LocalizationPose, LocalizationStandIn
@@ -75,6 +77,7 @@ class PlantOutput:
     hazcam: HazCamFrame | None = None
     localization: LocalizationPose | None = None
     events: list[PlantEvent] = field(default_factory=list)
+    late: list[tuple[str, Any]] = field(default_factory=list)  # injected delays: (sensor, sample)
 
 
 class Plant:
@@ -95,8 +98,8 @@ class Plant:
         self.dt_s = self.tick_ns / NS_PER_S
         self.t_ns = 0
         # independent seeded streams, fixed order
-        ss = np.random.SeedSequence(cfg.seed).spawn(4)
-        rng_imu, rng_cam, rng_loc, rng_dist = (np.random.default_rng(s) for s in ss)
+        ss = np.random.SeedSequence(cfg.seed).spawn(5)  # the first four as before the fault stream
+        rng_imu, rng_cam, rng_loc, rng_dist, rng_faults = (np.random.default_rng(s) for s in ss)
         self.rng_dist = rng_dist
 
         tc = cfg.target
@@ -175,6 +178,7 @@ class Plant:
             if sm.enabled
             else None
         )
+        self.faults = SensorFaults(cfg.faults, rng_faults, self.tick_ns)
         self._F_dist_W = np.zeros(3)
         self._last_imu: ImuSample | None = None
         self._prev_timed_out = False
@@ -253,7 +257,7 @@ class Plant:
             accel_bias_C=last.accel_bias_C if last else np.zeros(3),
             gyro_bias_C=last.gyro_bias_C if last else np.zeros(3),
         )
-        return PlantOutput(t, truth, pmc, imu, cam, loc, events)
+        return self.faults.apply(PlantOutput(t, truth, pmc, imu, cam, loc, events))
 
     # -- API ------------------------------------------------------------------------------------
     def output(self) -> PlantOutput:

@@ -141,6 +141,15 @@ class PlantProcess:
                                             t_pub_ns=t)
         if out.localization is not None:
             tk.localization_seq = p["localization"].put(wire.localization_msg(out.localization), t_pub_ns=t)
+        for name, sample in out.late:  # injected delays (sim_plant/faults.py): original sample time
+            if name == "imu":
+                tk.imu_seq = p["imu"].put(wire.imu_msg(sample), t_pub_ns=t)
+            elif name == "hazcam":
+                self._frame_id += 1
+                tk.hazcam_seq = p["hazcam"].put(wire.hazcam_msg(sample, self._frame_id, self.plant.hazcam.rmax),
+                                                t_pub_ns=t)
+            elif name == "localization":
+                tk.localization_seq = p["localization"].put(wire.localization_msg(sample), t_pub_ns=t)
         p["pmc_telemetry"].put(wire.pmc_telemetry_msg(out.pmc), t_pub_ns=t)
         p["truth"].put(wire.truth_msg(out.truth), t_pub_ns=t)
         for e in out.events:
