@@ -97,24 +97,42 @@ def _T_WC0() -> np.ndarray:
 class _Feeder:
     """Feeds Slam from decoded plant messages and times its keyframes."""
 
-    def __init__(self, run: Run, cfg: SlamConfig):
+    def __init__(self, run: Run, cfg: SlamConfig, record: list | None = None):
         self.run = run
         self.slam = Slam(cfg, T_WC0=_T_WC0(), t0_ns=0)
+        self.rec = record  # when a list: every decoded input is appended (see `replay_record`)
 
     def imu(self, m: msgs.ImuSample) -> None:
         if m.valid:
-            self.slam.add_imu(int(m.header.t_sample_ns), np3(m.a_C), np3(m.w_C))
+            self.add_imu(int(m.header.t_sample_ns), np3(m.a_C), np3(m.w_C))
+
+    def add_imu(self, t_ns: int, a_C, w_C) -> None:
+        if self.rec is not None:
+            self.rec.append(("imu", t_ns, a_C, w_C))
+        self.slam.add_imu(t_ns, a_C, w_C)
 
     def hazcam(self, m: msgs.HazCamFrame) -> None:
-        cloud = unpack_f32(m.xyz_H, (int(m.height), int(m.width), 3))
-        self.slam.add_cloud(int(m.header.t_sample_ns), cloud)
+        self.add_cloud(int(m.header.t_sample_ns), unpack_f32(m.xyz_H, (int(m.height), int(m.width), 3)))
+
+    def add_cloud(self, t_ns: int, cloud) -> None:
+        if self.rec is not None:
+            self.rec.append(("cloud", t_ns, cloud))
+        self.slam.add_cloud(t_ns, cloud)
 
     def truth(self, m: msgs.TruthState) -> None:
-        self.run.truth[int(m.header.t_sample_ns)] = Truth(
-            np3(m.p_WC), np3(m.v_WC), npq(m.q_WC), np3(m.w_C), np3(m.p_WT), npq(m.q_WT), np3(m.w_T)
+        self.add_truth(
+            int(m.header.t_sample_ns),
+            Truth(np3(m.p_WC), np3(m.v_WC), npq(m.q_WC), np3(m.w_C), np3(m.p_WT), npq(m.q_WT), np3(m.w_T)),
         )
 
+    def add_truth(self, t_ns: int, tr: Truth) -> None:
+        if self.rec is not None:
+            self.rec.append(("truth", t_ns, tuple(vars(tr).values())))
+        self.run.truth[t_ns] = tr
+
     def step(self, t_ns: int) -> None:
+        if self.rec is not None:
+            self.rec.append(("step", t_ns))
         t0, c0 = time.perf_counter(), time.process_time()
         out = self.slam.step(t_ns)
         if out is not None:
@@ -132,10 +150,10 @@ class _Feeder:
         self.run.first_centroid_H = s.front.keyframes[min(s.front.keyframes)].centroid_H if s.front.keyframes else None
 
 
-def run_live(name: str, duration_s: float, scripted: bool, quick: bool, log) -> Run:
+def run_live(name: str, duration_s: float, scripted: bool, quick: bool, log, record: list | None = None) -> Run:
     """Plant process in lockstep over Zenoh; this process is "flight"."""
     run = Run(name)
-    feeder = _Feeder(run, slam_config(quick))
+    feeder = _Feeder(run, slam_config(quick), record)
     ep = free_local_endpoint()
     bus = open_bus(BusConfig(listen=[ep]), "flight")
     lock = threading.Lock()
@@ -205,6 +223,26 @@ def run_live(name: str, duration_s: float, scripted: bool, quick: bool, log) -> 
         if plant.returncode not in (0, None):
             log(f"plant exited {plant.returncode}: {err[-500:]}")
         bus.close()
+    feeder.finish()
+    return run
+
+
+def replay_record(name: str, record: list, quick: bool) -> Run:
+    """The estimator on the inputs of an earlier live run (`--record`), in the same order:
+    for developing the estimator on the plant's data without re-running the plant."""
+    run = Run(name)
+    feeder = _Feeder(run, slam_config(quick))
+    for item in record:
+        kind = item[0]
+        if kind == "imu":
+            feeder.add_imu(*item[1:])
+        elif kind == "cloud":
+            feeder.add_cloud(*item[1:])
+        elif kind == "truth":
+            tr = item[2]
+            feeder.add_truth(item[1], tr if isinstance(tr, Truth) else Truth(*tr))
+        else:
+            feeder.step(item[1])
     feeder.finish()
     return run
 
@@ -297,6 +335,8 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--quick", action="store_true", help="case study only, 45 s (polhode after 25 s)")
     ap.add_argument("--json", action="store_true", help="(the last line is JSON in any case)")
     ap.add_argument("--from-mcap", action="append", default=[], metavar="FILE", help="recorded session(s)")
+    ap.add_argument("--record", metavar="DIR", help="save each live run's decoded inputs to DIR/<scenario>.pkl")
+    ap.add_argument("--from-record", action="append", default=[], metavar="FILE", help="replay a --record file")
     args = ap.parse_args(argv)
 
     def log(s: str) -> None:
@@ -308,12 +348,32 @@ def main(argv: list[str]) -> int:
     J_T = np.array(J_ENVISAT_T).reshape(3, 3)
     t0 = time.monotonic()
     runs = []
+    live = [("case_study_hold", 45.0, False)] if args.quick else [
+        ("case_study_hold", 120.0, False),
+        ("inspection", 120.0, True),
+    ]
     if args.from_mcap:
         runs = [run_mcap(p, args.quick) for p in args.from_mcap]
-    elif args.quick:
-        runs = [run_live("case_study_hold", 45.0, False, True, log)]
+    elif args.from_record:
+        import pickle
+        from pathlib import Path
+
+        runs = []
+        for p in args.from_record:
+            with open(p, "rb") as f:
+                runs.append(replay_record(Path(p).stem, pickle.load(f), args.quick))
     else:
-        runs = [run_live("case_study_hold", 120.0, False, False, log), run_live("inspection", 120.0, True, False, log)]
+        runs = []
+        for name, dur, scripted in live:
+            rec = [] if args.record else None
+            runs.append(run_live(name, dur, scripted, args.quick, log, rec))
+            if rec is not None:
+                import pickle
+                from pathlib import Path
+
+                Path(args.record).mkdir(parents=True, exist_ok=True)
+                with open(Path(args.record) / f"{name}.pkl", "wb") as f:
+                    pickle.dump(rec, f, protocol=pickle.HIGHEST_PROTOCOL)
     scores = {r.name: score(r, J_T, R_CH, p_CH) for r in runs}
     for name, s in scores.items():
         log(f"{name}: " + ", ".join(f"{k}={v:.3g}" for k, v in s.items()))

@@ -64,6 +64,10 @@ class RegistrationConfig:
     loop_closure_min_fitness: float = field(default=0.8, metadata=within(0.0, 1.0, ""))
     loop_closure_max_turn_deg: float = field(default=20.0, metadata=pos("deg"))  # predicted view change
     loop_closure_min_age: int = field(default=10, metadata=within(1, None, "keyframes"))
+    # scan-to-map: register each cloud against the accumulated Target map in G (voxel map of the
+    # registered clouds); keyframe-to-keyframe registration is the fallback
+    scan_to_map: bool = True
+    map_voxel_m: float = field(default=0.01, metadata=pos("m"))
     max_keyframes_kept: int = field(default=400, metadata=within(1, None, ""))
     # neighbouring points share normals (estimated over ~3 voxels), so ICP residuals are not
     # independent: the information-based covariance is inflated by this factor

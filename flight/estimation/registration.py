@@ -413,6 +413,62 @@ def register(
     return r
 
 
+# ---------------------------------------------------------------- scan-to-map
+
+
+class TargetMap:
+    """Accumulated model of the Target in its geometric frame G: a voxel map of registered clouds.
+
+    Each accepted keyframe cloud is inserted at the back end's estimate of its pose T_GH (after
+    the graph update); points and normals are averaged per `voxel_m` voxel, so the map's size is
+    bounded by the Target's surface area. Registering each new cloud against this map (instead of
+    only against the previous keyframe) ties it to every earlier view of the same faces: the
+    Target-chain rotation no longer random-walks with the number of keyframes.
+    Normals are kept unsigned-consistent by orienting them towards the inserting camera; a voxel
+    whose averaged normal is short (two sides of a thin panel) is dropped from the ICP target.
+    """
+
+    def __init__(self, voxel_m: float = 0.01):
+        self.voxel_m = float(voxel_m)
+        self.pcd = o3d.geometry.PointCloud()
+        self.n_inserted = 0
+
+    def __len__(self) -> int:
+        return len(self.pcd.points)
+
+    def insert(self, frame: Frame, T_GH: np.ndarray) -> None:
+        pts = np.asarray(frame.pcd.points) @ T_GH[:3, :3].T + T_GH[:3, 3]
+        nrm = np.asarray(frame.pcd.normals) @ T_GH[:3, :3].T
+        cam = T_GH[:3, 3]
+        flip = np.sum(nrm * (cam - pts), axis=1) < 0
+        nrm[flip] *= -1.0
+        new = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
+        new.normals = o3d.utility.Vector3dVector(nrm)
+        merged = self.pcd + new if len(self.pcd.points) else new
+        down = merged.voxel_down_sample(self.voxel_m)
+        n = np.asarray(down.normals)
+        ln = np.linalg.norm(n, axis=1)
+        keep = ln > 0.5
+        down = down.select_by_index(np.flatnonzero(keep))
+        down.normals = o3d.utility.Vector3dVector(n[keep] / ln[keep, None])
+        self.pcd = down
+        self.n_inserted += 1
+
+    def as_frame(self) -> Frame:
+        return Frame(0, self.pcd, np.asarray(self.pcd.points).mean(axis=0), len(self.pcd.points))
+
+
+def register_to_map(frame: Frame, tmap: TargetMap, T0_GH: np.ndarray, cfg: RegistrationConfig, hazcam: HazCamConfig) -> RegResult:
+    """ICP of a cloud (H) onto the map (G) from the predicted pose T0_GH: returns T_GH (x_G = T x_H)."""
+    r = icp_refine(frame, tmap.as_frame(), T0_GH, cfg, hazcam)
+    r.method = "map"
+    if r.ok:
+        jump = np.degrees(rotation_angle(T0_GH[:3, :3].T @ r.T[:3, :3]))
+        if jump > cfg.prior_max_jump_deg:
+            r.ok, r.reason = False, f"map ICP moved {jump:.1f} deg from the prediction"
+    return r
+
+
 # ---------------------------------------------------------------- the front end
 
 
@@ -434,6 +490,13 @@ class TofFrontEnd:
         self._last_dt_ns = 0
         self._rng = np.random.default_rng(self.cfg.seed)
         self.rejected = 0
+        self.map = TargetMap(self.cfg.map_voxel_m) if self.cfg.scan_to_map else None
+        self.map_used = 0  # odometry measurements that came from the scan-to-map registration
+
+    def insert_map(self, index: int, T_GH: np.ndarray) -> None:
+        """Add accepted keyframe `index` to the Target map at the back end's pose estimate T_GH."""
+        if self.map is not None and index in self.keyframes:
+            self.map.insert(self.keyframes[index], np.asarray(T_GH, float))
 
     def _prior(self, t_ns: int) -> np.ndarray | None:
         if self._last_step is None or self.last_index < 0 or self._last_dt_ns <= 0:
@@ -449,16 +512,25 @@ class TofFrontEnd:
         return gtsam.Pose3.Expmap(n * xi).matrix()
 
     def process(
-        self, t_ns: int, cloud_H, prior: np.ndarray | None = None, loop_priors: dict | None = None
+        self,
+        t_ns: int,
+        cloud_H,
+        prior: np.ndarray | None = None,
+        loop_priors: dict | None = None,
+        T_GH_ref: np.ndarray | None = None,
     ) -> FrameResult:
         """Register one keyframe cloud. Never raises: a failure is a rejected result.
 
         `loop_priors` {keyframe index: predicted T_old_cur (H)}: older keyframes the back end
         predicts to overlap; a loop closure is then tried locally (ICP from that prediction)
-        instead of by features against a random keyframe."""
+        instead of by features against a random keyframe.
+        `T_GH_ref`: the back end's pose of the reference (last) keyframe in G. With it and a
+        non-empty map, the cloud is registered against the map (scan-to-map, seeded by
+        T_GH_ref @ prior) and the odometry is T_GH_ref^-1 T_GH; the keyframe-to-keyframe
+        registration is the fallback."""
         t0 = time.perf_counter()
         try:
-            out = self._process(t_ns, cloud_H, prior, loop_priors)
+            out = self._process(t_ns, cloud_H, prior, loop_priors, T_GH_ref)
         except Exception as exc:  # noqa: BLE001 - flight code must not raise into the executive
             out = FrameResult(False, f"front end error: {type(exc).__name__}: {exc}", t_ns=t_ns)
         if not out.accepted:
@@ -466,7 +538,9 @@ class TofFrontEnd:
         out.elapsed_ms = (time.perf_counter() - t0) * 1e3
         return out
 
-    def _process(self, t_ns: int, cloud_H, prior: np.ndarray | None, loop_priors: dict | None = None) -> FrameResult:
+    def _process(
+        self, t_ns: int, cloud_H, prior: np.ndarray | None, loop_priors: dict | None = None, T_GH_ref=None
+    ) -> FrameResult:
         cfg = self.cfg
         pts, why = crop_cloud(cloud_H, cfg, self.hazcam)
         if pts is None:
@@ -486,7 +560,16 @@ class TofFrontEnd:
             return out
         ref = self.keyframes[self.last_index]
         guess = prior if prior is not None else self._prior(t_ns)
-        odom = register(frame, ref, cfg, self.hazcam, guess)
+        odom = None
+        if T_GH_ref is not None and self.map is not None and len(self.map) >= cfg.min_points and guess is not None:
+            T_GH_ref = np.asarray(T_GH_ref, float)
+            m = register_to_map(frame, self.map, T_GH_ref @ guess, cfg, self.hazcam)
+            if m.ok:
+                m.T = np.linalg.inv(T_GH_ref) @ m.T  # right perturbation of T_GH = that of T_ref_cur
+                odom = m
+                self.map_used += 1
+        if odom is None:
+            odom = register(frame, ref, cfg, self.hazcam, guess)
         if not odom.ok:
             return FrameResult(False, f"odometry failed: {odom.reason}", t_ns=t_ns, odom=odom)
         out.odom, out.ref_index = odom, self.last_index

@@ -234,7 +234,7 @@ class Slam:
         if cloud is not None:
             priors = self._loop_priors()
             self.counters["loop_candidates"] += len(priors)
-            tof = self.front.process(t_kf, cloud[1], loop_priors=priors)
+            tof = self.front.process(t_kf, cloud[1], loop_priors=priors, T_GH_ref=self._T_GH_ref())
             if not tof.accepted:
                 self.counters["clouds_rejected"] += 1
                 self._events.append(f"cloud rejected: {tof.reason}")
@@ -261,6 +261,7 @@ class Slam:
             est = self.graph.add_keyframe(t_kf, pim=self._pim, **kwargs)
         if kwargs:
             self._kf_of_tof[tof.index] = est.k
+            self._insert_map(tof.index, est.k)
             self.counters["tof_accepted"] += 1
             self._last_tof_ns = t_kf
             if self._first_tof_ns is None:
@@ -273,6 +274,28 @@ class Slam:
         self._events = []
         self.last_output = out
         return out
+
+    def _T_GH(self, k: int) -> np.ndarray:
+        from gtsam.symbol_shorthand import G
+
+        return self.graph.estimate.atPose3(G(k)).compose(self.graph.T_CH).matrix()
+
+    def _T_GH_ref(self) -> np.ndarray | None:
+        """The back end's pose (in G) of the front end's reference keyframe, for scan-to-map."""
+        k = self._kf_of_tof.get(self.front.last_index)
+        if k is None or not self.cfg.registration.scan_to_map:
+            return None
+        try:
+            return self._T_GH(k)
+        except RuntimeError:
+            return None
+
+    def _insert_map(self, index: int, k: int) -> None:
+        if self.cfg.registration.scan_to_map:
+            try:
+                self.front.insert_map(index, self._T_GH(k))
+            except RuntimeError:
+                pass
 
     def _loop_priors(self) -> dict:
         """Older keyframes whose view the current estimate says is within a few tens of degrees of

@@ -139,3 +139,56 @@ def test_front_end_sequence_composes_to_the_true_motion():
         assert abs(out.range_m - np.linalg.norm(p_TH)) < 0.4
     e_rot, e_t = _err(T_acc, np.linalg.inv(T0) @ T_prev)
     assert e_rot < 2.0 and e_t < 0.06
+
+
+def _tumble_run(scan_to_map: bool, n: int = 33, step_deg: float = 12.0, seed: int = 3):
+    """Front end on a tumble with known motion; the back end's pose is the front end's own chain
+    (G := H at the first frame). Returns the rotation error [deg] of T_GH per frame, and the
+    number of scan-to-map registrations."""
+    cam = TargetCamera(range_sigma_m=0.01, outlier_frac=0.02, seed=seed)
+    fe = rg.TofFrontEnd(RegistrationConfig(loop_closure_every=0, scan_to_map=scan_to_map, prior_max_jump_deg=15.0))
+    axis = np.array([0.0, 1.0, 1.0]) / np.sqrt(2.0)
+    R1 = look_at(P1)
+    T_TH0, T_GH, errs = None, None, []
+    for k in range(n):
+        dR = Rotation.from_rotvec(np.radians(step_deg * k) * axis).as_matrix()  # camera fixed, Target turns
+        T_TH = rg._to_T(dR.T @ R1, dR.T @ P1)
+        ref = fe.last_index
+        out = fe.process(k * 1_000_000_000, cam.cloud(T_TH[:3, :3], T_TH[:3, 3]), T_GH_ref=T_GH)
+        assert out.accepted, out.reason
+        if T_TH0 is None:
+            T_TH0, T_GH = T_TH, np.eye(4)
+        else:
+            assert out.ref_index == ref
+            T_GH = T_GH @ out.odom.T
+        fe.insert_map(out.index, T_GH)
+        T_true = np.linalg.inv(T_TH0) @ T_TH
+        errs.append(_err(T_GH, T_true)[0])
+    return np.array(errs), fe.map_used
+
+
+def test_scan_to_map_bounds_the_drift_of_a_full_turn():
+    """390 deg of tumble at 12 deg per frame: frame-to-frame odometry random-walks, while registration
+    against the accumulated map ties the second turn to the first views of the same faces."""
+    e_map, used = _tumble_run(True)
+    e_f2f, used0 = _tumble_run(False)
+    assert used0 == 0 and used >= 30  # the map path was taken (the first frames have no map yet)
+    second_turn = slice(30, None)  # 360 deg and more: the same faces seen again
+    assert np.max(e_map[second_turn]) < 1.5, e_map
+    assert np.max(e_map[second_turn]) < np.max(e_f2f[second_turn]), (e_map, e_f2f)
+
+
+def test_target_map_is_bounded_by_the_surface():
+    """The voxel map does not grow with the number of inserted views of the same surface."""
+    cam = TargetCamera(range_sigma_m=0.01, seed=1)
+    cfg = RegistrationConfig()
+    R1 = look_at(P1)
+    f, _ = rg.prepare(0, rg.crop_cloud(cam.cloud(R1, P1), cfg, HZ)[0], cfg)
+    tmap = rg.TargetMap(0.01)
+    T = rg._to_T(R1, P1)
+    tmap.insert(f, T)
+    n1 = len(tmap)
+    for _ in range(5):
+        tmap.insert(f, T)
+    assert n1 > 500 and len(tmap) <= n1 * 1.05
+    assert np.allclose(np.linalg.norm(np.asarray(tmap.pcd.normals), axis=1), 1.0)
