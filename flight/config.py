@@ -203,6 +203,9 @@ class PipelineConfig:
     # time on the loaded MLP plus the ground bound round trip (the start delays are offset by it).
     plan_lead_s: float = field(default=75.0, metadata=nonneg("s"))
     bound: BoundConfig = field(default_factory=BoundConfig)
+    # Online reference updates (flight/pipeline/approach_task.py): 1 = each SLAM estimate as is
+    # (the paper); a < 1 = constant-gain filter, each reference jump shrunk to about a.
+    reference_update_gain: float = field(default=1.0, metadata=within(0.01, 1.0, ""))
     mate_tol_m: float = field(default=0.03, metadata=pos("m"))  # estimated distance to the MP at the end
     mate_wait_s: float = field(default=20.0, metadata=nonneg("s"))  # after the plan's end, then SAFE_HOLD
     mated_hold_s: float = field(default=10.0, metadata=nonneg("s"))  # hold at the MP, then mission complete

@@ -4,6 +4,11 @@ Inputs: the plan (body-frame reference relative to the Target's centre of mass, 
 tube (a feasible `TighteningResult` from the BOUND phase), each new Target attitude estimate
 (online reference updates, `flight.control.reference.ReferenceUpdater`), and per step the
 Chaser state from navigation. Output: the W-frame force and a `TubeSample` for telemetry.
+Reference updates: with `update_gain` = 1 each new estimate re-anchors the reference as it is
+(the paper); with a gain a < 1 the applied Target state is the previous one propagated to the
+new estimate's time and moved the fraction a towards it (attitude by slerp, rate linearly), a
+constant-gain filter that shrinks each reference jump (the tube's W) by about a, at the cost
+of a lag of about (update period / a) against the estimator on model (rate) errors.
 After the plan's end the reference holds the plan's last body-frame point (the mating point)
 co-rotating with the Target: that is the MATED hold.
 
@@ -18,6 +23,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from flight.control.config import TubeMpcConfig
 from flight.control.mpc import TubeMpc
@@ -47,7 +53,7 @@ class TubeSample:
 
 
 class ApproachTask:
-    def __init__(self, cfg: TubeMpcConfig, J_T, mass_kg: float):
+    def __init__(self, cfg: TubeMpcConfig, J_T, mass_kg: float, update_gain: float = 1.0):
         self.cfg = cfg
         self.J_T = np.asarray(J_T, float).reshape(3, 3)
         self.mass_kg = mass_kg
@@ -57,12 +63,16 @@ class ApproachTask:
         self.tightening: TighteningResult | None = None
         self.ucbound_hash = ""
         self._est: tuple[int, np.ndarray, np.ndarray] | None = None
+        self.update_gain = float(update_gain)
 
     @property
     def ready(self) -> bool:
         return self.ref is not None and self.mpc.design is not None and self._est is not None
 
-    def set_plan(self, plan, p_WT) -> bool:
+    def set_plan(self, plan, p_WT, est0=None) -> bool:
+        """The plan, the Target centre it was made for, and (t_ns, q_WT, w_T) it was made from."""
+        if est0 is not None:
+            self._est = (int(est0[0]), np.asarray(est0[1], float), np.asarray(est0[2], float))
         ref = ReferenceUpdater(self.J_T, self.mass_kg, p_WT)
         if not ref.set_plan(plan.t_start_ns, plan.dt_s, plan.x_ref_T[:, :3], plan.x_ref_T[:, 3:]):
             return False
@@ -79,7 +89,18 @@ class ApproachTask:
         return True
 
     def update_estimate(self, t_ns: int, q_WT, w_T) -> bool:
-        self._est = (int(t_ns), np.asarray(q_WT, float), np.asarray(w_T, float))
+        q, w = np.asarray(q_WT, float), np.asarray(w_T, float)
+        if not (q.shape == (4,) and w.shape == (3,) and np.all(np.isfinite(q)) and np.all(np.isfinite(w))):
+            return False
+        a = self.update_gain
+        if self._est is not None and a < 1.0 and t_ns >= self._est[0]:
+            t0, q0, w0 = self._est
+            qs, ws = propagate(q0, w0, self.J_T, np.array([0.0, (t_ns - t0) * 1e-9]))
+            R_pred = Rotation.from_quat(qs[-1])
+            d = (R_pred.inv() * Rotation.from_quat(q)).as_rotvec()
+            q = (R_pred * Rotation.from_rotvec(a * d)).as_quat()
+            w = ws[-1] + a * (w - ws[-1])
+        self._est = (int(t_ns), q, w)
         return self.ref.update_estimate(*self._est) if self.ref is not None else True
 
     def mp_W(self, t_ns: int, p_T_MP) -> np.ndarray | None:

@@ -45,7 +45,7 @@ class MissionPipeline:
         self.est = EstimationTask(cfg.slam, self.J_T, pc.p_WC0, pc.q_WC0)
         self.planning = PlanningTask(cfg.planner, self.J_T, pc.lut_path, pc.lut_sha256, pc.plan_lead_s,
                                      clock=host_clock_s)  # fmt: skip
-        self.approach = ApproachTask(cfg.mpc, self.J_T, cfg.planner.mass_kg)
+        self.approach = ApproachTask(cfg.mpc, self.J_T, cfg.planner.mass_kg, pc.reference_update_gain)
         self.p_T_MP = np.asarray(self.planning.planner.geom.p_T_MP, float)
         self.imu: list[tuple[int, np.ndarray, np.ndarray]] = []
         self.clouds: list[tuple[int, Any]] = []  # received, not yet one tick old (bounded)
@@ -212,7 +212,7 @@ class MissionPipeline:
             c.handle(t_ns, Ev.PLAN_FAILED, "plan start time already passed", healthy)
             return
         self.plan = plan
-        self.approach.set_plan(plan, est.p_WT)
+        self.approach.set_plan(plan, est.p_WT, (est.t_ns, est.q_WT, est.w_T))
         self.outputs.append(("plan", plan))
         data["t_start_ns"] = str(plan.t_start_ns)
         ex._event("info", "pipeline", "PLAN_READY",
@@ -221,7 +221,7 @@ class MissionPipeline:
         self._request_id += 1
         self._query = make_query(self._request_id, plan, est.q_WT, est.w_T, est.t_ns, est.p_WT, est.Sigma_q,
                                  est.Sigma_w, self.J_T, self.pcfg.bound, ex.cfg.slam.graph.keyframe_period_s,
-                                 ex.cfg.seed, self.est.update_covariance())  # fmt: skip
+                                 ex.cfg.seed, self._update_cov())  # fmt: skip
         uq = self._query.Sigma_q_update
         ex._event(
             "info",
@@ -238,6 +238,18 @@ class MissionPipeline:
         self._query_sent = False
         self._reply = None
         c.handle(t_ns, Ev.PLAN_READY, f"plan {self._request_id} feasible", healthy)
+
+    def _update_cov(self):
+        """Error covariance of each applied update: SLAM's (from its innovations), scaled for the
+        constant-gain reference filter: with gain a and independent estimate errors of
+        covariance S, the applied jump has a^2 S 2/(2 - a), which the ground model (jump = the
+        difference of two independent draws, 2 S_u) matches with S_u = a^2 S / (2 - a)."""
+        cov = self.est.update_covariance()
+        a = self.pcfg.reference_update_gain
+        if cov is None or a >= 1.0:
+            return cov
+        k = a * a / (2.0 - a)
+        return cov[0] * k, cov[1] * k
 
     def _coordinate_bound(self, t_ns: int, healthy: bool) -> None:
         c, ex = self.ex.coord, self.ex
