@@ -11,10 +11,14 @@ Tasks (config `timing.tasks`):
   LLP  nav      62.5 Hz  IMU propagation + localization updates (PLACEHOLDER navigation)
   LLP  ctl      62.5 Hz  attitude law + force allocation -> PMC set point (the command re-sent
                          every tick; the 5 Hz force is held between tracker runs)
-  LLP  tracker   5 Hz    station keeping / approach force in W (PD PLACEHOLDER for the tube MPC)
-  MLP  slam      1 Hz    Target estimate (PLACEHOLDER: the configured prior of its centre)
-  MLP  coordinator 10 Hz safety monitor + mission state machine
-  MLP  planner  on demand (no planner wired yet: PLAN completes on an injected event)
+  LLP  tracker   5 Hz    station keeping (PD) / approach and MATED hold (tube MPC, pipeline)
+  MLP  slam      1 Hz    Target estimate: SLAM + polhode with the pipeline, else the prior
+  MLP  coordinator 10 Hz safety monitor + mission state machine (+ the pipeline's phase logic)
+  MLP  planner  on demand (the pipeline's planner; without it PLAN completes on an injected event)
+
+With `pipeline.enabled` (flight/pipeline/mission.py) the phases are real: CHARACTERIZE ends on
+SLAM's principal axes, PLAN on the planner's result, BOUND on the ground reply (handed in by the
+process: `take_bound_query` / `bound_reply`) and the tube design, MATED after the hold.
 
 Sensor data is used one tick after its sample time (`t_sample <= t - tick`): the plant
 publishes a tick's sensors before that tick's clock message, and flight waits for the IMU of
