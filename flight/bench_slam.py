@@ -11,9 +11,11 @@ approach/recede) moves it kinematically.
 Scores (paper Table 1 style, medians over keyframes of the L2 error): Chaser position,
 velocity, attitude, rate; Target attitude and rate in T (after the principal axes are found;
 compared modulo the 180 deg turns about principal axes that no angular-velocity history can
-resolve, see polhode.py); principal-axes error (largest angle between estimated and true axis
-lines in W at the last keyframe). Keyframe time is host wall time of `Slam.step` calls that made a
-keyframe (registration + graph update + read-out, and the polhode analysis when it runs);
+resolve, see polhode.py; `target_att_signed_deg` is the same error without that modulo,
+small only when the known-geometry check picked the truth's sign convention); principal-axes
+error (largest angle between estimated and true axis lines in W at the last keyframe).
+Keyframe time is host wall time of `Slam.step` calls that made a keyframe (registration + graph
+update + read-out, and the polhode analysis when it runs);
 `keyframe_cpu_ms_median` is the process CPU time of the same calls (host load inflates wall time).
 Last stdout line: one JSON object. Each field is the worse of the scenarios run.
 """
@@ -284,7 +286,7 @@ def score(run: Run, J_T: np.ndarray, R_CH: np.ndarray, p_CH: np.ndarray) -> dict
     if np.linalg.det(R_TP) < 0:
         R_TP[:, 2] *= -1
     ch = {"p": [], "v": [], "a": [], "w": []}
-    tg = {"a": [], "w": []}
+    tg = {"a": [], "w": [], "a_signed": []}
     for out in run.outputs:
         tr = run.truth.get(out.chaser.t_ns)
         if tr is None:
@@ -302,6 +304,7 @@ def score(run: Run, J_T: np.ndarray, R_CH: np.ndarray, p_CH: np.ndarray) -> dict
             Ks = [R_TP @ K @ R_TP.T for K in KLEIN]
             K = min(Ks, key=lambda K: _angle_deg(R_WT.T @ R_est @ K))
             tg["a"].append(_angle_deg(R_WT.T @ R_est @ K))
+            tg["a_signed"].append(_angle_deg(R_WT.T @ R_est))
             tg["w"].append(np.degrees(np.linalg.norm(K.T @ t.w_T - tr.w_T)))
     # principal axes in W at the last keyframe (R_WG R_GP vs R_WT R_TP): independent of how the
     # estimated G frame itself has drifted from the first cloud's camera frame
@@ -325,6 +328,8 @@ def score(run: Run, J_T: np.ndarray, R_CH: np.ndarray, p_CH: np.ndarray) -> dict
         target_att_deg=med(tg["a"]),
         target_omega_deg_s=med(tg["w"]),
         principal_axes_deg=pa,
+        # without the modulo: right only if the sign convention matches the truth's T (known geometry)
+        target_att_signed_deg=med(tg["a_signed"]),
         keyframes=len(run.outputs),
         target_keyframes_in_T=len(tg["a"]),
     )
@@ -348,10 +353,14 @@ def main(argv: list[str]) -> int:
     J_T = np.array(J_ENVISAT_T).reshape(3, 3)
     t0 = time.monotonic()
     runs = []
-    live = [("case_study_hold", 45.0, False)] if args.quick else [
-        ("case_study_hold", 120.0, False),
-        ("inspection", 120.0, True),
-    ]
+    live = (
+        [("case_study_hold", 45.0, False)]
+        if args.quick
+        else [
+            ("case_study_hold", 120.0, False),
+            ("inspection", 120.0, True),
+        ]
+    )
     if args.from_mcap:
         runs = [run_mcap(p, args.quick) for p in args.from_mcap]
     elif args.from_record:

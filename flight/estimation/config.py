@@ -117,11 +117,23 @@ class GraphConfig:
     # values let the moving centroid drag the Chaser (measured: 9 cm position error at 0.04 rad).
     range_sigma_m: float = field(default=0.2, metadata=pos("m"))
     bearing_sigma_rad: float = field(default=0.2, metadata=pos("rad"))
+    # That wander is a slowly varying bias, not white noise: N factors carry about the information
+    # of one, yet the graph counted them as N and the periodic pull went into the Chaser position
+    # (measured on plant data: 10 cm median error with a factor at every keyframe, 4 cm without).
+    # Range-bearing factors are added only on the first N ToF keyframes (they place the Target CoM
+    # before the tumble makes t_GT observable through Eq. 18); -1 = every keyframe.
+    range_bearing_keyframes: int = field(default=5, metadata=within(-1, None, "keyframes"))
     # Eq. 18 (Target translationally stationary): "relative" is the paper's factor between
     # consecutive keyframes; "absolute" ties each keyframe's implied Target CoM to the one P_WT
     # variable (Eq. 18 summed), which also bounds slow Chaser attitude and position drift.
     kinematic_form: str = field(default="absolute", metadata={"choices": ("absolute", "relative")})
     kinematic_sigma_m: float = field(default=0.01, metadata=pos("m"))  # per keyframe
+    # the Target rate (Eq. 20) of each keyframe's output is taken over this many ToF keyframes
+    # (1 = the paper's consecutive poses); the rate is that of the window's midpoint
+    rate_window_keyframes: int = field(default=4, metadata=within(1, None, "keyframes"))
+    # the Chaser rate from the bias-corrected gyro mean over this window before the keyframe
+    # (0 = Eq. 19 from consecutive poses, which lags by half a keyframe period while the Chaser turns)
+    chaser_rate_gyro_window_s: float = field(default=0.2, metadata=nonneg("s"))
     isam_relinearize_threshold: float = field(default=0.01, metadata=pos(""))
     robust_tof: bool = True  # Huber on ToF odometry and loop closures
 
@@ -145,6 +157,12 @@ class SlamConfig:
     polhode: PolhodeConfig = field(default_factory=PolhodeConfig)
     J_T: tuple[float, ...] | None = field(default=None, metadata={"units": "kg m^2"})  # 9 entries row-major, or None
     lost_after_s: float = field(default=5.0, metadata=pos("s"))  # no accepted ToF this long: lost
+    # Known Target geometry (geometry_check.py, a declared departure from the paper): resolves the
+    # 180 deg sign ambiguity of R_GP and gives a prior on t_GT. Needs J_T (T is defined by it).
+    use_known_geometry: bool = True
+    geometry_file: str = field(default="", metadata={"units": ""})  # "" = assets/target_envisat.yaml
+    geometry_t_GT_prior: bool = True
+    geometry_clip_m: float = field(default=0.05, metadata=pos("m"))  # point-to-surface truncation
 
     def validate(self) -> None:
         if self.J_T is not None:

@@ -118,7 +118,7 @@ class GraphEstimate:
     p_WT: np.ndarray | None = None  # [m]
     w_C: np.ndarray | None = None  # [rad/s] Eq. 19 over the last interval
     cov_w_C: np.ndarray | None = None
-    w_G: np.ndarray | None = None  # [rad/s] Eq. 20 over the last ToF interval
+    w_G: np.ndarray | None = None  # [rad/s] Eq. 20 over the last ToF keyframes (GraphConfig.rate_window_keyframes)
     cov_w_G: np.ndarray | None = None
     extra: dict = field(default_factory=dict)
 
@@ -281,7 +281,8 @@ class TargetChaserGraph:
                     Tl_C, covl_C = self.odom_in_C(T_l, cov_l)
                     graph.add(gtsam.BetweenFactorPose3(G(ref_l), G(k), Tl_C, self._tof_noise(covl_C)))
                     self.n_loops += 1
-        if range_bearing_H is not None:
+        n_rb = cfg.range_bearing_keyframes
+        if range_bearing_H is not None and (n_rb < 0 or len(self.tof_keys) <= n_rb):
             rng, b_H = range_bearing_H
             c_C = self.T_CH.transformFrom(np.asarray(b_H, float) * rng)
             r_C = float(np.linalg.norm(c_C))
@@ -302,6 +303,17 @@ class TargetChaserGraph:
         self.k = k
         self.t_ns[k] = int(t_ns)
         return self.latest()
+
+    def set_t_GT_prior(self, t_GT: np.ndarray, cov: np.ndarray) -> None:
+        """Replace the (previous) external prior on the Target CoM in G (from the known geometry:
+        geometry_check.py); the older one is removed, so repeated checks are not counted twice."""
+        graph = gtsam.NonlinearFactorGraph()
+        graph.add(gtsam.PriorFactorPoint3(K_TGT, np.asarray(t_GT, float), gtsam.noiseModel.Gaussian.Covariance(cov)))
+        old = [self._t_GT_prior_index] if getattr(self, "_t_GT_prior_index", None) is not None else []
+        res = self.isam.update(graph, gtsam.Values(), old)
+        self._t_GT_prior_index = int(res.getNewFactorsIndices()[0])
+        self.isam.update()
+        self.estimate = self.isam.calculateEstimate()
 
     # ------------------------------------------------------------------ read-out
     def latest(self) -> GraphEstimate:
@@ -334,9 +346,13 @@ class TargetChaserGraph:
             out.t_GT = est.atPoint3(K_TGT)
             out.p_WT = est.atPoint3(K_PWT)
             if len(self.tof_keys) >= 2:
-                i = self.tof_keys[-2]
+                # Eq. 20 over the last `rate_window_keyframes` ToF keyframes (the body rate changes
+                # slowly along the polhode, a per-keyframe attitude error enters divided by m dt)
+                m = min(max(1, int(self.cfg.rate_window_keyframes)), len(self.tof_keys) - 1)
+                i = self.tof_keys[-1 - m]
                 dt = (self.t_ns[k] - self.t_ns[i]) * 1e-9
-                cov_rel = Rgc @ (self._imu_rot_cov_between(i, k) + self.tof_rot_cov.get(k, np.eye(3) * 1e-4)) @ Rgc.T
+                cov_tof = sum((self.tof_rot_cov.get(q, np.eye(3) * 1e-4) for q in self.tof_keys[-m:]), np.zeros((3, 3)))
+                cov_rel = Rgc @ (self._imu_rot_cov_between(i, k) + cov_tof) @ Rgc.T
                 out.w_G, out.cov_w_G = rate_from_rotations(self.R_WG(i), R_WG, dt, cov_rel)
         return out
 

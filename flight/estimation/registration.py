@@ -458,7 +458,9 @@ class TargetMap:
         return Frame(0, self.pcd, np.asarray(self.pcd.points).mean(axis=0), len(self.pcd.points))
 
 
-def register_to_map(frame: Frame, tmap: TargetMap, T0_GH: np.ndarray, cfg: RegistrationConfig, hazcam: HazCamConfig) -> RegResult:
+def register_to_map(
+    frame: Frame, tmap: TargetMap, T0_GH: np.ndarray, cfg: RegistrationConfig, hazcam: HazCamConfig
+) -> RegResult:
     """ICP of a cloud (H) onto the map (G) from the predicted pose T0_GH: returns T_GH (x_G = T x_H)."""
     r = icp_refine(frame, tmap.as_frame(), T0_GH, cfg, hazcam)
     r.method = "map"

@@ -78,6 +78,7 @@ class Slam:
         self.next_kf_ns = int(t0_ns)
         self._imu: list[tuple[int, np.ndarray, np.ndarray]] = []
         self._imu_last: tuple[int, np.ndarray, np.ndarray] | None = None
+        self._gyro_recent: list[tuple[int, np.ndarray]] = []  # integrated samples, for the Chaser rate
         self._imu_last_added_ns: int | None = None
         self._cursor_ns: int | None = None
         self._cloud: tuple[int, np.ndarray] | None = None
@@ -97,6 +98,17 @@ class Slam:
             if np.linalg.det(self.R_TP) < 0:
                 self.R_TP[:, 2] *= -1
         self.axes: PolhodeResult | None = None
+        self.geom = None
+        self.geometry_fit = None  # last geometry_check.GeometryFit
+        if self.cfg.use_known_geometry and self.R_TP is not None:
+            try:
+                from flight.planning.geometry import load_geometry
+
+                self.geom = load_geometry(self.cfg.geometry_file) if self.cfg.geometry_file else load_geometry()
+            except Exception as exc:  # noqa: BLE001 - without it the polhode's convention stands
+                self._geom_error = (
+                    f"known Target geometry not loaded ({type(exc).__name__}: {exc}); signs by convention"
+                )
         self._last_polhode_k = -(10**9)
         self.counters = dict(
             imu_rejected=0,
@@ -110,6 +122,8 @@ class Slam:
             clouds_unused=0,
         )
         self._events: list[str] = []
+        if getattr(self, "_geom_error", None):
+            self._events.append(self._geom_error)
         self.last_output: SlamOutput | None = None
 
     # ------------------------------------------------------------------ inputs
@@ -197,7 +211,10 @@ class Slam:
                 continue
             self._zoh(s[0], gap_ns)
             self._imu_last = s
+            self._gyro_recent.append((s[0], s[2]))
         self._imu = rest
+        win_ns = s_to_ns(self.cfg.graph.chaser_rate_gyro_window_s)
+        self._gyro_recent = [g for g in self._gyro_recent if g[0] > t_kf - win_ns]
         if self._cursor_ns is not None and t_kf > self._cursor_ns:
             self._zoh(t_kf, gap_ns)
 
@@ -358,6 +375,14 @@ class Slam:
         R = est.T_WC[:3, :3]
         w = est.w_C if est.w_C is not None else np.zeros(3)
         cw = est.cov_w_C if est.cov_w_C is not None else np.eye(3)
+        win_s = self.cfg.graph.chaser_rate_gyro_window_s
+        if win_s > 0 and self._gyro_recent:
+            # bias-corrected gyro mean: white noise over the window plus the bias uncertainty
+            n = len(self._gyro_recent)
+            w = np.mean([g[1] for g in self._gyro_recent], axis=0) - est.bias[3:]
+            T = max(n / 62.5, 1e-3)  # [s] the IMU's 62.5 Hz
+            sb = self._bias_prior[1][3:] if self._bias_prior is not None else [self.cfg.imu.gyro_bias_prior_sigma] * 3
+            cw = np.eye(3) * self.cfg.imu.gyro_noise_density**2 / T + np.diag(np.asarray(sb, float) ** 2)
         return ChaserNav(
             est.t_ns,
             est.T_WC[:3, 3].copy(),
@@ -387,12 +412,41 @@ class Slam:
             res.R_GP, s0, s1 = refine_with_momentum(res.R_GP, R_WG, w_G, self.J_T)
             res.R_GP = _sign_convention(res.R_GP, w_G)
             self._events.append(f"principal axes refined by momentum conservation: spread {s0:.3f} -> {s1:.3f}")
+        if res.ok and not res.degenerate and self.geom is not None:
+            self._check_geometry(res)
         if res.ok and not res.degenerate:
             if self.axes is None:
                 self._events.append("principal axes found: Target estimate snaps from G to T")
             self.axes = res
         elif self.axes is None:
             self._events.append(f"principal axes not yet found: {res.reason}")
+
+    def _check_geometry(self, res: PolhodeResult) -> None:
+        """Sign convention of R_GP (and a t_GT prior) from the known geometry: geometry_check.py."""
+        from flight.estimation.geometry_check import resolve_with_geometry
+        from flight.estimation.graph import K_TGT
+        from flight.estimation.polhode import KLEIN
+
+        tmap = self.front.map
+        if tmap is None or len(tmap) < 50:
+            return
+        t0 = self.graph.estimate.atPoint3(K_TGT)
+        fit = resolve_with_geometry(
+            self.geom, np.asarray(tmap.pcd.points), res.R_GP, self.R_TP, t0, clip_m=self.cfg.geometry_clip_m
+        )
+        self.geometry_fit = fit
+        if not fit.ok:
+            self._events.append(f"known geometry check failed: {fit.reason}")
+            return
+        K = KLEIN[fit.variant]
+        res.R_GP = res.R_GP @ K
+        res.cov_R_GP = K.T @ res.cov_R_GP @ K
+        self._events.append(
+            f"principal-axis signs by the known geometry: variant {fit.variant}, costs [m] "
+            f"{np.round(fit.costs, 4).tolist()}, t_GT {np.round(fit.t_GT, 3).tolist()} m, rmse {fit.rmse_m:.4f} m"
+        )
+        if self.cfg.geometry_t_GT_prior:
+            self.graph.set_t_GT_prior(fit.t_GT, fit.cov_t_GT)
 
     def _target(self, est: GraphEstimate) -> TargetEstimate | None:
         if est.R_WG is None:

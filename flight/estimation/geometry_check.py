@@ -1,0 +1,113 @@
+"""Known Target geometry as a disambiguation and check of the polhode's principal axes.
+
+A DEPARTURE from the paper (Sec. 3.2.3), declared: the paper's estimator is the factor graph and
+the polhode analysis, and they stay so. The polhode gives R_GP only up to the 180 deg turns about
+the principal axes (the Klein group; no angular-velocity history resolves them, see polhode.py),
+and the range-bearing/Eq. 18 chain leaves the Target CoM in G (t_GT) weakly determined while the
+Chaser barely moves. The Target's virtual geometry is known onboard (`assets/target_envisat.yaml`,
+primitives in T, the planner reads it too), so:
+1. for each of the four sign variants K of R_GP, the implied R_GT = R_GP K R_TP^T places the
+   accumulated G-frame map (registration.TargetMap) in T; the translation t_GT is fitted by
+   Gauss-Newton on the point-to-surface distance (truncated at `clip_m`);
+2. the variant with the lowest truncated cost is the sign convention (the Target is strongly
+   asymmetric along x: the solar array beyond -x, the antenna on +z);
+3. its t_GT, with a covariance from the fit, can be given to the graph as a prior on T_GT.
+The rotation itself is never fitted to the geometry: R_GP is the polhode's.
+Inputs: points in G, candidate rotations. Output: `GeometryFit`. Pure computation.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from flight.estimation.polhode import KLEIN
+from flight.planning.geometry import TargetGeometry, sphere_sdf
+
+
+@dataclass
+class GeometryFit:
+    ok: bool
+    reason: str = ""
+    variant: int = 0  # index into polhode.KLEIN (in P) of the chosen sign convention
+    R_GT: np.ndarray = field(default_factory=lambda: np.eye(3))
+    t_GT: np.ndarray = field(default_factory=lambda: np.zeros(3))  # [m] Target CoM in G
+    cov_t_GT: np.ndarray = field(default_factory=lambda: np.eye(3))  # [m^2]
+    costs: np.ndarray = field(default_factory=lambda: np.zeros(4))  # truncated mean distance [m] per variant
+    rmse_m: float = float("nan")  # of the inliers of the chosen variant
+
+
+def surface_distance(geom: TargetGeometry, p_T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Signed distance [m] of points in T to the Target's surface (union of primitives) and its
+    gradient in T (unit normal of the nearest primitive)."""
+    n = len(p_T)
+    sd, grad = sphere_sdf(geom, p_T, np.broadcast_to(np.eye(3), (n, 3, 3)), np.zeros((n, 3)))
+    sd = sd + geom.chaser_radius_m  # sphere_sdf subtracts the Chaser radius
+    j = np.argmin(sd, axis=1)
+    idx = np.arange(n)
+    return sd[idx, j], grad[idx, j]
+
+
+def fit_translation(
+    geom: TargetGeometry, p_G: np.ndarray, R_GT: np.ndarray, t0: np.ndarray, clip_m: float, iters: int = 20
+) -> tuple[np.ndarray, float, np.ndarray, float]:
+    """t_GT minimising the truncated squared surface distance of R_TG (p_G - t_GT).
+    Returns (t_GT, truncated mean |d| [m], information (3, 3) of t at unit noise, inlier rmse)."""
+    t = np.asarray(t0, float).copy()
+    R_TG = R_GT.T
+    for _ in range(iters):
+        d, g_T = surface_distance(geom, (p_G - t) @ R_TG.T)
+        inl = np.abs(d) < clip_m
+        if inl.sum() < 10:
+            break
+        J = -(g_T[inl] @ R_TG)  # d d / d t_GT
+        H = J.T @ J + 1e-9 * np.eye(3)
+        dt = -np.linalg.solve(H, J.T @ d[inl])
+        t += dt
+        if np.linalg.norm(dt) < 1e-5:
+            break
+    d, g_T = surface_distance(geom, (p_G - t) @ R_TG.T)
+    inl = np.abs(d) < clip_m
+    cost = float(np.mean(np.minimum(np.abs(d), clip_m)))
+    J = -(g_T[inl] @ R_TG)
+    rmse = float(np.sqrt(np.mean(d[inl] ** 2))) if inl.any() else float("inf")
+    return t, cost, J.T @ J, rmse
+
+
+def resolve_with_geometry(
+    geom: TargetGeometry,
+    p_G: np.ndarray,
+    R_GP: np.ndarray,
+    R_TP: np.ndarray,
+    t0_GT: np.ndarray,
+    clip_m: float = 0.05,
+    max_points: int = 1500,
+    seed: int = 0,
+    corr_points: float = 50.0,
+) -> GeometryFit:
+    """Sign variant of R_GP and t_GT that best place the G-frame points `p_G` on the known surface.
+
+    The covariance of t_GT is the Gauss-Newton one with the inlier rmse as noise, inflated by
+    `corr_points` (map points are not independent: neighbouring voxels share registration errors),
+    and never below (1 cm)^2 per axis: a principal-axis error of a few degrees moves the fit."""
+    p_G = np.asarray(p_G, float)
+    if len(p_G) < 50:
+        return GeometryFit(False, f"only {len(p_G)} map points")
+    if len(p_G) > max_points:
+        p_G = p_G[np.random.default_rng(seed).choice(len(p_G), max_points, replace=False)]
+    fits = []
+    for K in KLEIN:
+        R_GT = R_GP @ K @ R_TP.T
+        fits.append((R_GT, *fit_translation(geom, p_G, R_GT, t0_GT, clip_m)))
+    costs = np.array([f[2] for f in fits])
+    v = int(np.argmin(costs))
+    R_GT, t, cost, info, rmse = fits[v]
+    if not np.isfinite(rmse):
+        return GeometryFit(False, "no inliers for any sign variant", costs=costs)
+    try:
+        cov = corr_points * rmse**2 * np.linalg.inv(info)
+    except np.linalg.LinAlgError:
+        return GeometryFit(False, "translation not determined by the geometry", costs=costs)
+    cov = 0.5 * (cov + cov.T) + np.eye(3) * 0.01**2
+    return GeometryFit(True, "", v, R_GT, t, cov, costs, rmse)

@@ -1,0 +1,69 @@
+"""Known-geometry check of the principal axes (flight/estimation/geometry_check.py): on a synthetic
+tumble seen by the ray-cast HazCam, the accumulated G-frame points pick the true sign variant of
+R_GP among the four 180 deg turns, and the fitted t_GT is the Target CoM in G."""
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from flight.estimation import registration as rg
+from flight.estimation.config import HazCamConfig, RegistrationConfig
+from flight.estimation.geometry_check import resolve_with_geometry
+from flight.estimation.polhode import KLEIN
+from flight.planning.geometry import load_geometry
+from tests.flight.slam_fixtures import J_ENVISAT, TargetCamera, look_at
+
+HZ = HazCamConfig()
+
+
+def _R_TP():
+    _, R = np.linalg.eigh(J_ENVISAT)
+    if np.linalg.det(R) < 0:
+        R[:, 2] *= -1
+    return R
+
+
+def _map_points(R_TG, t_GT, n=12):
+    """Clouds of a tumble (camera fixed, Target turning), expressed in a G frame that is T turned
+    by R_TG^T and shifted: p_G = R_GT p_T + t_GT."""
+    cam = TargetCamera(range_sigma_m=0.01, outlier_frac=0.02, seed=4)
+    cfg = RegistrationConfig()
+    P1 = np.array([0.2, -1.5, 0.3])
+    R1 = look_at(P1)
+    axis = np.array([0.0, 1.0, 1.0]) / np.sqrt(2.0)
+    tmap = rg.TargetMap(0.01)
+    for k in range(n):
+        dR = Rotation.from_rotvec(np.radians(30.0 * k) * axis).as_matrix()
+        R_TH, p_TH = dR.T @ R1, dR.T @ P1
+        f, why = rg.prepare(k, rg.crop_cloud(cam.cloud(R_TH, p_TH), cfg, HZ)[0], cfg)
+        assert f is not None, why
+        T_GH = np.eye(4)
+        T_GH[:3, :3] = R_TG.T @ R_TH
+        T_GH[:3, 3] = R_TG.T @ p_TH + t_GT
+        tmap.insert(f, T_GH)
+    return np.asarray(tmap.pcd.points)
+
+
+def test_geometry_resolves_the_sign_variant_and_t_GT():
+    geom = load_geometry()
+    R_TP = _R_TP()
+    R_TG = Rotation.from_rotvec([0.4, -0.9, 0.3]).as_matrix()  # arbitrary G
+    t_GT = np.array([0.05, -0.12, 0.08])  # [m] CoM in G
+    p_G = _map_points(R_TG, t_GT)
+    R_GP_true = R_TG.T @ R_TP
+    pert = Rotation.from_rotvec(np.radians([1.0, -1.5, 1.0])).as_matrix()  # a polhode error of ~2 deg
+    for v_true, K in enumerate(KLEIN):
+        R_GP_polhode = pert @ R_GP_true @ K  # the polhode's answer in some sign convention
+        fit = resolve_with_geometry(geom, p_G, R_GP_polhode, R_TP, t0_GT=np.zeros(3))
+        assert fit.ok, fit.reason
+        # chosen variant undoes the convention: R_GP_polhode K_v = pert R_GP_true
+        assert fit.variant == v_true, (fit.variant, v_true, fit.costs)
+        assert np.linalg.norm(fit.t_GT - t_GT) < 0.03, fit.t_GT
+        # the best cost separates clearly from the x-flipped variants
+        others = np.delete(fit.costs, fit.variant)
+        assert fit.costs[fit.variant] < 0.8 * others.min(), fit.costs
+        assert np.all(np.sqrt(np.diag(fit.cov_t_GT)) >= 0.01)
+
+
+def test_geometry_check_needs_points():
+    fit = resolve_with_geometry(load_geometry(), np.zeros((10, 3)), np.eye(3), np.eye(3), np.zeros(3))
+    assert not fit.ok and "map points" in fit.reason
