@@ -206,6 +206,9 @@ class PipelineConfig:
     # Online reference updates (flight/pipeline/approach_task.py): 1 = each SLAM estimate as is
     # (the paper); a < 1 = constant-gain filter, each reference jump shrunk to about a.
     reference_update_gain: float = field(default=1.0, metadata=within(0.01, 1.0, ""))
+    # Model-based refinement of SLAM's Target pose: the observed points aligned to the known
+    # geometry (flight/pipeline/estimation_task.py); its fit covariance replaces Sigma_q.
+    model_refinement: bool = False
     mate_tol_m: float = field(default=0.03, metadata=pos("m"))  # estimated distance to the MP at the end
     mate_wait_s: float = field(default=20.0, metadata=nonneg("s"))  # after the plan's end, then SAFE_HOLD
     mated_hold_s: float = field(default=10.0, metadata=nonneg("s"))  # hold at the MP, then mission complete

@@ -27,9 +27,10 @@ flight:
     lut_path: assets/case_study_lut.npz   # built by `rdv ground lut build` (8 tumbles x 12 delays)
     lut_sha256: cbcf586ac8d4173e83a38eb05751c0263a0f36ebe0dfd27c4d23a6fc6e3c2a24
     plan_lead_s: 75.0      # [s] plan response on the loaded MLP + the ground bound
-    # Online reference updates through a constant-gain filter: SLAM's estimates jitter by ~1-2 deg
-    # per keyframe (measured innovations), which as raw reference jumps no tube can absorb.
-    reference_update_gain: 0.1
+    # SLAM's Target pose refined against the known geometry at each keyframe (SLAM alone: 5-9 cm
+    # CoM and ~10 deg attitude error against truth, which no 5 cm mating tolerance survives).
+    model_refinement: true
+    reference_update_gain: 1.0   # each (refined) estimate re-anchors the reference (the paper)
   coordinator:
     observe_s: 120.0       # [s] paper 4.4.2
     auto_start: false      # ground sends START (ground.mission.start_at_s)

@@ -42,7 +42,8 @@ class EstimationOutput:
 class EstimationTask:
     """Holds the SLAM estimator; `step(t_ns)` runs a keyframe when one is due."""
 
-    def __init__(self, cfg: SlamConfig, J_T, p_WC0, q_WC0, geometry: TargetGeometry | None = None):
+    def __init__(self, cfg: SlamConfig, J_T, p_WC0, q_WC0, geometry: TargetGeometry | None = None,
+                 model_refinement: bool = False):  # fmt: skip
         if cfg.J_T is None:  # the Target inertia is known a priori (paper 4.4.1)
             cfg = replace(cfg, J_T=tuple(float(v) for v in np.asarray(J_T, float).ravel()))
         T = np.eye(4)
@@ -69,6 +70,8 @@ class EstimationTask:
         self._last_cloud: tuple[int, np.ndarray] | None = None
         self.events: list[str] = []
         self._rng = np.random.default_rng(0)
+        self.model_refinement = model_refinement
+        self.refinement: dict | None = None  # the last accepted model fit (for events and tests)
 
     def add_imu(self, t_ns: int, a_C, w_C) -> None:
         self.slam.add_imu(t_ns, a_C, w_C)
@@ -89,6 +92,9 @@ class EstimationTask:
             self._fit_sample(out.target, out.chaser, chaser_pose)
             events += self._choose_flip()
             tgt = self._flipped(out.target)
+            if self.model_refinement:
+                tgt, ev = self._refined(tgt)
+                events += ev
         else:
             tgt = out.target
             if out.target is not None and out.target.frame == "G":
@@ -160,6 +166,28 @@ class EstimationTask:
         return [f"principal-axis signs by the Target geometry: variant {old} -> {best} "
                 f"(median surface distance [m] {np.round(scores, 4).tolist()})"]  # fmt: skip
 
+    def _refined(self, est: TargetEstimate) -> tuple[TargetEstimate, list[str]]:
+        """Model-based refinement of the Target pose: the observed points (last clouds, in the
+        chosen T) aligned to the known geometry by Gauss-Newton on the point-to-surface distance
+        (6 dof, trimmed). p_T* = R_c p_T + t_c gives R_WT* = R_WT R_c^T, p_WT* = p_WT - R_WT* t_c,
+        w_T* = R_c w_T; the attitude covariance becomes the fit's (residual^2 (J^T J)^-1, x4 for
+        correlated points). Refused (estimate unchanged, an event) if the fit is poor."""
+        if not self._fit_pts_G:
+            return est, []
+        F = self.R_TP @ AXIS_FLIPS[self.flip] @ self.R_TP.T
+        p = (np.vstack(self._fit_pts_G) @ self._fit_R_GT) @ F  # points in the chosen T
+        fit = refine_to_geometry(self.geom, p)
+        if fit is None:
+            return est, ["model refinement refused: poor fit to the Target geometry"]
+        R_c, t_c, cov_th, rms = fit
+        R_WT = Rotation.from_quat(est.q_WT).as_matrix() @ R_c.T
+        p_WT = np.asarray(est.p_WT, float) - R_WT @ t_c
+        self.refinement = dict(angle_deg=float(np.degrees(np.linalg.norm(Rotation.from_matrix(R_c).as_rotvec()))),
+                               t_c=t_c, rms_m=rms)  # fmt: skip
+        out = replace(est, q_WT=Rotation.from_matrix(R_WT).as_quat(), p_WT=p_WT, w_T=R_c @ est.w_T,
+                      Sigma_q=4.0 * cov_th, Sigma_w=R_c @ est.Sigma_w @ R_c.T)  # fmt: skip
+        return out, []
+
     def _flipped(self, est: TargetEstimate) -> TargetEstimate:
         if self.flip == 0:
             return est
@@ -209,3 +237,39 @@ class EstimationTask:
     @staticmethod
     def chaser_valid(c: ChaserNav | None) -> bool:
         return c is not None and c.health == VALID
+
+
+def refine_to_geometry(geom: TargetGeometry, p_T: np.ndarray, iters: int = 10, trim_m: tuple = (0.15, 0.05, 0.03),
+                       max_angle_deg: float = 20.0, max_shift_m: float = 0.15, min_inliers: float = 0.5):  # fmt: skip
+    """Rigid (R, t) with R p + t on the geometry's surface (Gauss-Newton, trimmed); None if poor.
+
+    Returns (R, t, cov_theta (3, 3) [rad^2], rms [m])."""
+    n = len(p_T)
+    if n < 50:
+        return None
+    eye = np.broadcast_to(np.eye(3), (n, 3, 3))
+    R, t = np.eye(3), np.zeros(3)
+    cov, rms, frac = np.eye(3), np.inf, 0.0
+    for it in range(iters):
+        q = p_T @ R.T + t
+        sd, grad = sphere_sdf(geom, q, eye, np.zeros((n, 3)))
+        d = sd + geom.chaser_radius_m
+        k = np.argmin(d, axis=1)
+        r = d[np.arange(n), k]
+        g = grad[np.arange(n), k]
+        tr = trim_m[min(it, len(trim_m) - 1)]
+        m = np.abs(r) < tr
+        frac = float(np.mean(m))
+        if m.sum() < 30:
+            return None
+        Jr = np.hstack([np.cross(q[m], g[m]), g[m]])  # d r / d(theta, t): g . (theta x q) = (q x g) . theta
+        H = Jr.T @ Jr + 1e-9 * np.eye(6)
+        dx = -np.linalg.solve(H, Jr.T @ r[m])
+        R = Rotation.from_rotvec(dx[:3]).as_matrix() @ R
+        t = Rotation.from_rotvec(dx[:3]).as_matrix() @ t + dx[3:]
+        rms = float(np.sqrt(np.mean(r[m] ** 2)))
+        cov = rms**2 * np.linalg.inv(H)[:3, :3]
+    ang = np.degrees(np.linalg.norm(Rotation.from_matrix(R).as_rotvec()))
+    if ang > max_angle_deg or np.linalg.norm(t) > max_shift_m or frac < min_inliers:
+        return None
+    return R, t, cov, rms

@@ -42,7 +42,7 @@ class MissionPipeline:
         cfg = ex.cfg
         pc = self.pcfg = cfg.pipeline
         self.J_T = np.asarray(pc.J_T, float).reshape(3, 3)
-        self.est = EstimationTask(cfg.slam, self.J_T, pc.p_WC0, pc.q_WC0)
+        self.est = EstimationTask(cfg.slam, self.J_T, pc.p_WC0, pc.q_WC0, model_refinement=pc.model_refinement)
         self.planning = PlanningTask(cfg.planner, self.J_T, pc.lut_path, pc.lut_sha256, pc.plan_lead_s,
                                      clock=host_clock_s)  # fmt: skip
         self.approach = ApproachTask(cfg.mpc, self.J_T, cfg.planner.mass_kg, pc.reference_update_gain)

@@ -9,7 +9,7 @@ from flight.config import J_ENVISAT_T
 from flight.estimation.config import SlamConfig
 from flight.estimation.slam import TargetEstimate
 from flight.models.tumble import propagate
-from flight.pipeline.estimation_task import AXIS_FLIPS, EstimationTask
+from flight.pipeline.estimation_task import AXIS_FLIPS, EstimationTask, refine_to_geometry
 
 
 def _task():
@@ -42,15 +42,21 @@ def test_update_covariance_is_half_the_innovation_second_moment():
     assert np.max(np.abs(Sw)) < 1e-12
 
 
-def _surface_points(task, n=600, seed=0):
-    """Points on the Target geometry's surface facing +y of W (what a camera there sees), in T."""
+def _surface_points(task, n=300, seed=0):
+    """Points on the surfaces of the Target geometry's primitives, in T."""
     rng = np.random.default_rng(seed)
     pts = []
     for pr in task.geom.primitives:
-        u = rng.uniform(-1, 1, (n, 3)) * pr.half if pr.kind == "box" else rng.uniform(-1, 1, (n, 3)) * 0.01
-        u[:, 2 if pr.kind == "box" and pr.half[2] < 0.02 else 1] = pr.half[2 if pr.half[2] < 0.02 else 1] \
-            if pr.kind == "box" else 0.0  # fmt: skip
-        pts.append(u @ pr.R_TL.T + pr.p_T)
+        if pr.kind == "box":
+            u = rng.uniform(-1, 1, (n, 3))
+            ax = rng.integers(0, 3, n)
+            u[np.arange(n), ax] = np.sign(rng.uniform(-1, 1, n))
+            loc = u * pr.half
+        else:
+            r, h = pr.half[0], pr.half[1]
+            a = rng.uniform(0, 2 * np.pi, n)
+            loc = np.column_stack([r * np.cos(a), r * np.sin(a), rng.uniform(-h, h, n)])
+        pts.append(loc @ pr.R_TL.T + pr.p_T)
     return np.vstack(pts)
 
 
@@ -65,3 +71,22 @@ def test_geometry_flips_a_wrong_x_sign_and_keeps_a_right_one():
         task._fit_R_GT = np.eye(3)
         task._choose_flip()
         assert task.flip == expect, task.flip_scores
+
+
+def test_model_refinement_recovers_a_pose_error():
+    task = _task()
+    p = _surface_points(task, seed=3)
+    rng = np.random.default_rng(4)
+    p = p + rng.normal(0, 0.005, p.shape)  # [m] range noise
+    R_err = Rotation.from_rotvec(np.radians([4.0, -6.0, 3.0])).as_matrix()
+    t_err = np.array([0.03, -0.02, 0.06])  # [m]
+    R_c, t_c, cov, rms = refine_to_geometry(task.geom, p @ R_err.T + t_err)
+    assert np.degrees(np.linalg.norm(Rotation.from_matrix(R_c @ R_err).as_rotvec())) < 0.5
+    np.testing.assert_allclose(t_c, -R_err.T @ t_err, atol=0.005)
+    assert rms < 0.01 and np.all(np.sqrt(np.diag(cov)) < np.radians(0.5))
+
+
+def test_model_refinement_refuses_points_that_are_not_the_target():
+    task = _task()
+    rng = np.random.default_rng(5)
+    assert refine_to_geometry(task.geom, rng.uniform(-1.0, 1.0, (800, 3))) is None
