@@ -1,0 +1,568 @@
+"""Fault scenarios of issue 9: real `rdv plant` / `rdv flight` / `rdv record` processes over
+loopback Zenoh, killed, frozen or fed bad traffic; each checked against truth (`plant/truth`) or
+against what a test-side subscriber saw, bounded in time.
+
+The `Rig` starts the processes with `sys.executable -m interfaces.cli ...` (plant listening,
+the others connecting), and watches everything from a test-side session ("ground"), stamping
+each message with the host monotonic time it arrived. Flight runs with the placeholder
+navigation (no pipeline, no HazCam) unless a scenario says otherwise; the LLP/MLP slowdown is
+the scenario's (10). The slow scenarios are `@pytest.mark.slow` (run by `rdv bench faults`).
+A scenario that needs flight behaviour which does not exist yet is a strict xfail naming it.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from interfaces import msgs
+from interfaces.bus import BusConfig, free_local_endpoint, open_bus
+from interfaces.convert import np3
+from interfaces.topics import topic
+
+pytestmark = pytest.mark.integration
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+NS = 1_000_000_000
+TICK_NS = 16_000_000  # [ns] LLP tick
+# flight with the placeholder navigation, station keeping at its start point
+FLIGHT = ["flight.pipeline.enabled=false"]
+PLANT = ["plant.hazcam.enabled=false"]
+SAFE_HOLD = msgs.MissionState.MISSION_SAFE_HOLD
+
+
+@dataclass
+class Seen:
+    """What the test-side session saw, each with its host monotonic arrival time [s]."""
+
+    truth: list[tuple[float, msgs.TruthState]] = field(default_factory=list)
+    clock: list[tuple[float, msgs.ClockTick]] = field(default_factory=list)
+    pmc_cmd: list[tuple[float, msgs.PmcCommand]] = field(default_factory=list)
+    pmc_tel: list[tuple[float, msgs.PmcTelemetry]] = field(default_factory=list)
+    plant_events: list[tuple[float, msgs.Event]] = field(default_factory=list)
+    flight_events: list[tuple[float, msgs.Event]] = field(default_factory=list)
+    status: list[tuple[float, msgs.MissionStatus]] = field(default_factory=list)
+    nav: list[tuple[float, msgs.ChaserNav]] = field(default_factory=list)
+    plant_hb: list[tuple[float, msgs.Heartbeat]] = field(default_factory=list)
+    flight_hb: list[tuple[float, msgs.Heartbeat]] = field(default_factory=list)
+    raw: list[tuple[float, str, str, int]] = field(default_factory=list)  # (wall, key, source, seq)
+
+
+class Rig:
+    """Plant (+ flight, + recorder) as OS processes and a test-side observer session."""
+
+    SUBS = {
+        "plant/truth": "truth", "plant/clock": "clock", "flight/pmc_cmd": "pmc_cmd",
+        "plant/pmc_telemetry": "pmc_tel", "plant/events": "plant_events", "flight/events": "flight_events",
+        "flight/status": "status", "flight/nav": "nav", "plant/heartbeat": "plant_hb",
+        "flight/heartbeat": "flight_hb",
+    }  # fmt: skip
+
+    def __init__(self, duration_s: float = 60.0, plant: list[str] | None = None, flight: list[str] | None = None,
+                 plant_args: list[str] | None = None, flight_args: list[str] | None = None,
+                 recorder: bool = False, raw_observer: bool = False, start_flight: bool = True):  # fmt: skip
+        self.dir = Path(tempfile.mkdtemp(prefix="rdv-faults-"))
+        self.ep = free_local_endpoint()
+        self.duration_s = duration_s
+        self.plant_sets = PLANT + list(plant or [])
+        self.flight_sets = FLIGHT + list(flight or [])
+        self.plant_args = list(plant_args or [])
+        self.flight_args = list(flight_args or [])
+        self.want_recorder = recorder
+        self.raw_observer = raw_observer
+        self.start_flight = start_flight
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.logs: dict[str, object] = {}
+        self.seen = Seen()
+        self.lock = threading.Lock()
+        self.bus = None
+        self.session_file = self.dir / "session.mcap"
+
+    # ----------------------------------------------------------------- processes
+    def _spawn(self, name: str, args: list[str]) -> subprocess.Popen:
+        env = dict(os.environ, PYTHONPATH=str(REPO_ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+        log = self.logs[name] = open(self.dir / f"{name}.log", "w")  # noqa: SIM115
+        cmd = [sys.executable, "-m", "interfaces.cli", name, *args]
+        p = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, cwd=REPO_ROOT, env=env)
+        self.procs[name] = p
+        return p
+
+    @staticmethod
+    def _sets(values: list[str]) -> list[str]:
+        return [a for v in values for a in ("--set", v)]
+
+    def start(self) -> Rig:
+        self._spawn("plant", ["--listen", self.ep, "--duration-s", str(self.duration_s),
+                              *self._sets(self.plant_sets), *self.plant_args])  # fmt: skip
+        deadline = time.monotonic() + 60.0
+        while self.bus is None:
+            try:
+                self.bus = open_bus(BusConfig(connect=[self.ep]), "ground")
+            except Exception:
+                if time.monotonic() > deadline or self.procs["plant"].poll() is not None:
+                    raise
+                time.sleep(0.2)
+        for subject, name in self.SUBS.items():
+            self.bus.subscribe(subject, self._cb(name))
+        if self.raw_observer:
+            self.bus.subscribe_raw("rdv/@v1/**", self._raw)
+        assert self.bus.wait_for_peer("plant", 60.0), self.log("plant")
+        if self.want_recorder:
+            self._spawn("record", ["--connect", self.ep, "--out", str(self.session_file),
+                                   "--set", "recorder.flush_period_s=0.5"])  # fmt: skip
+            assert self.bus.wait_for_peer("recorder", 60.0), self.log("record")
+        time.sleep(0.5)  # subscriptions reach the plant before flight makes it start
+        if self.start_flight:
+            self.launch_flight()
+        return self
+
+    def launch_flight(self) -> None:
+        self._spawn("flight", ["--connect", self.ep, *self._sets(self.flight_sets), *self.flight_args])
+
+    def signal(self, name: str, sig: int) -> float:
+        """Send `sig` to one of our processes (by its pid); returns the host monotonic time [s]."""
+        os.kill(self.procs[name].pid, sig)
+        return time.monotonic()
+
+    def close(self) -> None:
+        for p in self.procs.values():
+            if p.poll() is None:
+                try:
+                    p.send_signal(signal.SIGCONT)  # a frozen process cannot handle SIGTERM
+                    p.terminate()
+                    p.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait()
+        if self.bus is not None:
+            self.bus.close()
+            self.bus = None
+        for f in self.logs.values():
+            f.close()
+
+    def __enter__(self) -> Rig:
+        try:
+            return self.start()
+        except BaseException:
+            self.close()
+            raise
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def log(self, name: str) -> str:
+        f = self.logs.get(name)
+        if f is not None:
+            f.flush()
+        p = self.dir / f"{name}.log"
+        return p.read_text()[-4000:] if p.exists() else ""
+
+    # ---------------------------------------------------------------- observing
+    def _cb(self, name: str):
+        def on(m) -> None:
+            with self.lock:
+                getattr(self.seen, name).append((time.monotonic(), m))
+
+        return on
+
+    def _raw(self, key: str, payload: bytes) -> None:
+        try:
+            h = msgs.decode(payload).header
+        except msgs.DecodeError:
+            return
+        with self.lock:
+            self.seen.raw.append((time.monotonic(), key, h.source, int(h.seq)))
+
+    def snapshot(self, name: str) -> list:
+        with self.lock:
+            return list(getattr(self.seen, name))
+
+    def wait_until(self, pred, timeout_s: float, what: str) -> float:
+        """Poll `pred()` until true; returns the host time [s] it became true (fails on timeout)."""
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            if pred():
+                return time.monotonic()
+            time.sleep(0.02)
+        raise AssertionError(f"timed out after {timeout_s} s waiting for {what}\nplant:\n{self.log('plant')}\n"
+                             f"flight:\n{self.log('flight')}")  # fmt: skip
+
+    def sim_s(self) -> float:
+        tr = self.snapshot("truth")
+        return tr[-1][1].header.t_sample_ns / NS if tr else 0.0
+
+    def wait_sim(self, t_s: float, timeout_s: float = 90.0) -> float:
+        return self.wait_until(lambda: self.sim_s() >= t_s, timeout_s, f"sim time {t_s} s")
+
+    def flight_codes(self) -> list[str]:
+        return [m.code for _, m in self.snapshot("flight_events")]
+
+    def states(self) -> list[int]:
+        return [m.state for _, m in self.snapshot("status")]
+
+    def mission_cmd(self, kind: int, command_id: int, t_sample_ns: int = 0, reason: str = "test") -> None:
+        m = msgs.MissionCommand(kind=kind, command_id=command_id, reason=reason)
+        m.header.t_sample_ns = t_sample_ns
+        if not hasattr(self, "_cmd_pub"):
+            self._cmd_pub = self.bus.publisher("ground/mission_cmd")
+        self._cmd_pub.put(m, t_pub_ns=t_sample_ns)
+
+
+def _first(items, pred):
+    for it in items:
+        if pred(it):
+            return it
+    return None
+
+
+# ==================================================================== 1. kill the plant
+def test_kill_plant_flight_safe_holds_within_half_a_second_and_recording_salvages():
+    from replay.mcap_io import salvage
+
+    with Rig(duration_s=120.0, recorder=True) as rig:
+        rig.wait_sim(4.0)
+        t_kill = rig.signal("plant", signal.SIGKILL)
+        rig.procs["plant"].wait(timeout=10)
+        t_hold = rig.wait_until(lambda: "SAFE_HOLD" in rig.flight_codes(), 15.0, "flight SAFE_HOLD")
+        time.sleep(0.3)
+        last_plant = max(m.header.t_sample_ns for _, m in rig.snapshot("truth"))
+        ev = _first([m for _, m in rig.snapshot("flight_events")], lambda m: m.code == "SAFE_HOLD")
+        trip = _first([m for _, m in rig.snapshot("flight_events")], lambda m: m.code == "TRIP_PLANT_LOST")
+        rig.signal("record", signal.SIGTERM)
+        rig.procs["record"].wait(timeout=20)
+        flight_alive = rig.procs["flight"].poll() is None
+    # sim time stops with the plant in lockstep: SAFE_HOLD at (flight's) sim time within 0.5 s
+    # of the last plant message; on the host clock within flight's wall timeout (3 s) + slack
+    assert trip is not None and "plant_lost" in ev.reason, rig.flight_codes()
+    assert abs(ev.header.t_sample_ns - last_plant) <= 0.5 * NS, (ev.header.t_sample_ns, last_plant)
+    assert t_hold - t_kill < 3.0 + 1.5, t_hold - t_kill
+    assert flight_alive  # flight detected the loss and kept running (it exits after its idle timeout)
+    res = salvage(rig.session_file)
+    assert res.complete, res.error
+    truth_t = [m.decode().header.t_sample_ns for m in res.messages if m.topic.endswith("plant/truth")]
+    assert truth_t and max(truth_t) >= last_plant - 1 * NS
+    assert any(m.topic.endswith("flight/events") and m.decode().code == "SAFE_HOLD" for m in res.messages)
+
+
+def test_default_plant_wall_timeout_meets_the_half_second_stale_budget():
+    """The freeze scenario (2) needs a stale plant detected within 0.5 s of wall time: in lockstep
+    sim time freezes with the plant, so only the wall-clock heartbeat check can see it."""
+    from flight.config import SafetyConfig
+
+    if SafetyConfig().heartbeat_wall_timeout_s > 0.5:
+        pytest.xfail(
+            "flight.safety.heartbeat_wall_timeout_s defaults to "
+            f"{SafetyConfig().heartbeat_wall_timeout_s} s (> 0.5 s): scenario 2 sets 0.4 s explicitly"
+        )
+
+
+# ==================================================================== 2. freeze the plant
+def test_freeze_plant_2s_stale_detected_fresh_samples_only_resume_on_ground_command():
+    with Rig(duration_s=120.0, flight=["flight.safety.heartbeat_wall_timeout_s=0.4"]) as rig:
+        rig.wait_sim(4.0)
+        t_stop = rig.signal("plant", signal.SIGSTOP)
+        try:
+            t_trip = rig.wait_until(lambda: "TRIP_PLANT_LOST" in rig.flight_codes(), 3.0, "plant_lost trip")
+            time.sleep(max(0.0, t_stop + 2.0 - time.monotonic()))
+        finally:
+            rig.signal("plant", signal.SIGCONT)
+        hb_before = [w for w, _ in rig.snapshot("plant_hb") if w < t_stop]
+        rig.wait_until(lambda: "TRIP_CLEARED" in rig.flight_codes(), 10.0, "trip cleared after SIGCONT")
+        t_cont_sim = rig.sim_s()
+        rig.wait_sim(t_cont_sim + 3.0)
+        held = rig.states()[-1]
+        n_resume_before = rig.flight_codes().count("OBSERVE")
+        rig.mission_cmd(msgs.MissionCommandKind.MISSION_CMD_RESUME, 1, int(t_cont_sim * NS))
+        rig.wait_until(lambda: rig.states() and rig.states()[-1] != SAFE_HOLD, 15.0, "leaving SAFE_HOLD on RESUME")
+        nav = rig.snapshot("nav")
+    assert t_trip - hb_before[-1] < 0.5 + 0.1, t_trip - hb_before[-1]  # last heartbeat -> detection
+    assert held == SAFE_HOLD  # healthy again, but still holding until ground says RESUME
+    assert n_resume_before == 0
+    # no navigation output built on a sample older than its age limit (nav_stale_s = 0.5 s)
+    ages = [(m.header.t_pub_ns - m.header.t_sample_ns) / NS for _, m in nav]
+    assert ages and max(ages) <= 0.5, max(ages)
+
+
+# ==================================================================== 4. kill flight
+def test_kill_flight_pmc_timeout_idles_propulsion_chaser_drifts_plant_runs_on():
+    # the plant's lockstep ack timeout is short here, so sim time moves on without flight
+    with Rig(duration_s=9.0, plant_args=["--ack-timeout-s", "0.02"]) as rig:
+        rig.wait_sim(4.0)
+        rig.signal("flight", signal.SIGKILL)
+        rig.procs["flight"].wait(timeout=10)
+        time.sleep(0.2)
+        last_cmd = max(m.header.t_sample_ns for _, m in rig.snapshot("pmc_cmd"))
+        rig.procs["plant"].wait(timeout=120)
+        time.sleep(0.3)
+        rc = rig.procs["plant"].returncode
+        tel = [m for _, m in rig.snapshot("pmc_tel")]
+        truth = [m for _, m in rig.snapshot("truth")]
+        pev = [m for _, m in rig.snapshot("plant_events")]
+    assert rc == 0, rig.log("plant")
+    assert any(e.code == "LOCKSTEP_ACK_TIMEOUT" for e in pev)
+    begin = _first(pev, lambda e: e.code == "PMC_TIMEOUT_BEGIN")
+    assert begin is not None
+    # PMC max_timeout 2 s after the last accepted command, to within a tick
+    dt_ns = begin.header.t_sample_ns - last_cmd
+    assert 2 * NS <= dt_ns <= 2 * NS + 2 * TICK_NS, dt_ns
+    after = [m for m in tel if m.header.t_sample_ns > begin.header.t_sample_ns]
+    assert after and all(m.timed_out and max(m.nozzle_open) == 0.0 for m in after)
+    drift = [m for m in truth if m.header.t_sample_ns > begin.header.t_sample_ns + int(0.1 * NS)]
+    assert drift and drift[-1].header.t_sample_ns >= 8.9 * NS  # the plant kept publishing to its end
+    assert all(np.linalg.norm(np3(m.F_C)) < 1e-9 for m in drift)  # no thrust: free drift
+    v = np.array([np3(m.v_WC) for m in drift])
+    assert np.max(np.linalg.norm(v - v[0], axis=1)) < 1e-9  # constant velocity (no disturbance)
+
+
+# ==================================================================== 5. kill the recorder
+def test_kill_recorder_salvage_loses_at_most_one_chunk_system_unaffected():
+    from replay.mcap_io import salvage
+
+    with Rig(duration_s=12.0, recorder=True, raw_observer=True) as rig:
+        rig.wait_sim(5.0)
+        time.sleep(1.0)
+        t_kill = rig.signal("record", signal.SIGKILL)
+        rig.procs["record"].wait(timeout=10)
+        rig.procs["plant"].wait(timeout=120)
+        rig.procs["flight"].wait(timeout=30)
+        rcs = {n: p.returncode for n, p in rig.procs.items()}
+        raw = rig.snapshot("raw")
+        codes = rig.flight_codes()
+    res = salvage(rig.session_file)
+    assert not res.complete and res.chunks > 0
+    got = set()
+    for m in res.messages:
+        h = m.decode().header
+        got.add((m.topic, h.source, int(h.seq)))
+    seen = [(w, (k, s, q)) for w, k, s, q in raw if w < t_kill and not k.endswith("recorder/heartbeat")]
+    missing = [w for w, key in seen if key not in got]
+    # everything but the last chunk (closed at least every flush_period_s = 0.5 s) is recovered
+    assert len(got) > 0.5 * len(seen)
+    assert not missing or min(missing) >= t_kill - 0.5 - 0.5, (len(missing), t_kill - min(missing))
+    assert rcs["plant"] == 0 and rcs["flight"] == 0, (rcs, rig.log("flight"))
+    assert "SAFE_HOLD" not in codes
+
+
+# ==================================================================== 7. duplicated / replayed commands
+@pytest.mark.xfail(
+    strict=True,
+    reason="flight/process.py passes every MissionCommand to the coordinator: no "
+    "command_id / header seq / timestamp check, so duplicates and replays are not refused as such",
+)
+def test_duplicated_reordered_replayed_mission_commands_execute_at_most_once():
+    with Rig(duration_s=60.0) as rig:
+        rig.wait_sim(2.0)
+        now = int(rig.sim_s() * NS)
+        start = msgs.MissionCommandKind.MISSION_CMD_START
+        abort = msgs.MissionCommandKind.MISSION_CMD_ABORT
+        rig.mission_cmd(start, 10, now, "start")
+        rig.mission_cmd(start, 10, now, "start (duplicate)")
+        rig.mission_cmd(abort, 9, now - 1 * NS, "abort older than the start (reordered)")
+        rig.mission_cmd(start, 3, now - 10 * NS, "an old start replayed")
+        rig.wait_until(lambda: rig.flight_codes().count("COMMAND_REJECTED") >= 3, 6.0, "three refusals")
+        time.sleep(0.5)
+        events = [m for _, m in rig.snapshot("flight_events")]
+    assert [m.code for m in events].count("OBSERVE") == 1
+    assert "ABORT" not in [m.code for m in events]
+    refused = [m.reason.lower() for m in events if m.code == "COMMAND_REJECTED"]
+    assert len(refused) == 3
+    assert all(("duplicate" in r or "stale" in r or "replay" in r or "command_id" in r) for r in refused), refused
+
+
+# ==================================================================== 8. telemetry flood
+def _flood(ep: str, rate_hz: float, duration_s: float) -> subprocess.Popen:
+    code = (
+        "import sys, time\n"
+        "from interfaces import msgs\n"
+        "from interfaces.bus import BusConfig, open_bus\n"
+        "from interfaces.topics import topic\n"
+        f"bus = open_bus(BusConfig(connect=['{ep}']), 'ground')\n"
+        "raw = bus.raw_publisher(topic('ground/events').key)\n"
+        "m = msgs.Event(component='flood', code='FLOOD', reason='x' * 1500)\n"
+        "m.header.source = 'ground'\n"
+        "p = msgs.encode(m)\n"
+        f"period, end = 1.0 / {rate_hz}, time.monotonic() + {duration_s}\n"
+        "t0 = t = time.monotonic()\n"
+        "n = 0\n"
+        "while t < end:\n"
+        "    raw.put(p)\n"
+        "    n += 1\n"
+        "    t += period\n"
+        "    ahead = t - time.monotonic()\n"
+        "    if ahead > 0.001:\n"
+        "        time.sleep(ahead)\n"
+        "print(n / (time.monotonic() - t0), flush=True)\n"
+        "bus.close()\n"
+    )
+    env = dict(os.environ, PYTHONPATH=str(REPO_ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    return subprocess.Popen([sys.executable, "-c", code], cwd=REPO_ROOT, env=env, stdout=subprocess.PIPE, text=True)
+
+
+def _control_latency_ms(rig: Rig, w0: float, w1: float) -> np.ndarray:
+    """Tick -> command response seen by the observer: arrival of flight/pmc_cmd(t_k) minus plant/clock(t_k)."""
+    clock = {m.t_ns: w for w, m in rig.snapshot("clock") if w0 <= w < w1}
+    return np.array([(w - clock[m.header.t_sample_ns]) * 1e3 for w, m in rig.snapshot("pmc_cmd")
+                     if m.header.t_sample_ns in clock])  # fmt: skip
+
+
+def _hb_gap_ms(rig: Rig, name: str, w0: float, w1: float) -> np.ndarray:
+    w = np.array([w for w, _ in rig.snapshot(name) if w0 <= w < w1])
+    return np.diff(w) * 1e3
+
+
+def test_telemetry_flood_keeps_control_and_heartbeat_latency_in_budget():
+    # The normal telemetry rate: plant/truth, one per tick, as fast as lockstep runs (measured, wall
+    # time); the flood: 10x that on ground/events (telemetry class, data priority), 1.5 kB each.
+    with Rig(duration_s=400.0) as rig:
+        rig.wait_sim(3.0)
+        w0 = time.monotonic()
+        time.sleep(6.0)
+        w1 = time.monotonic()
+        ticks_per_s = len([1 for w, _ in rig.snapshot("clock") if w0 <= w < w1]) / (w1 - w0)
+        flood = _flood(rig.ep, 10 * ticks_per_s, 8.0)
+        try:
+            time.sleep(1.5)
+            w2 = time.monotonic()
+            time.sleep(6.0)
+            w3 = time.monotonic()
+            flood_hz = float(flood.communicate(timeout=30)[0].split()[-1])
+        finally:
+            if flood.poll() is None:
+                flood.kill()
+                flood.wait()
+        base, load = _control_latency_ms(rig, w0, w1), _control_latency_ms(rig, w2, w3)
+        hb_base, hb_load = _hb_gap_ms(rig, "flight_hb", w0, w1), _hb_gap_ms(rig, "flight_hb", w2, w3)
+        codes = rig.flight_codes()
+    p99 = {k: round(float(np.percentile(v, 99)), 2) for k, v in
+           {"ctl": base, "ctl_flood": load, "hb": hb_base, "hb_flood": hb_load}.items()}  # fmt: skip
+    print(f"flood: p99 [ms] {p99}, {ticks_per_s:.1f} ticks/s, flood {flood_hz:.0f} msg/s")
+    assert len(load) > 50 and ticks_per_s > 5, (len(load), ticks_per_s)
+    assert flood_hz >= 0.9 * 10 * ticks_per_s, (flood_hz, ticks_per_s)
+    # budget: the command within the 16 ms LLP tick, and not worse than 5 ms over the unloaded p99;
+    # heartbeats (0.1 s period) never more than one period late
+    assert p99["ctl_flood"] <= max(16.0, p99["ctl"] + 5.0), p99
+    assert p99["hb_flood"] <= 200.0, p99
+    assert "SAFE_HOLD" not in codes
+
+
+# ==================================================================== 9. stalled flight task
+def test_flight_ctl_task_stalled_past_fatal_warns_then_safe_holds_watchdog_not_serviced():
+    # Deterministic mode: ctl charged 50 ms x slowdown 10 = 500 ms per run, i.e. the LLP control
+    # loop stalls past stall_fatal_s (0.4 s) every run. Watchdog 0.1 s so that a trip lasting
+    # longer than that shows whether the executive keeps servicing it.
+    flight = ["timing.mode=deterministic", "timing.tasks.ctl.fixed_cost_ms=50", "flight.safety.watchdog_timeout_s=0.1"]
+    with Rig(duration_s=6.0, flight=flight) as rig:
+        rig.procs["plant"].wait(timeout=120)
+        time.sleep(0.5)
+        ev = [m for _, m in rig.snapshot("flight_events") if not m.component.startswith("sched")]
+        cmd_ticks = {m.header.t_sample_ns for _, m in rig.snapshot("pmc_cmd")}
+        clock_ticks = [m.t_ns for _, m in rig.snapshot("clock")]
+    warn = _first(ev, lambda m: m.code == "TRIP_LOOP_STALL" and m.severity == msgs.Severity.SEVERITY_WARNING)
+    fatal = _first(ev, lambda m: m.code == "TRIP_LOOP_STALL" and m.severity == msgs.Severity.SEVERITY_ERROR)
+    hold = _first(ev, lambda m: m.code == "SAFE_HOLD")
+    assert warn and fatal and hold, [m.code for m in ev]
+    assert warn.header.t_sample_ns < fatal.header.t_sample_ns <= hold.header.t_sample_ns
+    assert "loop_stall" in hold.reason
+    # the watchdog expires only when a loop_stall trip has lasted its timeout: not serviced while
+    # unhealthy (the executive sees the coordinator's output of the tick before, so the expiry may
+    # fall on the tick the trip clears)
+    wd_ns = int(0.1 * NS)
+    trip_t, cleared_t, expired, in_trip = None, None, [], []
+    for m in ev:
+        t = m.header.t_sample_ns
+        if m.code == "TRIP_LOOP_STALL" and m.severity == msgs.Severity.SEVERITY_ERROR:
+            trip_t, cleared_t = t, None
+        elif m.code == "TRIP_CLEARED" and "LLP control" in m.reason:
+            cleared_t = t
+        elif m.code == "WATCHDOG_EXPIRED":
+            expired.append(t)
+            in_trip.append(trip_t is not None and t - trip_t > wd_ns and (cleared_t is None or cleared_t == t))
+    assert expired and all(in_trip), list(zip(expired, in_trip, strict=True))
+    # ... and then flight falls silent: ticks without any PMC command
+    assert any(t not in cmd_ticks for t in clock_ticks if t >= expired[0])
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="flight has no one-off task stall to inject (timing.tasks.<task> has no "
+    "stall field); and with stall_fatal_s = 0.4 s a 300 ms stall can only warn (measured: ctl charged "
+    "300 ms every run gives loop_stall warnings, never SAFE_HOLD)",
+)
+def test_flight_task_stalled_300ms_warns_then_safe_holds_watchdog_not_serviced():
+    with Rig(duration_s=30.0, flight=["timing.mode=deterministic", "timing.tasks.ctl.stall_at_s=3.0",
+                                      "timing.tasks.ctl.stall_ms=300"]) as rig:  # fmt: skip
+        rig.wait_until(lambda: rig.procs["flight"].poll() is not None or "SAFE_HOLD" in rig.flight_codes(),
+                       60.0, "flight exit or SAFE_HOLD")  # fmt: skip
+        assert rig.procs["flight"].poll() is None, rig.log("flight")
+        codes = rig.flight_codes()
+    i_warn = codes.index("TRIP_LOOP_STALL") if "TRIP_LOOP_STALL" in codes else None
+    assert i_warn is not None and "SAFE_HOLD" in codes[i_warn:]
+    assert "WATCHDOG_EXPIRED" in codes
+
+
+# ==================================================================== 10. newer major version
+def _v2_start(command_id: int) -> bytes:
+    spec = msgs.MessageSpec(msgs.MissionCommand, major=msgs.MAJOR + 1)
+    m = msgs.MissionCommand(kind=msgs.MissionCommandKind.MISSION_CMD_START, command_id=command_id, reason="v2 peer")
+    m.header.source = "ground"
+    return msgs.envelope(spec) + m.SerializeToString()
+
+
+@functools.cache
+def _v2_rig_run(n: int = 3):
+    """One plant + flight run fed n v2 START commands (shared by the two tests below)."""
+    with Rig(duration_s=400.0) as rig:
+        rig.wait_sim(2.0)
+        raw = rig.bus.raw_publisher(topic("ground/mission_cmd").key)
+        rej0 = max((m.rejected_messages for _, m in rig.snapshot("flight_hb")), default=0)
+        for i in range(n):
+            raw.put(_v2_start(100 + i))
+        rig.wait_until(lambda: max((m.rejected_messages for _, m in rig.snapshot("flight_hb")), default=0) >= rej0 + n,
+                       10.0, "flight counting the v2 payloads")  # fmt: skip
+        rig.wait_sim(rig.sim_s() + 2.0)
+        return rig.states(), [m for _, m in rig.snapshot("flight_events")], [m for _, m in rig.snapshot("status")]
+
+
+def test_newer_major_version_refused_without_decoding():
+    states, events, _ = _v2_rig_run()
+    # the v2 START never reached the coordinator: still IDLE, no command seen at all
+    assert states and all(s == msgs.MissionState.MISSION_IDLE for s in states)
+    assert not [e for e in events if e.code in ("OBSERVE", "COMMAND_REJECTED")]
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="flight counts refused versions only in its bus stats (heartbeat "
+    "rejected_messages): no VERSION_REFUSED event, and MissionStatus.armed ignores version refusals",
+)
+def test_newer_major_version_one_event_and_arming_refused():
+    _, events, status = _v2_rig_run()
+    ev = [e for e in events if "VERSION" in e.code]
+    assert len(ev) == 1
+    assert status and not status[-1].armed
+
+
+# ==================================================================== 3, 6: need the approach phase
+@pytest.mark.slow
+@pytest.mark.xfail(
+    strict=False, reason="needs the full pipeline run to the BOUND phase (minutes of sim time); run by rdv bench faults"
+)
+def test_kill_ground_during_ucbound_query_flight_takes_declared_fallback():
+    pytest.fail("not implemented in this scenario set yet")
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=False, reason="needs the full approach run with plant.faults; run by rdv bench faults")
+def test_sensor_faults_during_approach_degraded_estimator_no_keepout_violation():
+    pytest.fail("not implemented in this scenario set yet")
