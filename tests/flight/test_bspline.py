@@ -48,7 +48,9 @@ def test_matches_scipy_spline(setup):
 def test_energy_gram_matches_quadrature(setup):
     basis, P, bc = setup
     H, G, K = energy_gram(basis)
-    exact = sum(P[:, a] @ H @ P[:, a] + 2 * P[:, a] @ G @ bc[:, a] + bc[:, a] @ K @ bc[:, a] for a in range(3))
+    exact = sum(
+        P[:, a] @ H @ P[:, a] + 2 * P[:, a] @ G @ bc[:, a] + bc[:, a] @ K @ bc[:, a] for a in range(3)
+    )
     t = np.linspace(0.0, 60.0, 200001)
     a2 = np.sum(basis.spline(P, bc)(t, 2) ** 2, axis=1)
     num = np.sum(0.5 * (a2[1:] + a2[:-1]) * np.diff(t))
