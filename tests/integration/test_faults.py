@@ -20,6 +20,7 @@ import sys
 import tempfile
 import threading
 import time
+import types
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -566,3 +567,141 @@ def test_kill_ground_during_ucbound_query_flight_takes_declared_fallback():
 @pytest.mark.xfail(strict=False, reason="needs the full approach run with plant.faults; run by rdv bench faults")
 def test_sensor_faults_during_approach_degraded_estimator_no_keepout_violation():
     pytest.fail("not implemented in this scenario set yet")
+
+
+# ==================================================================== bad input: config and CLI
+def _bad_values(cls, path: str):
+    """(dotted path, out-of-range or ill-typed value, optional?) for every checked leaf of a config tree."""
+    import dataclasses
+    import typing
+
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        if not f.init:
+            continue
+        tp, p, meta = hints[f.name], f"{path}.{f.name}", f.metadata
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        optional = typing.get_origin(tp) in (typing.Union, types.UnionType) and len(args) == 1
+        base = args[0] if optional else tp
+        if dataclasses.is_dataclass(base):
+            yield from _bad_values(base, p)
+            continue
+        rng = meta.get("range")
+        if rng is not None and base in (int, float):
+            lo, hi = rng
+            bad = (int(lo) - 1 if base is int else (-1.0 if lo > 0 else lo - 1.0)) if lo is not None else hi + 1
+            yield p, bad, optional
+        elif meta.get("choices") or typing.get_origin(base) is typing.Literal:
+            yield p, "no-such-choice", optional
+        elif base is bool:
+            yield p, "maybe", optional
+
+
+def _load_all(overrides: list[str]) -> None:
+    """Every process's config loading path, as `rdv <process> --set ...` runs it."""
+    from flight.config import flight_config_from_scenario
+    from ground.config import GroundConfig
+    from interfaces.config import build
+    from interfaces.scenario import load_scenario
+    from replay.record import RecorderConfig
+    from sim_plant.config import load_plant_config
+
+    sc = load_scenario(None, overrides)
+    sc.common.bus.validate()
+    data = dict(sc.section("plant"))
+    data.setdefault("seed", sc.common.seed)
+    load_plant_config(data)
+    flight_config_from_scenario(sc.raw)
+    build(GroundConfig, sc.section("ground"), "ground")
+    build(RecorderConfig, sc.section("recorder"), "recorder")
+
+
+def _config_cases() -> list[tuple[str, object, bool]]:
+    """(field path, bad value, optional) over the config trees of every process."""
+    import dataclasses
+
+    from flight.config import FlightConfig, TimingConfig
+    from ground.config import GroundConfig
+    from interfaces.scenario import CommonConfig
+    from replay.record import RecorderConfig
+    from sim_plant.config import PlantConfig
+
+    roots = [(PlantConfig, "plant"), (FlightConfig, "flight"), (TimingConfig, "timing"), (GroundConfig, "ground"),
+             (RecorderConfig, "recorder"), (CommonConfig, "")]  # fmt: skip
+    cases = []
+    for cls, prefix in roots:
+        for path, value, optional in _bad_values(cls, prefix):
+            path = path.lstrip(".")
+            if not path.startswith("flight.timing."):  # flight's timing is the top-level section
+                cases.append((path, value, optional))
+    assert {f.name for f in dataclasses.fields(FlightConfig)} >= {"timing"}
+    return cases
+
+
+def _try_bad(path: str, value) -> str | None:
+    """None when loading refused the value naming `path`; else what went wrong."""
+    import yaml
+
+    from interfaces.config import ConfigError
+
+    try:
+        _load_all([f"{path}={yaml.safe_dump(value).strip().removesuffix('...').strip()}"])
+    except ConfigError as exc:
+        if not exc.field_path.startswith(path):
+            return f"named {exc.field_path!r}: {exc}"
+        if not any(w in str(exc) for w in ("range", "not one of", "true or false")):
+            return f"no allowed range / choices in: {exc}"
+        return None
+    return "accepted"
+
+
+def test_every_checked_config_field_rejects_a_bad_value_naming_the_field_and_range():
+    """Every field with a range, choices or a bool type, of every process, through `--set`."""
+    cases = [(p, v) for p, v, optional in _config_cases() if not optional]
+    assert len(cases) > 200
+    wrong = [(p, v, why) for p, v in cases if (why := _try_bad(p, v)) is not None]
+    assert not wrong, wrong
+
+
+@pytest.mark.xfail(strict=True, reason="interfaces/config.py: for an optional field (`float | None`) the union "
+                   "conversion replaces the range error by 'value matches none of (float, NoneType)': the field "
+                   "is named, the allowed range is not")  # fmt: skip
+def test_optional_config_fields_name_the_allowed_range_too():
+    cases = [(p, v) for p, v, optional in _config_cases() if optional]
+    assert cases
+    wrong = [(p, v, why) for p, v in cases if (why := _try_bad(p, v)) is not None]
+    assert all("matches none" not in why for _, _, why in wrong) and not wrong, wrong
+
+
+def _cli(args: list[str], timeout_s: float = 20.0) -> tuple[int | None, str]:
+    env = dict(os.environ, PYTHONPATH=str(REPO_ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    p = subprocess.Popen([sys.executable, "-m", "interfaces.cli", *args], cwd=REPO_ROOT, env=env,
+                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)  # fmt: skip
+    try:
+        out, _ = p.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        p.kill()
+        out, _ = p.communicate()
+        return None, out
+    return p.returncode, out
+
+
+def test_cli_config_override_out_of_range_exits_2_naming_field_and_range():
+    rc, out = _cli(["plant", "--standalone", "--set", "plant.faults.hazcam_drop_p=1.5"])
+    assert rc == 2 and "plant.faults.hazcam_drop_p" in out and "[0.0, 1.0]" in out, out
+
+
+@pytest.mark.xfail(strict=True, reason="CLI numbers are not range-checked: rdv plant --duration-s -1 / "
+                   "--ack-timeout-s -1, rdv flight --duration-s -1 and rdv record --duration-s -1 run "
+                   "(sim_plant/main.py, flight/main.py, replay/record.py)")  # fmt: skip
+@pytest.mark.parametrize("args", [
+    ["plant", "--standalone", "--duration-s", "-1"],
+    ["plant", "--standalone", "--duration-s", "1", "--ack-timeout-s", "-1"],
+    ["flight", "--duration-s", "-1", "--connect", "tcp/127.0.0.1:9"],
+    ["record", "--duration-s", "-1", "--out", "{tmp}/x.mcap"],
+])  # fmt: skip
+def test_cli_numbers_out_of_range_exit_2_naming_the_option(args, tmp_path):
+    args = [a.replace("{tmp}", str(tmp_path)) for a in args]
+    opt = next(a for a in args if a.startswith("--") and a.endswith("-s") and args[args.index(a) + 1] == "-1")
+    rc, out = _cli(args, timeout_s=15.0)
+    assert rc == 2 and opt in out, (rc, out[-500:])
