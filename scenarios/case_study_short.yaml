@@ -3,7 +3,7 @@
 name: case_study_short
 seed: 7
 clock: lockstep            # lockstep (deterministic, faster than real time) or realtime
-duration_s: 330.0          # [s] plant end (flight ends the run at MATED + 10 s)
+duration_s: 420.0          # [s] plant end (flight ends the run at MATED + 10 s)
 bus:
   heartbeat_period_s: 0.1  # [s]
 timing:
@@ -30,7 +30,9 @@ flight:
     # SLAM's Target pose refined against the known geometry at each keyframe (SLAM alone: 5-9 cm
     # CoM and ~10 deg attitude error against truth, which no 5 cm mating tolerance survives).
     model_refinement: true
-    reference_update_gain: 1.0   # each (refined) estimate re-anchors the reference (the paper)
+    # Online updates through a constant-gain filter (gain 0.3: each reference jump ~0.3 of the
+    # innovation; lag ~3 s on the small remaining rate error); 1.0 = raw updates (the paper).
+    reference_update_gain: 0.3
   coordinator:
     observe_s: 60.0        # [s] shortened (paper: 120 s)
     auto_start: false      # ground sends START (ground.mission.start_at_s)

@@ -72,6 +72,7 @@ class EstimationTask:
         self._rng = np.random.default_rng(0)
         self.model_refinement = model_refinement
         self.refinement: dict | None = None  # the last accepted model fit (for events and tests)
+        self._last_fit = None
 
     def add_imu(self, t_ns: int, a_C, w_C) -> None:
         self.slam.add_imu(t_ns, a_C, w_C)
@@ -177,8 +178,15 @@ class EstimationTask:
         F = self.R_TP @ AXIS_FLIPS[self.flip] @ self.R_TP.T
         p = (np.vstack(self._fit_pts_G) @ self._fit_R_GT) @ F  # points in the chosen T
         fit = refine_to_geometry(self.geom, p)
+        events = []
         if fit is None:
-            return est, ["model refinement refused: poor fit to the Target geometry"]
+            if self._last_fit is None:
+                return est, ["model refinement refused: poor fit to the Target geometry"]
+            # The correction of SLAM's frame changes slowly: keep the last accepted one (SLAM's raw
+            # pose is ~10 deg / 5 cm off, and switching to it and back would jump the reference).
+            fit = self._last_fit
+            events.append("model refinement refused: poor fit; the last accepted correction is kept")
+        self._last_fit = fit
         R_c, t_c, cov_th, rms = fit
         R_WT = Rotation.from_quat(est.q_WT).as_matrix() @ R_c.T
         p_WT = np.asarray(est.p_WT, float) - R_WT @ t_c
@@ -186,7 +194,7 @@ class EstimationTask:
                                t_c=t_c, rms_m=rms)  # fmt: skip
         out = replace(est, q_WT=Rotation.from_matrix(R_WT).as_quat(), p_WT=p_WT, w_T=R_c @ est.w_T,
                       Sigma_q=4.0 * cov_th, Sigma_w=R_c @ est.Sigma_w @ R_c.T)  # fmt: skip
-        return out, []
+        return out, events
 
     def _flipped(self, est: TargetEstimate) -> TargetEstimate:
         if self.flip == 0:
