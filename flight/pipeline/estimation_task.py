@@ -24,6 +24,7 @@ N_FIT_CLOUDS = 5  # keyframe clouds kept (in G) for the principal-axis sign choi
 N_FIT_POINTS = 400  # points per cloud used for it
 FIT_CLIP_M = 0.3  # [m] point-to-surface distances clipped here (a point far off counts, not unboundedly)
 FIT_HYSTERESIS = 0.3  # the other x sign must fit this much better (relative) to switch
+RATE_FIT_KEYFRAMES = 11  # refined attitudes spanning the rate fit (10 s at 1 Hz keyframes)
 # The 180 deg turns about principal axes that no angular-velocity history can tell apart.
 AXIS_FLIPS = (np.diag([1.0, 1.0, 1.0]), np.diag([1.0, -1.0, -1.0]), np.diag([-1.0, 1.0, -1.0]),
               np.diag([-1.0, -1.0, 1.0]))  # fmt: skip
@@ -73,6 +74,7 @@ class EstimationTask:
         self.model_refinement = model_refinement
         self.refinement: dict | None = None  # the last accepted model fit (for events and tests)
         self._last_fit = None
+        self._att_hist: list[tuple[int, np.ndarray, float]] = []  # refined (t_ns, q_WT, sigma [rad])
 
     def add_imu(self, t_ns: int, a_C, w_C) -> None:
         self.slam.add_imu(t_ns, a_C, w_C)
@@ -188,13 +190,43 @@ class EstimationTask:
             events.append("model refinement refused: poor fit; the last accepted correction is kept")
         self._last_fit = fit
         R_c, t_c, cov_th, rms = fit
+        if events:  # a kept correction: no new attitude information for the rate fit
+            self._att_hist = []
         R_WT = Rotation.from_quat(est.q_WT).as_matrix() @ R_c.T
         p_WT = np.asarray(est.p_WT, float) - R_WT @ t_c
         self.refinement = dict(angle_deg=float(np.degrees(np.linalg.norm(Rotation.from_matrix(R_c).as_rotvec()))),
                                t_c=t_c, rms_m=rms)  # fmt: skip
-        out = replace(est, q_WT=Rotation.from_matrix(R_WT).as_quat(), p_WT=p_WT, w_T=R_c @ est.w_T,
-                      Sigma_q=4.0 * cov_th, Sigma_w=R_c @ est.Sigma_w @ R_c.T)  # fmt: skip
+        w_T, Sigma_w = R_c @ est.w_T, R_c @ est.Sigma_w @ R_c.T
+        q_WT = Rotation.from_matrix(R_WT).as_quat()
+        if not events:
+            self._att_hist.append((int(est.t_ns), q_WT, float(np.sqrt(np.max(np.diag(4.0 * cov_th))))))
+            del self._att_hist[:-RATE_FIT_KEYFRAMES]
+            rf = self._rate_fit(w_T)
+            if rf is not None:
+                w_T, Sigma_w = rf
+        out = replace(est, q_WT=q_WT, p_WT=p_WT, w_T=w_T, Sigma_q=4.0 * cov_th, Sigma_w=Sigma_w)
         return out, events
+
+    def _rate_fit(self, w_guess: np.ndarray):
+        """Rate from the refined attitudes: the torque-free motion from the oldest kept attitude
+        that reaches the newest (shooting, 3 Newton-like steps), propagated to the newest time.
+        Its sigma: the attitude sigmas of both ends over the baseline."""
+        h = self._att_hist
+        if len(h) < RATE_FIT_KEYFRAMES:
+            return None
+        (t0, q0, s0), (t1, q1, s1) = h[0], h[-1]
+        dt = (t1 - t0) * 1e-9
+        if dt <= 0:
+            return None
+        R1 = Rotation.from_quat(q1)
+        w = np.asarray(w_guess, float).copy()
+        for _ in range(3):
+            qs, ws = propagate(q0, w, self.J_T, np.array([0.0, dt]))
+            err = (Rotation.from_quat(qs[-1]).inv() * R1).as_rotvec()  # in T at t1
+            w = w + err / dt  # body rates near constant over the baseline (small correction)
+        qs, ws = propagate(q0, w, self.J_T, np.array([0.0, dt]))
+        s = np.hypot(s0, s1) / dt
+        return ws[-1], np.eye(3) * s * s
 
     def _flipped(self, est: TargetEstimate) -> TargetEstimate:
         if self.flip == 0:

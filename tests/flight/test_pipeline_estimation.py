@@ -90,3 +90,22 @@ def test_model_refinement_refuses_points_that_are_not_the_target():
     task = _task()
     rng = np.random.default_rng(5)
     assert refine_to_geometry(task.geom, rng.uniform(-1.0, 1.0, (800, 3))) is None
+
+
+def test_rate_from_refined_attitudes_beats_the_finite_difference_noise():
+    task = _task()
+    from flight.pipeline.estimation_task import RATE_FIT_KEYFRAMES
+
+    w0 = np.radians([0.0, 3.53, 3.53])  # [rad/s] the case study's tumble
+    t = np.arange(RATE_FIT_KEYFRAMES) * 1.0  # [s]
+    qs, ws = propagate(np.array([0.0, 0.0, 0.0, 1.0]), w0, task.J_T, t)
+    rng = np.random.default_rng(0)
+    sig = np.radians(0.2)  # [rad] attitude noise of each refined keyframe
+    errs = []
+    for _ in range(20):
+        noisy = [(Rotation.from_quat(q) * Rotation.from_rotvec(rng.normal(0, sig, 3))).as_quat() for q in qs]
+        task._att_hist = [(int(ti * 1e9), q, sig) for ti, q in zip(t, noisy, strict=True)]
+        w, S = task._rate_fit(ws[-1] + np.radians([0.3, -0.2, 0.2]))
+        errs.append(np.linalg.norm(w - ws[-1]))
+    assert np.degrees(np.median(errs)) < 0.08  # SLAM's own rate: ~0.2 deg/s per axis
+    assert np.degrees(np.sqrt(S[0, 0])) < 0.05
