@@ -81,9 +81,13 @@ class Run:
     R_GP_final: np.ndarray | None = None
 
 
+GEOMETRY_REFINE_DEG = 0.0  # [deg] --geometry-refine sets it (SlamConfig.geometry_refine_minor_turn_deg)
+
+
 def slam_config(quick: bool) -> SlamConfig:
     return SlamConfig(
         J_T=J_ENVISAT_T,
+        geometry_refine_minor_turn_deg=GEOMETRY_REFINE_DEG,
         graph=GraphConfig(prior_p_WT_m=P_WT_PLACED),
         polhode=PolhodeConfig(min_observation_s=25.0, min_samples=20) if quick else PolhodeConfig(),
     )
@@ -342,7 +346,16 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--from-mcap", action="append", default=[], metavar="FILE", help="recorded session(s)")
     ap.add_argument("--record", metavar="DIR", help="save each live run's decoded inputs to DIR/<scenario>.pkl")
     ap.add_argument("--from-record", action="append", default=[], metavar="FILE", help="replay a --record file")
+    ap.add_argument(
+        "--geometry-refine",
+        type=float,
+        default=0.0,
+        metavar="DEG",
+        help="also refine R_GP's turn about the minor axis by the known geometry within +-DEG (off by default)",
+    )
     args = ap.parse_args(argv)
+    global GEOMETRY_REFINE_DEG
+    GEOMETRY_REFINE_DEG = float(args.geometry_refine)
 
     def log(s: str) -> None:
         print(s, file=sys.stderr)

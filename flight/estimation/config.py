@@ -163,6 +163,12 @@ class SlamConfig:
     geometry_file: str = field(default="", metadata={"units": ""})  # "" = assets/target_envisat.yaml
     geometry_t_GT_prior: bool = True
     geometry_clip_m: float = field(default=0.05, metadata=pos("m"))  # point-to-surface truncation
+    # a new polhode result whose surface cost exceeds this multiple of the axes in use is rejected
+    geometry_reject_ratio: float = field(default=1.3, metadata=within(1.0, None, ""))
+    # OFF by default (it would make the geometry an estimator of R_GP, beyond the disambiguation
+    # and check it is declared as): > 0 searches the turn of R_GP about the minor principal axis
+    # (which a near-symmetric J2 ~ J3 leaves weakly determined by the polhode) within +- this
+    geometry_refine_minor_turn_deg: float = field(default=0.0, metadata=nonneg("deg"))
 
     def validate(self) -> None:
         if self.J_T is not None:

@@ -111,3 +111,40 @@ def resolve_with_geometry(
         return GeometryFit(False, "translation not determined by the geometry", costs=costs)
     cov = 0.5 * (cov + cov.T) + np.eye(3) * 0.01**2
     return GeometryFit(True, "", v, R_GT, t, cov, costs, rmse)
+
+
+def refine_minor_axis_turn(
+    geom: TargetGeometry,
+    p_G: np.ndarray,
+    R_GP: np.ndarray,
+    R_TP: np.ndarray,
+    t0_GT: np.ndarray,
+    max_deg: float,
+    clip_m: float = 0.05,
+    max_points: int = 1000,
+) -> tuple[np.ndarray, float, GeometryFit]:
+    """OPTIONAL (off by default, see SlamConfig.geometry_refine_minor_turn_deg): the turn theta of
+    R_GP about its first (minor) axis within +-max_deg that best places the map on the known
+    surface, coarse-to-fine; returns (R_GP Rx(theta), theta [rad], the fit there)."""
+    p_G = np.asarray(p_G, float)
+    if len(p_G) > max_points:
+        p_G = p_G[np.random.default_rng(0).choice(len(p_G), max_points, replace=False)]
+
+    def rx(th):
+        c, s = np.cos(th), np.sin(th)
+        return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+    def cost(th):
+        t, c, _, _ = fit_translation(geom, p_G, R_GP @ rx(th) @ R_TP.T, t0_GT, clip_m, iters=8)
+        return c
+
+    best, lim = 0.0, np.radians(max_deg)
+    for step in (lim / 3.0, lim / 12.0, lim / 48.0):
+        grid = best + step * np.arange(-3, 4)
+        grid = grid[np.abs(grid) <= lim + 1e-12]
+        best = float(grid[int(np.argmin([cost(th) for th in grid]))])
+    R = R_GP @ rx(best)
+    R_GT = R @ R_TP.T
+    t, c, info, rmse = fit_translation(geom, np.asarray(p_G), R_GT, t0_GT, clip_m)
+    cov = 50.0 * rmse**2 * np.linalg.inv(info + 1e-12 * np.eye(3)) + np.eye(3) * 0.01**2
+    return R, best, GeometryFit(True, "", 0, R_GT, t, 0.5 * (cov + cov.T), np.array([c, np.nan, np.nan, np.nan]), rmse)

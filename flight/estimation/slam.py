@@ -412,8 +412,8 @@ class Slam:
             res.R_GP, s0, s1 = refine_with_momentum(res.R_GP, R_WG, w_G, self.J_T)
             res.R_GP = _sign_convention(res.R_GP, w_G)
             self._events.append(f"principal axes refined by momentum conservation: spread {s0:.3f} -> {s1:.3f}")
-        if res.ok and not res.degenerate and self.geom is not None:
-            self._check_geometry(res)
+        if res.ok and not res.degenerate and self.geom is not None and not self._check_geometry(res):
+            return
         if res.ok and not res.degenerate:
             if self.axes is None:
                 self._events.append("principal axes found: Target estimate snaps from G to T")
@@ -421,32 +421,49 @@ class Slam:
         elif self.axes is None:
             self._events.append(f"principal axes not yet found: {res.reason}")
 
-    def _check_geometry(self, res: PolhodeResult) -> None:
-        """Sign convention of R_GP (and a t_GT prior) from the known geometry: geometry_check.py."""
-        from flight.estimation.geometry_check import resolve_with_geometry
+    def _check_geometry(self, res: PolhodeResult) -> bool:
+        """Sign convention of R_GP (and a t_GT prior) from the known geometry: geometry_check.py.
+
+        Also a check: a new polhode result that places the map on the known surface clearly worse
+        than the axes in use (re-fitted on the same map) is rejected (False; the old axes stay)."""
+        from flight.estimation.geometry_check import refine_minor_axis_turn, resolve_with_geometry
         from flight.estimation.graph import K_TGT
         from flight.estimation.polhode import KLEIN
 
         tmap = self.front.map
         if tmap is None or len(tmap) < 50:
-            return
+            return True
+        pts = np.asarray(tmap.pcd.points)
         t0 = self.graph.estimate.atPoint3(K_TGT)
-        fit = resolve_with_geometry(
-            self.geom, np.asarray(tmap.pcd.points), res.R_GP, self.R_TP, t0, clip_m=self.cfg.geometry_clip_m
-        )
-        self.geometry_fit = fit
+        clip = self.cfg.geometry_clip_m
+        fit = resolve_with_geometry(self.geom, pts, res.R_GP, self.R_TP, t0, clip_m=clip)
         if not fit.ok:
             self._events.append(f"known geometry check failed: {fit.reason}")
-            return
+            return True
+        if self.axes is not None:
+            cur = resolve_with_geometry(self.geom, pts, self.axes.R_GP, self.R_TP, t0, clip_m=clip)
+            if cur.ok and fit.costs[fit.variant] > self.cfg.geometry_reject_ratio * cur.costs[cur.variant]:
+                self._events.append(
+                    f"polhode result rejected by the known geometry: surface cost {fit.costs[fit.variant]:.4f} m "
+                    f"vs {cur.costs[cur.variant]:.4f} m of the axes in use"
+                )
+                return False
         K = KLEIN[fit.variant]
         res.R_GP = res.R_GP @ K
         res.cov_R_GP = K.T @ res.cov_R_GP @ K
+        if self.cfg.geometry_refine_minor_turn_deg > 0:
+            res.R_GP, th, fit = refine_minor_axis_turn(
+                self.geom, pts, res.R_GP, self.R_TP, fit.t_GT, self.cfg.geometry_refine_minor_turn_deg, clip
+            )
+            self._events.append(f"minor-axis turn of R_GP refined by the known geometry: {np.degrees(th):.2f} deg")
+        self.geometry_fit = fit
         self._events.append(
             f"principal-axis signs by the known geometry: variant {fit.variant}, costs [m] "
             f"{np.round(fit.costs, 4).tolist()}, t_GT {np.round(fit.t_GT, 3).tolist()} m, rmse {fit.rmse_m:.4f} m"
         )
         if self.cfg.geometry_t_GT_prior:
             self.graph.set_t_GT_prior(fit.t_GT, fit.cov_t_GT)
+        return True
 
     def _target(self, est: GraphEstimate) -> TargetEstimate | None:
         if est.R_WG is None:

@@ -67,3 +67,21 @@ def test_geometry_resolves_the_sign_variant_and_t_GT():
 def test_geometry_check_needs_points():
     fit = resolve_with_geometry(load_geometry(), np.zeros((10, 3)), np.eye(3), np.eye(3), np.zeros(3))
     assert not fit.ok and "map points" in fit.reason
+
+
+def test_optional_minor_axis_turn_is_recovered():
+    """The polhode leaves the turn about the minor axis weak when J2 ~ J3; the optional refinement
+    (off by default) finds a 6 deg error of that turn from the known surface."""
+    from flight.estimation.geometry_check import refine_minor_axis_turn
+
+    geom = load_geometry()
+    R_TP = _R_TP()
+    R_TG = Rotation.from_rotvec([-0.2, 0.5, 1.1]).as_matrix()
+    t_GT = np.array([-0.04, 0.01, 0.12])  # [m]
+    p_G = _map_points(R_TG, t_GT, n=8)
+    R_GP_true = R_TG.T @ R_TP
+    R_GP = R_GP_true @ Rotation.from_rotvec([np.radians(6.0), 0.0, 0.0]).as_matrix()
+    R, th, fit = refine_minor_axis_turn(geom, p_G, R_GP, R_TP, np.zeros(3), 15.0)
+    err = np.degrees(Rotation.from_matrix(R_GP_true.T @ R).magnitude())
+    assert err < 1.5 and abs(np.degrees(th) + 6.0) < 1.5, (err, np.degrees(th))
+    assert np.linalg.norm(fit.t_GT - t_GT) < 0.03
