@@ -72,12 +72,16 @@ class Rig:
 
     def __init__(self, duration_s: float = 60.0, plant: list[str] | None = None, flight: list[str] | None = None,
                  plant_args: list[str] | None = None, flight_args: list[str] | None = None,
-                 recorder: bool = False, raw_observer: bool = False, start_flight: bool = True):  # fmt: skip
+                 recorder: bool = False, raw_observer: bool = False, start_flight: bool = True,
+                 scenario: str | None = None, ground: bool = False):  # fmt: skip
         self.dir = Path(tempfile.mkdtemp(prefix="rdv-faults-"))
         self.ep = free_local_endpoint()
         self.duration_s = duration_s
-        self.plant_sets = PLANT + list(plant or [])
-        self.flight_sets = FLIGHT + list(flight or [])
+        # a named scenario runs as configured; the default one with the placeholder flight
+        self.scenario = ["--scenario", str(REPO_ROOT / scenario)] if scenario else []
+        self.plant_sets = ([] if scenario else PLANT) + list(plant or [])
+        self.flight_sets = ([] if scenario else FLIGHT) + list(flight or [])
+        self.want_ground = ground
         self.plant_args = list(plant_args or [])
         self.flight_args = list(flight_args or [])
         self.want_recorder = recorder
@@ -104,7 +108,7 @@ class Rig:
         return [a for v in values for a in ("--set", v)]
 
     def start(self) -> Rig:
-        self._spawn("plant", ["--listen", self.ep, "--duration-s", str(self.duration_s),
+        self._spawn("plant", ["--listen", self.ep, "--duration-s", str(self.duration_s), *self.scenario,
                               *self._sets(self.plant_sets), *self.plant_args])  # fmt: skip
         deadline = time.monotonic() + 60.0
         while self.bus is None:
@@ -120,16 +124,19 @@ class Rig:
             self.bus.subscribe_raw("rdv/@v1/**", self._raw)
         assert self.bus.wait_for_peer("plant", 60.0), self.log("plant")
         if self.want_recorder:
-            self._spawn("record", ["--connect", self.ep, "--out", str(self.session_file),
+            self._spawn("record", ["--connect", self.ep, "--out", str(self.session_file), *self.scenario,
                                    "--set", "recorder.flush_period_s=0.5"])  # fmt: skip
             assert self.bus.wait_for_peer("recorder", 60.0), self.log("record")
+        if self.want_ground:
+            self._spawn("ground", ["--connect", self.ep, *self.scenario])
+            assert self.bus.wait_for_peer("ground", 60.0), self.log("ground")
         time.sleep(0.5)  # subscriptions reach the plant before flight makes it start
         if self.start_flight:
             self.launch_flight()
         return self
 
     def launch_flight(self) -> None:
-        self._spawn("flight", ["--connect", self.ep, *self._sets(self.flight_sets), *self.flight_args])
+        self._spawn("flight", ["--connect", self.ep, *self.scenario, *self._sets(self.flight_sets), *self.flight_args])
 
     def signal(self, name: str, sig: int) -> float:
         """Send `sig` to one of our processes (by its pid); returns the host monotonic time [s]."""
@@ -554,19 +561,75 @@ def test_newer_major_version_one_event_and_arming_refused():
     assert status and not status[-1].armed
 
 
-# ==================================================================== 3, 6: need the approach phase
+# ==================================================================== 3, 6: the pipeline (slow)
+SHORT = "scenarios/case_study_short.yaml"
+BOUND = msgs.MissionState.MISSION_BOUND
+
+
+def _clock_stalled(rig: Rig, after_code: str, stall_s: float) -> bool:
+    """True once `after_code` was seen from flight and the plant clock has then stood still for stall_s."""
+    ev = rig.snapshot("flight_events")
+    t0 = next((w for w, m in ev if m.code == after_code), None)
+    clock = rig.snapshot("clock")
+    return t0 is not None and bool(clock) and clock[-1][0] > t0 and time.monotonic() - clock[-1][0] > stall_s
+
+
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=False, reason="needs the full pipeline run to the BOUND phase (minutes of sim time); run by rdv bench faults"
-)
 def test_kill_ground_during_ucbound_query_flight_takes_declared_fallback():
-    pytest.fail("not implemented in this scenario set yet")
+    # In lockstep flight asks ground inside a tick, so the plant clock stands still while ground
+    # computes; flight publishes its BOUND events only after the answer. Ground is killed at the
+    # first clock stall after the plan request (the query, or the tick just before it).
+    # flight waits bound.timeout_s (wall) for the reply: shortened so the run stays bounded.
+    timeout_s = 5.0
+    with Rig(duration_s=330.0, scenario=SHORT, ground=True,
+             flight=[f"flight.pipeline.bound.timeout_s={timeout_s}"]) as rig:  # fmt: skip
+        rig.wait_until(lambda: _clock_stalled(rig, "PLAN_REQUESTED", 0.3) or BOUND in rig.states()
+                       or rig.procs["flight"].poll() is not None, 900.0, "the bound query")  # fmt: skip
+        assert BOUND not in rig.states(), "ground answered before it could be killed"
+        t_kill = rig.signal("ground", signal.SIGKILL)
+        rig.wait_until(lambda: {"BOUND_FALLBACK", "BOUND_FAILED", "BOUND_READY"} & set(rig.flight_codes()), 120.0,
+                       "flight's answer to the missing bound")  # fmt: skip
+        t_answer = time.monotonic()
+        rig.wait_until(lambda: rig.states()[-1] != BOUND, 60.0, "leaving BOUND")
+        time.sleep(2.0)
+        ev = [m for _, m in rig.snapshot("flight_events")]
+        alive = rig.procs["flight"].poll() is None and rig.procs["plant"].poll() is None
+    codes = [m.code for m in ev]
+    assert "BOUND_REQUESTED" in codes
+    i = codes.index("BOUND_FALLBACK") if "BOUND_FALLBACK" in codes else None
+    assert i is not None, codes  # the declared fallback: the configured conservative w_max
+    nxt = _first(ev[i:], lambda m: m.code in ("BOUND_READY", "TUBE_INFEASIBLE", "BOUND_LATE"))
+    assert nxt is not None and (nxt.code != "BOUND_READY" or nxt.data.get("bound_source") == "fallback"), codes
+    assert t_answer - t_kill <= timeout_s + 5.0, t_answer - t_kill  # the reply timeout, not a hang
+    assert alive
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=False, reason="needs the full approach run with plant.faults; run by rdv bench faults")
-def test_sensor_faults_during_approach_degraded_estimator_no_keepout_violation():
-    pytest.fail("not implemented in this scenario set yet")
+def test_sensor_faults_during_approach_degraded_no_keepout_violation_every_fault_an_event():
+    from flight.config import SafetyConfig
+
+    faults = ["plant.faults.hazcam_drop_p=0.3", "plant.faults.imu_stuck_at_s=150.0", "plant.faults.imu_stuck_for_s=2.0",
+              "plant.faults.nan_burst_at_s=[100.0,160.0,200.0]", "plant.faults.nan_burst_ticks=5",
+              "plant.faults.nan_sensors=[imu,localization]", "plant.faults.delay_s=0.2",
+              "plant.faults.delay_from_s=140.0", "plant.faults.delay_until_s=190.0"]  # fmt: skip
+    with Rig(duration_s=330.0, scenario=SHORT, ground=True, recorder=True, plant=faults) as rig:
+        rig.procs["plant"].wait(timeout=1500)
+        rig.procs["flight"].wait(timeout=60)
+        time.sleep(0.5)
+        pev = [m for _, m in rig.snapshot("plant_events")]
+        fev = [m for _, m in rig.snapshot("flight_events")]
+        truth = [m for _, m in rig.snapshot("truth")]
+    kinds = {m.code for m in pev if m.code.startswith("FAULT_")}
+    assert {"FAULT_HAZCAM_DROP", "FAULT_IMU_STUCK_BEGIN", "FAULT_NAN_BURST_BEGIN", "FAULT_DELAY_BEGIN"} <= kinds, kinds
+    drops = sum(m.code == "FAULT_HAZCAM_DROP" for m in pev)
+    assert drops > 0.2 * 5 * truth[-1].header.t_sample_ns / NS  # ~30 % of the 5 Hz frames, each an event
+    # the estimator reports degraded (a degraded/lost estimate or a fault event from flight)
+    degraded = [m for m in fev if m.code.startswith("TRIP_") or "DEGRADED" in m.code or "LOST" in m.code]
+    assert degraded, sorted({m.code for m in fev})
+    # completed or aborted, never closer to the Target centre than the approach keep-out radius
+    r = SafetyConfig().approach_keepout_radius_m
+    d = min(np.linalg.norm(np3(m.p_WC) - np3(m.p_WT)) for m in truth)
+    assert d >= r and not any(m.collision_target for m in truth), d
 
 
 # ==================================================================== bad input: config and CLI
