@@ -121,18 +121,18 @@ def _mutate(data: bytes, rng: np.random.Generator, corpus: list[bytes]) -> bytes
                 i = int(rng.integers(len(b)))
                 b[i] ^= 1 << int(rng.integers(8))
         elif op == 1 and b:  # truncate
-            del b[int(rng.integers(len(b))):]
+            del b[int(rng.integers(len(b))) :]
         elif op == 2:  # insert random bytes
             i = int(rng.integers(len(b) + 1))
             b[i:i] = rng.bytes(int(rng.integers(1, 16)))
         elif op == 3 and b:  # overwrite a run
             i = int(rng.integers(len(b)))
             n = int(rng.integers(1, 16))
-            b[i:i + n] = rng.bytes(n)
+            b[i : i + n] = rng.bytes(n)
         elif op == 4:  # splice with another message
             other = corpus[int(rng.integers(len(corpus)))]
             cut = int(rng.integers(len(b) + 1))
-            b = b[:cut] + other[int(rng.integers(len(other) + 1)):]
+            b = b[:cut] + other[int(rng.integers(len(other) + 1)) :]
         elif op == 5 and len(b) >= msgs.ENVELOPE_SIZE:  # envelope: major/minor/type id bytes
             b[int(rng.integers(3, msgs.ENVELOPE_SIZE))] = int(rng.integers(256))
         elif op == 6 and b:  # huge varint length prefix at a random spot

@@ -57,6 +57,7 @@ class Seen:
     nav: list[tuple[float, msgs.ChaserNav]] = field(default_factory=list)
     plant_hb: list[tuple[float, msgs.Heartbeat]] = field(default_factory=list)
     flight_hb: list[tuple[float, msgs.Heartbeat]] = field(default_factory=list)
+    target: list[tuple[float, msgs.TargetEstimate]] = field(default_factory=list)
     raw: list[tuple[float, str, str, int]] = field(default_factory=list)  # (wall, key, source, seq)
 
 
@@ -67,7 +68,7 @@ class Rig:
         "plant/truth": "truth", "plant/clock": "clock", "flight/pmc_cmd": "pmc_cmd",
         "plant/pmc_telemetry": "pmc_tel", "plant/events": "plant_events", "flight/events": "flight_events",
         "flight/status": "status", "flight/nav": "nav", "plant/heartbeat": "plant_hb",
-        "flight/heartbeat": "flight_hb",
+        "flight/heartbeat": "flight_hb", "flight/target_estimate": "target",
     }  # fmt: skip
 
     def __init__(self, duration_s: float = 60.0, plant: list[str] | None = None, flight: list[str] | None = None,
@@ -576,10 +577,11 @@ def _clock_stalled(rig: Rig, after_code: str, stall_s: float) -> bool:
 
 @pytest.mark.slow
 def test_kill_ground_during_ucbound_query_flight_takes_declared_fallback():
-    # In lockstep flight asks ground inside a tick, so the plant clock stands still while ground
-    # computes; flight publishes its BOUND events only after the answer. Ground is killed at the
-    # first clock stall after the plan request (the query, or the tick just before it).
-    # flight waits bound.timeout_s (wall) for the reply: shortened so the run stays bounded.
+    # In lockstep flight asks ground inside a tick, so the plant clock stands still while it
+    # waits; flight publishes its BOUND events only after the answer, so the query cannot be seen
+    # from outside before it ends. Ground is killed at the first clock stall after the plan request
+    # (measured: the planner's solve, some 60 s of sim time before the query), so the query finds
+    # ground gone. Flight waits bound.timeout_s (wall; shortened) and takes its declared fallback.
     timeout_s = 5.0
     with Rig(duration_s=330.0, scenario=SHORT, ground=True,
              flight=[f"flight.pipeline.bound.timeout_s={timeout_s}"]) as rig:  # fmt: skip
@@ -590,6 +592,7 @@ def test_kill_ground_during_ucbound_query_flight_takes_declared_fallback():
         rig.wait_until(lambda: {"BOUND_FALLBACK", "BOUND_FAILED", "BOUND_READY"} & set(rig.flight_codes()), 120.0,
                        "flight's answer to the missing bound")  # fmt: skip
         t_answer = time.monotonic()
+        clock_w = np.array([w for w, _ in rig.snapshot("clock") if t_kill <= w <= t_answer])
         rig.wait_until(lambda: rig.states()[-1] != BOUND, 60.0, "leaving BOUND")
         time.sleep(2.0)
         ev = [m for _, m in rig.snapshot("flight_events")]
@@ -600,7 +603,9 @@ def test_kill_ground_during_ucbound_query_flight_takes_declared_fallback():
     assert i is not None, codes  # the declared fallback: the configured conservative w_max
     nxt = _first(ev[i:], lambda m: m.code in ("BOUND_READY", "TUBE_INFEASIBLE", "BOUND_LATE"))
     assert nxt is not None and (nxt.code != "BOUND_READY" or nxt.data.get("bound_source") == "fallback"), codes
-    assert t_answer - t_kill <= timeout_s + 5.0, t_answer - t_kill  # the reply timeout, not a hang
+    # flight blocked for its reply timeout (the longest clock stall before its answer), not a hang
+    stall = float(np.max(np.diff(np.r_[clock_w, t_answer]))) if clock_w.size else t_answer - t_kill
+    assert timeout_s - 0.5 <= stall <= timeout_s + 5.0, stall
     assert alive
 
 
@@ -619,13 +624,16 @@ def test_sensor_faults_during_approach_degraded_no_keepout_violation_every_fault
         pev = [m for _, m in rig.snapshot("plant_events")]
         fev = [m for _, m in rig.snapshot("flight_events")]
         truth = [m for _, m in rig.snapshot("truth")]
+        health = [(m.header.t_sample_ns, m.health) for _, m in rig.snapshot("target")]
+        health += [(m.header.t_sample_ns, m.health) for _, m in rig.snapshot("nav")]
     kinds = {m.code for m in pev if m.code.startswith("FAULT_")}
     assert {"FAULT_HAZCAM_DROP", "FAULT_IMU_STUCK_BEGIN", "FAULT_NAN_BURST_BEGIN", "FAULT_DELAY_BEGIN"} <= kinds, kinds
     drops = sum(m.code == "FAULT_HAZCAM_DROP" for m in pev)
     assert drops > 0.2 * 5 * truth[-1].header.t_sample_ns / NS  # ~30 % of the 5 Hz frames, each an event
-    # the estimator reports degraded (a degraded/lost estimate or a fault event from flight)
-    degraded = [m for m in fev if m.code.startswith("TRIP_") or "DEGRADED" in m.code or "LOST" in m.code]
-    assert degraded, sorted({m.code for m in fev})
+    # the estimators report degraded: a Target estimate or Chaser navigation not VALID after a fault
+    t_fault = min(m.header.t_sample_ns for m in pev if m.code.startswith("FAULT_"))
+    bad = [h for t, h in health if t >= t_fault and h in (msgs.Health.HEALTH_DEGRADED, msgs.Health.HEALTH_LOST)]
+    assert bad, (sorted({h for _, h in health}), sorted({m.code for m in fev}))
     # completed or aborted, never closer to the Target centre than the approach keep-out radius
     r = SafetyConfig().approach_keepout_radius_m
     d = min(np.linalg.norm(np3(m.p_WC) - np3(m.p_WT)) for m in truth)
