@@ -418,6 +418,10 @@ class FlightExecutive:
         c = self.coord
         nav: NavEstimate | None = self.sched.output("nav")
         tgt = self._target()
+        if nav is None and c.state == State.IDLE:
+            # Before the first localization fix (~2 Hz) nothing moves and no estimate is expected:
+            # the monitor's "no estimate since start" clock starts when the first one is due.
+            self.monitor._t0_ns = t_ns
         return SafetyInputs(
             nav_t_ns=None if nav is None else nav.t_ns,
             p_WC=None if nav is None else nav.p_WC,
