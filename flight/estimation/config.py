@@ -68,6 +68,7 @@ class RegistrationConfig:
     # registered clouds); keyframe-to-keyframe registration is the fallback
     scan_to_map: bool = True
     map_voxel_m: float = field(default=0.01, metadata=pos("m"))
+    map_icp_voxel_m: float = field(default=0.02, metadata=nonneg("m"))  # source thinning for scan-to-map ICP
     max_keyframes_kept: int = field(default=400, metadata=within(1, None, ""))
     # neighbouring points share normals (estimated over ~3 voxels), so ICP residuals are not
     # independent: the information-based covariance is inflated by this factor

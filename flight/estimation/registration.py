@@ -461,8 +461,12 @@ class TargetMap:
 def register_to_map(
     frame: Frame, tmap: TargetMap, T0_GH: np.ndarray, cfg: RegistrationConfig, hazcam: HazCamConfig
 ) -> RegResult:
-    """ICP of a cloud (H) onto the map (G) from the predicted pose T0_GH: returns T_GH (x_G = T x_H)."""
-    r = icp_refine(frame, tmap.as_frame(), T0_GH, cfg, hazcam)
+    """ICP of a cloud (H) onto the map (G) from the predicted pose T0_GH: returns T_GH (x_G = T x_H).
+    The source is thinned to `map_icp_voxel_m` (the dense map carries the surface detail)."""
+    src = frame
+    if cfg.map_icp_voxel_m > cfg.icp_voxel_m:
+        src = Frame(frame.t_ns, frame.pcd.voxel_down_sample(cfg.map_icp_voxel_m), frame.centroid_H, frame.n_raw)
+    r = icp_refine(src, tmap.as_frame(), T0_GH, cfg, hazcam)
     r.method = "map"
     if r.ok:
         jump = np.degrees(rotation_angle(T0_GH[:3, :3].T @ r.T[:3, :3]))
