@@ -33,6 +33,12 @@ flight:
     # Online updates through a constant-gain filter (gain 0.3: each reference jump ~0.3 of the
     # innovation; lag ~3 s on the small remaining rate error); 1.0 = raw updates (the paper).
     reference_update_gain: 0.3
+  mpc:
+    tube:
+      # Ancillary gain: the paper's R = 1000 gives K ~ 0.03 N/m, which leaves the Chaser ~7 cm off
+      # the MP under mN-level force biases (measured); R = 30 gives ~0.18 N/m with a feasible
+      # tightening for the case study's 3-sigma bound (margin ~0.12).
+      R_diag: [30.0, 30.0, 30.0]
   coordinator:
     observe_s: 120.0       # [s] paper 4.4.2
     auto_start: false      # ground sends START (ground.mission.start_at_s)
