@@ -158,6 +158,11 @@ class SlamConfig:
     polhode: PolhodeConfig = field(default_factory=PolhodeConfig)
     J_T: tuple[float, ...] | None = field(default=None, metadata={"units": "kg m^2"})  # 9 entries row-major, or None
     lost_after_s: float = field(default=5.0, metadata=pos("s"))  # no accepted ToF this long: lost
+    # polhode analysis in a worker thread, applied this many keyframes later (0 = in the keyframe).
+    # Off by default: measured on plant data, two replays of the same inputs with 2 gave slightly
+    # different estimates (Target attitude medians 3.7 vs 2.7 deg; the cause, presumably thread
+    # scheduling inside the native libraries, is not found), while 0 replays bit for bit.
+    polhode_join_keyframes: int = field(default=0, metadata=within(0, None, "keyframes"))
     # Known Target geometry (geometry_check.py, a declared departure from the paper): resolves the
     # 180 deg sign ambiguity of R_GP and gives a prior on t_GT. Needs J_T (T is defined by it).
     use_known_geometry: bool = True

@@ -110,6 +110,8 @@ class Slam:
                     f"known Target geometry not loaded ({type(exc).__name__}: {exc}); signs by convention"
                 )
         self._last_polhode_k = -(10**9)
+        self._pending = None  # (keyframe to apply at, future) of a polhode analysis in the worker
+        self._executor = None
         self.counters = dict(
             imu_rejected=0,
             imu_gaps=0,
@@ -348,6 +350,7 @@ class Slam:
         self.axes = None
         self._first_tof_ns = None
         self._last_polhode_k = -(10**9)
+        self._pending = None  # a running analysis of the old G frame is dropped
         self._init = None
         last = self.last_output
         if last is not None:
@@ -397,57 +400,110 @@ class Slam:
         )
 
     def _maybe_polhode(self, est: GraphEstimate) -> None:
+        """Every 10 keyframes after `min_observation_s`: the polhode analysis (and the known-geometry
+        check). With `polhode_join_keyframes` n > 0 it runs in a worker thread on a snapshot of
+        its inputs, off the keyframe path (between keyframes the main thread is idle), and its
+        result is applied at keyframe k + n exactly (waiting for it if need be), so the estimate is
+        meant not to depend on host speed (but see SlamConfig.polhode_join_keyframes: measured not
+        bit-exact). n = 0 (default): in the keyframe."""
         pc = self.cfg.polhode
+        if self._pending is not None and est.k >= self._pending[0]:
+            _, fut = self._pending
+            self._pending = None
+            self._apply_polhode(fut.result())
         if self._first_tof_ns is None or (est.t_ns - self._first_tof_ns) * 1e-9 < pc.min_observation_s:
             return
-        if est.k - self._last_polhode_k < 10:
+        if est.k - self._last_polhode_k < 10 or self._pending is not None:
             return
         self._last_polhode_k = est.k
-        t_s, w_G, sigma = self.graph.target_rate_history(pc.rate_baseline)
-        res = principal_axes(
-            t_s, w_G, self.J_T, min_samples=pc.min_samples, max_residual=pc.max_residual, sigma_w=sigma
-        )
-        if res.ok and not res.degenerate and self.J_T is not None:
-            R_WG = self.graph.target_attitude_at_rates(pc.rate_baseline)
-            res.R_GP, s0, s1 = refine_with_momentum(res.R_GP, R_WG, w_G, self.J_T)
-            res.R_GP = _sign_convention(res.R_GP, w_G)
-            self._events.append(f"principal axes refined by momentum conservation: spread {s0:.3f} -> {s1:.3f}")
-        if res.ok and not res.degenerate and self.geom is not None and not self._check_geometry(res):
+        job = self._polhode_inputs()
+        n = int(self.cfg.polhode_join_keyframes)
+        if n <= 0:
+            self._apply_polhode(self._polhode_compute(job))
             return
-        if res.ok and not res.degenerate:
+        if self._executor is None:
+            from concurrent.futures import ThreadPoolExecutor
+
+            self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="polhode")
+        self._pending = (est.k + n, self._executor.submit(self._polhode_compute, job))
+
+    def _polhode_inputs(self) -> dict:
+        from flight.estimation.graph import K_TGT
+
+        pc = self.cfg.polhode
+        t_s, w_G, sigma = self.graph.target_rate_history(pc.rate_baseline)
+        job = dict(t_s=t_s, w_G=w_G, sigma=sigma, R_WG=None, pts=None, t0=None)
+        job["R_axes"] = None if self.axes is None else self.axes.R_GP.copy()
+        if self.J_T is not None:
+            job["R_WG"] = self.graph.target_attitude_at_rates(pc.rate_baseline)
+        if self.geom is not None and self.front.map is not None and len(self.front.map) >= 50:
+            job["pts"] = np.asarray(self.front.map.pcd.points).copy()
+            job["t0"] = np.asarray(self.graph.estimate.atPoint3(K_TGT)).copy()
+        return job
+
+    def _polhode_compute(self, job: dict) -> dict:
+        """Pure: principal axes from the snapshot (no graph or front-end access; thread-safe)."""
+        pc, events = self.cfg.polhode, []
+        out = dict(res=None, events=events, accept=False, fit=None)
+        try:
+            w_G = job["w_G"]
+            res = principal_axes(
+                job["t_s"],
+                w_G,
+                self.J_T,
+                min_samples=pc.min_samples,
+                max_residual=pc.max_residual,
+                sigma_w=job["sigma"],
+            )
+            out["res"] = res
+            if res.ok and not res.degenerate and self.J_T is not None:
+                res.R_GP, s0, s1 = refine_with_momentum(res.R_GP, job["R_WG"], w_G, self.J_T)
+                res.R_GP = _sign_convention(res.R_GP, w_G)
+                events.append(f"principal axes refined by momentum conservation: spread {s0:.3f} -> {s1:.3f}")
+            if res.ok and not res.degenerate:
+                out["accept"] = True
+                if self.geom is not None and job["pts"] is not None:
+                    out["accept"], out["fit"] = self._check_geometry(res, job, events)
+        except Exception as exc:  # noqa: BLE001 - the estimator never raises into the executive
+            events.append(f"polhode analysis error: {type(exc).__name__}: {exc}".splitlines()[0])
+            out["accept"] = False
+        return out
+
+    def _apply_polhode(self, out: dict) -> None:
+        self._events += out["events"]
+        res = out["res"]
+        if out["accept"]:
+            if out["fit"] is not None:
+                self.geometry_fit = out["fit"]
+                if self.cfg.geometry_t_GT_prior:
+                    self.graph.set_t_GT_prior(out["fit"].t_GT, out["fit"].cov_t_GT)
             if self.axes is None:
                 self._events.append("principal axes found: Target estimate snaps from G to T")
             self.axes = res
-        elif self.axes is None:
+        elif self.axes is None and res is not None and not res.ok:
             self._events.append(f"principal axes not yet found: {res.reason}")
 
-    def _check_geometry(self, res: PolhodeResult) -> bool:
-        """Sign convention of R_GP (and a t_GT prior) from the known geometry: geometry_check.py.
+    def _check_geometry(self, res: PolhodeResult, job: dict, events: list) -> tuple[bool, object]:
+        """Sign convention of R_GP (and the t_GT for a prior) from the known geometry: geometry_check.py.
 
         Also a check: a new polhode result that places the map on the known surface clearly worse
         than the axes in use (re-fitted on the same map) is rejected (False; the old axes stay)."""
         from flight.estimation.geometry_check import refine_minor_axis_turn, resolve_with_geometry
-        from flight.estimation.graph import K_TGT
         from flight.estimation.polhode import KLEIN
 
-        tmap = self.front.map
-        if tmap is None or len(tmap) < 50:
-            return True
-        pts = np.asarray(tmap.pcd.points)
-        t0 = self.graph.estimate.atPoint3(K_TGT)
-        clip = self.cfg.geometry_clip_m
+        pts, t0, clip = job["pts"], job["t0"], self.cfg.geometry_clip_m
         fit = resolve_with_geometry(self.geom, pts, res.R_GP, self.R_TP, t0, clip_m=clip)
         if not fit.ok:
-            self._events.append(f"known geometry check failed: {fit.reason}")
-            return True
-        if self.axes is not None:
-            cur = resolve_with_geometry(self.geom, pts, self.axes.R_GP, self.R_TP, t0, clip_m=clip)
+            events.append(f"known geometry check failed: {fit.reason}")
+            return True, None
+        if job["R_axes"] is not None:
+            cur = resolve_with_geometry(self.geom, pts, job["R_axes"], self.R_TP, t0, clip_m=clip)
             if cur.ok and fit.costs[fit.variant] > self.cfg.geometry_reject_ratio * cur.costs[cur.variant]:
-                self._events.append(
+                events.append(
                     f"polhode result rejected by the known geometry: surface cost {fit.costs[fit.variant]:.4f} m "
                     f"vs {cur.costs[cur.variant]:.4f} m of the axes in use"
                 )
-                return False
+                return False, None
         K = KLEIN[fit.variant]
         res.R_GP = res.R_GP @ K
         res.cov_R_GP = K.T @ res.cov_R_GP @ K
@@ -455,15 +511,12 @@ class Slam:
             res.R_GP, th, fit = refine_minor_axis_turn(
                 self.geom, pts, res.R_GP, self.R_TP, fit.t_GT, self.cfg.geometry_refine_minor_turn_deg, clip
             )
-            self._events.append(f"minor-axis turn of R_GP refined by the known geometry: {np.degrees(th):.2f} deg")
-        self.geometry_fit = fit
-        self._events.append(
+            events.append(f"minor-axis turn of R_GP refined by the known geometry: {np.degrees(th):.2f} deg")
+        events.append(
             f"principal-axis signs by the known geometry: variant {fit.variant}, costs [m] "
             f"{np.round(fit.costs, 4).tolist()}, t_GT {np.round(fit.t_GT, 3).tolist()} m, rmse {fit.rmse_m:.4f} m"
         )
-        if self.cfg.geometry_t_GT_prior:
-            self.graph.set_t_GT_prior(fit.t_GT, fit.cov_t_GT)
-        return True
+        return True, fit
 
     def _target(self, est: GraphEstimate) -> TargetEstimate | None:
         if est.R_WG is None:
