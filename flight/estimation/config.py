@@ -169,8 +169,11 @@ class SlamConfig:
     geometry_file: str = field(default="", metadata={"units": ""})  # "" = assets/target_envisat.yaml
     geometry_t_GT_prior: bool = True
     geometry_clip_m: float = field(default=0.05, metadata=pos("m"))  # point-to-surface truncation
-    # a new polhode result whose surface cost exceeds this multiple of the axes in use is rejected
-    geometry_reject_ratio: float = field(default=1.3, metadata=within(1.0, None, ""))
+    # a new polhode result whose surface cost exceeds this multiple of the axes in use is rejected,
+    # and so is one whose best sign variant leaves the map this far from the surface (truncated
+    # mean distance; a map on the right axes sits at ~0.01 m, wrong axes at 0.03-0.04 m, plant data)
+    geometry_reject_ratio: float = field(default=1.05, metadata=within(1.0, None, ""))
+    geometry_accept_cost_m: float = field(default=0.02, metadata=pos("m"))
     # OFF by default (it would make the geometry an estimator of R_GP, beyond the disambiguation
     # and check it is declared as): > 0 searches the turn of R_GP about the minor principal axis
     # (which a near-symmetric J2 ~ J3 leaves weakly determined by the polhode) within +- this

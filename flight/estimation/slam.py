@@ -486,8 +486,10 @@ class Slam:
     def _check_geometry(self, res: PolhodeResult, job: dict, events: list) -> tuple[bool, object]:
         """Sign convention of R_GP (and the t_GT for a prior) from the known geometry: geometry_check.py.
 
-        Also a check: a new polhode result that places the map on the known surface clearly worse
-        than the axes in use (re-fitted on the same map) is rejected (False; the old axes stay)."""
+        Also a check: a new polhode result is rejected (False; the old axes stay) when no sign
+        variant places the map on the known surface (truncated mean distance above
+        `geometry_accept_cost_m`), or when it fits worse than the axes in use re-fitted on the same
+        map (by `geometry_reject_ratio`): of the polhode's answers, the one the geometry confirms best stays."""
         from flight.estimation.geometry_check import refine_minor_axis_turn, resolve_with_geometry
         from flight.estimation.polhode import KLEIN
 
@@ -496,6 +498,12 @@ class Slam:
         if not fit.ok:
             events.append(f"known geometry check failed: {fit.reason}")
             return True, None
+        if fit.costs[fit.variant] > self.cfg.geometry_accept_cost_m:
+            events.append(
+                f"polhode result rejected by the known geometry: no sign variant puts the map on the surface "
+                f"(best cost {fit.costs[fit.variant]:.4f} m > {self.cfg.geometry_accept_cost_m} m)"
+            )
+            return False, None
         if job["R_axes"] is not None:
             cur = resolve_with_geometry(self.geom, pts, job["R_axes"], self.R_TP, t0, clip_m=clip)
             if cur.ok and fit.costs[fit.variant] > self.cfg.geometry_reject_ratio * cur.costs[cur.variant]:
