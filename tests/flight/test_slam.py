@@ -98,9 +98,26 @@ def test_imu_gap_is_bridged_and_counted():
 
 @pytest.mark.slow
 def test_principal_axes_snap_after_the_observation():
+    # the paper's path (no known-geometry check): the polhode's answer is taken as it comes
     sc = Scenario(duration_s=80.0)
-    cfg = SlamConfig(J_T=tuple(sc.J_T.ravel()), polhode=PolhodeConfig(min_observation_s=60.0))
+    cfg = SlamConfig(J_T=tuple(sc.J_T.ravel()), polhode=PolhodeConfig(min_observation_s=60.0), use_known_geometry=False)
     _, outs, _ = _run(sc, cfg)
     events = [ev for o in outs for ev in o.events]
     assert any("principal axes found" in ev for ev in events), events[-5:]
     assert outs[-1].target.frame == "T" and outs[-1].target.axes_found
+
+
+@pytest.mark.slow
+def test_known_geometry_holds_back_axes_it_cannot_confirm():
+    """With the known-geometry check (default), the 20 s-of-tumble polhode answer of this short
+    scenario leaves the map off the known surface under every sign variant (truncated mean
+    distance ~3.5 cm vs ~1 cm for right axes): it is rejected with an event, the estimate stays
+    in G; had it been taken, the Target attitude would be far off."""
+    sc = Scenario(duration_s=80.0)
+    cfg = SlamConfig(J_T=tuple(sc.J_T.ravel()), polhode=PolhodeConfig(min_observation_s=60.0))
+    _, outs, _ = _run(sc, cfg)
+    events = [ev for o in outs for ev in o.events]
+    rejected = [ev for ev in events if "rejected by the known geometry" in ev]
+    found = [ev for ev in events if "principal axes found" in ev]
+    assert rejected and not found, events[-5:]
+    assert outs[-1].target.frame == "G" and not outs[-1].target.axes_found
