@@ -314,6 +314,8 @@ class FlightExecutive:
             (self.nav.add_pose(*s) if s[0] <= cutoff else keep_p.append(s))
         self._imu, self._poses = keep_i, keep_p
         est = self.nav.step(cutoff, coarse=coarse)
+        if est is not None and self.pipe is not None:
+            self.pipe.nav_history.append(est)  # the pipeline places HazCam clouds at their time
         settled = est is not None and float(np.max(est.sigma_p)) <= self.cfg.station_keeping.settle_sigma_m
         if est is not None and self.p_hold_W is None and est.valid and settled:
             self.p_hold_W = est.p_WC.copy()

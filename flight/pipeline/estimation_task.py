@@ -84,8 +84,9 @@ class EstimationTask:
         self._last_cloud = (int(t_ns), cloud_H)
 
     def step(self, t_ns: int, chaser_pose=None) -> EstimationOutput:
-        """`chaser_pose` (p_WC, q_WC): the control navigation's pose, used (when given) to place
-        the cloud's points for the principal-axis sign choice (more accurate than SLAM's)."""
+        """`chaser_pose(t_ns) -> (p_WC, q_WC) | None`: the control navigation's pose at a cloud's
+        time, used (when given) to place its points for the geometry fits (more accurate than
+        SLAM's own Chaser estimate)."""
         out = self.slam.step(t_ns)
         if out is None:
             return EstimationOutput(t_ns, self.target, self.chaser, False)
@@ -118,6 +119,9 @@ class EstimationTask:
         """Target points of this keyframe's cloud, in G (fixed to the Target's body)."""
         lc = self._last_cloud
         if lc is None or (chaser is None and pose is None) or lc[0] != int(est.t_ns):
+            return
+        pose = pose(lc[0]) if callable(pose) else pose
+        if pose is None and chaser is None:
             return
         p_WC, q_WC = (chaser.p_WC, chaser.q_WC) if pose is None else pose
         pts = np.asarray(lc[1], float).reshape(-1, 3)

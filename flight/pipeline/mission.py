@@ -16,6 +16,7 @@ Nothing raises: failures take the coordinator's declared transitions, with an ev
 
 from __future__ import annotations
 
+from collections import deque
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -49,6 +50,7 @@ class MissionPipeline:
         self.p_T_MP = np.asarray(self.planning.planner.geom.p_T_MP, float)
         self.imu: list[tuple[int, np.ndarray, np.ndarray]] = []
         self.clouds: list[tuple[int, Any]] = []  # received, not yet one tick old (bounded)
+        self.nav_history: deque = deque(maxlen=128)  # recent nav estimates (2 s at 62.5 Hz)
         self.outputs: list[tuple[str, Any]] = []  # ("target"|"plan"|"tube", data) for the process
         self.complete = False
         self._axes_reported = False
@@ -103,8 +105,7 @@ class MissionPipeline:
         if ready:
             self.est.add_cloud(*ready[-1])  # SLAM uses the newest cloud per keyframe
         self.clouds = [c for c in self.clouds if c[0] > cutoff]
-        nav = self.ex._fresh_nav(t_ns)
-        out = self.est.step(t_ns, None if nav is None else (nav.p_WC, nav.q_WC))
+        out = self.est.step(t_ns, self._nav_pose_at)
         ex = self.ex
         for e in out.events:
             ex._event("info", "slam", "SLAM", e)
@@ -122,6 +123,16 @@ class MissionPipeline:
         if EstimationTask.usable(tgt):
             return TargetInfo(t_ns, np.asarray(tgt.p_WT, float), np.zeros(3), True, "slam", estimate=tgt)
         return TargetInfo(t_ns, ex.p_WT_prior.copy(), np.zeros(3), True, "prior")
+
+    def _nav_pose_at(self, t_ns: int):
+        """(p_WC, q_WC) of the navigation estimate nearest `t_ns` (None if none within 50 ms)."""
+        best = None
+        for n in self.nav_history:
+            if n.valid and (best is None or abs(n.t_ns - t_ns) < abs(best.t_ns - t_ns)):
+                best = n
+        if best is None or abs(best.t_ns - t_ns) > 50_000_000:
+            return None
+        return best.p_WC, best.q_WC
 
     def _effective_estimate(self):
         info = self.ex.sched.output("slam")
