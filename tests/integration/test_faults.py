@@ -80,8 +80,10 @@ class Rig:
         self.duration_s = duration_s
         # a named scenario runs as configured; the default one with the placeholder flight
         self.scenario = ["--scenario", str(REPO_ROOT / scenario)] if scenario else []
-        self.plant_sets = ([] if scenario else PLANT) + list(plant or [])
-        self.flight_sets = ([] if scenario else FLIGHT) + list(flight or [])
+        # every process waits long enough for the others to start (flight's pipeline imports are slow)
+        self.common = ["bus.connect_timeout_s=120"]
+        self.plant_sets = self.common + ([] if scenario else PLANT) + list(plant or [])
+        self.flight_sets = self.common + ([] if scenario else FLIGHT) + list(flight or [])
         self.want_ground = ground
         self.plant_args = list(plant_args or [])
         self.flight_args = list(flight_args or [])
@@ -126,10 +128,10 @@ class Rig:
         assert self.bus.wait_for_peer("plant", 60.0), self.log("plant")
         if self.want_recorder:
             self._spawn("record", ["--connect", self.ep, "--out", str(self.session_file), *self.scenario,
-                                   "--set", "recorder.flush_period_s=0.5"])  # fmt: skip
+                                   *self._sets(self.common), "--set", "recorder.flush_period_s=0.5"])  # fmt: skip
             assert self.bus.wait_for_peer("recorder", 60.0), self.log("record")
         if self.want_ground:
-            self._spawn("ground", ["--connect", self.ep, *self.scenario])
+            self._spawn("ground", ["--connect", self.ep, *self.scenario, *self._sets(self.common)])
             assert self.bus.wait_for_peer("ground", 60.0), self.log("ground")
         time.sleep(0.5)  # subscriptions reach the plant before flight makes it start
         if self.start_flight:
@@ -586,7 +588,8 @@ def test_kill_ground_during_ucbound_query_flight_takes_declared_fallback():
     with Rig(duration_s=330.0, scenario=SHORT, ground=True,
              flight=[f"flight.pipeline.bound.timeout_s={timeout_s}"]) as rig:  # fmt: skip
         rig.wait_until(lambda: _clock_stalled(rig, "PLAN_REQUESTED", 0.3) or BOUND in rig.states()
-                       or rig.procs["flight"].poll() is not None, 900.0, "the bound query")  # fmt: skip
+                       or any(p.poll() is not None for p in rig.procs.values()), 900.0, "the bound query")  # fmt: skip
+        assert all(p.poll() is None for p in rig.procs.values()), (rig.log("plant"), rig.log("flight"))
         assert BOUND not in rig.states(), "ground answered before it could be killed"
         t_kill = rig.signal("ground", signal.SIGKILL)
         rig.wait_until(lambda: {"BOUND_FALLBACK", "BOUND_FAILED", "BOUND_READY"} & set(rig.flight_codes()), 120.0,
