@@ -89,7 +89,9 @@ def slam_config(quick: bool) -> SlamConfig:
         J_T=J_ENVISAT_T,
         geometry_refine_minor_turn_deg=GEOMETRY_REFINE_DEG,
         graph=GraphConfig(prior_p_WT_m=P_WT_PLACED),
-        polhode=PolhodeConfig(min_observation_s=25.0, min_samples=20) if quick else PolhodeConfig(),
+        # quick: 40 s of tumble (25 s were enough for a polhode answer, but not for one that the
+        # known-geometry check confirms)
+        polhode=PolhodeConfig(min_observation_s=40.0, min_samples=20) if quick else PolhodeConfig(),
     )
 
 
@@ -341,7 +343,7 @@ def score(run: Run, J_T: np.ndarray, R_CH: np.ndarray, p_CH: np.ndarray) -> dict
 
 def main(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(prog="rdv bench slam", description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="case study only, 45 s (polhode after 25 s)")
+    ap.add_argument("--quick", action="store_true", help="case study only, 75 s (polhode after 40 s)")
     ap.add_argument("--json", action="store_true", help="(the last line is JSON in any case)")
     ap.add_argument("--from-mcap", action="append", default=[], metavar="FILE", help="recorded session(s)")
     ap.add_argument("--record", metavar="DIR", help="save each live run's decoded inputs to DIR/<scenario>.pkl")
@@ -367,7 +369,7 @@ def main(argv: list[str]) -> int:
     t0 = time.monotonic()
     runs = []
     live = (
-        [("case_study_hold", 45.0, False)]
+        [("case_study_hold", 75.0, False)]
         if args.quick
         else [
             ("case_study_hold", 120.0, False),
