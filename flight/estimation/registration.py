@@ -7,6 +7,10 @@ current cloud (source) onto the reference keyframe (target) gives `T_ref_cur` (x
 both in H at their own times), i.e. the Chaser's motion relative to the Target's geometric frame G.
 
 Strategy (paper Sec. 3.2.2.1, TEASER++ in spirit):
+0. scan-to-map (when the back end gives the reference pose T_GH_ref): point-to-plane ICP onto the
+   accumulated voxel map of the Target in G (`TargetMap`), seeded by T_GH_ref @ prior; the
+   odometry is T_GH_ref^-1 T_GH. Removes most of the Target-chain rotation drift (plant data:
+   Target attitude median 29-37 -> 2-9 deg). Steps 1-2 are its fallback;
 1. local: point-to-plane ICP seeded with the prior (constant-rate prediction: the last odometry);
 2. if the local result fails its fitness test (fitness, rmse, jump from the prior): global
    registration over mutual-nearest FPFH correspondences, then ICP from that;

@@ -4,10 +4,14 @@ Inputs: `add_imu(t_ns, a_C, w_C)` (62.5 Hz, specific force [m/s^2] and rate [rad
 `add_cloud(t_ns, cloud_H)` (organized (171, 224, 3) float32, NaN = no return).
 `step(t_ns)` makes a keyframe when one is due (every `keyframe_period_s`): the newest buffered
 cloud sets the keyframe time, the IMU is preintegrated up to it (zero-order hold; gaps bridged
-and counted), the ToF front end registers the cloud against the previous keyframe, the graph
-(graph.py) is updated, angular velocities come from consecutive poses (Eq. 19-20), and after
-`min_observation_s` of Target chain the polhode analysis gives R_GP: the estimate then "snaps"
-from G to T (Eq. 21a-b), an event. Output dataclasses; health valid / degraded / lost.
+and counted), the ToF front end registers the cloud against the accumulated Target map in G
+(scan-to-map; the previous keyframe is the fallback), the graph (graph.py) is updated, the Target
+rate comes from the graph's poses over a few keyframes (Eq. 20), the Chaser rate from the
+bias-corrected gyro (Eq. 19 from poses when that is off), and after `min_observation_s` of Target
+chain the polhode analysis gives R_GP: the estimate then "snaps" from G to T (Eq. 21a-b), an event.
+Declared departure from the paper: the known Target geometry (geometry_check.py) picks the sign
+convention of R_GP, rejects polhode answers it cannot confirm, and gives a prior on t_GT; the
+factor graph and the polhode remain the estimator. Output dataclasses; health valid / degraded / lost.
 State: IMU buffer, latest cloud, front end, graph, counters. No I/O, no clock; never raises.
 """
 
