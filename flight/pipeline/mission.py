@@ -322,7 +322,9 @@ class MissionPipeline:
 
         info = self.ex.sched.output("slam")
         est = getattr(info, "estimate", None)
-        if est is not None and est.frame == "T" and est.t_ns != self._applied_est_t:
+        # Only estimates with a fresh ToF registration (health valid) move the reference: near the
+        # MP the Target leaves the HazCam's range gate and SLAM's degraded output is a prediction.
+        if est is not None and est.frame == "T" and est.health == "valid" and est.t_ns != self._applied_est_t:
             self._applied_est_t = est.t_ns
             self.approach.update_estimate(int(est.t_ns), est.q_WT, est.w_T)
         F, sample, events = self.approach.step(t_ns, nav.p_WC, nav.v_WC)
