@@ -3,7 +3,9 @@
 `rdv run` starts plant, ground, flight and the recorder as OS processes; the verdict comes
 from the recorded truth (`replay.evaluate`): MP reached within 5 cm and 1 cm/s in the
 Target's rotating frame and held 10 s, no collision, no constraint violation, every ground
-artifact hash in the log. Takes about two minutes of wall time on two cores.
+artifact hash in the log. Measured: 4.5-7 min of wall time on two loaded cores (the short
+scenario still needs a second observation round: its first 60 s characterisation is too coarse
+for the tube), so it is marked slow.
 """
 
 from __future__ import annotations
@@ -12,7 +14,7 @@ import pytest
 
 from replay.bench_pipeline import run_case_study
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
 
 @pytest.fixture(scope="module")
