@@ -777,5 +777,5 @@ def test_cli_config_override_out_of_range_exits_2_naming_field_and_range():
 def test_cli_numbers_out_of_range_exit_2_naming_the_option(args, tmp_path):
     args = [a.replace("{tmp}", str(tmp_path)) for a in args]
     opt = next(a for a in args if a.startswith("--") and a.endswith("-s") and args[args.index(a) + 1] == "-1")
-    rc, out = _cli(args, timeout_s=15.0)
+    rc, out = _cli(args, timeout_s=8.0)
     assert rc == 2 and opt in out, (rc, out[-500:])
