@@ -13,13 +13,13 @@ from flight.executive.executive import FlightExecutive
 from flight.process import FlightProcess
 from interfaces.bus import open_bus
 from interfaces.config import ConfigError
-from interfaces.scenario import add_process_args, scenario_from_args
+from interfaces.scenario import add_process_args, nonneg_seconds, scenario_from_args
 
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="rdv flight", description="Flight executive: LLP/MLP rate groups on the bus.")
     add_process_args(ap)  # --scenario, --set, --connect, --listen, --clock
-    ap.add_argument("--duration-s", type=float, default=None, help="sim seconds to run (default: until the plant ends)")
+    ap.add_argument("--duration-s", type=nonneg_seconds, default=None, help="sim seconds to run (default: until the plant ends)")
     ap.add_argument("--start", action="store_true", help="start the mission (IDLE -> OBSERVE) at t = 0")
     return ap
 

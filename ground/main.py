@@ -9,7 +9,7 @@ import time
 
 from interfaces.bus import open_bus
 from interfaces.config import build
-from interfaces.scenario import add_process_args, scenario_from_args
+from interfaces.scenario import add_process_args, nonneg_seconds, scenario_from_args
 
 
 def main(argv: list[str]) -> int:
@@ -20,7 +20,7 @@ def main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="rdv ground", description=__doc__,
                                      epilog="rdv ground lut build --help: the offline LUT build")
     add_process_args(parser)
-    parser.add_argument("--duration-s", type=float, default=None, help="stop after this many wall seconds")
+    parser.add_argument("--duration-s", type=nonneg_seconds, default=None, help="stop after this many wall seconds")
     args = parser.parse_args(argv)
     scenario = scenario_from_args(args)
 

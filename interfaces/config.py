@@ -121,15 +121,15 @@ def _convert(tp: Any, value: Any, path: str, meta: typing.Mapping[str, Any]) -> 
         args = get_args(tp)
         if value is None and type(None) in args:
             return None
-        errors = []
-        for a in args:
-            if a is type(None):
-                continue
+        options = [a for a in args if a is not type(None)]
+        if len(options) == 1:  # Optional[X]: X's own error names the allowed range
+            return _convert(options[0], value, path, meta)
+        for a in options:
             try:
                 return _convert(a, value, path, meta)
-            except ConfigError as exc:
-                errors.append(str(exc))
-        raise ConfigError(path, f"value {value!r} matches none of {args}")
+            except ConfigError:
+                pass
+        raise ConfigError(path, f"value {value!r} matches none of {[getattr(a, '__name__', str(a)) for a in options]}")
     if origin is Literal:
         allowed = get_args(tp)
         if value not in allowed:

@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from interfaces.bus import free_local_endpoint
-from interfaces.scenario import REPO_ROOT, load_scenario
+from interfaces.scenario import REPO_ROOT, load_scenario, nonneg_seconds
 from interfaces.security import RunCredentials, generate_run_credentials
 
 START_ORDER = ("recorder", "ground", "flight", "plant")
@@ -184,7 +184,7 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     parser.add_argument("--clock", choices=["lockstep", "realtime"], default=None)
     parser.add_argument("--out-dir", default=None, help="run directory (default runs/<name>-<UTC time>)")
-    parser.add_argument("--timeout-s", type=float, default=3600.0, help="wall-clock limit of the whole run")
+    parser.add_argument("--timeout-s", type=nonneg_seconds, default=3600.0, help="wall-clock limit of the whole run")
     parser.add_argument("--processes", default=",".join(START_ORDER), help="comma-separated subset to start")
     parser.add_argument("--insecure", action="store_true",
                         help="no Zenoh authentication or access control (docs/security.md)")

@@ -64,6 +64,17 @@ def load_scenario(path: str | Path | None = None, overrides: list[str] | None = 
     return Scenario(str(path), raw, common)
 
 
+def nonneg_seconds(text: str) -> float:
+    """argparse type for a duration in seconds: a finite number >= 0, else a message naming the range."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number of seconds") from None
+    if not (value >= 0.0 and value != float("inf")):
+        raise argparse.ArgumentTypeError(f"{text} s is outside the allowed range [0, inf)")
+    return value
+
+
 def add_process_args(parser: argparse.ArgumentParser) -> None:
     """The arguments every process takes."""
     parser.add_argument("--scenario", default=str(DEFAULT_SCENARIO), help="scenario YAML file")

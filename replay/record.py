@@ -17,7 +17,7 @@ from pathlib import Path
 from interfaces.bus import SOFTWARE_VERSION, Bus, open_bus
 from interfaces.config import build, pos
 from interfaces.msgs import MAJOR
-from interfaces.scenario import add_process_args, scenario_from_args
+from interfaces.scenario import add_process_args, nonneg_seconds, scenario_from_args
 from interfaces.topics import PREFIX
 from replay.mcap_io import SessionWriter, session_metadata_from_config
 
@@ -90,7 +90,7 @@ def main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="rdv record", description=__doc__)
     add_process_args(parser)
     parser.add_argument("--out", help="session file (default: recorder.out of the scenario)")
-    parser.add_argument("--duration-s", type=float, default=None, help="stop after this many wall seconds")
+    parser.add_argument("--duration-s", type=nonneg_seconds, default=None, help="stop after this many wall seconds")
     args = parser.parse_args(argv)
     scenario = scenario_from_args(args)
     cfg = build(RecorderConfig, scenario.section("recorder"), "recorder")

@@ -9,7 +9,7 @@ import threading
 
 from interfaces.bus import open_bus
 from interfaces.config import ConfigError
-from interfaces.scenario import add_process_args, scenario_from_args
+from interfaces.scenario import add_process_args, nonneg_seconds, scenario_from_args
 
 from .config import load_plant_config
 from .plant import Plant
@@ -20,8 +20,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="rdv plant", description="Simulated plant: truth physics and sensors.")
     add_process_args(ap)  # --scenario, --set, --connect, --listen, --clock
     ap.add_argument("--standalone", action="store_true", help="no flight: zero commands, no lockstep")
-    ap.add_argument("--duration-s", type=float, default=None, help="sim seconds to run (default: scenario)")
-    ap.add_argument("--ack-timeout-s", type=float, default=10.0, help="lockstep wait for flight's TickAck [s]")
+    ap.add_argument("--duration-s", type=nonneg_seconds, default=None, help="sim seconds to run (default: scenario)")
+    ap.add_argument("--ack-timeout-s", type=nonneg_seconds, default=10.0, help="lockstep wait for flight's TickAck [s]")
     return ap
 
 

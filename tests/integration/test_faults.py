@@ -737,9 +737,6 @@ def test_every_checked_config_field_rejects_a_bad_value_naming_the_field_and_ran
     assert not wrong, wrong
 
 
-@pytest.mark.xfail(strict=True, reason="interfaces/config.py: for an optional field (`float | None`) the union "
-                   "conversion replaces the range error by 'value matches none of (float, NoneType)': the field "
-                   "is named, the allowed range is not")  # fmt: skip
 def test_optional_config_fields_name_the_allowed_range_too():
     cases = [(p, v) for p, v, optional in _config_cases() if optional]
     assert cases
@@ -765,9 +762,6 @@ def test_cli_config_override_out_of_range_exits_2_naming_field_and_range():
     assert rc == 2 and "plant.faults.hazcam_drop_p" in out and "[0.0, 1.0]" in out, out
 
 
-@pytest.mark.xfail(strict=True, reason="CLI numbers are not range-checked: rdv plant --duration-s -1 / "
-                   "--ack-timeout-s -1, rdv flight --duration-s -1 and rdv record --duration-s -1 run "
-                   "(sim_plant/main.py, flight/main.py, replay/record.py)")  # fmt: skip
 @pytest.mark.parametrize("args", [
     ["plant", "--standalone", "--duration-s", "-1"],
     ["plant", "--standalone", "--duration-s", "1", "--ack-timeout-s", "-1"],
