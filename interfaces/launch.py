@@ -164,9 +164,9 @@ def summarise(result: RunResult) -> dict:
 
 
 def evaluate_session(session: Path, wall_s: float, timeout_s: float = 600.0) -> dict:
-    """Truth-based success fields (`replay.evaluate`), run as a subprocess: interfaces may not
-    import replay (the dependency direction), and a subprocess keeps the launcher's own imports
-    light. Returns {"evaluation_error": ...} when it fails."""
+    """Truth-based success fields (`replay.evaluate`), run as a subprocess: the dependency
+    direction forbids interfaces from importing replay, and a subprocess keeps the launcher's
+    own imports light. Returns {"evaluation_error": ...} when it fails."""
     cmd = [sys.executable, "-m", "replay.evaluate", str(session), "--wall-s", repr(float(wall_s)), "--json"]
     try:
         cp = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s, cwd=str(REPO_ROOT))
