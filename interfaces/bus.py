@@ -443,18 +443,27 @@ class Bus:
         self._hb_thread = threading.Thread(target=loop, name=f"{self.process}-heartbeat", daemon=True)
         self._hb_thread.start()
 
-    def peer_digest(self, process: str, timeout_s: float = 2.0) -> str | None:
-        """The schema digest a peer process reports, or None when it does not answer."""
-        for reply in self.session.get(key_of(f"{process}/schema"), timeout=timeout_s):
-            if reply.ok is None:
-                continue
-            try:
-                return msgs.decode(reply.ok.payload.to_bytes(), msgs.Heartbeat).schema_digest
-            except msgs.DecodeError:
-                return None
-        return None
+    def peer_digest(self, process: str, timeout_s: float = 10.0) -> str | None:
+        """The schema digest a peer process reports, or None when it does not answer in time.
 
-    def check_peers(self, processes: list[str], timeout_s: float = 2.0) -> list[str]:
+        Asks again until the deadline: a peer whose session is up may not answer at once (its
+        queryable is still propagating, or its interpreter is busy importing).
+        """
+        deadline = time.monotonic() + timeout_s
+        while True:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return None
+            for reply in self.session.get(key_of(f"{process}/schema"), timeout=min(remaining, 2.0)):
+                if reply.ok is None:
+                    continue
+                try:
+                    return msgs.decode(reply.ok.payload.to_bytes(), msgs.Heartbeat).schema_digest
+                except msgs.DecodeError:
+                    return None
+            time.sleep(0.05)
+
+    def check_peers(self, processes: list[str], timeout_s: float = 10.0) -> list[str]:
         """Problems that refuse arming: peers that do not answer or have another schema digest."""
         problems = []
         for p in processes:
