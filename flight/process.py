@@ -31,6 +31,7 @@ import numpy as np
 
 from flight.control.allocation import PmcSetpoint
 from flight.executive.coordinator import State
+from flight.executive.command_gate import CommandGate
 from flight.executive.executive import ExecEvent, FlightExecutive, TickResult
 from interfaces import msgs
 from interfaces.bus import Bus
@@ -158,6 +159,7 @@ class FlightProcess:
         self.stats = ProcessStats()
         self.t_ns = 0
         self.inbox = _Inbox()
+        self.command_gate = CommandGate()
         self.on_tick_result: Callable[[TickResult], None] | None = None  # tests and benches
         self._report_ns = int(round(executive.cfg.timing.report_period_s * NS_PER_S))
         self._next_report_ns = 0
@@ -298,9 +300,12 @@ class FlightProcess:
             self.ex.add_pose(m.header.t_sample_ns, np3(m.p_WC), npq(m.q_WC), m.sigma_p_m, m.sigma_att_rad)
         for m in cmds:
             name = _MISSION_CMD.get(m.kind)
-            if name is None:
-                self._publish_events([ExecEvent(self.t_ns, "warning", "flight", "COMMAND_REJECTED",
-                                                f"unknown mission command kind {m.kind}")])  # fmt: skip
+            refusal = None if name is not None else f"unknown mission command kind {m.kind}"
+            if refusal is None:
+                refusal = self.command_gate.check(m.header.source, int(m.command_id), int(m.header.t_sample_ns),
+                                                  self.t_ns)
+            if refusal is not None:
+                self._publish_events([ExecEvent(self.t_ns, "warning", "flight", "COMMAND_REJECTED", refusal)])
             else:
                 self.ex.mission_command(name, m.reason or f"ground command {m.command_id}")
         if hb is not None:

@@ -366,11 +366,6 @@ def test_kill_recorder_salvage_loses_at_most_one_chunk_system_unaffected():
 
 
 # ==================================================================== 7. duplicated / replayed commands
-@pytest.mark.xfail(
-    strict=True,
-    reason="flight/process.py passes every MissionCommand to the coordinator: no "
-    "command_id / header seq / timestamp check, so duplicates and replays are not refused as such",
-)
 def test_duplicated_reordered_replayed_mission_commands_execute_at_most_once():
     with Rig(duration_s=60.0) as rig:
         rig.wait_sim(2.0)
