@@ -30,8 +30,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from flight.control.allocation import PmcSetpoint
-from flight.executive.coordinator import State
 from flight.executive.command_gate import CommandGate
+from flight.executive.coordinator import State
 from flight.executive.executive import ExecEvent, FlightExecutive, TickResult
 from interfaces import msgs
 from interfaces.bus import Bus
