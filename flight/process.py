@@ -160,6 +160,7 @@ class FlightProcess:
         self.t_ns = 0
         self.inbox = _Inbox()
         self.command_gate = CommandGate()
+        self._versions_reported: set[str] = set()
         self.on_tick_result: Callable[[TickResult], None] | None = None  # tests and benches
         self._report_ns = int(round(executive.cfg.timing.report_period_s * NS_PER_S))
         self._next_report_ns = 0
@@ -436,15 +437,29 @@ class FlightProcess:
         m.header.t_sample_ns = int(s.t_ns)
         return m
 
+    def _version_refusals(self, t: int) -> bool:
+        """Report each stream that carried a refused major version once (an event); True if any did.
+
+        A peer speaking another major version refuses arming: its messages are never decoded."""
+        refused = [subject for (subject, kind) in list(self.bus.stats.first_errors) if kind == "version"]
+        for subject in refused:
+            if subject not in self._versions_reported:
+                self._versions_reported.add(subject)
+                text = self.bus.stats.first_errors[(subject, "version")]
+                self._publish_events([ExecEvent(t, "error", "flight", "VERSION_REFUSED",
+                                                f"{subject}: {text}; arming refused")])  # fmt: skip
+        return bool(refused)
+
     def _publish_status(self, t: int) -> None:
         st = self.ex.coord.status(t)
         hist = self.ex.coord.history
+        version_refused = self._version_refusals(t)
         m = msgs.MissionStatus(
             state=mission_state_msg(st.state),
             previous=mission_state_msg(hist[-1].src) if hist else msgs.MissionState.MISSION_UNKNOWN,
             since_ns=st.entered_ns,
             reason=st.fault or st.last_reason,
-            armed=st.state not in (State.SAFE_HOLD, State.ABORT) and self.ex.monitor.healthy,
+            armed=st.state not in (State.SAFE_HOLD, State.ABORT) and self.ex.monitor.healthy and not version_refused,
         )
         m.header.t_sample_ns = t
         self._put("status", m, t)

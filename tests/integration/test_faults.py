@@ -547,11 +547,6 @@ def test_newer_major_version_refused_without_decoding():
     assert not [e for e in events if e.code in ("OBSERVE", "COMMAND_REJECTED")]
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="flight counts refused versions only in its bus stats (heartbeat "
-    "rejected_messages): no VERSION_REFUSED event, and MissionStatus.armed ignores version refusals",
-)
 def test_newer_major_version_one_event_and_arming_refused():
     _, events, status = _v2_rig_run()
     ev = [e for e in events if "VERSION" in e.code]
