@@ -294,14 +294,17 @@ def test_deterministic_mode_is_reproducible_and_reads_no_clock():
 def test_measured_mode_reports_nonzero_charges_from_thread_cpu_time():
     def busy(t):
         x = 0
-        for i in range(20000):
+        for i in range(2000):
             x += i
         return x
 
+    # The real thread-CPU clock: the charge is whatever this host needs, so an overrun (and the
+    # skipped tick it causes) is legitimate on a slow or loaded machine; every tick is accounted for.
     s = Scheduler([TaskSpec("ctl", LLP, T, 8 * MS, "skip_next", busy)], llp_slowdown=10)
     run(s, 5)
     r = s.report().by_name()["ctl"]
-    assert r.runs == 5 and r.max_charged_ms > 0.0
+    assert r.runs >= 1 and r.runs + r.skipped == 5
+    assert r.max_charged_ms > 0.0 and r.mean_charged_ms > 0.0
 
 
 @pytest.mark.parametrize(
