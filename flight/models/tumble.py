@@ -77,6 +77,8 @@ def propagate(
     q = np.array(q_WT0, dtype=float)
     w = np.array(w_T0, dtype=float)
     q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    if q.ndim == 1 and w.ndim == 1:
+        return _propagate_one(q, w, J_T, J_inv, t_s, max_step_s)
     out_q = np.empty((len(t_s),) + q.shape)
     out_w = np.empty((len(t_s),) + w.shape)
     t = 0.0
@@ -93,6 +95,59 @@ def propagate(
         out_q[k] = q
         out_w[k] = w
     return out_q, out_w
+
+
+def _propagate_one(q, w, J_T, J_inv, t_s, max_step_s):
+    """`propagate` of a single state in plain floats: the same RK4 sub-steps as the batch path,
+    an order of magnitude faster than numpy on 3-vectors (flight's per-keyframe fits call it)."""
+    J = [[float(v) for v in row] for row in J_T]
+    Ji = [[float(v) for v in row] for row in J_inv]
+    st = [float(v) for v in q] + [float(v) for v in w]
+    out_q = np.empty((len(t_s), 4))
+    out_w = np.empty((len(t_s), 3))
+    t = 0.0
+    for k, tk in enumerate(t_s):
+        span = float(tk) - t
+        if span < -1e-12:
+            raise ValueError(f"t_s must be ascending and >= 0; got {tk} after {t}")
+        if span > 0:
+            n = max(1, int(np.ceil(span / max_step_s - 1e-9)))
+            h = span / n
+            for _ in range(n):
+                st = _rk4_one(st, J, Ji, h)
+        t = float(tk)
+        out_q[k] = st[:4]
+        out_w[k] = st[4:]
+    return out_q, out_w
+
+
+def _deriv_one(s, J, Ji):
+    qx, qy, qz, qw, wx, wy, wz = s
+    hx = J[0][0] * wx + J[0][1] * wy + J[0][2] * wz
+    hy = J[1][0] * wx + J[1][1] * wy + J[1][2] * wz
+    hz = J[2][0] * wx + J[2][1] * wy + J[2][2] * wz
+    cx = wy * hz - wz * hy
+    cy = wz * hx - wx * hz
+    cz = wx * hy - wy * hx
+    return (
+        0.5 * (qw * wx + qy * wz - qz * wy),
+        0.5 * (qw * wy - qx * wz + qz * wx),
+        0.5 * (qw * wz + qx * wy - qy * wx),
+        0.5 * (-qx * wx - qy * wy - qz * wz),
+        -(Ji[0][0] * cx + Ji[0][1] * cy + Ji[0][2] * cz),
+        -(Ji[1][0] * cx + Ji[1][1] * cy + Ji[1][2] * cz),
+        -(Ji[2][0] * cx + Ji[2][1] * cy + Ji[2][2] * cz),
+    )
+
+
+def _rk4_one(s, J, Ji, h):
+    k1 = _deriv_one(s, J, Ji)
+    k2 = _deriv_one([a + 0.5 * h * b for a, b in zip(s, k1, strict=True)], J, Ji)
+    k3 = _deriv_one([a + 0.5 * h * b for a, b in zip(s, k2, strict=True)], J, Ji)
+    k4 = _deriv_one([a + h * b for a, b in zip(s, k3, strict=True)], J, Ji)
+    s = [a + h / 6.0 * (b1 + 2.0 * b2 + 2.0 * b3 + b4) for a, b1, b2, b3, b4 in zip(s, k1, k2, k3, k4, strict=True)]
+    n = (s[0] * s[0] + s[1] * s[1] + s[2] * s[2] + s[3] * s[3]) ** 0.5
+    return [s[0] / n, s[1] / n, s[2] / n, s[3] / n, s[4], s[5], s[6]]
 
 
 def _derivatives_soa(q, w, J, J_inv):
