@@ -122,6 +122,7 @@ def _propagate_one(q, w, J_T, J_inv, t_s, max_step_s):
 
 
 def _deriv_one(s, J, Ji):
+    """(q_dot, w_dot) components of the state (qx, qy, qz, qw, wx, wy, wz): floats or arrays."""
     qx, qy, qz, qw, wx, wy, wz = s
     hx = J[0][0] * wx + J[0][1] * wy + J[0][2] * wz
     hy = J[1][0] * wx + J[1][1] * wy + J[1][2] * wz
@@ -156,30 +157,8 @@ def _derivatives_soa(q, w, J, J_inv):
     Written component by component (no BLAS), so a trial's result does not depend on the batch
     it is computed in, and per-trial inertia tensors broadcast like shared ones.
     """
-    wx, wy, wz = w[0], w[1], w[2]
-    hx = J[0][0] * wx + J[0][1] * wy + J[0][2] * wz
-    hy = J[1][0] * wx + J[1][1] * wy + J[1][2] * wz
-    hz = J[2][0] * wx + J[2][1] * wy + J[2][2] * wz
-    cx = wy * hz - wz * hy
-    cy = wz * hx - wx * hz
-    cz = wx * hy - wy * hx
-    dw = np.stack(
-        [
-            -(J_inv[0][0] * cx + J_inv[0][1] * cy + J_inv[0][2] * cz),
-            -(J_inv[1][0] * cx + J_inv[1][1] * cy + J_inv[1][2] * cz),
-            -(J_inv[2][0] * cx + J_inv[2][1] * cy + J_inv[2][2] * cz),
-        ]
-    )
-    qx, qy, qz, qw = q[0], q[1], q[2], q[3]
-    dq = 0.5 * np.stack(
-        [
-            qw * wx + qy * wz - qz * wy,
-            qw * wy - qx * wz + qz * wx,
-            qw * wz + qx * wy - qy * wx,
-            -qx * wx - qy * wy - qz * wz,
-        ]
-    )
-    return dq, dw
+    d = _deriv_one((q[0], q[1], q[2], q[3], w[0], w[1], w[2]), J, J_inv)
+    return np.stack(d[:4]), np.stack(d[4:])
 
 
 def rk4_step_soa(q: np.ndarray, w: np.ndarray, J, J_inv, h: float) -> tuple[np.ndarray, np.ndarray]:
