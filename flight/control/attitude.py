@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from flight.config import AttitudeConfig
+from flight.models.tumble import quat_to_matrix
 
 
 @dataclass
@@ -30,18 +31,6 @@ class AttitudeOutput:
     q_WC_des: np.ndarray  # desired attitude [x, y, z, w]
     err_rad: float  # [rad] pointing error of +x from the line of sight
     saturated: bool
-
-
-def quat_to_matrix(q: np.ndarray) -> np.ndarray:
-    """Rotation matrix of a unit quaternion [x, y, z, w] (one quaternion, fast)."""
-    x, y, z, w = (float(v) for v in q)
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:

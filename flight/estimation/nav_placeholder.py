@@ -21,7 +21,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from flight.config import NavConfig
-from flight.control.attitude import matrix_to_quat, quat_to_matrix
+from flight.control.attitude import matrix_to_quat
+from flight.models.tumble import quat_to_matrix
 
 
 @dataclass

@@ -27,6 +27,16 @@ def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     """Rotation matrices (..., 3, 3) of unit quaternions (..., 4), scalar last."""
+    q = np.asarray(q)
+    if q.ndim == 1:  # one quaternion: plain floats, several times faster than the batch path
+        x, y, z, w = (float(v) for v in q)
+        return np.array(
+            [
+                [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+            ]
+        )
     x, y, z, w = np.moveaxis(q, -1, 0)
     return np.stack(
         [

@@ -49,3 +49,14 @@ def test_descending_times_are_refused_on_both_paths():
     for q0, w0 in ((np.array([0.0, 0, 0, 1]), np.zeros(3)), (np.array([[0.0, 0, 0, 1]]), np.zeros((1, 3)))):
         with pytest.raises(ValueError, match="ascending"):
             propagate(q0, w0, np.eye(3), np.array([0.0, 2.0, 1.0]))
+
+
+def test_one_quaternion_and_a_batch_give_the_same_rotation_matrix():
+    rng = np.random.default_rng(5)
+    q = rng.normal(size=(7, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    batch = quat_to_matrix(q)
+    for k in range(7):
+        R = quat_to_matrix(q[k])
+        assert np.array_equal(R, batch[k])
+        assert np.allclose(R @ R.T, np.eye(3), atol=1e-14) and np.linalg.det(R) == pytest.approx(1.0)
