@@ -3,9 +3,7 @@
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
-import threading
 import time
 
 from flight.config import flight_config_from_scenario
@@ -13,13 +11,14 @@ from flight.executive.executive import FlightExecutive
 from flight.process import FlightProcess
 from interfaces.bus import open_bus
 from interfaces.config import ConfigError
-from interfaces.scenario import add_process_args, nonneg_seconds, scenario_from_args
+from interfaces.scenario import add_process_args, nonneg_seconds, scenario_from_args, stop_on_signals
 
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="rdv flight", description="Flight executive: LLP/MLP rate groups on the bus.")
     add_process_args(ap)  # --scenario, --set, --connect, --listen, --clock
-    ap.add_argument("--duration-s", type=nonneg_seconds, default=None, help="sim seconds to run (default: until the plant ends)")
+    ap.add_argument("--duration-s", type=nonneg_seconds, default=None,
+                    help="sim seconds to run (default: until the plant ends)")  # fmt: skip
     ap.add_argument("--start", action="store_true", help="start the mission (IDLE -> OBSERVE) at t = 0")
     return ap
 
@@ -35,10 +34,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.start:
         cfg.coordinator.auto_start = True
     executive = FlightExecutive(cfg, realtime=scenario.common.clock == "realtime", host_clock_s=time.perf_counter)
-    stop = threading.Event()
-    if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, lambda *_: stop.set())
+    stop = stop_on_signals()
     holder: dict = {}
     bus = open_bus(scenario.common.bus, "flight", sim_time_ns=lambda: holder["p"].t_ns if "p" in holder else 0)
     try:

@@ -3,13 +3,11 @@
 from __future__ import annotations
 
 import argparse
-import signal
-import threading
 import time
 
 from interfaces.bus import open_bus
 from interfaces.config import build
-from interfaces.scenario import add_process_args, nonneg_seconds, scenario_from_args
+from interfaces.scenario import add_process_args, nonneg_seconds, scenario_from_args, stop_on_signals
 
 
 def main(argv: list[str]) -> int:
@@ -30,9 +28,7 @@ def main(argv: list[str]) -> int:
     from ground.ucbound_wire import UcBoundServer
 
     cfg = build(GroundConfig, scenario.section("ground"), "ground")
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = stop_on_signals()
     sim_time = [-1]
     bus = open_bus(scenario.common.bus, "ground", sim_time_ns=lambda: sim_time[0])
     server = UcBoundServer(UcBoundService(cfg.ucbound.max_trials, cfg.ucbound.cache_size), time.monotonic)

@@ -18,6 +18,8 @@ in a key is reported with its dotted path.
 from __future__ import annotations
 
 import argparse
+import signal
+import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -99,3 +101,12 @@ def scenario_from_args(args: argparse.Namespace) -> Scenario:
         scenario.common.bus.listen = list(args.listen)
     scenario.common.bus.validate()
     return scenario
+
+
+def stop_on_signals() -> threading.Event:
+    """An event set by SIGINT or SIGTERM (a process main's clean stop); handlers only in the main thread."""
+    stop = threading.Event()
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda *_: stop.set())
+    return stop

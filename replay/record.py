@@ -8,7 +8,6 @@ at most about that much data, and the salvage reader recovers the rest.
 from __future__ import annotations
 
 import argparse
-import signal
 import threading
 import time
 from dataclasses import dataclass, field
@@ -17,7 +16,7 @@ from pathlib import Path
 from interfaces.bus import SOFTWARE_VERSION, Bus, open_bus
 from interfaces.config import build, pos
 from interfaces.msgs import MAJOR
-from interfaces.scenario import add_process_args, nonneg_seconds, scenario_from_args
+from interfaces.scenario import add_process_args, nonneg_seconds, scenario_from_args, stop_on_signals
 from interfaces.topics import PREFIX
 from replay.mcap_io import SessionWriter, session_metadata_from_config
 
@@ -99,9 +98,7 @@ def main(argv: list[str]) -> int:
     Path(cfg.out).parent.mkdir(parents=True, exist_ok=True)
     metadata = session_metadata_from_config(scenario.raw, scenario.common.seed, SOFTWARE_VERSION)
     metadata["scenario"] = scenario.path
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = stop_on_signals()
     bus = open_bus(scenario.common.bus, "recorder")
     recorder = Recorder(bus, cfg, metadata)
     bus.start_heartbeat()

@@ -3,13 +3,11 @@
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
-import threading
 
 from interfaces.bus import open_bus
 from interfaces.config import ConfigError
-from interfaces.scenario import add_process_args, nonneg_seconds, scenario_from_args
+from interfaces.scenario import add_process_args, nonneg_seconds, scenario_from_args, stop_on_signals
 
 from .config import load_plant_config
 from .plant import Plant
@@ -37,10 +35,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     duration = scenario.common.duration_s if args.duration_s is None else args.duration_s
     plant = Plant(cfg)
-    stop = threading.Event()
-    if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, lambda *_: stop.set())
+    stop = stop_on_signals()
     bus = open_bus(scenario.common.bus, "plant", sim_time_ns=lambda: plant.t_ns)
     try:
         proc = PlantProcess(
