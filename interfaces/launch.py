@@ -178,6 +178,22 @@ def evaluate_session(session: Path, wall_s: float, timeout_s: float = 600.0) -> 
         return {"evaluation_error": f"{type(exc).__name__}: {exc}"}
 
 
+def write_report(session: Path, out_dir: Path, timeout_s: float = 600.0) -> Path | None:
+    """PNG plots of the session (`rdv replay report`), as a subprocess like `evaluate_session`.
+    Returns the report's index, or None (and says why on stderr) when it could not be written."""
+    cmd = [sys.executable, "-m", "interfaces.cli", "replay", "report", str(session), "--out", str(out_dir)]
+    try:
+        cp = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s, cwd=str(REPO_ROOT))
+    except (subprocess.TimeoutExpired, OSError) as exc:
+        print(f"rdv run: no report: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return None
+    index = out_dir / "index.md"
+    if cp.returncode != 0 or not index.exists() or not any(out_dir.glob("*.png")):
+        print(f"rdv run: no report: {(cp.stderr or cp.stdout).strip()[-300:]}", file=sys.stderr)
+        return None
+    return index
+
+
 def main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="rdv run", description=__doc__)
     parser.add_argument("scenario", nargs="?", default=str(REPO_ROOT / "scenarios" / "case_study.yaml"))
@@ -186,6 +202,7 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--out-dir", default=None, help="run directory (default runs/<name>-<UTC time>)")
     parser.add_argument("--timeout-s", type=nonneg_seconds, default=3600.0, help="wall-clock limit of the whole run")
     parser.add_argument("--processes", default=",".join(START_ORDER), help="comma-separated subset to start")
+    parser.add_argument("--no-report", action="store_true", help="skip the PNG report (rdv replay report)")
     parser.add_argument("--insecure", action="store_true",
                         help="no Zenoh authentication or access control (docs/security.md)")
     args = parser.parse_args(argv)
@@ -207,5 +224,10 @@ def main(argv: list[str]) -> int:
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
     print(json.dumps({k: v for k, v in summary.items() if k != "messages"}, indent=2))
     print(f"rdv run: summary in {run_dir / 'summary.json'}; session {summary.get('session')}")
+    session = summary.get("session")
+    if not args.no_report and session and Path(session).exists():
+        index = write_report(Path(session), run_dir.resolve() / "report")
+        if index is not None:
+            print(f"rdv run: report (estimates vs truth, polhode, plan, tube, timing) in {index}")
     failed = {n: c for n, c in result.returncodes.items() if c not in (0, None, -signal.SIGINT)}
     return 1 if failed else 0
