@@ -70,6 +70,28 @@ def mp_errors(truth, p_T_MP: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.linalg.norm(p_T - p_T_MP, axis=1), np.linalg.norm(v_T, axis=1)
 
 
+def mated_time_s(events) -> float | None:
+    """[s] when flight entered MATED (the coordinator's transition event), None if it never did."""
+    return next((e.t_s for e in events if e.topic == "flight/events" and e.component == "coordinator"
+                 and e.code == "MATED"), None)  # fmt: skip
+
+
+def mp_hold_errors(truth, t_mated_s: float, p_T_MP: np.ndarray, hold_s: float = HOLD_S) -> dict | None:
+    """The success measure at the MP (issue 8: "at the end of the approach within 5 cm and 1 cm/s of
+    the MP, and holds there for 10 s"): over the truth rows from MATED entry to `hold_s` later, the
+    worst position error `pos_m` [m] and speed in T `vel_m_s` [m/s], the position error at MATED
+    entry `pos_at_mate_m`, and whether the truth covers the whole hold (`covered`). None if no
+    truth row falls in the window. Used by `evaluate` and by `rdv replay report`."""
+    pe, ve = mp_errors(truth, p_T_MP)
+    t = np.asarray(truth.t_s, float)
+    win = (t >= t_mated_s - 1e-9) & (t <= t_mated_s + hold_s + 1e-9)
+    if not np.any(win):
+        return None
+    i0 = int(np.argmax(win))
+    return {"pos_m": float(np.max(pe[win])), "vel_m_s": float(np.max(ve[win])), "pos_at_mate_m": float(pe[i0]),
+            "covered": bool(t[-1] >= t_mated_s + hold_s - 0.02)}  # fmt: skip
+
+
 def evaluate(path: str | Path, wall_s: float | None = None, hold_s: float = HOLD_S) -> dict:
     path = str(path)
     d = load_session(path)
@@ -78,7 +100,7 @@ def evaluate(path: str | Path, wall_s: float | None = None, hold_s: float = HOLD
                  "realtime_factor": None, "mcap_bytes": Path(path).stat().st_size}  # fmt: skip
     why: list[str] = []
     ev = [e for e in d.events if e.topic == "flight/events"]
-    t_mated = next((e.t_s for e in ev if e.component == "coordinator" and e.code == "MATED"), None)
+    t_mated = mated_time_s(ev)
     complete = any(e.code == "MISSION_COMPLETE" for e in ev)
     tr = d.truth
     sim_s = float(tr.t_s[-1]) if tr is not None and len(tr) else 0.0
@@ -122,17 +144,13 @@ def evaluate(path: str | Path, wall_s: float | None = None, hold_s: float = HOLD
     if t_mated is None:
         why.append("never MATED")
     else:
-        p_T_MP = np.asarray(load_geometry().p_T_MP, float)
-        pe, ve = mp_errors(tr, p_T_MP)
-        win = (tr.t_s >= t_mated - 1e-9) & (tr.t_s <= t_mated + hold_s + 1e-9)
-        covered = tr.t_s[-1] >= t_mated + hold_s - 0.02
+        m = mp_hold_errors(tr, t_mated, np.asarray(load_geometry().p_T_MP, float), hold_s)
         out["t_mated_s"] = round(t_mated, 3)
-        if np.any(win):
-            out["mp_pos_err_cm"] = round(float(np.max(pe[win])) * 100, 3)
-            out["mp_vel_err_mm_s"] = round(float(np.max(ve[win])) * 1000, 3)
-            i0 = int(np.argmax(win))
-            out["mp_pos_err_at_mate_cm"] = round(float(pe[i0]) * 100, 3)
-        if not covered:
+        if m is not None:
+            out["mp_pos_err_cm"] = round(m["pos_m"] * 100, 3)
+            out["mp_vel_err_mm_s"] = round(m["vel_m_s"] * 1000, 3)
+            out["mp_pos_err_at_mate_cm"] = round(m["pos_at_mate_m"] * 100, 3)
+        if m is None or not m["covered"]:
             why.append(f"truth ends {tr.t_s[-1] - t_mated:.2f} s after MATED: hold of {hold_s} s not covered")
         if out["mp_pos_err_cm"] is None or out["mp_pos_err_cm"] > POS_TOL_M * 100:
             why.append(f"position error {out['mp_pos_err_cm']} cm > {POS_TOL_M * 100} cm")

@@ -9,8 +9,8 @@ Figures (paper numbering), each skipped with a note when its data is absent:
 - `fig13_tube.png`: tube MPC tracking: state, nominal z and reference, tube half-widths as
   bands; inputs with the tightened bounds.
 - `timing.png`: per task max / mean charged time against the budget, deadline misses.
-`index.md` lists the figures and the headline numbers (MP error against truth, minimum
-clearance, deadline misses, events).
+`index.md` lists the figures and the headline numbers (MP error against truth by the success
+measure of `replay.evaluate`, minimum clearance, deadline misses, events).
 """
 
 from __future__ import annotations
@@ -32,6 +32,7 @@ from scipy.spatial.transform import Rotation  # noqa: E402
 from flight.estimation.polhode import KLEIN, principal_axes  # noqa: E402
 from flight.models.tumble import propagate, quat_to_matrix  # noqa: E402
 from flight.planning.geometry import DEFAULT_GEOMETRY, TargetGeometry, load_geometry  # noqa: E402
+from replay import evaluate  # noqa: E402
 from replay.session_data import SessionData, interp_rows, load_session, nearest_rows  # noqa: E402
 
 # The plant's default Target inertia (paper Eq. 8), used when the session's config names none.
@@ -112,14 +113,10 @@ def mp_state(q_WT: np.ndarray, w_T: np.ndarray, p_WT: np.ndarray, v_WT: np.ndarr
 
 
 def mp_errors(data: SessionData, p_T_MP: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(t [s], position error [m], velocity error seen in T [m/s]) of the Chaser w.r.t. the MP, from truth."""
-    tr = data.truth
-    R = quat_to_matrix(tr["q_WT"])
-    p_MP, _ = mp_state(tr["q_WT"], tr["w_T"], tr["p_WT"], tr["v_WT"], p_T_MP)
-    r = tr["p_WC"] - tr["p_WT"]
-    w_W = np.einsum("nij,nj->ni", R, tr["w_T"])
-    v_rel_W = tr["v_WC"] - tr["v_WT"] - np.cross(w_W, r)  # d/dt of p_TC seen in T, expressed in W
-    return tr.t_s, np.linalg.norm(tr["p_WC"] - p_MP, axis=1), np.linalg.norm(v_rel_W, axis=1)
+    """(t [s], position error [m], velocity error seen in T [m/s]) of the Chaser w.r.t. the MP, from truth
+    (`replay.evaluate.mp_errors`, the success measure's own definition)."""
+    e_p, e_v = evaluate.mp_errors(data.truth, p_T_MP)
+    return data.truth.t_s, e_p, e_v
 
 
 def mp_error(data: SessionData, t_s: float, p_T_MP: np.ndarray) -> tuple[float, float, float]:
@@ -623,11 +620,20 @@ def headline(data: SessionData, geom: TargetGeometry) -> dict[str, object]:
     tr = data.truth
     plans = [p for p in data.plans if len(p.t_s) and np.isfinite(p.t_end_s)]
     if tr is not None and plans:
-        t_mp = min(plans[-1].t_end_s, float(tr.t_s[-1]))
-        t_used, e_p, e_v = mp_error(data, t_mp, geom.p_T_MP)
-        h["mp_t_s"] = round(t_used, 3)
-        h["mp_pos_err_cm"] = round(100 * e_p, 2)
-        h["mp_vel_err_mm_s"] = round(1000 * e_v, 2)
+        # The success measure (replay.evaluate, the same function as `rdv bench pipeline`): worst error
+        # over the 10 s from MATED entry; without MATED, the error at the end of the last plan.
+        t_mated = evaluate.mated_time_s(data.events)
+        m = None if t_mated is None else evaluate.mp_hold_errors(tr, t_mated, geom.p_T_MP)
+        if m is not None:
+            h["mp_t_s"] = round(t_mated, 3)
+            h["mp_pos_err_cm"] = round(100 * m["pos_m"], 3)
+            h["mp_vel_err_mm_s"] = round(1000 * m["vel_m_s"], 3)
+            h["mp_pos_err_at_mate_cm"] = round(100 * m["pos_at_mate_m"], 3)
+        else:
+            t_used, e_p, e_v = mp_error(data, min(plans[-1].t_end_s, float(tr.t_s[-1])), geom.p_T_MP)
+            h["mp_plan_end_t_s"] = round(t_used, 3)
+            h["mp_pos_err_plan_end_cm"] = round(100 * e_p, 3)
+            h["mp_vel_err_plan_end_mm_s"] = round(1000 * e_v, 3)
         t_used, e_p, e_v = mp_error(data, float(tr.t_s[-1]), geom.p_T_MP)
         h["mp_pos_err_end_cm"] = round(100 * e_p, 2)
         h["mp_vel_err_end_mm_s"] = round(1000 * e_v, 2)
@@ -706,9 +712,13 @@ LABELS = {
     "complete_file": "file complete (False: salvaged)",
     "messages": "messages read",
     "snap_t_s": "principal axes found (snap) [s]",
-    "mp_t_s": "MP error evaluated at (end of last plan) [s]",
-    "mp_pos_err_cm": "final MP position error [cm]",
-    "mp_vel_err_mm_s": "final MP velocity error, seen in T [mm/s]",
+    "mp_t_s": "MATED entry (the MP hold starts) [s]",
+    "mp_pos_err_cm": "MP position error, worst over the 10 s from MATED [cm]",
+    "mp_vel_err_mm_s": "MP velocity error seen in T, worst over the 10 s from MATED [mm/s]",
+    "mp_pos_err_at_mate_cm": "MP position error at MATED entry [cm]",
+    "mp_plan_end_t_s": "never MATED: MP error evaluated at the end of the last plan [s]",
+    "mp_pos_err_plan_end_cm": "MP position error at the end of the last plan [cm]",
+    "mp_vel_err_plan_end_mm_s": "MP velocity error seen in T at the end of the last plan [mm/s]",
     "mp_pos_err_end_cm": "MP position error at session end [cm]",
     "mp_hold_s": "held within 5 cm and 1 cm/s of the MP until the end for [s]",
     "mp_vel_err_end_mm_s": "MP velocity error at session end [mm/s]",

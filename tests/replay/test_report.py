@@ -7,6 +7,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from flight.models.tumble import quat_to_matrix
+from replay import evaluate
 from replay import main as replay_main
 from replay.report import FIGURES, aligned_polhode, conic_kind, final_hold_s, main, make_report, plan_mp_path
 from replay.session_data import interp_rows, load_session, nearest_rows
@@ -54,15 +55,24 @@ def test_every_figure_is_written_as_a_non_empty_png_and_listed_in_the_index(full
 def test_headline_numbers_match_values_computed_from_the_fixture(full):
     fx, rep = full
     h = headline_table((rep.out_dir / "index.md").read_text())
-    # MP error at the end of the plan, from the fixture's own arrays
-    i = int(np.argmin(np.abs(fx.t_s - fx.plan_t_s[-1])))
-    R = quat_to_matrix(fx.q_WT[i])
-    r = fx.p_WC[i] - P_WT
-    e_p = np.linalg.norm(r - R @ P_T_MP)
-    e_v = np.linalg.norm(R.T @ (fx.v_WC[i] - np.cross(R @ fx.w_T[i], r)))
-    assert float(h["final MP position error [cm]"]) == pytest.approx(100 * e_p, abs=0.006)
-    assert float(h["final MP position error [cm]"]) == pytest.approx(2.0, abs=0.01)  # the fixture's offset
-    assert float(h["final MP velocity error, seen in T [mm/s]"]) == pytest.approx(1000 * e_v, abs=0.006)
+    # MP error: worst over the truth rows from MATED entry (56 s) to 10 s later, from the fixture's own arrays
+    t_mated = next(t for t, _s, _v, comp, code in EVENTS if comp == "coordinator" and code == "MATED")
+    win = (fx.t_s >= t_mated - 1e-9) & (fx.t_s <= t_mated + 10.0 + 1e-9)
+    R = quat_to_matrix(fx.q_WT[win])
+    r = fx.p_WC[win] - P_WT
+    e_p = np.linalg.norm(r - R @ P_T_MP, axis=1)
+    w_W = np.einsum("nij,nj->ni", R, fx.w_T[win])
+    e_v = np.linalg.norm(fx.v_WC[win] - np.cross(w_W, r), axis=1)
+    assert float(h["MATED entry (the MP hold starts) [s]"]) == t_mated
+    p_label = "MP position error, worst over the 10 s from MATED [cm]"
+    assert float(h[p_label]) == pytest.approx(100 * e_p.max(), abs=6e-4)
+    assert float(h[p_label]) == pytest.approx(2.0, abs=0.01)  # the fixture's offset
+    assert float(h["MP position error at MATED entry [cm]"]) == pytest.approx(100 * e_p[0], abs=6e-4)
+    v_label = "MP velocity error seen in T, worst over the 10 s from MATED [mm/s]"
+    assert float(h[v_label]) == pytest.approx(1000 * e_v.max(), abs=6e-4)
+    # the same numbers as the success measure of `rdv bench pipeline` (one function for both)
+    m = evaluate.mp_hold_errors(load_session(fx.path).truth, t_mated, P_T_MP)
+    assert float(h[p_label]) == round(100 * m["pos_m"], 3)
     # the fixture's Chaser sits 2 cm off the MP from the plan end on; it enters 5 cm / 1 cm/s somewhat earlier
     hold = float(h["held within 5 cm and 1 cm/s of the MP until the end for [s]"])
     assert T_END_S - fx.plan_t_s[-1] <= hold < T_END_S - fx.plan_t_s[0]
@@ -163,7 +173,7 @@ def test_a_session_missing_topics_still_reports_with_notes(tmp_path):
     for name in rep.skipped:
         assert f"`{name}`" in index
     h = headline_table(index)
-    assert "final MP position error [cm]" not in h  # no plan: no MP error
+    assert not [k for k in h if k.startswith("MP position error")]  # no plan: no MP error
     assert float(h["minimum clearance from truth [m]"]) == pytest.approx(fx.clearance_m.min(), abs=6e-5)
 
 
