@@ -127,6 +127,15 @@ class _Inbox:
             self.rpm = list(m.impeller_speed_rpm)
 
 
+# Event data keys that name a ground artifact's content hash, and the artifact they name.
+ARTIFACT_KEYS = {"lut_hash": "lut", "ucbound_hash": "ucbound", "tube_hash": "tube"}
+
+
+def format_hashes(artifacts: dict[str, str]) -> str:
+    """`MissionStatus.content_hashes`: "lut=<sha256>;tube=<sha256>;ucbound=<sha256>" (sorted)."""
+    return ";".join(f"{k}={v}" for k, v in sorted(artifacts.items()))
+
+
 class FlightProcess:
     """Runs a `FlightExecutive` over a `Bus`. `run()` returns a process exit code."""
 
@@ -170,6 +179,7 @@ class FlightProcess:
                       "plan", "tube")
         }
         self._plan_id = 0
+        self.artifacts: dict[str, str] = {}  # ground artifact -> content hash in use, from the events
         ib = self.inbox
         bus.subscribe("plant/clock", ib.on_tick)
         bus.subscribe("plant/imu", ib.on_imu)
@@ -193,7 +203,7 @@ class FlightProcess:
             with self.inbox.cv:
                 self.inbox.cv.wait_for(
                     lambda: bool(self.inbox.ticks) or self.stop.is_set() or self.inbox.plant_done is not None,
-                    timeout=0.25,
+                    timeout=0.05,  # the monitor sees a lost plant within its wall timeout + 50 ms
                 )
                 ticks, self.inbox.ticks = self.inbox.ticks, []
                 done = self.inbox.plant_done
@@ -460,6 +470,7 @@ class FlightProcess:
             since_ns=st.entered_ns,
             reason=st.fault or st.last_reason,
             armed=st.state not in (State.SAFE_HOLD, State.ABORT) and self.ex.monitor.healthy and not version_refused,
+            content_hashes=format_hashes(self.artifacts),
         )
         m.header.t_sample_ns = t
         self._put("status", m, t)
@@ -499,6 +510,8 @@ class FlightProcess:
                            component=e.component, code=e.code, reason=e.reason)  # fmt: skip
             for k, v in e.data.items():
                 m.data[str(k)] = str(v)
+                if str(k) in ARTIFACT_KEYS and str(v):
+                    self.artifacts[ARTIFACT_KEYS[str(k)]] = str(v)
             m.header.t_sample_ns = e.t_ns
             self._put("events", m, self.t_ns)
 

@@ -13,11 +13,12 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from interfaces import msgs
 from interfaces.bus import SOFTWARE_VERSION, Bus, open_bus
 from interfaces.config import build, pos
 from interfaces.msgs import MAJOR
 from interfaces.scenario import add_process_args, nonneg_seconds, scenario_from_args, stop_on_signals
-from interfaces.topics import PREFIX
+from interfaces.topics import PREFIX, topic
 from replay.mcap_io import SessionWriter, session_metadata_from_config
 
 
@@ -42,6 +43,8 @@ class Recorder:
         self._writer = SessionWriter(cfg.out, metadata, chunk_size=cfg.chunk_size_bytes,
                                      compression=cfg.compression)
         self._stop = threading.Event()
+        self.artifacts: dict[str, str] = {}  # ground artifact -> hash, from flight's MissionStatus
+        self._status_key = topic("flight/status").key
         self._sub = bus.subscribe_raw_channel(cfg.key_expr)
         self._thread = threading.Thread(target=self._run, name="recorder-writer", daemon=True)
         self._thread.start()
@@ -59,7 +62,10 @@ class Recorder:
                     sample = None
                 if sample is None:
                     break
-                w.write_payload(str(sample.key_expr), sample.payload.to_bytes(), time.time_ns())
+                key, payload = str(sample.key_expr), sample.payload.to_bytes()
+                w.write_payload(key, payload, time.time_ns())
+                if key == self._status_key:
+                    self._note_artifacts(payload)
                 n += 1
             now = time.monotonic()
             if now - last_flush >= self.cfg.flush_period_s:
@@ -69,6 +75,16 @@ class Recorder:
                 if self._stop.is_set():
                     break
                 time.sleep(0.002)
+
+    def _note_artifacts(self, payload: bytes) -> None:
+        try:
+            text = msgs.decode(payload, msgs.MissionStatus).content_hashes
+        except msgs.DecodeError:
+            return  # written as it came; the file's reader rejects and counts it
+        for item in filter(None, text.split(";")):
+            name, _, digest = item.partition("=")
+            if name and digest:
+                self.artifacts[name] = digest
 
     @property
     def written(self) -> int:
@@ -82,6 +98,8 @@ class Recorder:
         """Drain what is queued, then finish the file (summary and footer)."""
         self._stop.set()
         self._thread.join()
+        if self.artifacts:  # DESIGN: the hashes of the ground artifacts flight used, in the MCAP metadata
+            self._writer.add_metadata("ground_artifacts", self.artifacts)
         self._writer.close()
 
 

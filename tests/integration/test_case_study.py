@@ -13,6 +13,7 @@ from __future__ import annotations
 import pytest
 
 from replay.bench_pipeline import run_case_study
+from replay.mcap_io import read_metadata
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
@@ -41,3 +42,8 @@ def test_success_against_truth(summary):
     assert summary["constraint_violations"] == 0
     arts = summary["artifacts"]
     assert len(arts.get("tube", "")) == 64 and arts.get("ucbound"), arts
+
+
+def test_the_ground_artifact_hashes_used_are_in_the_mcap_metadata(summary):
+    meta = read_metadata(summary["session"]).get("ground_artifacts", {})
+    assert meta and {k: meta.get(k) for k in summary["artifacts"]} == summary["artifacts"], (meta, summary["artifacts"])
