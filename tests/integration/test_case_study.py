@@ -46,4 +46,5 @@ def test_success_against_truth(summary):
 
 def test_the_ground_artifact_hashes_used_are_in_the_mcap_metadata(summary):
     meta = read_metadata(summary["session"]).get("ground_artifacts", {})
-    assert meta and {k: meta.get(k) for k in summary["artifacts"]} == summary["artifacts"], (meta, summary["artifacts"])
+    used = {k: v for k, v in summary["artifacts"].items() if len(v) == 64}  # not a declared "none (...)"
+    assert used and {k: meta.get(k) for k in used} == used, (meta, summary["artifacts"])
