@@ -142,9 +142,13 @@ class SafetyConfig:
     nav_pos_sigma_max: float = field(default=0.10, metadata=pos("m"))
     target_stale_s: float = field(default=3.0, metadata=pos("s"))
     heartbeat_timeout_s: float = field(default=1.0, metadata=pos("s"))  # plant application heartbeat
-    heartbeat_wall_timeout_s: float = field(default=3.0, metadata=pos("s"))  # no ticks at all (wall clock)
-    stall_warn_s: float = field(default=0.1, metadata=pos("s"))  # control output age: warn
-    stall_fatal_s: float = field(default=0.4, metadata=pos("s"))  # ... SAFE_HOLD (under the PMC timeout)
+    # No plant heartbeat and no clock tick for this long (wall clock; a tick proves the plant alive):
+    # with flight's 50 ms idle poll a frozen plant is seen within the issue's 0.5 s stale budget.
+    heartbeat_wall_timeout_s: float = field(default=0.4, metadata=pos("s"))
+    # LLP control output age, checked every LLP tick: warn, then SAFE_HOLD (a 300 ms stall of the
+    # 62.5 Hz loop trips: 0.25 s is 15 missed periods; the plant's PMC timeout is 2 s)
+    stall_warn_s: float = field(default=0.1, metadata=pos("s"))
+    stall_fatal_s: float = field(default=0.25, metadata=pos("s"))
     keepout_radius_m: float = field(default=1.0, metadata=pos("m"))  # outside APPROACH/MATED
     approach_keepout_radius_m: float = field(default=0.45, metadata=pos("m"))
     keepout_horizon_s: float = field(default=3.0, metadata=nonneg("s"))
@@ -153,6 +157,21 @@ class SafetyConfig:
     def validate(self) -> None:
         if self.stall_warn_s >= self.stall_fatal_s:
             raise ConfigError("flight.safety.stall_warn_s", f"must be below stall_fatal_s ({self.stall_fatal_s} s)")
+
+
+TASK_NAMES = ("nav", "ctl", "tracker", "slam", "coordinator", "planner")
+
+
+@dataclass
+class FlightFaultsConfig:
+    """Faults injected in flight itself (issue 9, scenario 9); none by default.
+
+    `stall_task` stalls once: its first release at or after `stall_at_s` (sim time) is charged
+    `stall_s` more on its emulated processor, in sim time, in either timing mode (deterministic)."""
+
+    stall_task: str = field(default="", metadata={"choices": ("", *TASK_NAMES)})
+    stall_at_s: float = field(default=0.0, metadata=nonneg("s"))
+    stall_s: float = field(default=0.0, metadata=within(0.0, 60.0, "s"))
 
 
 @dataclass
@@ -235,6 +254,7 @@ class FlightConfig:
     allocation: AllocationConfig = field(default_factory=AllocationConfig)
     nav: NavConfig = field(default_factory=NavConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
+    faults: FlightFaultsConfig = field(default_factory=FlightFaultsConfig)
     coordinator: CoordinatorConfig = field(default_factory=CoordinatorConfig)
     # Prior knowledge of the Target's centre of mass in W [m] (used until SLAM estimates it;
     # the case study's Target sits 1.5 m from the Chaser along W y) and the standoff hold

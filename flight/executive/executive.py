@@ -152,12 +152,16 @@ class FlightExecutive:
         self._tracker_stale = False
         self._t_ns = 0
         self._wall_ns: int | None = None
+        self._tick_wall_ns: int | None = None  # host time of the last plant clock tick (the plant was alive)
         # Plug-in points for the later issues (each called inside its task, so it is charged):
         self.planner_fn: Callable[[int], Any] | None = None  # planner: t -> plan (MLP, on demand)
         self.slam_fn: Callable[[int], TargetInfo | None] | None = None  # SLAM: t -> Target estimate
         # tube MPC: (t, nav, mode, p_ref_W) -> ForceCommand; the PD law stays its degraded fallback
         self.tracker_fn: Callable[[int, NavEstimate, Mode, np.ndarray], ForceCommand | None] | None = None
         self._build_scheduler(cpu_clock_ns)
+        fc = cfg.faults
+        if fc.stall_task and fc.stall_s > 0:
+            self.sched.inject_stall(fc.stall_task, s_to_ns(fc.stall_at_s), s_to_ns(fc.stall_s))
         if cfg.tracker == "tube_mpc":
             self._install_tube_mpc()
         # The rendezvous pipeline (flight/pipeline/): SLAM, characterisation, plan, bound, approach.
@@ -263,10 +267,16 @@ class FlightExecutive:
         """Run one LLP tick: due tasks, outputs that took effect, the command to publish."""
         self._t_ns = t_ns
         self._wall_ns = wall_ns
+        if wall_ns is not None:
+            self._tick_wall_ns = wall_ns
         self.sched.tick(t_ns)
         self._collect_sched_events()
+        # The LLP control loop is supervised every tick (outside the emulated processors, as
+        # `check_alive`): the 10 Hz coordinator alone could miss a stall of a few periods.
+        self.monitor.check_loop(t_ns, self.sched.output_time("ctl"))
+        self._take_trips(t_ns, self.monitor.healthy)
         # Watchdog: serviced only while the executive itself is healthy (monitor fresh, LLP not
-        # stalled). Mission faults put the Chaser in SAFE_HOLD with the watchdog still serviced.
+        # stalled, plant there). Mission faults put the Chaser in SAFE_HOLD with it still serviced.
         co: CoordOutput | None = self.sched.output("coordinator")
         co_t = self.sched.output_time("coordinator")
         fresh = (
@@ -274,9 +284,10 @@ class FlightExecutive:
             and co_t is not None
             and t_ns - co_t <= 3 * s_to_ns(self.cfg.timing.tasks.coordinator.period_s)
         )
-        if fresh and "loop_stall" not in co.active_trips and "plant_lost" not in co.active_trips:
-            self.watchdog.kick(t_ns)
+        bad = {"loop_stall", "plant_lost"}
         was_expired = self.watchdog.expired
+        if fresh and not bad & (set(co.active_trips) | set(self.monitor.active)):
+            self.watchdog.kick(t_ns)
         expired = self.watchdog.check(t_ns)
         if expired and not was_expired:
             self._event("fatal", "watchdog", "WATCHDOG_EXPIRED", "not serviced: propulsion commands inhibited")
@@ -416,8 +427,15 @@ class FlightExecutive:
             return self.pipe.task_planner(t_ns)
         return None if self.planner_fn is None else self.planner_fn(t_ns)
 
-    def _safety_inputs(self, t_ns: int) -> SafetyInputs:
+    def _safety_inputs(self, t_ns: int, plant_only: bool = False) -> SafetyInputs:
         c = self.coord
+        plant = dict(
+            plant_hb_t_ns=self.plant_hb_t_ns if self.realtime else t_ns,  # lockstep: sim age not meaningful
+            plant_hb_wall_ns=max((w for w in (self.plant_hb_wall_ns, self._tick_wall_ns) if w is not None),
+                                 default=None),
+        )  # fmt: skip
+        if plant_only:
+            return SafetyInputs(**plant)
         nav: NavEstimate | None = self.sched.output("nav")
         tgt = self._target()
         if nav is None and c.state == State.IDLE:
@@ -434,9 +452,8 @@ class FlightExecutive:
             p_WT=tgt.p_WT,
             need_target=c.state in (State.APPROACH, State.MATED),
             approach=c.state in (State.APPROACH, State.MATED),
-            plant_hb_t_ns=self.plant_hb_t_ns if self.realtime else t_ns,  # lockstep: sim age not meaningful
-            plant_hb_wall_ns=self.plant_hb_wall_ns,
             ctl_output_t_ns=self.sched.output_time("ctl"),
+            **plant,
         )
 
     def _take_trips(self, t_ns: int, healthy: bool) -> None:
@@ -458,9 +475,11 @@ class FlightExecutive:
         """Between ticks (none arriving): the monitor on the host clock, for a lost plant.
 
         Sim time stands still in lockstep when the plant dies, so only this check sees it. It
-        runs outside the emulated processors (the executive's own supervision)."""
+        runs outside the emulated processors (the executive's own supervision), and checks the
+        plant only: when it runs depends on the host, which must not change a deterministic run."""
         self._wall_ns = wall_ns
-        healthy = self.monitor.step(self._t_ns, wall_ns, self._safety_inputs(self._t_ns))
+        x = self._safety_inputs(self._t_ns, plant_only=True)
+        healthy = self.monitor.check_plant(self._t_ns, wall_ns, x)
         self._take_trips(self._t_ns, healthy)
         ev, self._events = self._events, []
         return ev

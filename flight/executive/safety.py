@@ -6,13 +6,15 @@
   - ``nav_stale``: no navigation estimate for `nav_stale_s` of sim time;
   - ``target_stale``: in states that need it, no Target estimate for `target_stale_s`;
   - ``plant_lost``: the plant's application heartbeat (its sim time) is older than
-    `heartbeat_timeout_s`, or no plant heartbeat/tick arrived for `heartbeat_wall_timeout_s`
-    of wall time (lockstep stops sim time when the plant dies, so that check is on the host's
-    monotonic clock, which the process passes in: the monitor reads no clock itself);
+    `heartbeat_timeout_s`, or neither a plant heartbeat nor a clock tick arrived for
+    `heartbeat_wall_timeout_s` of wall time (lockstep stops sim time when the plant dies, so
+    that check is on the host's monotonic clock, which the process passes in: the monitor
+    reads no clock itself);
   - ``keepout``: the Chaser, propagated at constant velocity over `keepout_horizon_s`, comes
     closer to the Target's centre than the keep-out radius of the current phase;
   - ``loop_stall``: the LLP control output is older than `stall_fatal_s` (a warning event
-    first, at `stall_warn_s`).
+    first, at `stall_warn_s`). Besides the 10 Hz `step`, the executive checks this one every
+    LLP tick (`check_loop`), so a stall shorter than a few coordinator periods is still seen.
 Each condition becomes a `Trip` with its reason when it starts (an event); the monitor is
 healthy when none is active. The `Watchdog` is kicked by the executive only while the monitor
 is healthy; when it expires, the executive inhibits the propulsion command (fail silent: the
@@ -45,7 +47,7 @@ class SafetyInputs:
     need_target: bool = False  # the current phase needs a fresh Target estimate
     approach: bool = False  # APPROACH/MATED: the smaller keep-out radius applies
     plant_hb_t_ns: int | None = None  # sim time stamped in the plant's last heartbeat
-    plant_hb_wall_ns: int | None = None  # host monotonic time it arrived
+    plant_hb_wall_ns: int | None = None  # host monotonic time the last heartbeat or clock tick arrived
     ctl_output_t_ns: int | None = None  # when the LLP control output last took effect
 
 
@@ -100,16 +102,9 @@ class SafetyMonitor:
             if age > s_to_ns(c.target_stale_s):
                 found["target_stale"] = f"no Target estimate for {age / 1e9:.2f} s (limit {c.target_stale_s} s)"
         # --- plant heartbeat: sim-time age of its content, and wall-time age of its arrival
-        age = _age(t_ns, x.plant_hb_t_ns, self._t0_ns)
-        if age > s_to_ns(c.heartbeat_timeout_s):
-            found["plant_lost"] = f"plant heartbeat {age / 1e9:.2f} s old in sim time (limit {c.heartbeat_timeout_s} s)"
-        if wall_ns is not None:
-            ref = x.plant_hb_wall_ns if x.plant_hb_wall_ns is not None else self._wall0_ns
-            wage = wall_ns - ref
-            if wage > s_to_ns(c.heartbeat_wall_timeout_s):
-                found["plant_lost"] = (
-                    f"no plant heartbeat for {wage / 1e9:.2f} s of wall time (limit {c.heartbeat_wall_timeout_s} s)"
-                )
+        lost = self._plant_lost(t_ns, wall_ns, x)
+        if lost:
+            found["plant_lost"] = lost
         # --- predicted keep-out violation
         if x.p_WC is not None and x.p_WT is not None and "nav_invalid" not in found:
             radius = c.approach_keepout_radius_m if x.approach else c.keepout_radius_m
@@ -119,33 +114,72 @@ class SafetyMonitor:
                     f"predicted {d:.3f} m from the Target centre in {t_hit:.2f} s (keep-out {radius:.2f} m)"
                 )
         # --- LLP control loop stall
-        age = _age(t_ns, x.ctl_output_t_ns, self._t0_ns)
+        stall = self._loop_stall(t_ns, x.ctl_output_t_ns)
+        if stall:
+            found["loop_stall"] = stall
+        self._update(t_ns, found, TRIP_KINDS)
+        return self.healthy
+
+    def check_plant(self, t_ns: int, wall_ns: int, x: SafetyInputs) -> bool:
+        """The plant_lost condition alone (between ticks, on the host clock); True if healthy.
+
+        Only this one: the others are evaluated at sim times the scheduler fixes, so a check
+        whose timing depends on the host would make deterministic runs differ."""
+        if self._t0_ns is None:
+            self._t0_ns = t_ns
+        if self._wall0_ns is None:
+            self._wall0_ns = wall_ns
+        lost = self._plant_lost(t_ns, wall_ns, x)
+        self._update(t_ns, {"plant_lost": lost} if lost else {}, ("plant_lost",))
+        return self.healthy
+
+    def _plant_lost(self, t_ns: int, wall_ns: int | None, x: SafetyInputs) -> str:
+        c = self.cfg
+        if wall_ns is not None:
+            ref = x.plant_hb_wall_ns if x.plant_hb_wall_ns is not None else self._wall0_ns
+            wage = wall_ns - ref
+            if wage > s_to_ns(c.heartbeat_wall_timeout_s):
+                return (f"no plant heartbeat or tick for {wage / 1e9:.2f} s of wall time "
+                        f"(limit {c.heartbeat_wall_timeout_s} s)")  # fmt: skip
+        age = _age(t_ns, x.plant_hb_t_ns, self._t0_ns)
+        if age > s_to_ns(c.heartbeat_timeout_s):
+            return f"plant heartbeat {age / 1e9:.2f} s old in sim time (limit {c.heartbeat_timeout_s} s)"
+        return ""
+
+    def check_loop(self, t_ns: int, ctl_output_t_ns: int | None) -> bool:
+        """The loop-stall condition alone, at LLP tick rate (same thresholds as `step`); True if healthy."""
+        if self._t0_ns is None:
+            self._t0_ns = t_ns
+        stall = self._loop_stall(t_ns, ctl_output_t_ns)
+        self._update(t_ns, {"loop_stall": stall} if stall else {}, ("loop_stall",))
+        return self.healthy
+
+    def _loop_stall(self, t_ns: int, ctl_output_t_ns: int | None) -> str:
+        """Fatal reason when the control output is too old; a warning trip (once per stall) before."""
+        c = self.cfg
+        age = _age(t_ns, ctl_output_t_ns, self._t0_ns)
         if age > s_to_ns(c.stall_fatal_s):
-            found["loop_stall"] = f"LLP control output {age / 1e9:.3f} s old (fatal {c.stall_fatal_s} s)"
-        elif age > s_to_ns(c.stall_warn_s):
+            return f"LLP control output {age / 1e9:.3f} s old (fatal {c.stall_fatal_s} s)"
+        if age > s_to_ns(c.stall_warn_s):
             if not self.warned_stall:
                 self.warned_stall = True
-                self._new.append(
-                    Trip(
-                        t_ns,
-                        "loop_stall",
-                        "warn",
-                        f"LLP control output {age / 1e9:.3f} s old (warn {c.stall_warn_s} s)",
-                    )
-                )
+                reason = f"LLP control output {age / 1e9:.3f} s old (warn {c.stall_warn_s} s)"
+                self._new.append(Trip(t_ns, "loop_stall", "warn", reason))
         else:
             self.warned_stall = False
-        # --- start new trips, clear the ones that went away
+        return ""
+
+    def _update(self, t_ns: int, found: dict[str, str], kinds) -> None:
+        """Start the trips in `found`; clear those of `kinds` that went away."""
         for kind, reason in found.items():
             if kind not in self.active:
                 trip = Trip(t_ns, kind, "fatal", reason)
                 self.active[kind] = trip
                 self.trip_counts[kind] += 1
                 self._new.append(trip)
-        for kind in [k for k in self.active if k not in found]:
+        for kind in [k for k in self.active if k in kinds and k not in found]:
             trip = self.active.pop(kind)
             self._new.append(Trip(t_ns, kind, "cleared", f"cleared: {trip.reason}", cleared=True))
-        return self.healthy
 
 
 def _age(t_ns: int, t_last: int | None, t0_ns: int) -> int:

@@ -28,6 +28,9 @@ Nothing raises out of a task: an exception is caught, counted, reported as an ev
 task's fallback applies (``hold_last``/``skip_next``: no new output, consumers hold the last;
 ``degrade``: the degraded function's output for this release, if it has one).
 
+Fault injection (`inject_stall`, config `flight.faults`): one run of a task is charged a
+given extra time, so the task stalls its processor in sim time, reproducibly in either mode.
+
 Host garbage-collection time inside a run is an artefact of running the flight code in
 Python; it is measured with the collector's callbacks, excluded from the charge and reported
 per task (`gc_excluded_ms`).
@@ -240,15 +243,13 @@ class Scheduler:
         # GC time is measured with the real thread clock, so only when that is the task clock.
         use_gc = mode == "measured" and exclude_gc and cpu_clock_ns is time.thread_time_ns
         self._gc = _gc_clock() if use_gc else None
-        # GC time is measured with the real thread clock, so only when that is the task clock.
-        use_gc = mode == "measured" and exclude_gc and cpu_clock_ns is time.thread_time_ns
-        self._gc = _gc_clock() if use_gc else None
         self._procs = {LLP: _Processor(LLP, llp_slowdown), MLP: _Processor(MLP, mlp_slowdown)}
         self._tasks: dict[str, _TaskState] = {}
         self._events: list[SchedEvent] = []
         self._t_ns: int | None = None
         self._t0_ns: int | None = None
         self._pending: list[_Job] = []
+        self._stalls: dict[str, tuple[int, int]] = {}  # task -> (from [ns], extra charge [ns])
         names = set()
         for spec in tasks:
             spec.validate()
@@ -286,6 +287,15 @@ class Scheduler:
             return False
         ts.next_release_ns = ceil_to_tick(t_ns, self.tick_ns)
         return True
+
+    def inject_stall(self, name: str, at_ns: int, extra_ns: int) -> None:
+        """Fault injection: the first run of `name` released at or after `at_ns` is charged
+        `extra_ns` more on its processor (sim time, not scaled by the slowdown; once)."""
+        if name not in self._tasks:
+            raise ValueError(f"no task {name!r} to stall; tasks: {self._order}")
+        if extra_ns < 0:
+            raise ValueError(f"stall of {extra_ns} ns must be >= 0")
+        self._stalls[name] = (int(at_ns), int(extra_ns))
 
     def tick(self, t_ns: int) -> None:
         """Advance the emulated processors to `t_ns`, deliver outputs due by then, release due tasks."""
@@ -403,6 +413,11 @@ class Scheduler:
         if self.mode == "deterministic":
             cpu_ns = spec.degraded_cost_ns if degraded else spec.fixed_cost_ns
         charged = int(round(cpu_ns * proc.slowdown))
+        stall = self._stalls.get(spec.name)
+        if stall is not None and t_ns >= stall[0]:
+            del self._stalls[spec.name]
+            charged += stall[1]
+            self._event(t_ns, spec.name, "stall_injected", f"run charged {stall[1] / 1e6:.1f} ms more (injected fault)")
         s = ts.stats
         s.runs += 1
         s.degraded_runs += int(degraded)

@@ -158,6 +158,37 @@ def test_abort_retreats_to_the_abort_distance():
     assert d == pytest.approx(1.7, abs=0.05)
 
 
+@pytest.mark.parametrize("mode", ["deterministic", "measured"])
+def test_injected_300ms_ctl_stall_warns_then_safe_holds_watchdog_not_serviced(mode):
+    """Issue 9, scenario 9 (executive level, default safety thresholds): `flight.faults` stalls
+    one ctl run by 300 ms of LLP time at 3 s; the monitor warns, trips SAFE_HOLD, and the
+    watchdog is not kicked while the trip lasts; afterwards it is, and the Chaser holds."""
+    kicks = []
+
+    def hook(ex, t):  # the state the previous tick left
+        kicks.append((ex._t_ns, ex.watchdog.last_kick_ns, "loop_stall" in ex.monitor.active))
+
+    flight = {"faults": {"stall_task": "ctl", "stall_at_s": 3.0, "stall_s": 0.3}}
+    ex, errs, _, events = closed_loop(6.0, {"mode": mode}, flight, hook=hook)
+    ev = [e for e in events if e.code in ("STALL_INJECTED", "TRIP_LOOP_STALL", "SAFE_HOLD", "TRIP_CLEARED")]
+    codes = [(e.code, e.severity) for e in ev]
+    assert codes[:4] == [("STALL_INJECTED", "warning"), ("TRIP_LOOP_STALL", "warning"), ("TRIP_LOOP_STALL", "error"),
+                         ("SAFE_HOLD", "error")], codes  # fmt: skip
+    t_stall, t_warn, t_fatal = (e.t_ns for e in ev[:3])
+    assert 3e9 <= t_stall < 3e9 + LLP_TICK_NS  # the first ctl release at or after 3 s
+    assert 0.1e9 < t_warn - t_stall <= 0.1e9 + 2 * LLP_TICK_NS
+    assert 0.25e9 < t_fatal - t_stall <= 0.25e9 + 2 * LLP_TICK_NS
+    assert ev[3].t_ns == t_fatal and "loop_stall" in ev[3].reason
+    cleared = next(e for e in ev[4:] if e.code == "TRIP_CLEARED")
+    assert t_fatal < cleared.t_ns <= t_stall + 0.4e9
+    in_trip = [(t, k) for t, k, stalled in kicks if stalled]
+    assert in_trip and all(k < t_fatal for _, k in in_trip)  # not serviced while the trip is active
+    assert kicks[-1][1] == kicks[-1][0]  # serviced again once healthy
+    assert ex.coord.state == State.SAFE_HOLD and ex.monitor.healthy  # holding until ground says RESUME
+    assert by_name(ex)["ctl"].max_charged_ms >= 300.0  # the stall is in the timing report
+    assert errs.max() < 0.05
+
+
 def test_scheduler_excludes_garbage_collection_from_charged_time():
     import gc
 

@@ -106,14 +106,58 @@ def test_loop_stall_warns_before_it_trips():
     assert len(kinds) == 2
 
 
+def test_loop_check_at_tick_rate_sees_a_300ms_stall_warn_then_fatal_then_clear():
+    """Default thresholds, checked every 16 ms tick: a 300 ms stall of the control output warns,
+    trips and clears (the 10 Hz step alone could sample past the warning window)."""
+    m = SafetyMonitor()
+    tick = 16_000_000
+    seen = []
+    last_ctl = 0
+    for k in range(200):
+        t = k * tick
+        if t <= 2 * S_NS or t >= 2 * S_NS + 320_000_000:  # the last output before the stall at 2.0 s
+            last_ctl = t
+        m.check_loop(t, last_ctl)
+        seen += [(tr.severity, tr.t_ns - 2 * S_NS) for tr in m.drain_trips()]
+    assert [s for s, _ in seen] == ["warn", "fatal", "cleared"], seen
+    assert 0.1 * S_NS < seen[0][1] <= 0.1 * S_NS + tick
+    assert 0.25 * S_NS < seen[1][1] <= 0.25 * S_NS + tick
+    assert seen[2][1] == 320_000_000
+    assert m.healthy and m.trip_counts["loop_stall"] == 1
+
+
+def test_loop_check_and_step_agree_on_one_trip():
+    m = SafetyMonitor()
+    x = healthy_inputs(S_NS)
+    x.ctl_output_t_ns = 0
+    m.check_loop(S_NS, 0)
+    m.step(S_NS, S_NS, x)
+    trips = m.drain_trips()
+    assert [t.severity for t in trips if t.kind == "loop_stall"] == ["fatal"]  # not twice
+    x.ctl_output_t_ns = 2 * S_NS
+    m.step(2 * S_NS, 2 * S_NS, healthy_inputs(2 * S_NS))
+    assert [t.severity for t in m.drain_trips()] == ["cleared"] and m.healthy
+
+
 def test_never_received_inputs_age_from_the_first_step():
     m = SafetyMonitor()
-    assert m.step(0, 0, SafetyInputs())
-    m.step(int(0.6 * S_NS), int(0.6 * S_NS), SafetyInputs())
+    assert m.step(0, None, SafetyInputs())  # (no host clock: the sim-time checks alone)
+    m.step(int(0.6 * S_NS), None, SafetyInputs())
     assert {"nav_stale", "loop_stall"} <= set(m.active)
     assert "plant_lost" not in m.active  # 0.6 s < 1 s heartbeat timeout
-    m.step(int(3.5 * S_NS), int(3.5 * S_NS), SafetyInputs())
+    m.step(int(1.5 * S_NS), None, SafetyInputs())
     assert "plant_lost" in m.active
+    # with the host clock, never a heartbeat nor a tick: lost after the wall timeout (0.4 s)
+    w = SafetyMonitor()
+    assert w.step(0, 0, SafetyInputs(plant_hb_t_ns=0))
+    assert w.step(0, int(0.35 * S_NS), SafetyInputs(plant_hb_t_ns=0))
+    assert not w.step(0, int(0.45 * S_NS), SafetyInputs(plant_hb_t_ns=0)) and "plant_lost" in w.active
+
+
+def test_default_wall_timeout_meets_the_half_second_stale_budget():
+    """Issue 9, scenario 2: a frozen plant is seen within 0.5 s. Flight polls the monitor every
+    50 ms when no tick comes (flight/process.py), so the timeout must leave that margin."""
+    assert SafetyConfig().heartbeat_wall_timeout_s + 0.05 <= 0.5
 
 
 def test_wall_clock_heartbeat_loss_trips_without_sim_time_advancing():
@@ -169,3 +213,16 @@ def test_bad_safety_config_names_the_field():
         build(SafetyConfig, {"stall_warn_s": 0.5, "stall_fatal_s": 0.4}, "flight.safety")
     with pytest.raises(ConfigError, match="flight.safety.nav_stale_s"):
         build(SafetyConfig, {"nav_stale_s": -1.0}, "flight.safety")
+
+
+def test_check_plant_between_ticks_touches_only_plant_lost():
+    """Host-timed checks must not move the sim-time trips (deterministic runs stay identical)."""
+    m = SafetyMonitor()
+    x = healthy_inputs(S_NS)
+    x.ctl_output_t_ns = None  # would be a loop stall for `step`
+    x.nav_t_ns = None  # ... and stale navigation
+    assert m.check_plant(S_NS, S_NS, x)
+    assert not m.check_plant(S_NS, 2 * S_NS, x) and set(m.active) == {"plant_lost"}
+    x.plant_hb_wall_ns = 2 * S_NS  # a heartbeat (or a tick) arrived
+    assert m.check_plant(S_NS, 2 * S_NS, x)
+    assert [t.severity for t in m.drain_trips()] == ["fatal", "cleared"]

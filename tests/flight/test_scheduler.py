@@ -330,3 +330,22 @@ def test_ticks_must_advance_on_the_tick_grid():
         s.tick(0)
     with pytest.raises(ValueError):
         s.tick(T + 1)
+
+
+def test_injected_stall_charges_one_run_in_sim_time_and_is_reported():
+    """`inject_stall`: the first run released at or after the time is charged the stall on top
+    of its cost (not scaled by the slowdown), once; the late output, the slips and an event follow."""
+    s = Scheduler([TaskSpec("ctl", LLP, T, 8 * MS, "skip_next", lambda t: t, fixed_cost_ns=400_000)],
+                  mode="deterministic", llp_slowdown=10)  # fmt: skip
+    s.inject_stall("ctl", 5 * T + 1, 300 * MS)
+    run(s, 40)
+    ev = s.drain_events()
+    inj = [e for e in ev if e.kind == "stall_injected"]
+    assert len(inj) == 1 and inj[0].t_ns == 6 * T
+    r = s.report().by_name()["ctl"]
+    assert r.max_charged_ms == pytest.approx(304.0) and r.overruns == 1
+    assert r.skipped >= 300 * MS // T - 1  # releases during the stall slipped
+    # the stalled run's output takes effect at the tick after 6 T + 304 ms; nothing new before
+    assert s.output_sample_time("ctl") > 6 * T and s.output_time("ctl") > 6 * T + 304 * MS
+    with pytest.raises(ValueError, match="no task"):
+        s.inject_stall("nope", 0, 1)

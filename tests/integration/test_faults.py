@@ -254,10 +254,11 @@ def test_kill_plant_flight_safe_holds_within_half_a_second_and_recording_salvage
         rig.procs["record"].wait(timeout=20)
         flight_alive = rig.procs["flight"].poll() is None
     # sim time stops with the plant in lockstep: SAFE_HOLD at (flight's) sim time within 0.5 s
-    # of the last plant message; on the host clock within flight's wall timeout (3 s) + slack
+    # of the last plant message; on the host clock within flight's wall timeout (0.4 s) + its
+    # 50 ms idle poll + delivery to the observer
     assert trip is not None and "plant_lost" in ev.reason, rig.flight_codes()
     assert abs(ev.header.t_sample_ns - last_plant) <= 0.5 * NS, (ev.header.t_sample_ns, last_plant)
-    assert t_hold - t_kill < 3.0 + 1.5, t_hold - t_kill
+    assert t_hold - t_kill < 0.5 + 0.1, t_hold - t_kill
     assert flight_alive  # flight detected the loss and kept running (it exits after its idle timeout)
     res = salvage(rig.session_file)
     assert res.complete, res.error
@@ -266,21 +267,10 @@ def test_kill_plant_flight_safe_holds_within_half_a_second_and_recording_salvage
     assert any(m.topic.endswith("flight/events") and m.decode().code == "SAFE_HOLD" for m in res.messages)
 
 
-def test_default_plant_wall_timeout_meets_the_half_second_stale_budget():
-    """The freeze scenario (2) needs a stale plant detected within 0.5 s of wall time: in lockstep
-    sim time freezes with the plant, so only the wall-clock heartbeat check can see it."""
-    from flight.config import SafetyConfig
-
-    if SafetyConfig().heartbeat_wall_timeout_s > 0.5:
-        pytest.xfail(
-            "flight.safety.heartbeat_wall_timeout_s defaults to "
-            f"{SafetyConfig().heartbeat_wall_timeout_s} s (> 0.5 s): scenario 2 sets 0.4 s explicitly"
-        )
-
-
 # ==================================================================== 2. freeze the plant
 def test_freeze_plant_2s_stale_detected_fresh_samples_only_resume_on_ground_command():
-    with Rig(duration_s=120.0, flight=["flight.safety.heartbeat_wall_timeout_s=0.4"]) as rig:
+    # flight's default wall timeout (0.4 s, flight.safety.heartbeat_wall_timeout_s)
+    with Rig(duration_s=120.0) as rig:
         rig.wait_sim(4.0)
         t_stop = rig.signal("plant", signal.SIGSTOP)
         try:
@@ -288,7 +278,7 @@ def test_freeze_plant_2s_stale_detected_fresh_samples_only_resume_on_ground_comm
             time.sleep(max(0.0, t_stop + 2.0 - time.monotonic()))
         finally:
             rig.signal("plant", signal.SIGCONT)
-        hb_before = [w for w, _ in rig.snapshot("plant_hb") if w < t_stop]
+        last_plant = max(w for w, _ in rig.snapshot("plant_hb") + rig.snapshot("clock") if w < t_stop)
         rig.wait_until(lambda: "TRIP_CLEARED" in rig.flight_codes(), 10.0, "trip cleared after SIGCONT")
         t_cont_sim = rig.sim_s()
         rig.wait_sim(t_cont_sim + 3.0)
@@ -297,7 +287,8 @@ def test_freeze_plant_2s_stale_detected_fresh_samples_only_resume_on_ground_comm
         rig.mission_cmd(msgs.MissionCommandKind.MISSION_CMD_RESUME, 1, int(t_cont_sim * NS))
         rig.wait_until(lambda: rig.states() and rig.states()[-1] != SAFE_HOLD, 15.0, "leaving SAFE_HOLD on RESUME")
         nav = rig.snapshot("nav")
-    assert t_trip - hb_before[-1] < 0.5 + 0.1, t_trip - hb_before[-1]  # last heartbeat -> detection
+    # the last plant message (heartbeat or tick) -> detection, both on the observer's clock
+    assert t_trip - last_plant < 0.5, t_trip - last_plant
     assert held == SAFE_HOLD  # healthy again, but still holding until ground says RESUME
     assert n_resume_before == 0
     # no navigation output built on a sample older than its age limit (nav_stale_s = 0.5 s)
@@ -465,7 +456,7 @@ def test_telemetry_flood_keeps_control_and_heartbeat_latency_in_budget():
 # ==================================================================== 9. stalled flight task
 def test_flight_ctl_task_stalled_past_fatal_warns_then_safe_holds_watchdog_not_serviced():
     # Deterministic mode: ctl charged 50 ms x slowdown 10 = 500 ms per run, i.e. the LLP control
-    # loop stalls past stall_fatal_s (0.4 s) every run. Watchdog 0.1 s so that a trip lasting
+    # loop stalls past stall_fatal_s (0.25 s) every run. Watchdog 0.1 s so that a trip lasting
     # longer than that shows whether the executive keeps servicing it.
     flight = ["timing.mode=deterministic", "timing.tasks.ctl.fixed_cost_ms=50", "flight.safety.watchdog_timeout_s=0.1"]
     with Rig(duration_s=6.0, flight=flight) as rig:
@@ -481,7 +472,7 @@ def test_flight_ctl_task_stalled_past_fatal_warns_then_safe_holds_watchdog_not_s
     assert warn.header.t_sample_ns < fatal.header.t_sample_ns <= hold.header.t_sample_ns
     assert "loop_stall" in hold.reason
     # the watchdog expires only when a loop_stall trip has lasted its timeout: not serviced while
-    # unhealthy (the executive sees the coordinator's output of the tick before, so the expiry may
+    # unhealthy (its last kick is the tick before the trip, checked every tick; the expiry may
     # fall on the tick the trip clears)
     wd_ns = int(0.1 * NS)
     trip_t, cleared_t, expired, in_trip = None, None, [], []
@@ -493,28 +484,56 @@ def test_flight_ctl_task_stalled_past_fatal_warns_then_safe_holds_watchdog_not_s
             cleared_t = t
         elif m.code == "WATCHDOG_EXPIRED":
             expired.append(t)
-            in_trip.append(trip_t is not None and t - trip_t > wd_ns and (cleared_t is None or cleared_t == t))
+            in_trip.append(trip_t is not None and t - (trip_t - TICK_NS) > wd_ns
+                           and (cleared_t is None or cleared_t == t))  # fmt: skip
     assert expired and all(in_trip), list(zip(expired, in_trip, strict=True))
     # ... and then flight falls silent: ticks without any PMC command
     assert any(t not in cmd_ticks for t in clock_ticks if t >= expired[0])
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="flight has no one-off task stall to inject (timing.tasks.<task> has no "
-    "stall field); and with stall_fatal_s = 0.4 s a 300 ms stall can only warn (measured: ctl charged "
-    "300 ms every run gives loop_stall warnings, never SAFE_HOLD)",
-)
 def test_flight_task_stalled_300ms_warns_then_safe_holds_watchdog_not_serviced():
-    with Rig(duration_s=30.0, flight=["timing.mode=deterministic", "timing.tasks.ctl.stall_at_s=3.0",
-                                      "timing.tasks.ctl.stall_ms=300"]) as rig:  # fmt: skip
-        rig.wait_until(lambda: rig.procs["flight"].poll() is not None or "SAFE_HOLD" in rig.flight_codes(),
-                       60.0, "flight exit or SAFE_HOLD")  # fmt: skip
-        assert rig.procs["flight"].poll() is None, rig.log("flight")
-        codes = rig.flight_codes()
-    i_warn = codes.index("TRIP_LOOP_STALL") if "TRIP_LOOP_STALL" in codes else None
-    assert i_warn is not None and "SAFE_HOLD" in codes[i_warn:]
-    assert "WATCHDOG_EXPIRED" in codes
+    # flight.faults: the first ctl run at or after 3 s is charged 300 ms more on the emulated LLP
+    # (sim time, deterministic), with the default safety thresholds (warn 0.1 s, SAFE_HOLD 0.25 s,
+    # checked every tick). The watchdog is shortened to 32 ms so that the ~64 ms the trip lasts is
+    # long enough to show whether the executive keeps servicing it (it is kicked every tick when healthy).
+    flight = ["timing.mode=deterministic", "flight.faults.stall_task=ctl", "flight.faults.stall_at_s=3.0",
+              "flight.faults.stall_s=0.3", "flight.safety.watchdog_timeout_s=0.032"]  # fmt: skip
+    with Rig(duration_s=6.0, flight=flight) as rig:
+        rig.procs["plant"].wait(timeout=120)
+        time.sleep(0.5)
+        ev = [m for _, m in rig.snapshot("flight_events")]
+        cmd_ticks = {m.header.t_sample_ns for _, m in rig.snapshot("pmc_cmd")}
+        clock_ticks = [m.t_ns for _, m in rig.snapshot("clock")]
+        truth = [m for _, m in rig.snapshot("truth")]
+        flight_alive = rig.procs["flight"].poll() in (None, 0)
+    stall = _first(ev, lambda m: m.code == "STALL_INJECTED")
+    warn = _first(ev, lambda m: m.code == "TRIP_LOOP_STALL" and m.severity == msgs.Severity.SEVERITY_WARNING)
+    fatal = _first(ev, lambda m: m.code == "TRIP_LOOP_STALL" and m.severity == msgs.Severity.SEVERITY_ERROR)
+    hold = _first(ev, lambda m: m.code == "SAFE_HOLD")
+    assert stall and warn and fatal and hold, [m.code for m in ev]
+    t0 = stall.header.t_sample_ns
+    assert 3 * NS <= t0 < 3 * NS + TICK_NS
+    # the monitor warns (0.1 s) and then trips SAFE_HOLD (0.25 s) during the 300 ms stall
+    assert 0.1 * NS < warn.header.t_sample_ns - t0 <= 0.1 * NS + 2 * TICK_NS
+    assert 0.25 * NS < fatal.header.t_sample_ns - t0 <= 0.3 * NS
+    assert hold.header.t_sample_ns == fatal.header.t_sample_ns and "loop_stall" in hold.reason
+    cleared = _first(ev, lambda m: m.code == "TRIP_CLEARED" and "LLP control" in m.reason)
+    expired = _first(ev, lambda m: m.code == "WATCHDOG_EXPIRED")
+    serviced = _first(ev, lambda m: m.code == "WATCHDOG_SERVICED")
+    assert cleared and expired and serviced, [m.code for m in ev]
+    # not serviced while unhealthy: it expires inside the trip, exactly its timeout after the
+    # last kick (the tick before the trip), and is serviced again only once the trip has cleared
+    assert fatal.header.t_sample_ns < expired.header.t_sample_ns <= cleared.header.t_sample_ns
+    assert expired.header.t_sample_ns - (fatal.header.t_sample_ns - TICK_NS) <= 0.032 * NS + TICK_NS
+    assert serviced.header.t_sample_ns >= cleared.header.t_sample_ns
+    # fail silent while expired: ticks without any PMC command, and commands again afterwards
+    silent = [t for t in clock_ticks if expired.header.t_sample_ns <= t < serviced.header.t_sample_ns]
+    assert silent and not cmd_ticks & set(silent)
+    assert any(t in cmd_ticks for t in clock_ticks if t > serviced.header.t_sample_ns)
+    # against truth: the Chaser held still through it (SAFE_HOLD holds where it is)
+    p = np.array([np3(m.p_WC) for m in truth if m.header.t_sample_ns >= t0])
+    assert p.size and np.max(np.linalg.norm(p - p[0], axis=1)) < 0.05
+    assert flight_alive, rig.log("flight")
 
 
 # ==================================================================== 10. newer major version
