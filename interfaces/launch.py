@@ -15,13 +15,14 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from interfaces.bus import free_local_endpoint
-from interfaces.scenario import REPO_ROOT, load_scenario, nonneg_seconds
+from interfaces.scenario import REPO_ROOT, load_scenario, nonneg_seconds, stop_on_signals
 from interfaces.security import RunCredentials, generate_run_credentials
 
 START_ORDER = ("recorder", "ground", "flight", "plant")
@@ -97,8 +98,10 @@ def stop_processes(procs: list[RunningProcess], grace_s: float = 15.0) -> dict[s
 
 
 def run(scenario: str, overrides: list[str], run_dir: Path, timeout_s: float,
-        processes=START_ORDER, extra: dict[str, list[str]] | None = None, secure: bool = False) -> RunResult:
-    """Start, wait, stop. `secure`: per-run Zenoh credentials and access control (interfaces/security.py)."""
+        processes=START_ORDER, extra: dict[str, list[str]] | None = None, secure: bool = False,
+        stop: threading.Event | None = None) -> RunResult:  # fmt: skip
+    """Start, wait, stop. `secure`: per-run Zenoh credentials and access control (interfaces/security.py).
+    `stop`: set (by a signal handler) to end the run early; the processes are stopped all the same."""
     t0 = time.monotonic()
     creds = None
     if secure:
@@ -112,7 +115,7 @@ def run(scenario: str, overrides: list[str], run_dir: Path, timeout_s: float,
     by_name = {p.name: p for p in procs}
     ender = by_name.get("plant") or by_name.get("flight") or procs[-1]
     try:
-        while ender.popen.poll() is None and time.monotonic() - t0 < timeout_s:
+        while ender.popen.poll() is None and time.monotonic() - t0 < timeout_s and not (stop and stop.is_set()):
             if "flight" in by_name and by_name["flight"].popen.poll() is not None:
                 break
             time.sleep(0.2)
@@ -218,8 +221,11 @@ def main(argv: list[str]) -> int:
     if not args.insecure:
         print(f"rdv run: Zenoh user/password authentication and access control on (credentials in "
               f"{run_dir / 'secrets'}, removed at the end; --insecure to turn off)", flush=True)
+    stop = stop_on_signals()  # SIGINT or SIGTERM: stop every process cleanly (they run in their own sessions)
     result = run(str(Path(args.scenario).resolve()), overrides, run_dir.resolve(), args.timeout_s, processes,
-                 secure=not args.insecure)
+                 secure=not args.insecure, stop=stop)
+    if stop.is_set():
+        print("rdv run: stopped by a signal; processes stopped", flush=True)
     summary = summarise(result)
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
     print(json.dumps({k: v for k, v in summary.items() if k != "messages"}, indent=2))

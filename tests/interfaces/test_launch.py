@@ -1,6 +1,14 @@
-"""`rdv run`'s report step: the PNG report written by a real `rdv replay report` subprocess."""
+"""`rdv run`: its report step (a real `rdv replay report` subprocess) and its clean stop on a signal."""
 
 from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
 
 from interfaces.launch import write_report
 from tests.replay.session_fixture import build_session
@@ -18,3 +26,46 @@ def test_a_file_that_is_no_session_gives_no_report_and_says_why(tmp_path, capsys
     bad.write_bytes(b"not an mcap file at all")
     assert write_report(bad, tmp_path / "report") is None
     assert "no report" in capsys.readouterr().err
+
+
+def _children(pid: int) -> list[int]:
+    kids = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:  # the field after the state is the parent pid
+            kids.append(int(stat.parent.name))
+    return kids
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+@pytest.mark.integration
+def test_sigterm_to_rdv_run_stops_every_process_it_started(tmp_path, repo_root):
+    scenario = str(repo_root / "scenarios" / "case_study_short.yaml")
+    cmd = [sys.executable, "-m", "interfaces.cli", "run", scenario, "--out-dir", str(tmp_path / "run"),
+           "--processes", "recorder,flight,plant", "--insecure", "--no-report"]  # fmt: skip
+    rdv = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                           preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))  # as a background job
+    try:
+        deadline = time.monotonic() + 60.0
+        while len(_children(rdv.pid)) < 3 and time.monotonic() < deadline:
+            time.sleep(0.2)
+        kids = _children(rdv.pid)
+        assert len(kids) == 3, kids
+        time.sleep(3.0)  # the processes are importing and connecting
+        rdv.send_signal(signal.SIGTERM)
+        out, _ = rdv.communicate(timeout=90)
+    finally:
+        if rdv.poll() is None:
+            rdv.kill()
+    assert "stopped by a signal" in out, out[-2000:]
+    assert not [k for k in kids if _alive(k)], "processes left running after SIGTERM"
