@@ -185,6 +185,7 @@ class Publisher:
         self._seq = 0
         self._lock = threading.Lock()
         self._pub = bus.session.declare_publisher(t.key, **_QOS[t.qos])
+        self.signer: Callable[[bytes], bytes] | None = None  # payload -> Zenoh attachment (security.py)
 
     def put(self, msg: Message, t_pub_ns: int | None = None) -> int:
         """Publish `msg` (its header is filled in place); returns the sequence number used."""
@@ -197,7 +198,8 @@ class Publisher:
         h.seq = seq
         h.source = self._bus.process
         h.t_pub_ns = self._bus.sim_time_ns() if t_pub_ns is None else int(t_pub_ns)
-        self._pub.put(msgs.encode(msg))
+        payload = msgs.encode(msg)
+        self._pub.put(payload, attachment=None if self.signer is None else self.signer(payload))
         return seq
 
     def undeclare(self) -> None:
@@ -283,12 +285,24 @@ class Bus:
         self._entities.append(Subscription(pub))
         return pub
 
-    def subscribe(self, subject: str, callback: Callable[[Message], None]) -> Subscription:
-        """Call `callback(msg)` on a Zenoh thread for each valid message; bad ones are counted."""
+    def subscribe(self, subject: str, callback: Callable[[Message], None],
+                  verify: Callable[[bytes, bytes | None], str] | None = None) -> Subscription:
+        """Call `callback(msg)` on a Zenoh thread for each valid message; bad ones are counted.
+
+        `verify(payload, attachment)` (security.py) returns a refusal reason ("" = accept); a
+        refused sample is counted as rejected and never decoded."""
         t = topic(subject)
 
         def on_sample(sample: zenoh.Sample) -> None:
-            self._deliver(t, sample.payload.to_bytes(), callback)
+            payload = sample.payload.to_bytes()
+            if verify is not None:
+                att = sample.attachment
+                why = verify(payload, None if att is None else att.to_bytes())
+                if why:
+                    self.stats.rejected[t.subject] += 1
+                    self.stats.note_error(t.subject, "auth", why)
+                    return
+            self._deliver(t, payload, callback)
 
         sub = Subscription(self.session.declare_subscriber(t.key, on_sample))
         self._entities.append(sub)
