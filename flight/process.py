@@ -36,6 +36,7 @@ from flight.executive.executive import ExecEvent, FlightExecutive, TickResult
 from interfaces import msgs
 from interfaces.bus import Bus
 from interfaces.convert import matrix, np3, npq, set_quat, set_vec3, unpack_f32
+from interfaces.security import CommandAuthenticator
 from interfaces.timebase import NS_PER_S
 
 _SEVERITY = {
@@ -180,6 +181,10 @@ class FlightProcess:
         }
         self._plan_id = 0
         self.artifacts: dict[str, str] = {}  # ground artifact -> content hash in use, from the events
+        # authenticated runs: each PMC command carries an HMAC tag the plant checks (security.py)
+        auth = CommandAuthenticator.for_bus(getattr(bus, "cfg", None))
+        if auth is not None:
+            self._pub["pmc_cmd"].signer = auth.tag
         ib = self.inbox
         bus.subscribe("plant/clock", ib.on_tick)
         bus.subscribe("plant/imu", ib.on_imu)

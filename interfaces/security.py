@@ -13,7 +13,14 @@ The policy is computed from `interfaces/topics.py`, so a topic added there is co
   replies only from the process they name; the recorder may not query services;
 - truth (`plant/truth`) never reaches flight: flight's own session drops it on ingress, and
   the plant refuses flight's subscription to it and does not send it to flight;
-- every process refuses to send puts on keys it does not own (a guard against its own code).
+- every process refuses to send puts on keys it does not own (a guard against its own code);
+- PMC commands are also authenticated end to end: flight tags each `flight/pmc_cmd` payload
+  with an HMAC-SHA256 under a per-run command key (`command.key`; only flight and the plant
+  need it), carried in the Zenoh attachment, and the plant refuses an untagged, wrongly tagged
+  or replayed command and counts it (`CommandAuthenticator`). This covers what the ACL cannot
+  see: links the plant dialled (usrpwd names only the dialling side, and in `rdv run` the plant
+  dials every other process) and a process that authenticates as another user. A put the ACL
+  denies is dropped inside Zenoh, silently (only its trace log shows it).
 
 Zenoh identifies the remote user only on connections it accepted (the usrpwd handshake
 authenticates the connecting side to the listening side, not the reverse), so the policy is a
@@ -27,12 +34,15 @@ this does and does not protect against, and how to run across machines.
 from __future__ import annotations
 
 import argparse
+import hashlib
+import hmac
 import json
 import os
 import secrets
 import shutil
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -50,6 +60,8 @@ SUBSCRIBE_ONLY = ("recorder",)
 QUERY_CLIENTS: dict[str, tuple[str, ...]] = {"ground/ucbound": ("flight",)}
 # Streams a process must never receive (evaluation-only data).
 WITHHELD: dict[str, tuple[str, ...]] = {"plant/truth": ("flight",)}
+COMMAND_KEY = "command.key"  # per-run PMC command key (hex), in the secrets directory
+TAG_BYTES = 32  # HMAC-SHA256
 
 
 # -- who may do what (the topology as rules) ----------------------------------------------------
@@ -168,7 +180,8 @@ class RunCredentials:
         return self.processes[name]
 
     def remove_secrets(self) -> None:
-        """Delete the passwords, the dictionary and private keys once the run is over (policies stay)."""
+        """Delete the passwords, the dictionary, the command key and private keys once the run is over."""
+        (self.directory / COMMAND_KEY).unlink(missing_ok=True)
         for c in self.processes.values():
             c.password_file.unlink(missing_ok=True)
             c.dictionary_file.unlink(missing_ok=True)
@@ -226,6 +239,8 @@ def generate_run_credentials(run_dir: str | Path, processes=PROCESSES,
     dictionary = d / DICTIONARY
     write_private(dictionary, "".join(f"{p}:{pw}\n" for p, pw in passwords.items()))
     certs = make_tls_material(d, processes, hosts) if tls else {}
+    # Across machines, copy command.key only to flight's and the plant's (docs/security.md).
+    write_private(d / COMMAND_KEY, secrets.token_hex(32) + "\n")
     out = {}
     for p, pw in passwords.items():
         pw_file = d / f"{p}.password"
@@ -235,6 +250,80 @@ def generate_run_credentials(run_dir: str | Path, processes=PROCESSES,
         write_private(acl_file, json.dumps(policy, indent=1))
         out[p] = ProcessCredentials(p, pw_file, dictionary, acl_file, certs.get(p))
     return RunCredentials(d, out)
+
+
+# -- PMC command authentication -------------------------------------------------------------------
+def command_key_path(bus_cfg) -> Path | None:
+    """The run's command key next to this process's password file (authenticated runs only)."""
+    if not getattr(bus_cfg, "user", "") or not getattr(bus_cfg, "password_file", ""):
+        return None
+    return Path(bus_cfg.password_file).parent / COMMAND_KEY
+
+
+def load_command_key(path: Path) -> bytes:
+    """The key bytes; the file must be private (0600), like the passwords."""
+    from interfaces.bus import BusConfig
+
+    BusConfig._check_private_file(f"command key {path.name}", str(path))
+    key = bytes.fromhex(path.read_text().strip())
+    if len(key) < 16:
+        raise ValueError(f"{path}: command key shorter than 128 bits")
+    return key
+
+
+class CommandAuthenticator:
+    """HMAC-SHA256 tags of command payloads, and the receiver's check.
+
+    Inputs: the encoded payload (bus envelope + protobuf, so the tag covers source, seq and
+    times) and the Zenoh attachment. `check` refuses a payload without a tag or with a wrong
+    one; `accept_seq` refuses a correctly tagged command that is not newer than the last one
+    accepted from its source (a replay). Refusals are counted per reason (thread safe)."""
+
+    def __init__(self, key: bytes):
+        self._key = bytes(key)
+        self._lock = threading.Lock()
+        self._last_seq: dict[str, int] = {}
+        self.refused: dict[str, int] = {"untagged": 0, "bad_tag": 0, "replayed": 0}
+        self.accepted = 0
+
+    @classmethod
+    def for_bus(cls, bus_cfg) -> CommandAuthenticator | None:
+        """From the run's command key (None when the run is not authenticated or has no key)."""
+        path = command_key_path(bus_cfg)
+        if path is None or not path.exists():
+            return None
+        return cls(load_command_key(path))
+
+    def tag(self, payload: bytes) -> bytes:
+        return hmac.new(self._key, payload, hashlib.sha256).digest()
+
+    def check(self, payload: bytes, attachment: bytes | None) -> str:
+        """"" if the tag is right, else the refusal reason (counted)."""
+        if not attachment:
+            return self._refuse("untagged", "command without an authentication tag")
+        if len(attachment) != TAG_BYTES or not hmac.compare_digest(attachment, self.tag(payload)):
+            return self._refuse("bad_tag", "command with a wrong authentication tag")
+        return ""
+
+    def accept_seq(self, source: str, seq: int) -> str:
+        """"" and remembered if `seq` is newer than the last accepted from `source`, else refused."""
+        with self._lock:
+            last = self._last_seq.get(source, 0)
+            if seq <= last:
+                self.refused["replayed"] += 1
+                return f"replayed command (seq {seq} <= {last} already accepted)"
+            self._last_seq[source] = seq
+            self.accepted += 1
+            return ""
+
+    def refused_total(self) -> int:
+        with self._lock:
+            return sum(self.refused.values())
+
+    def _refuse(self, kind: str, why: str) -> str:
+        with self._lock:
+            self.refused[kind] += 1
+        return why
 
 
 # -- latency with and without authentication + ACL ----------------------------------------------

@@ -15,6 +15,12 @@ internally every tick and nothing is awaited.
 A missing acknowledgement is not fatal: after `ack_timeout_s` (wall) the plant steps on
 without a fresh command (the PMC's own timeout then idles the propulsion, as hardware would),
 counts it and publishes a LOCKSTEP_ACK_TIMEOUT event. This module owns the wall-clock reads.
+
+Command authentication (authenticated runs, interfaces/security.py): a PMC command is applied
+only if its payload carries flight's HMAC tag under the run's command key and its seq is newer
+than the last one accepted. Every refused attempt is counted (by reason, in the heartbeat's
+`rejected_messages` and the RUN_COMPLETE reason) and reported as PMC_CMD_REFUSED events (the
+first, then every 100th).
 """
 
 from __future__ import annotations
@@ -27,6 +33,7 @@ import numpy as np
 
 from interfaces import msgs
 from interfaces.bus import Bus
+from interfaces.security import CommandAuthenticator
 from interfaces.timebase import NS_PER_S
 
 from . import wire
@@ -119,15 +126,44 @@ class PlantProcess:
             s: b.publisher(f"plant/{s}")
             for s in ("imu", "hazcam", "localization", "pmc_telemetry", "truth", "events", "clock")
         }
+        # PMC command authentication: on whenever the run has a command key (rdv run's secure default)
+        self.auth = None if standalone else CommandAuthenticator.for_bus(getattr(bus, "cfg", None))
+        self._refused_reported = 0
         if not standalone:
-            b.subscribe("flight/pmc_cmd", self._latest.on_cmd)
+            if self.auth is None:
+                b.subscribe("flight/pmc_cmd", self._latest.on_cmd)
+            else:
+                b.subscribe("flight/pmc_cmd", self._on_signed_cmd, verify=self.auth.check)
             b.subscribe("flight/tick_ack", self._latest.on_ack)
 
+    def _on_signed_cmd(self, m: msgs.PmcCommand) -> None:
+        """A command whose tag checked out: applied unless it replays one already accepted."""
+        if not self.auth.accept_seq(m.header.source, int(m.header.seq)):
+            self._latest.on_cmd(m)
+
     # -- publishing ------------------------------------------------------------------------------
-    def _event(self, t_ns: int, code: str, severity: int, reason: str) -> None:
+    def _event(self, t_ns: int, code: str, severity: int, reason: str, data: dict | None = None) -> None:
         m = msgs.Event(severity=severity, component="plant", code=code, reason=reason)
+        for k, v in (data or {}).items():
+            m.data[k] = str(v)
         m.header.t_sample_ns = t_ns
         self.pub["events"].put(m, t_pub_ns=t_ns)
+
+    def _report_refused(self, t_ns: int) -> None:
+        """PMC_CMD_REFUSED for the first refused command, then every 100th (counted by the Zenoh threads)."""
+        if self.auth is None:
+            return
+        n = self.auth.refused_total()
+        if n > self._refused_reported and (self._refused_reported == 0 or n // 100 > self._refused_reported // 100):
+            self._refused_reported = n
+            counts = dict(self.auth.refused)
+            self._event(t_ns, "PMC_CMD_REFUSED", msgs.Severity.SEVERITY_WARNING,
+                        f"{n} PMC command(s) refused and not applied: {counts}", {"refused": n, **counts})  # fmt: skip
+
+    def _auth_text(self) -> str:
+        if self.auth is None:
+            return ""
+        return f", {self.auth.accepted} authenticated commands, refused {self.auth.refused}"
 
     def publish(self, out: PlantOutput, tick: int) -> None:
         t = out.t_ns
@@ -188,6 +224,10 @@ class PlantProcess:
             )
             return 3
         self.bus.start_heartbeat()
+        if not self.standalone:
+            self._event(plant.t_ns, "COMMAND_AUTH", msgs.Severity.SEVERITY_INFO if self.auth else
+                        msgs.Severity.SEVERITY_WARNING, "PMC commands need flight's HMAC-SHA256 tag" if self.auth
+                        else "PMC commands are not authenticated (no command key: insecure run)")  # fmt: skip
         wall0 = self.monotonic()
         out = plant.output()
         tick = 0
@@ -215,12 +255,14 @@ class PlantProcess:
                 if lag > 0:
                     self.sleep(lag)
             out = plant.step(plant.t_ns, self._command(plant.t_ns))
+            self._report_refused(plant.t_ns)
             tick += 1
             self.ticks = tick
         self._event(
             plant.t_ns,
             "RUN_COMPLETE" if not self.stop.is_set() else "RUN_STOPPED",
             msgs.Severity.SEVERITY_INFO,
-            f"sim time {plant.t_ns / NS_PER_S:.3f} s, {tick} ticks, {self.ack_timeouts} ack timeouts",
+            f"sim time {plant.t_ns / NS_PER_S:.3f} s, {tick} ticks, {self.ack_timeouts} ack timeouts"
+            + self._auth_text(),
         )
         return 0

@@ -22,6 +22,7 @@ import pytest
 from interfaces.bus import BusConfig, free_local_endpoint
 from interfaces.config import ConfigError
 from interfaces.security import (
+    COMMAND_KEY,
     DICTIONARY,
     SECRETS_DIR,
     acl_policy,
@@ -53,9 +54,21 @@ def on(subject):
 
 for s in a.get("subscribe", []):
     bus.subscribe(s, on(s))
+auth = None
+if a.get("verify") or a.get("sign"):
+    from interfaces.security import CommandAuthenticator
+    auth = CommandAuthenticator.for_bus(bus.cfg)
+    assert auth is not None, "no command key"
+for s in a.get("verify", []):   # as the plant does: the tag first, then no replays
+    def verified(cb):
+        return lambda m: None if auth.accept_seq(m.header.source, m.header.seq) else cb(m)
+    bus.subscribe(s, verified(on(s)), verify=auth.check)
 for k in a.get("raw_subscribe", []):
     bus.subscribe_raw(k, lambda key, payload: got.update([f"raw:{key}"]))
 pubs = {s: bus.publisher(s) for s in a.get("publish", [])}
+if a.get("sign"):
+    for p in pubs.values():
+        p.signer = auth.tag
 raws = {s: bus.raw_publisher(topic(s).key) for s in a.get("raw_publish", [])}
 print("READY", flush=True)
 
@@ -88,7 +101,8 @@ elif not (pubs or raws):
     time.sleep(max(0.0, t_end - time.monotonic()))
 time.sleep(a.get("tail_s", 0.3))
 print("RESULT " + json.dumps({"got": got, "by_source": by_source, "sent": sent, "peers": peers,
-                              "rejected": bus.stats.total_rejected()}), flush=True)
+                              "rejected": bus.stats.total_rejected(),
+                              "refused": auth.refused if auth else {}}), flush=True)
 bus.close()
 '''
 
@@ -161,7 +175,7 @@ def test_generated_files_are_private_and_passwords_random(tmp_path):
     assert stat.S_IMODE(d.stat().st_mode) == 0o700
     files = sorted(d.iterdir())
     assert {f.name for f in files} == {DICTIONARY, "plant.password", "flight.password", "plant.acl.json",
-                                       "flight.acl.json"}
+                                       "flight.acl.json", COMMAND_KEY}
     for f in files:
         assert stat.S_IMODE(f.stat().st_mode) == 0o600, f
     pw = {p: a[p].password_file.read_text().strip() for p in ("plant", "flight")}
@@ -448,6 +462,53 @@ def test_usrpwd_alone_cannot_name_a_peer_we_dialled(creds):
     _, p = _run([intruder], lambda: [Party("plant", _bus(creds, "plant", connect=[ep]), subscribe=["flight/pmc_cmd"],
                                            **listen(1))])
     assert p["peers"] == 1 and p["by_source"].get("flight/pmc_cmd:ground-raw", 0) > 20
+
+
+def test_command_authentication_refuses_and_counts_what_the_acl_lets_through(creds):
+    """The hole above, closed by the PMC command tag: on links the plant dialled (as in `rdv run`)
+    an intruder with ground's valid credentials reaches the plant's application, which refuses
+    every untagged command and counts it; flight's tagged commands are applied."""
+    ep_flight, ep_intruder = free_local_endpoint(), free_local_endpoint()
+    flight = Party("flight", _bus(creds, "flight", listen=ep_flight), publish=["flight/pmc_cmd"], sign=True,
+                   wait_peers=1, duration_s=1.5)
+    intruder = Party("ground", _bus(creds, "ground", listen=ep_intruder, acl_file=""),
+                     raw_publish=["flight/pmc_cmd"], wait_peers=1, duration_s=1.5)
+    f, i, p = _run([flight, intruder], lambda: [
+        Party("plant", _bus(creds, "plant", connect=[ep_flight, ep_intruder]), verify=["flight/pmc_cmd"],
+              **listen(2))])  # fmt: skip
+    assert p["peers"] == 2 and i["sent"]["flight/pmc_cmd"] > 20
+    assert p["by_source"].get("flight/pmc_cmd:flight", 0) == f["sent"]["flight/pmc_cmd"]  # every real one
+    assert "flight/pmc_cmd:ground-raw" not in p["by_source"]  # never the intruder's
+    assert p["refused"]["untagged"] == i["sent"]["flight/pmc_cmd"] and p["refused"]["bad_tag"] == 0
+    assert p["rejected"] == i["sent"]["flight/pmc_cmd"]  # and the bus counts them as rejected
+
+
+def test_command_tag_unit_checks():
+    from interfaces.security import CommandAuthenticator
+
+    a, b = CommandAuthenticator(b"k" * 32), CommandAuthenticator(b"j" * 32)
+    payload = b"\x01payload"
+    assert a.check(payload, a.tag(payload)) == ""
+    assert "without" in a.check(payload, None) and "without" in a.check(payload, b"")
+    assert "wrong" in a.check(payload, b.tag(payload))  # another key
+    assert "wrong" in a.check(payload + b"x", a.tag(payload))  # another payload
+    assert "wrong" in a.check(payload, a.tag(payload)[:16])
+    assert a.accept_seq("flight", 5) == "" and "replayed" in a.accept_seq("flight", 5)
+    assert "replayed" in a.accept_seq("flight", 4) and a.accept_seq("flight", 6) == ""
+    assert a.refused == {"untagged": 2, "bad_tag": 3, "replayed": 2} and a.accepted == 2
+
+
+def test_command_key_found_next_to_the_password_private_only(creds, tmp_path):
+    from interfaces.security import CommandAuthenticator, command_key_path
+
+    cfg = BusConfig(**creds["plant"].bus_fields())
+    path = command_key_path(cfg)
+    assert path.name == COMMAND_KEY and stat.S_IMODE(path.stat().st_mode) == 0o600
+    assert CommandAuthenticator.for_bus(cfg) is not None
+    assert CommandAuthenticator.for_bus(BusConfig()) is None  # unauthenticated run: no command auth
+    os.chmod(path, 0o644)
+    with pytest.raises(ConfigError, match="command key"):
+        CommandAuthenticator.for_bus(cfg)
 
 
 def test_tls_certificate_from_another_ca_is_refused(tls_creds, tmp_path):
