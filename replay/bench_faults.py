@@ -34,7 +34,7 @@ from interfaces import msgs
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 TEST_FILE = "tests/integration/test_faults.py"
-QUICK_SELECTION = "kill_flight or config_field or newer_major_version_refused"
+QUICK_SELECTION = "kill_flight or config_field or newer_major_version_refused or stalled_300ms or without_permission"
 
 
 # ------------------------------------------------------------------ scenarios

@@ -13,6 +13,7 @@ A scenario that needs flight behaviour which does not exist yet is a strict xfai
 from __future__ import annotations
 
 import functools
+import json
 import os
 import signal
 import subprocess
@@ -74,16 +75,24 @@ class Rig:
     def __init__(self, duration_s: float = 60.0, plant: list[str] | None = None, flight: list[str] | None = None,
                  plant_args: list[str] | None = None, flight_args: list[str] | None = None,
                  recorder: bool = False, raw_observer: bool = False, start_flight: bool = True,
-                 scenario: str | None = None, ground: bool = False):  # fmt: skip
+                 scenario: str | None = None, ground: bool = False, secure: bool = False):  # fmt: skip
         self.dir = Path(tempfile.mkdtemp(prefix="rdv-faults-"))
+        # secure: per-run credentials, ACL and command key as `rdv run` makes them (the observer
+        # dials the plant as ground, without a policy of its own: it only subscribes)
+        self.creds = None
+        if secure:
+            from interfaces.security import generate_run_credentials
+
+            self.creds = generate_run_credentials(self.dir, ("plant", "flight", "ground", "recorder"))
         self.ep = free_local_endpoint()
         self.duration_s = duration_s
         # a named scenario runs as configured; the default one with the placeholder flight
         self.scenario = ["--scenario", str(REPO_ROOT / scenario)] if scenario else []
         # every process waits long enough for the others to start (flight's pipeline imports are slow)
         self.common = ["bus.connect_timeout_s=120"]
-        self.plant_sets = self.common + ([] if scenario else PLANT) + list(plant or [])
-        self.flight_sets = self.common + ([] if scenario else FLIGHT) + list(flight or [])
+        auth = {n: (self.creds[n].overrides() if self.creds else []) for n in ("plant", "flight")}
+        self.plant_sets = self.common + auth["plant"] + ([] if scenario else PLANT) + list(plant or [])
+        self.flight_sets = self.common + auth["flight"] + ([] if scenario else FLIGHT) + list(flight or [])
         self.want_ground = ground
         self.plant_args = list(plant_args or [])
         self.flight_args = list(flight_args or [])
@@ -114,9 +123,12 @@ class Rig:
         self._spawn("plant", ["--listen", self.ep, "--duration-s", str(self.duration_s), *self.scenario,
                               *self._sets(self.plant_sets), *self.plant_args])  # fmt: skip
         deadline = time.monotonic() + 60.0
+        observer = {}
+        if self.creds is not None:
+            observer = {k: v for k, v in self.creds["ground"].bus_fields().items() if k != "acl_file"}
         while self.bus is None:
             try:
-                self.bus = open_bus(BusConfig(connect=[self.ep]), "ground")
+                self.bus = open_bus(BusConfig(connect=[self.ep], **observer), "ground")
             except Exception:
                 if time.monotonic() > deadline or self.procs["plant"].poll() is not None:
                     raise
@@ -573,51 +585,158 @@ def test_newer_major_version_one_event_and_arming_refused():
     assert status and not status[-1].armed
 
 
+# ==================================================================== security: no permission
+_INTRUDER = r"""
+import hashlib, hmac, json, sys, time
+from interfaces import msgs
+from interfaces.bus import BusConfig, open_bus
+from interfaces.topics import topic
+
+a = json.loads(sys.argv[1])
+bus = open_bus(BusConfig(**a["bus"]), "ground")
+sim = [0]
+bus.subscribe("plant/clock", lambda tk: sim.__setitem__(0, tk.t_ns))
+deadline = time.monotonic() + 120
+while sim[0] < 2 * 10**9 and time.monotonic() < deadline:  # the plant dialled us and is running with flight
+    time.sleep(0.05)
+pub = bus.session.declare_publisher(topic("flight/pmc_cmd").key)
+sent = {"untagged": 0, "bad_tag": 0}
+for i in range(a["n"]):
+    m = msgs.PmcCommand(impeller_speed_rpm=2500.0, nozzle_open=[1.0] * 12)  # every nozzle wide open
+    m.header.source, m.header.seq, m.header.t_sample_ns = "flight", 10**9 + i, sim[0]  # claims to be flight, now
+    p = msgs.encode(m)
+    if i % 2:
+        pub.put(p, attachment=hmac.new(b"a guessed key" * 3, p, hashlib.sha256).digest())
+        sent["bad_tag"] += 1
+    else:
+        pub.put(p)
+        sent["untagged"] += 1
+    time.sleep(0.02)
+time.sleep(1.0)
+print("RESULT " + json.dumps({"sent": sent, "peers": len(list(bus.session.info.peers_zid())), "sim_ns": sim[0]}),
+      flush=True)
+bus.close()
+"""
+
+
+def test_valid_credentials_without_permission_cannot_command_the_chaser_plant_counts():
+    """`rdv plant` / `rdv flight` with rdv run's credentials, ACL and command key. The intruder
+    has ground's valid credentials and no permission to command; the plant dials it, as
+    `rdv run`'s plant dials ground, so Zenoh's ACL cannot name it on that link and its
+    commands reach the plant: untagged, or tagged with a guessed key. The plant applies none
+    of them (checked against its PMC telemetry and truth) and counts every one."""
+    n = 100
+    rig = Rig(duration_s=30.0, secure=True)
+    ep_i = free_local_endpoint()
+    env = dict(os.environ, PYTHONPATH=str(REPO_ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    bus_i = dict(rig.creds["ground"].bus_fields(), listen=[ep_i], acl_file="")  # a compromised ground: no policy
+    intruder = subprocess.Popen([sys.executable, "-c", _INTRUDER, json.dumps({"bus": bus_i, "n": n})], cwd=REPO_ROOT,
+                                env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)  # fmt: skip
+    rig.plant_args += ["--connect", ep_i]
+    try:
+        with rig:
+            out, _ = intruder.communicate(timeout=180)
+            rig.procs["plant"].wait(timeout=300)
+            time.sleep(0.5)
+            pev = [m for _, m in rig.snapshot("plant_events")]
+            tel = [m for _, m in rig.snapshot("pmc_tel")]
+            truth = [m for _, m in rig.snapshot("truth")]
+            hb = [m for _, m in rig.snapshot("plant_hb")]
+    finally:
+        if intruder.poll() is None:
+            intruder.kill()
+            intruder.wait()
+    res = json.loads(next(ln for ln in out.splitlines() if ln.startswith("RESULT "))[len("RESULT "):])
+    # it was connected and sending while the plant ran (sim time past 2 s)
+    assert res["peers"] >= 1 and sum(res["sent"].values()) == n and res["sim_ns"] >= 2 * NS, res
+    # never applied: a refused command is dropped before decoding, so the exact refusal counts
+    # below are the decisive check (in lockstep a forged command would win only when it lands
+    # between flight's command and the plant's step: measured, without the check the nozzles and
+    # the Chaser barely show it); these are sanity checks: flight keeps the Chaser on station
+    assert tel and max(max(m.nozzle_open) for m in tel) < 0.9 and not any(m.timed_out for m in tel)
+    p = np.array([np3(m.p_WC) for m in truth])
+    assert truth[-1].header.t_sample_ns >= 29 * NS and np.max(np.linalg.norm(p - p[0], axis=1)) < 0.05
+    auth = _first(pev, lambda m: m.code == "COMMAND_AUTH")
+    assert auth is not None and auth.severity == msgs.Severity.SEVERITY_INFO, [m.code for m in pev]
+    # counted: every attempt, by reason (the plant's own account at the end of its run),
+    done = _first(pev, lambda m: m.code == "RUN_COMPLETE")
+    assert done is not None and f"'untagged': {res['sent']['untagged']}" in done.reason, done.reason
+    assert f"'bad_tag': {res['sent']['bad_tag']}" in done.reason and "'replayed': 0" in done.reason, done.reason
+    refused = [m for m in pev if m.code == "PMC_CMD_REFUSED"]
+    assert refused and int(refused[0].data["refused"]) >= 1
+    assert max(m.rejected_messages for m in hb) >= n  # and visible in its heartbeat
+
+
 # ==================================================================== 3, 6: the pipeline (slow)
 SHORT = "scenarios/case_study_short.yaml"
 BOUND = msgs.MissionState.MISSION_BOUND
 
 
-def _clock_stalled(rig: Rig, after_code: str, stall_s: float) -> bool:
-    """True once `after_code` was seen from flight and the plant clock has then stood still for stall_s."""
-    ev = rig.snapshot("flight_events")
-    t0 = next((w for w, m in ev if m.code == after_code), None)
-    clock = rig.snapshot("clock")
-    return t0 is not None and bool(clock) and clock[-1][0] > t0 and time.monotonic() - clock[-1][0] > stall_s
+class _QueryTap:
+    """A second queryable on ground/ucbound in the observer's session: it never answers, and
+    kills ground (SIGKILL, from Zenoh's callback thread) the moment flight's first query
+    reaches it, i.e. while ground is computing its reply (measured 0.1-0.27 s of compute).
+
+    The query is held unanswered, so flight's request stays open until its own timeout."""
+
+    def __init__(self, rig: Rig):
+        self.rig = rig
+        self.held: list = []
+        self.t_arrival: float | None = None
+        self.t_kill: float | None = None
+        self._q = rig.bus.session.declare_queryable(topic("ground/ucbound").key, self._on_query)
+
+    def _on_query(self, query) -> None:
+        self.held.append(query)  # keep it open (a dropped query is finalised with no reply)
+        if self.t_arrival is None:
+            self.t_arrival = time.monotonic()
+            self.t_kill = self.rig.signal("ground", signal.SIGKILL)
+
+    def close(self) -> None:
+        self.held.clear()
+        self._q.undeclare()
 
 
 @pytest.mark.slow
 def test_kill_ground_during_ucbound_query_flight_takes_declared_fallback():
-    # In lockstep flight asks ground inside a tick, so the plant clock stands still while it
-    # waits; flight publishes its BOUND events only after the answer, so the query cannot be seen
-    # from outside before it ends. Ground is killed at the first clock stall after the plan request
-    # (measured: the planner's solve, some 60 s of sim time before the query), so the query finds
-    # ground gone. Flight waits bound.timeout_s (wall; shortened) and takes its declared fallback.
+    # Ground is killed when flight's uncertainty-bound query reaches ground/ucbound (seen by a
+    # tap, `_QueryTap`), before it can answer. In lockstep flight asks inside a tick, so the plant
+    # clock stands still while it waits; flight waits bound.timeout_s (wall; shortened) and takes
+    # its declared fallback (the configured conservative w_max).
     timeout_s = 5.0
     with Rig(duration_s=330.0, scenario=SHORT, ground=True,
              flight=[f"flight.pipeline.bound.timeout_s={timeout_s}"]) as rig:  # fmt: skip
-        rig.wait_until(lambda: _clock_stalled(rig, "PLAN_REQUESTED", 0.3) or BOUND in rig.states()
-                       or any(p.poll() is not None for p in rig.procs.values()), 900.0, "the bound query")  # fmt: skip
-        assert all(p.poll() is None for p in rig.procs.values()), (rig.log("plant"), rig.log("flight"))
-        assert BOUND not in rig.states(), "ground answered before it could be killed"
-        t_kill = rig.signal("ground", signal.SIGKILL)
-        rig.wait_until(lambda: {"BOUND_FALLBACK", "BOUND_FAILED", "BOUND_READY"} & set(rig.flight_codes()), 120.0,
-                       "flight's answer to the missing bound")  # fmt: skip
-        t_answer = time.monotonic()
-        clock_w = np.array([w for w, _ in rig.snapshot("clock") if t_kill <= w <= t_answer])
-        rig.wait_until(lambda: rig.states()[-1] != BOUND, 60.0, "leaving BOUND")
-        time.sleep(2.0)
+        ground_ev: list = []
+        rig.bus.subscribe("ground/events", lambda m: ground_ev.append(m))
+        tap = _QueryTap(rig)
+        try:
+            rig.wait_until(lambda: tap.t_kill is not None or BOUND in rig.states()
+                           or any(p.poll() is not None for p in rig.procs.values()),
+                           900.0, "the bound query")  # fmt: skip
+            assert tap.t_kill is not None, ("no query seen", rig.states()[-3:], rig.log("flight"))
+            rig.procs["ground"].wait(timeout=10)
+            rig.wait_until(lambda: {"BOUND_FALLBACK", "BOUND_FAILED", "BOUND_READY"} & set(rig.flight_codes()),
+                           120.0, "flight's answer to the missing bound")  # fmt: skip
+            t_answer = time.monotonic()
+            clock_w = np.array([w for w, _ in rig.snapshot("clock") if tap.t_kill <= w <= t_answer])
+            rig.wait_until(lambda: rig.states()[-1] != BOUND, 60.0, "leaving BOUND")
+            time.sleep(2.0)
+        finally:
+            tap.close()
         ev = [m for _, m in rig.snapshot("flight_events")]
         alive = rig.procs["flight"].poll() is None and rig.procs["plant"].poll() is None
     codes = [m.code for m in ev]
+    # ground was killed with the query in flight: it never answered it
+    assert tap.t_kill - tap.t_arrival < 0.05 and not [m for m in ground_ev if m.code.startswith("UCBOUND")]
     assert "BOUND_REQUESTED" in codes
     i = codes.index("BOUND_FALLBACK") if "BOUND_FALLBACK" in codes else None
     assert i is not None, codes  # the declared fallback: the configured conservative w_max
     nxt = _first(ev[i:], lambda m: m.code in ("BOUND_READY", "TUBE_INFEASIBLE", "BOUND_LATE"))
     assert nxt is not None and (nxt.code != "BOUND_READY" or nxt.data.get("bound_source") == "fallback"), codes
     # flight blocked for its reply timeout (the longest clock stall before its answer), not a hang
-    stall = float(np.max(np.diff(np.r_[clock_w, t_answer]))) if clock_w.size else t_answer - t_kill
+    stall = float(np.max(np.diff(np.r_[tap.t_kill, clock_w, t_answer])))
     assert timeout_s - 0.5 <= stall <= timeout_s + 5.0, stall
+    assert "TRIP_PLANT_LOST" not in codes  # the paused sim time is not a lost plant
     assert alive
 
 
