@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import atexit
 import collections
+import ctypes
 import json
 import os
 import stat
@@ -29,6 +30,13 @@ from interfaces.config import ConfigError, nonneg, pos
 from interfaces.topics import QUERY_REPLIES, Qos, Topic, key_of, topic
 
 SOFTWARE_VERSION = "0.1.0"
+
+# Zenoh's acceptor and network runtimes hand their tasks over to the receive runtime, so the
+# thread that polls a link's socket is the one that reads it: one thread wake less per received
+# message (docs/bus.md). Zenoh reads this when its first session opens; a ZENOH_RUNTIME already
+# in the environment wins.
+ZENOH_RUNTIME_DEFAULT = "(acc: (handover: rx), net: (handover: rx))"
+os.environ.setdefault("ZENOH_RUNTIME", ZENOH_RUNTIME_DEFAULT)
 
 _QOS = {
     Qos.CONTROL: dict(priority=zenoh.Priority.REAL_TIME, express=True,
@@ -286,14 +294,24 @@ class Bus:
         return pub
 
     def subscribe(self, subject: str, callback: Callable[[Message], None],
-                  verify: Callable[[bytes, bytes | None], str] | None = None) -> Subscription:
+                  verify: Callable[[bytes, bytes | None], str] | None = None,
+                  direct: bool | None = None) -> Subscription:
         """Call `callback(msg)` on a Zenoh thread for each valid message; bad ones are counted.
 
         `verify(payload, attachment)` (security.py) returns a refusal reason ("" = accept); a
-        refused sample is counted as rejected and never decoded."""
+        refused sample is counted as rejected and never decoded.
+        `direct` (default: every QoS class but BULK) runs the callback on Zenoh's receive thread
+        instead of handing each sample to a Python thread of the subscription's own (one thread
+        wake less per message, docs/bus.md). Such a callback must be short and must never wait on
+        the bus (no query): the link's next sample waits for it. Point clouds keep the hand-off.
+        """
         t = topic(subject)
+        if direct is None:
+            direct = t.qos is not Qos.BULK
 
         def on_sample(sample: zenoh.Sample) -> None:
+            if direct:
+                _keep_thread_state()
             payload = sample.payload.to_bytes()
             if verify is not None:
                 att = sample.attachment
@@ -304,7 +322,8 @@ class Bus:
                     return
             self._deliver(t, payload, callback)
 
-        sub = Subscription(self.session.declare_subscriber(t.key, on_sample))
+        handler = zenoh.handlers.Callback(on_sample, indirect=not direct)
+        sub = Subscription(self.session.declare_subscriber(t.key, handler))
         self._entities.append(sub)
         return sub
 
@@ -523,6 +542,22 @@ class Bus:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+_threads_with_state: set[int] = set()
+
+
+def _keep_thread_state() -> None:
+    """Give the calling Zenoh thread a Python thread state that outlives the callback.
+
+    Zenoh's threads are not Python's: each callback would otherwise create and destroy a thread
+    state (and its frame stack, an mmap/munmap pair) around every message. One extra
+    PyGILState_Ensure, never released, keeps it for the thread's life (a few threads per process).
+    """
+    tid = threading.get_ident()
+    if tid not in _threads_with_state:
+        ctypes.pythonapi.PyGILState_Ensure()
+        _threads_with_state.add(tid)
 
 
 def open_bus(cfg: BusConfig, process: str, sim_time_ns: Callable[[], int] | None = None) -> Bus:

@@ -175,7 +175,7 @@ def decode(data: bytes, expected: type[Message] | None = None) -> Message:
         raise DecodeError(f"expected {expected.DESCRIPTOR.full_name}, got {spec.name}")
     msg = spec.cls()
     try:
-        msg.ParseFromString(bytes(data[ENVELOPE_SIZE:]))
+        msg.ParseFromString(memoryview(data)[ENVELOPE_SIZE:])  # no copy (a cloud is 460 kB)
     except Exception as exc:  # protobuf raises DecodeError of its own, RuntimeWarning, ValueError...
         raise DecodeError(f"{spec.name}: protobuf bytes do not parse: {exc}") from None
     return msg

@@ -1,18 +1,24 @@
 """`rdv bench bus`: one-way control latency between two OS processes under a point-cloud load, and the recorder's rate.
 
 Control messages are TickAcks on `flight/tick_ack` (real-time priority, express) carrying the
-sender's CLOCK_MONOTONIC in `t_ns`; both processes share that clock, so receive minus send
-is the one-way latency. Meanwhile a third process publishes 224x171 clouds at 5 Hz on
-`plant/hazcam` (bulk class). The recorder's sustained rate is measured by two processes
-flooding pre-encoded small messages at a real `rdv record` process, then reading its MCAP
-back: messages written over the span of their receive times.
+sender's CLOCK_MONOTONIC in `t_ns`, stamped before `Publisher.put`; the receiver reads the same
+clock in its `Bus.subscribe` callback after decoding, so receive minus send is the one-way,
+application-to-application latency. Meanwhile a third process publishes 224x171 clouds at 5 Hz
+on `plant/hazcam` (bulk class). The same two-process exchange over a bare loopback TCP socket,
+run just before, is the floor this machine gives at that moment (`floor_us_*`): on shared
+cores, compare the bus against it and quote `load_1min`. The recorder's sustained rate is
+measured by two processes flooding pre-encoded small messages at a real `rdv record` process,
+then reading its MCAP back: messages written over the span of their receive times.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import signal
+import socket
+import struct
 import subprocess
 import sys
 import tempfile
@@ -30,22 +36,68 @@ from replay.mcap_io import read_session
 HAZCAM_SHAPE = (171, 224, 3)
 
 
-def _role_control(ep: str, n: int, rate_hz: float) -> None:
-    bus = open_bus(BusConfig(connect=[ep]), "flight")
-    pub = bus.publisher("flight/tick_ack")
-    time.sleep(1.0)  # let the route establish before the first message
+def _paced(n: int, rate_hz: float, send) -> None:
+    """Call send(i) for i = 1..n at rate_hz: sleep most of each period, spin the last 0.3 ms."""
     period = 1.0 / rate_hz
     next_t = time.monotonic()
     for i in range(1, n + 1):
         next_t += period
         ahead = next_t - time.monotonic()
         if ahead > 3e-4:
-            time.sleep(ahead - 3e-4)  # sleep most of the period, spin only the last 0.3 ms
+            time.sleep(ahead - 3e-4)
         while time.monotonic() < next_t:
             pass
-        pub.put(msgs.TickAck(tick=i, t_ns=time.monotonic_ns()), t_pub_ns=i)
+        send(i)
+
+
+def _role_control(ep: str, n: int, rate_hz: float) -> None:
+    bus = open_bus(BusConfig(connect=[ep]), "flight")
+    pub = bus.publisher("flight/tick_ack")
+    time.sleep(1.0)  # let the route establish before the first message
+    _paced(n, rate_hz, lambda i: pub.put(msgs.TickAck(tick=i, t_ns=time.monotonic_ns()), t_pub_ns=i))
     time.sleep(0.5)
     bus.close()
+
+
+_FLOOR_MSG = struct.Struct("<q28x")  # 36 bytes, the size of the bus's TickAck
+
+
+def _role_floor(port: int, n: int, rate_hz: float) -> None:
+    """The control exchange over a bare loopback TCP socket (no Zenoh, no protobuf)."""
+    with socket.create_connection(("127.0.0.1", port)) as s:
+        s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        _paced(n, rate_hz, lambda i: s.sendall(_FLOOR_MSG.pack(time.monotonic_ns())))
+
+
+def measure_floor(n: int, rate_hz: float) -> dict:
+    """One-way latency of the same paced exchange between two processes over bare loopback TCP."""
+    with socket.socket() as srv:
+        srv.bind(("127.0.0.1", 0))
+        srv.listen(1)
+        proc = _spawn("--role", "floor", "--endpoint", str(srv.getsockname()[1]), "--n", str(n),
+                      "--rate", str(rate_hz))
+        srv.settimeout(60.0)
+        lat_ns = []
+        try:
+            conn, _ = srv.accept()
+            with conn:
+                buf = b""
+                while len(lat_ns) < n:
+                    chunk = conn.recv(4096)
+                    now = time.monotonic_ns()
+                    if not chunk:
+                        break
+                    buf += chunk
+                    while len(buf) >= _FLOOR_MSG.size:
+                        lat_ns.append(now - _FLOOR_MSG.unpack_from(buf)[0])
+                        buf = buf[_FLOOR_MSG.size:]
+            proc.wait(timeout=60)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+    lat_us = np.array(lat_ns) / 1e3
+    return {"floor_us_median": float(np.median(lat_us)) if len(lat_us) else None,
+            "floor_us_p99": float(np.percentile(lat_us, 99)) if len(lat_us) else None}
 
 
 def _role_cloud(ep: str, duration_s: float) -> None:
@@ -146,7 +198,7 @@ def main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="rdv bench bus", description=__doc__)
     parser.add_argument("--quick", action="store_true", help="short run (within 60 s on two cores)")
     parser.add_argument("--json", action="store_true", help="only the JSON line")
-    parser.add_argument("--role", choices=["control", "cloud", "flood"], help=argparse.SUPPRESS)
+    parser.add_argument("--role", choices=["control", "cloud", "flood", "floor"], help=argparse.SUPPRESS)
     parser.add_argument("--endpoint", help=argparse.SUPPRESS)
     parser.add_argument("--n", type=int, default=0, help=argparse.SUPPRESS)
     parser.add_argument("--rate", type=float, default=1000.0, help=argparse.SUPPRESS)
@@ -157,6 +209,9 @@ def main(argv: list[str]) -> int:
     if args.role == "control":
         _role_control(args.endpoint, args.n, args.rate)
         return 0
+    if args.role == "floor":
+        _role_floor(int(args.endpoint), args.n, args.rate)
+        return 0
     if args.role == "cloud":
         _role_cloud(args.endpoint, args.duration)
         return 0
@@ -165,13 +220,15 @@ def main(argv: list[str]) -> int:
         return 0
     n_ctl, rate, n_flood = (3000, 500.0, 100_000) if args.quick else (20_000, 1000.0, 400_000)
     t0 = time.monotonic()
-    result = {"mode": "quick" if args.quick else "full"}
+    result = {"mode": "quick" if args.quick else "full", "load_1min": round(os.getloadavg()[0], 2)}
+    result.update(measure_floor(n_ctl, rate))
     result.update(measure_latency(n_ctl, rate))
     result.update(measure_recorder(n_flood))
     result["wall_s"] = round(time.monotonic() - t0, 1)
     if not args.json:
         print(f"control latency median {result['latency_us_median']:.0f} us, p99 {result['latency_us_p99']:.0f} us "
-              f"over {n_ctl} msgs at {rate:.0f} Hz with 5 Hz clouds; "
+              f"over {n_ctl} msgs at {rate:.0f} Hz with 5 Hz clouds (bare TCP floor: median "
+              f"{result['floor_us_median']:.0f} us, p99 {result['floor_us_p99']:.0f} us; load {result['load_1min']}); "
               f"recorder {result['recorder_msgs_per_s']:.0f} msg/s")
     print(json.dumps(result))
     return 0

@@ -1,15 +1,18 @@
 """Two real OS processes over loopback Zenoh: delivery, sequence accounting, rejection of bad payloads."""
 
+import os
 import subprocess
 import sys
 import textwrap
+import threading
 import time
+from pathlib import Path
 
 import pytest
 import zenoh
 
 from interfaces import msgs
-from interfaces.bus import BusConfig, free_local_endpoint, open_bus
+from interfaces.bus import ZENOH_RUNTIME_DEFAULT, BusConfig, free_local_endpoint, open_bus
 from interfaces.topics import key_of
 
 pytestmark = pytest.mark.integration
@@ -98,3 +101,56 @@ def test_query_round_trip_and_schema_digest_exchange():
 
 def test_key_expressions_carry_the_major_version():
     assert key_of("plant/imu") == "rdv/@v1/plant/imu"
+
+
+def _thread_name() -> str:
+    with open(f"/proc/self/task/{threading.get_native_id()}/comm") as f:
+        return f.read().strip()
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="thread names are read from Linux /proc")
+def test_small_message_callbacks_run_on_zenohs_receive_thread_and_clouds_on_their_own():
+    """Control callbacks skip the hand-off to a Python thread (one wake less per message);
+    point clouds keep it, so a slow cloud consumer does not hold up the link."""
+    ep = free_local_endpoint()
+    ground = open_bus(BusConfig(listen=[ep]), "ground")
+    flight = open_bus(BusConfig(connect=[ep]), "flight")
+    plant = open_bus(BusConfig(connect=[ep]), "plant")
+    try:
+        names: dict[str, list[str]] = {"ack": [], "cloud": []}
+        ground.subscribe("flight/tick_ack", lambda m: names["ack"].append(_thread_name()))
+        ground.subscribe("plant/hazcam", lambda m: names["cloud"].append(_thread_name()))
+        assert flight.wait_for_peer("ground", 10.0) and plant.wait_for_peer("ground", 10.0)
+        time.sleep(0.5)
+        ack, cloud = flight.publisher("flight/tick_ack"), plant.publisher("plant/hazcam")
+        for i in range(1, 6):
+            ack.put(msgs.TickAck(tick=i))
+            cloud.put(msgs.HazCamFrame(width=1, height=1, xyz_H=b"\0" * 12, frame_id=i))
+        deadline = time.monotonic() + 10
+        while (len(names["ack"]) < 5 or len(names["cloud"]) < 5) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert len(names["ack"]) == 5 and len(names["cloud"]) == 5
+        assert all(n.startswith("rx-") for n in names["ack"]), names   # Zenoh's receive runtime
+        assert not any(n.startswith("rx-") for n in names["cloud"]), names
+        assert ground.stats.received["flight/tick_ack"] == 5 and ground.stats.gaps["flight/tick_ack"] == 0
+    finally:
+        for b in (plant, flight, ground):
+            b.close()
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="thread names are read from Linux /proc")
+def test_zenoh_runtimes_hand_acceptor_and_network_tasks_to_the_receive_runtime():
+    """ZENOH_RUNTIME_DEFAULT is in effect: a link's socket is polled on the receive runtime."""
+    if os.environ.get("ZENOH_RUNTIME") != ZENOH_RUNTIME_DEFAULT:
+        pytest.skip("ZENOH_RUNTIME set by the environment")
+    ep = free_local_endpoint()
+    a = open_bus(BusConfig(listen=[ep]), "ground")
+    b = open_bus(BusConfig(connect=[ep]), "flight")
+    try:
+        assert b.wait_for_peer("ground", 10.0)
+        names = {Path(f"/proc/self/task/{t}/comm").read_text().strip() for t in os.listdir("/proc/self/task")}
+        assert any(n.startswith("rx-") for n in names), names
+        assert not any(n.startswith(("acc-", "net-")) for n in names), names
+    finally:
+        b.close()
+        a.close()
