@@ -65,6 +65,12 @@ for s in a.get("verify", []):   # as the plant does: the tag first, then no repl
     bus.subscribe(s, verified(on(s)), verify=auth.check)
 for k in a.get("raw_subscribe", []):
     bus.subscribe_raw(k, lambda key, payload: got.update([f"raw:{key}"]))
+captured, replays = [], {}
+for s in a.get("replay", []):   # capture tagged samples as they are (payload + attachment), put them again later
+    k = topic(s).key
+    bus.session.declare_subscriber(k, lambda smp: captured.append(
+        (smp.payload.to_bytes(), None if smp.attachment is None else smp.attachment.to_bytes())))
+    replays[s] = bus.session.declare_publisher(k)
 pubs = {s: bus.publisher(s) for s in a.get("publish", [])}
 if a.get("sign"):
     for p in pubs.values():
@@ -83,8 +89,13 @@ peers = npeers()
 sent = collections.Counter()
 t_end = time.monotonic() + a.get("duration_s", 1.0)
 i = 0
-while time.monotonic() < t_end and (pubs or raws):
+while time.monotonic() < t_end and (pubs or raws or replays):
     i += 1
+    for s, p in replays.items():
+        if len(captured) > 10:   # an old one, long since applied
+            payload, att = captured.pop(0)
+            p.put(payload, attachment=att)
+            sent[s] += 1
     for s, p in pubs.items():
         p.put(topic(s).msg())
         sent[s] += 1
@@ -97,7 +108,7 @@ while time.monotonic() < t_end and (pubs or raws):
 if a.get("until_alone"):   # a listener: stay until the publishers have gone (duration_s bounds it)
     while time.monotonic() < t_end and npeers() > 0:
         time.sleep(0.02)
-elif not (pubs or raws):
+elif not (pubs or raws or replays):
     time.sleep(max(0.0, t_end - time.monotonic()))
 time.sleep(a.get("tail_s", 0.3))
 print("RESULT " + json.dumps({"got": got, "by_source": by_source, "sent": sent, "peers": peers,
@@ -481,6 +492,23 @@ def test_command_authentication_refuses_and_counts_what_the_acl_lets_through(cre
     assert "flight/pmc_cmd:ground-raw" not in p["by_source"]  # never the intruder's
     assert p["refused"]["untagged"] == i["sent"]["flight/pmc_cmd"] and p["refused"]["bad_tag"] == 0
     assert p["rejected"] == i["sent"]["flight/pmc_cmd"]  # and the bus counts them as rejected
+
+
+def test_captured_tagged_commands_replayed_are_refused_and_counted(creds):
+    """An intruder that records flight's tagged commands (ground may subscribe to them) and puts
+    them again, tag and all, over a link the plant dialled: each is refused as a replay."""
+    ep_flight, ep_intruder = free_local_endpoint(), free_local_endpoint()
+    flight = Party("flight", _bus(creds, "flight", listen=ep_flight), publish=["flight/pmc_cmd"], sign=True,
+                   wait_peers=2, duration_s=2.5)
+    intruder = Party("ground", _bus(creds, "ground", listen=ep_intruder, connect=[ep_flight], acl_file=""),
+                     replay=["flight/pmc_cmd"], wait_peers=2, duration_s=2.5)
+    f, i, p = _run([flight, intruder], lambda: [
+        Party("plant", _bus(creds, "plant", connect=[ep_flight, ep_intruder]), verify=["flight/pmc_cmd"],
+              **listen(2))])  # fmt: skip
+    n = i["sent"].get("flight/pmc_cmd", 0)
+    assert n > 20, i  # it captured and replayed
+    assert p["by_source"].get("flight/pmc_cmd:flight", 0) == f["sent"]["flight/pmc_cmd"]  # each once, not n more
+    assert p["refused"] == {"untagged": 0, "bad_tag": 0, "replayed": n}
 
 
 def test_command_tag_unit_checks():
