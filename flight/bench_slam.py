@@ -81,7 +81,7 @@ class Run:
     R_GP_final: np.ndarray | None = None
 
 
-GEOMETRY_REFINE_DEG = 0.0  # [deg] --geometry-refine sets it (SlamConfig.geometry_refine_minor_turn_deg)
+GEOMETRY_REFINE_DEG = SlamConfig().geometry_refine_minor_turn_deg  # [deg] --geometry-refine overrides it
 
 
 def slam_config(quick: bool) -> SlamConfig:
@@ -351,9 +351,9 @@ def main(argv: list[str]) -> int:
     ap.add_argument(
         "--geometry-refine",
         type=float,
-        default=0.0,
+        default=GEOMETRY_REFINE_DEG,
         metavar="DEG",
-        help="also refine R_GP's turn about the minor axis by the known geometry within +-DEG (off by default)",
+        help="refine R_GP's turn about the minor axis by the known geometry within +-DEG (0 = off, the paper's path)",
     )
     args = ap.parse_args(argv)
     global GEOMETRY_REFINE_DEG

@@ -46,7 +46,6 @@ class RegistrationConfig:
     icp_voxel_m: float = field(default=0.01, metadata=nonneg("m"))  # ICP cloud; 0 = full resolution
     cluster_eps_m: float = field(default=0.045, metadata=pos("m"))  # DBSCAN neighbourhood
     normal_radius_m: float = field(default=0.045, metadata=pos("m"))
-    normal_max_nn: int = field(default=40, metadata=within(3, None, ""))  # neighbours per normal, at most
     fpfh_radius_voxels: float = field(default=6.0, metadata=pos(""))
     min_points: int = field(default=150, metadata=within(3, None, ""))  # after downsampling
     global_method: str = field(default="gnc_tls", metadata={"choices": ("gnc_tls", "ransac")})
@@ -69,6 +68,9 @@ class RegistrationConfig:
     scan_to_map: bool = True
     map_voxel_m: float = field(default=0.01, metadata=pos("m"))
     map_icp_voxel_m: float = field(default=0.02, metadata=nonneg("m"))  # source thinning for scan-to-map ICP
+    # a map cell's weight is capped at this many insertions (1: each new view counts as much as the
+    # cell so far, as Open3D's re-voxelisation of map + cloud did)
+    map_max_weight: float = field(default=1.0, metadata=within(1.0, None, ""))
     max_keyframes_kept: int = field(default=400, metadata=within(1, None, ""))
     # neighbouring points share normals (estimated over ~3 voxels), so ICP residuals are not
     # independent: the information-based covariance is inflated by this factor
@@ -88,11 +90,11 @@ class ImuConfig:
 
     gyro_noise_density: float = field(default=3.4907e-05, metadata=nonneg("rad/s/sqrt(Hz)"))
     accel_noise_density: float = field(default=9.8067e-04, metadata=nonneg("m/s^2/sqrt(Hz)"))
-    # Bias random walks: the data sheet's are 1.4e-6 rad/s^2/sqrt(Hz) and 2.9e-5 m/s^3/sqrt(Hz), but
-    # a bias chain that stiff is numerically hard for iSAM2 (Cholesky reported an indeterminate system after ~60
-    # keyframes; graph.py uses QR): the graph uses these conservative floors instead.
-    gyro_bias_rw: float = field(default=1.0e-5, metadata=nonneg("rad/s^2/sqrt(Hz)"))
-    accel_bias_rw: float = field(default=1.0e-4, metadata=nonneg("m/s^3/sqrt(Hz)"))
+    # Bias random walks: the data sheet's (assets/astrobee.yaml, what the plant simulates). Earlier
+    # 3-7x floors were there because iSAM2's Cholesky reported an indeterminate system with a bias
+    # chain this stiff; graph.py uses QR, which solved 2 x 116 keyframes of plant data with them.
+    gyro_bias_rw: float = field(default=1.4083e-06, metadata=nonneg("rad/s^2/sqrt(Hz)"))
+    accel_bias_rw: float = field(default=2.9238e-05, metadata=nonneg("m/s^3/sqrt(Hz)"))
     gyro_bias_prior_sigma: float = field(default=1.7453e-03, metadata=nonneg("rad/s"))  # 0.1 deg/s initial bias
     accel_bias_prior_sigma: float = field(default=2.0e-03, metadata=nonneg("m/s^2"))  # 2x the 0.1 mg instability
     max_gap_s: float = field(default=0.1, metadata=pos("s"))  # a larger gap is bridged and counted
@@ -174,10 +176,13 @@ class SlamConfig:
     # mean distance; a map on the right axes sits at ~0.01 m, wrong axes at 0.03-0.04 m, plant data)
     geometry_reject_ratio: float = field(default=1.05, metadata=within(1.0, None, ""))
     geometry_accept_cost_m: float = field(default=0.02, metadata=pos("m"))
-    # OFF by default (it would make the geometry an estimator of R_GP, beyond the disambiguation
-    # and check it is declared as): > 0 searches the turn of R_GP about the minor principal axis
-    # (which a near-symmetric J2 ~ J3 leaves weakly determined by the polhode) within +- this
-    geometry_refine_minor_turn_deg: float = field(default=0.0, metadata=nonneg("deg"))
+    # > 0 searches the turn of R_GP about the minor principal axis within +- this, by the known
+    # geometry: for a near-symmetric body (Envisat: J2, J3 3 % apart) the polhode and momentum
+    # conservation leave that one angle weakly determined (measured on plant data: 4-15 deg off at
+    # the first answers), and it dominates the Target attitude and rate errors in T. This makes the
+    # geometry an estimator of that one angle (declared; the minor axis itself and the other two
+    # angles stay the polhode's). 0 = off (the paper's path).
+    geometry_refine_minor_turn_deg: float = field(default=20.0, metadata=nonneg("deg"))
 
     def validate(self) -> None:
         if self.J_T is not None:

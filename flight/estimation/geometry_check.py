@@ -11,8 +11,10 @@ primitives in T, the planner reads it too), so:
    Gauss-Newton on the point-to-surface distance (truncated at `clip_m`);
 2. the variant with the lowest truncated cost is the sign convention (the Target is strongly
    asymmetric along x: the solar array beyond -x, the antenna on +z);
-3. its t_GT, with a covariance from the fit, can be given to the graph as a prior on T_GT.
-The rotation itself is never fitted to the geometry: R_GP is the polhode's.
+3. its t_GT, with a covariance from the fit, can be given to the graph as a prior on T_GT;
+4. (SlamConfig.geometry_refine_minor_turn_deg, on by default) the one angle a near-symmetric body
+   leaves weakly determined, R_GP's turn about the minor axis, is searched by the same cost
+   (`refine_minor_axis_turn`); the minor axis and the other angles stay the polhode's.
 Inputs: points in G, candidate rotations. Output: `GeometryFit`. Pure computation.
 """
 
@@ -123,7 +125,7 @@ def refine_minor_axis_turn(
     clip_m: float = 0.05,
     max_points: int = 1000,
 ) -> tuple[np.ndarray, float, GeometryFit]:
-    """OPTIONAL (off by default, see SlamConfig.geometry_refine_minor_turn_deg): the turn theta of
+    """(SlamConfig.geometry_refine_minor_turn_deg, 0 = off) the turn theta of
     R_GP about its first (minor) axis within +-max_deg that best places the map on the known
     surface, coarse-to-fine; returns (R_GP Rx(theta), theta [rad], the fit there)."""
     p_G = np.asarray(p_G, float)
@@ -139,7 +141,7 @@ def refine_minor_axis_turn(
         return c
 
     best, lim = 0.0, np.radians(max_deg)
-    for step in (lim / 3.0, lim / 12.0, lim / 48.0):
+    for step in (lim / 3.0, lim / 12.0, lim / 48.0, lim / 192.0):
         grid = best + step * np.arange(-3, 4)
         grid = grid[np.abs(grid) <= lim + 1e-12]
         best = float(grid[int(np.argmin([cost(th) for th in grid]))])

@@ -27,6 +27,10 @@ motions per case, 2 shared cores; matching included): at 5-20 deg both reach the
 ICP (0.2-1.9 deg, sampling-limited), both fail some 40 deg cases; GNC-TLS took 13-37 ms, RANSAC
 26-77 ms at 99.9 % confidence, and GNC-TLS is deterministic: hence the default. Global registration
 is only the fallback and the loop-closure search; most keyframes need only the local ICP.
+Voxel grids, clustering, normals and ICP are numpy / scipy (cKDTree), single-threaded: the
+front end is bit-for-bit reproducible (Open3D's ICP, with its parallel reduction, was not: two
+replays differed at 1e-17 after one registration, and the polhode amplified that). Open3D remains
+for FPFH features (global registration and loop closures only).
 Bad input never raises: it is rejected with a reason.
 """
 
@@ -37,6 +41,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import open3d as o3d
+from scipy.sparse import coo_matrix, csr_matrix
+from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from flight.estimation.config import HazCamConfig, RegistrationConfig
@@ -46,17 +52,31 @@ reg = o3d.pipelines.registration
 
 @dataclass
 class Frame:
-    """One processed cloud: downsampled points with normals and FPFH features (all in H)."""
+    """One processed cloud: downsampled points with normals (all in H); FPFH features and a k-d
+    tree are built on first use (most keyframes need neither)."""
 
     t_ns: int
-    pcd: o3d.geometry.PointCloud
+    pts: np.ndarray  # (N, 3) [m]
+    nrm: np.ndarray  # (N, 3) unit normals, towards the camera
     centroid_H: np.ndarray  # (3,) [m] centroid of the cropped cloud
     n_raw: int  # points that passed the crop
     fpfh_radius_m: float = 0.1  # [m]
-    voxel_m: float = 0.015  # [m] of `pcd`; features use twice that
+    voxel_m: float = 0.015  # [m] of `pts`; features use twice that
     _feats: np.ndarray | None = None
-
     _coarse: o3d.geometry.PointCloud | None = None
+    _tree: cKDTree | None = None
+
+    @property
+    def pcd(self) -> o3d.geometry.PointCloud:
+        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(self.pts))
+        pcd.normals = o3d.utility.Vector3dVector(self.nrm)
+        return pcd
+
+    @property
+    def tree(self) -> cKDTree:
+        if self._tree is None:
+            self._tree = cKDTree(self.pts, balanced_tree=False, compact_nodes=False)  # cheaper to build
+        return self._tree
 
     def _make_coarse(self) -> None:
         # features on a coarser cloud (2 voxels): few hundred points, same geometry scale
@@ -69,7 +89,7 @@ class Frame:
 
     @property
     def feats(self) -> np.ndarray:
-        """(N, 33) FPFH descriptors of `coarse`, computed on first use (most keyframes need only ICP)."""
+        """(N, 33) FPFH descriptors of `coarse`, computed on first use."""
         if self._feats is None:
             self._make_coarse()
         return self._feats
@@ -149,6 +169,100 @@ def crop_cloud(cloud_H, cfg: RegistrationConfig, hazcam: HazCamConfig) -> tuple[
     return pts, ""
 
 
+def voxel_down(pts: np.ndarray, voxel_m: float, nrm: np.ndarray | None = None):
+    """Mean point (and summed normal) per cell of a fixed voxel grid (origin at 0), in key order:
+    deterministic and independent of the cloud's extent. Returns (points, normal sums or None, counts)."""
+    keys = np.floor(pts / voxel_m).astype(np.int64)
+    key = (keys[:, 0] + (1 << 20)) << 42 | (keys[:, 1] + (1 << 20)) << 21 | (keys[:, 2] + (1 << 20))
+    uk, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
+    inv = inv.ravel()
+    out = np.stack([np.bincount(inv, pts[:, i], len(uk)) for i in range(3)], axis=1) / cnt[:, None]
+    ns = None
+    if nrm is not None:
+        ns = np.stack([np.bincount(inv, nrm[:, i], len(uk)) for i in range(3)], axis=1)
+    return out, ns, cnt, uk
+
+
+def dbscan(pts: np.ndarray, eps: float, min_points: int, pairs: np.ndarray | None = None) -> np.ndarray:
+    """DBSCAN labels (-1 = noise): core points (>= min_points within eps, itself included) joined
+    into components, border points take the lowest label of their core neighbours. `pairs`: the
+    (i < j) index pairs within eps, if already known."""
+    n = len(pts)
+    if pairs is None:
+        pairs = cKDTree(pts).query_pairs(eps, output_type="ndarray")
+    deg = np.bincount(pairs.ravel(), minlength=n) + 1
+    core = deg >= min_points
+    labels = np.full(n, -1)
+    cc = pairs[core[pairs[:, 0]] & core[pairs[:, 1]]]
+    g = coo_matrix((np.ones(len(cc)), (cc[:, 0], cc[:, 1])), shape=(n, n))
+    _, comp = connected_components(g, directed=False)
+    # number the components of core points in order of their first point
+    cidx = np.flatnonzero(core)
+    _, first = np.unique(comp[cidx], return_index=True)
+    order = np.argsort(first, kind="stable")
+    remap = np.full(comp.max() + 1, -1)
+    remap[np.unique(comp[cidx])[order]] = np.arange(len(order))
+    labels[cidx] = remap[comp[cidx]]
+    e = np.vstack([pairs, pairs[:, ::-1]])  # directed edges (i, j): border i next to core j
+    e = e[~core[e[:, 0]] & core[e[:, 1]]]
+    if len(e):
+        big = np.iinfo(np.int64).max
+        lab = np.full(n, big)
+        np.minimum.at(lab, e[:, 0], labels[e[:, 1]])
+        labels[lab < big] = lab[lab < big]
+    return labels
+
+
+def smallest_eigvec(C: np.ndarray) -> np.ndarray:
+    """Unit eigenvectors of the smallest eigenvalue of symmetric 3x3 matrices C (N, 3, 3): the
+    eigenvalue in closed form (trigonometric), the vector as the longest cross product of two rows
+    of C - lambda I (4x faster than batched eigh); eigh for the (near-)degenerate ones."""
+    n = len(C)
+    a, b, c = C[:, 0, 0], C[:, 1, 1], C[:, 2, 2]
+    q = (a + b + c) / 3.0
+    p1 = C[:, 0, 1] ** 2 + C[:, 1, 2] ** 2 + C[:, 0, 2] ** 2
+    p = np.sqrt(np.maximum(((a - q) ** 2 + (b - q) ** 2 + (c - q) ** 2 + 2.0 * p1) / 6.0, 1e-300))
+    Bm = (C - q[:, None, None] * np.eye(3)) / p[:, None, None]
+    phi = np.arccos(np.clip(np.linalg.det(Bm) / 2.0, -1.0, 1.0)) / 3.0
+    lam = q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0)
+    M = C - lam[:, None, None] * np.eye(3)
+    cands = np.stack([np.cross(M[:, 0], M[:, 1]), np.cross(M[:, 0], M[:, 2]), np.cross(M[:, 1], M[:, 2])], axis=1)
+    ln = np.linalg.norm(cands, axis=2)
+    i = np.argmax(ln, axis=1)
+    best = ln[np.arange(n), i]
+    v = cands[np.arange(n), i] / np.maximum(best, 1e-300)[:, None]
+    bad = best <= 1e-10 * p**2
+    if bad.any():
+        v[bad] = np.linalg.eigh(C[bad])[1][:, :, 0]
+    return v
+
+
+def estimate_normals(pts: np.ndarray, radius_m: float, pairs: np.ndarray | None = None) -> np.ndarray:
+    """Unit normals: smallest principal direction of each point's neighbours within radius_m
+    (itself included), oriented towards the camera at the origin. `pairs`: the (i < j) index pairs
+    within radius_m, if already known (the clustering's); sums over them, no k-NN query."""
+    n = len(pts)
+    if pairs is None:
+        pairs = cKDTree(pts).query_pairs(radius_m, output_type="ndarray")
+    i = np.concatenate([pairs[:, 0], pairs[:, 1], np.arange(n)])
+    j = np.concatenate([pairs[:, 1], pairs[:, 0], np.arange(n)])
+    A = csr_matrix((np.ones(len(i)), (i, j)), shape=(n, n))
+    x = pts - pts.mean(axis=0)  # centred: the sums below stay well conditioned
+    iu = [(0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)]
+    S = A @ np.column_stack([np.ones(n), x] + [x[:, a] * x[:, b] for a, b in iu])  # neighbourhood sums
+    cnt, s1 = S[:, 0], S[:, 1:4]
+    s2 = np.empty((n, 3, 3))
+    for c, (a, b) in enumerate(iu):
+        s2[:, a, b] = s2[:, b, a] = S[:, 4 + c]
+    mean = s1 / cnt[:, None]
+    cov = s2 / cnt[:, None, None] - mean[:, :, None] * mean[:, None, :]
+    nrm = smallest_eigvec(cov)
+    nrm[np.sum(nrm * pts, axis=1) > 0] *= -1.0  # towards the camera at the origin
+    few = cnt < 3
+    nrm[few] = -pts[few] / np.linalg.norm(pts[few], axis=1, keepdims=True)
+    return nrm
+
+
 def prepare(t_ns: int, pts: np.ndarray, cfg: RegistrationConfig) -> tuple[Frame | None, str]:
     """Cluster, (optionally) downsample, estimate normals; FPFH features are computed lazily.
 
@@ -156,28 +270,30 @@ def prepare(t_ns: int, pts: np.ndarray, cfg: RegistrationConfig) -> tuple[Frame 
     clouds (40 s of the case study, 1 s pairs): a 1.5 cm ICP voxel and dropping clusters under
     10 % of the largest (the panel seen edge-on, the antenna) biased the turn about the
     boresight (0.87 deg rms about z); 1 cm and keeping clusters down to 2 % give 0.22 deg rms
-    per axis with no bias."""
-    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
-    if cfg.icp_voxel_m > 0:
-        pcd = pcd.voxel_down_sample(cfg.icp_voxel_m)
-    if cfg.cluster and len(pcd.points) > 0:
-        # cluster on a coarse copy (cheap), then keep the fine points of the kept clusters
-        coarse = pcd.voxel_down_sample(cfg.voxel_m)
-        labels = np.asarray(coarse.cluster_dbscan(eps=cfg.cluster_eps_m, min_points=4))
+    per axis with no bias. All steps are numpy / scipy (deterministic, single-threaded)."""
+    p = voxel_down(pts, cfg.icp_voxel_m)[0] if cfg.icp_voxel_m > 0 else np.asarray(pts, float)
+    # clusters and normals on a coarse copy (one radius search serves both); each fine point
+    # takes its nearest coarse point's normal (a 4.5 cm patch either way, at a fraction of the cost)
+    coarse = voxel_down(p, cfg.voxel_m)[0]
+    ctree = cKDTree(coarse)
+    _, nn = ctree.query(p, k=1)
+    pairs = ctree.query_pairs(cfg.normal_radius_m, output_type="ndarray")
+    if cfg.cluster and len(p) > 0:
+        same = abs(cfg.cluster_eps_m - cfg.normal_radius_m) < 1e-12
+        labels = dbscan(coarse, cfg.cluster_eps_m, 4, pairs if same else None)
         if labels.size and labels.max() >= 0:
             # keep every sizeable cluster: thin parts (the boom) can split the Target in two, and
             # picking only the largest would flip between bus and panel; stray returns are tiny
             sizes = np.bincount(labels[labels >= 0])
             big = np.isin(labels, np.flatnonzero(sizes >= cfg.cluster_min_fraction * sizes.max()))
-            _, nn = cKDTree(np.asarray(coarse.points)).query(np.asarray(pcd.points), k=1)
-            pcd = pcd.select_by_index(np.flatnonzero(big[nn]))
-    n = len(pcd.points)
+            keep = big[nn]
+            p, nn = p[keep], nn[keep]
+    n = len(p)
     if n < cfg.min_points:
         return None, f"only {n} points after downsampling and clustering"
-    pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=cfg.normal_radius_m, max_nn=cfg.normal_max_nn))
-    pcd.orient_normals_towards_camera_location(np.zeros(3))
-    centroid = np.asarray(pcd.points).mean(axis=0)
-    return Frame(t_ns, pcd, centroid, pts.shape[0], cfg.fpfh_radius_voxels * cfg.voxel_m, cfg.voxel_m), ""
+    cn = estimate_normals(coarse, cfg.normal_radius_m, pairs)
+    f = Frame(t_ns, p, cn[nn], p.mean(axis=0), pts.shape[0], cfg.fpfh_radius_voxels * cfg.voxel_m, cfg.voxel_m)
+    return f, ""
 
 
 # ---------------------------------------------------------------- robust global registration
@@ -339,35 +455,101 @@ def _adjoint(T: np.ndarray) -> np.ndarray:
     return A
 
 
-def point_to_plane_information(src: Frame, dst: Frame, T: np.ndarray, corr: np.ndarray) -> np.ndarray:
-    """Information (unit noise) of the point-to-plane residuals n . (T p - q) for a left
-    perturbation [rot, trans] in the dst frame. Unlike a point-to-point information it shows
-    the directions plane-on-plane ICP cannot see (e.g. a turn about the normal of a single face)."""
-    if len(corr) == 0:
+def point_to_plane_information(p: np.ndarray, n: np.ndarray) -> np.ndarray:
+    """Information (unit noise) of the point-to-plane residuals n . (p - q), p the transformed
+    source points, n the target normals, for a left perturbation [rot, trans] in the target frame.
+    Unlike a point-to-point information it shows the directions plane-on-plane ICP cannot see
+    (e.g. a turn about the normal of a single face)."""
+    if len(p) == 0:
         return np.zeros((6, 6))
-    p = np.asarray(src.pcd.points)[corr[:, 0]] @ T[:3, :3].T + T[:3, 3]
-    n = np.asarray(dst.pcd.normals)[corr[:, 1]]
     J = np.hstack([np.cross(p, n), n])
     return J.T @ J
 
 
-def icp_refine(src: Frame, dst: Frame, T0: np.ndarray, cfg: RegistrationConfig, hazcam: HazCamConfig) -> RegResult:
+def _exp_se3(x: np.ndarray) -> np.ndarray:
+    """SE(3) of a small [rot, trans] step (rotation by Rodrigues, translation added as is)."""
+    T = np.eye(4)
+    th = float(np.linalg.norm(x[:3]))
+    K = np.array([[0, -x[2], x[1]], [x[2], 0, -x[0]], [-x[1], x[0], 0]])
+    if th < 1e-12:
+        T[:3, :3] = np.eye(3) + K
+    else:
+        T[:3, :3] = np.eye(3) + np.sin(th) / th * K + (1 - np.cos(th)) / th**2 * K @ K
+    T[:3, 3] = x[3:]
+    return T
+
+
+def icp_point_to_plane(
+    src: np.ndarray,
+    dst: np.ndarray,
+    dst_nrm: np.ndarray,
+    tree: cKDTree,
+    T0: np.ndarray,
+    max_dist: float,
+    max_iters: int,
+    tol: float = 1e-6,
+    step_tol: float = 5e-4,
+) -> tuple[np.ndarray, float, float, np.ndarray, np.ndarray]:
+    """Point-to-plane ICP (Gauss-Newton on n . (T p - q), nearest neighbours within max_dist).
+
+    Numpy and a scipy k-d tree, single-threaded: bit-for-bit reproducible (Open3D's parallel
+    reduction is not). Stops when fitness and rmse change by less than `tol` (relative) or the
+    step is below `step_tol` (0.03 deg, 0.5 mm: below the registration noise; nearest-neighbour
+    switching makes later steps jitter at about that size instead of converging).
+    Returns (T, fitness, inlier rmse [m], transformed inliers, their target normals)."""
+    T = np.asarray(T0, float).copy()
+    prev = None
+    n_src = max(len(src), 1)
+    for it in range(max_iters + 1):
+        p = src @ T[:3, :3].T + T[:3, 3]
+        d, j = tree.query(p, k=1, distance_upper_bound=max_dist)
+        m = np.isfinite(d)
+        pm, q, nq = p[m], dst[j[m]], dst_nrm[j[m]]
+        fit = m.sum() / n_src
+        rmse = float(np.sqrt(np.mean(d[m] ** 2))) if m.any() else float("inf")
+        if it == max_iters or m.sum() < 6:
+            break
+        if prev is not None and abs(prev[0] - fit) <= tol * max(fit, 1e-12) and abs(prev[1] - rmse) <= tol * rmse:
+            break
+        prev = (fit, rmse)
+        r = np.sum((pm - q) * nq, axis=1)
+        J = np.hstack([np.cross(pm, nq), nq])
+        try:
+            x = np.linalg.solve(J.T @ J, -J.T @ r)
+        except np.linalg.LinAlgError:
+            break
+        T = _exp_se3(x) @ T
+        if np.linalg.norm(x) < step_tol:
+            p = src @ T[:3, :3].T + T[:3, 3]
+            d, j = tree.query(p, k=1, distance_upper_bound=max_dist)
+            m = np.isfinite(d)
+            pm, nq = p[m], dst_nrm[j[m]]
+            fit = m.sum() / n_src
+            rmse = float(np.sqrt(np.mean(d[m] ** 2))) if m.any() else float("inf")
+            break
+    return T, float(fit), rmse, pm, nq
+
+
+def icp_refine(
+    src: Frame,
+    dst: Frame,
+    T0: np.ndarray,
+    cfg: RegistrationConfig,
+    hazcam: HazCamConfig,
+    max_iters: int | None = None,
+) -> RegResult:
     """Point-to-plane ICP from T0 with the fitness test; covariance from the ICP information."""
-    crit = reg.ICPConvergenceCriteria(relative_fitness=1e-6, relative_rmse=1e-6, max_iteration=cfg.icp_max_iters)
-    res = reg.registration_icp(
-        src.pcd, dst.pcd, cfg.icp_max_dist_m, T0, reg.TransformationEstimationPointToPlane(), crit
+    T, fit, rmse, p, n = icp_point_to_plane(
+        src.pts, dst.pts, dst.nrm, dst.tree, T0, cfg.icp_max_dist_m, max_iters or cfg.icp_max_iters
     )
-    T = np.asarray(res.transformation).copy()
-    fit, rmse = float(res.fitness), float(res.inlier_rmse)
-    n_in = len(res.correspondence_set)
-    out = RegResult(False, "", T=T, method="icp", fitness=fit, rmse_m=rmse, n_inliers=n_in)
+    out = RegResult(False, "", T=T, method="icp", fitness=fit, rmse_m=rmse, n_inliers=len(p))
     if fit < cfg.icp_fitness_min:
         out.reason = f"ICP fitness {fit:.2f} < {cfg.icp_fitness_min}"
         return out
     if rmse > cfg.icp_rmse_max_m:
         out.reason = f"ICP rmse {rmse:.4f} m > {cfg.icp_rmse_max_m}"
         return out
-    info = point_to_plane_information(src, dst, T, np.asarray(res.correspondence_set))
+    info = point_to_plane_information(p, n)
     sigma = max(rmse, hazcam.range_sigma_m)
     try:
         cov_left = cfg.icp_cov_inflation * sigma**2 * np.linalg.inv(info + 1e-12 * np.eye(6))  # left, dst frame
@@ -424,42 +606,87 @@ class TargetMap:
     """Accumulated model of the Target in its geometric frame G: a voxel map of registered clouds.
 
     Each accepted keyframe cloud is inserted at the back end's estimate of its pose T_GH (after
-    the graph update); points and normals are averaged per `voxel_m` voxel, so the map's size is
-    bounded by the Target's surface area. Registering each new cloud against this map (instead of
-    only against the previous keyframe) ties it to every earlier view of the same faces: the
-    Target-chain rotation no longer random-walks with the number of keyframes.
-    Normals are kept unsigned-consistent by orienting them towards the inserting camera; a voxel
-    whose averaged normal is short (two sides of a thin panel) is dropped from the ICP target.
+    the graph update); points and normals are averaged per `voxel_m` cell of a fixed grid, so the
+    map's size is bounded by the Target's surface area. Registering each new cloud against this
+    map (instead of only against the previous keyframe) ties it to every earlier view of the same
+    faces: the Target-chain rotation no longer random-walks with the number of keyframes.
+    A cell's weight is capped at `max_weight` insertions (a running mean up to there, then an
+    exponential one): later views, inserted at better-smoothed poses, keep refining the map.
+    Normals are kept unsigned-consistent by orienting them towards the inserting camera; a cell
+    whose averaged normal is short (two sides of a thin panel) is left out of the ICP target.
     """
 
-    def __init__(self, voxel_m: float = 0.01):
+    def __init__(self, voxel_m: float = 0.01, max_weight: float = 1.0):
         self.voxel_m = float(voxel_m)
-        self.pcd = o3d.geometry.PointCloud()
+        self.max_weight = float(max_weight)
+        self.keys = np.zeros(0, np.int64)
+        self.p = np.zeros((0, 3))  # mean point per cell [m]
+        self.n = np.zeros((0, 3))  # mean (unnormalised) normal per cell
+        self.w = np.zeros(0)
         self.n_inserted = 0
+        self._target: tuple | None = None  # (points, normals, tree) of the ICP target
 
     def __len__(self) -> int:
-        return len(self.pcd.points)
+        return len(self.points)
 
     def insert(self, frame: Frame, T_GH: np.ndarray) -> None:
-        pts = np.asarray(frame.pcd.points) @ T_GH[:3, :3].T + T_GH[:3, 3]
-        nrm = np.asarray(frame.pcd.normals) @ T_GH[:3, :3].T
-        cam = T_GH[:3, 3]
-        flip = np.sum(nrm * (cam - pts), axis=1) < 0
+        pts = frame.pts @ T_GH[:3, :3].T + T_GH[:3, 3]
+        nrm = frame.nrm @ T_GH[:3, :3].T
+        flip = np.sum(nrm * (T_GH[:3, 3] - pts), axis=1) < 0
         nrm[flip] *= -1.0
-        new = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
-        new.normals = o3d.utility.Vector3dVector(nrm)
-        merged = self.pcd + new if len(self.pcd.points) else new
-        down = merged.voxel_down_sample(self.voxel_m)
-        n = np.asarray(down.normals)
-        ln = np.linalg.norm(n, axis=1)
-        keep = ln > 0.5
-        down = down.select_by_index(np.flatnonzero(keep))
-        down.normals = o3d.utility.Vector3dVector(n[keep] / ln[keep, None])
-        self.pcd = down
+        pv, ns, cnt, uk = voxel_down(pts, self.voxel_m, nrm)
+        nv = ns / cnt[:, None]
+        c = cnt.astype(float)
+        pos = np.searchsorted(self.keys, uk)
+        found = np.zeros(len(uk), bool)
+        if len(self.keys):
+            found = self.keys[np.minimum(pos, len(self.keys) - 1)] == uk
+        i = pos[found]
+        w_old = np.minimum(self.w[i], self.max_weight)
+        tot = w_old + c[found]
+        self.p[i] = (w_old[:, None] * self.p[i] + c[found, None] * pv[found]) / tot[:, None]
+        self.n[i] = (w_old[:, None] * self.n[i] + c[found, None] * nv[found]) / tot[:, None]
+        self.w[i] = tot
+        new = ~found
+        if new.any():
+            keys = np.concatenate([self.keys, uk[new]])
+            order = np.argsort(keys, kind="stable")
+            self.keys = keys[order]
+            self.p = np.concatenate([self.p, pv[new]])[order]
+            self.n = np.concatenate([self.n, nv[new]])[order]
+            self.w = np.concatenate([self.w, c[new]])[order]
         self.n_inserted += 1
+        self._target = None
+
+    def _icp_target(self) -> tuple:
+        if self._target is None:
+            ln = np.linalg.norm(self.n, axis=1)
+            keep = ln > 0.5
+            pts = self.p[keep]
+            tree = cKDTree(pts, balanced_tree=False, compact_nodes=False) if len(pts) else None
+            self._target = (pts, self.n[keep] / ln[keep, None], tree)
+        return self._target
+
+    @property
+    def points(self) -> np.ndarray:
+        """(M, 3) [m] the cells with consistent normals (the ICP target), in G."""
+        return self._icp_target()[0]
+
+    @property
+    def normals(self) -> np.ndarray:
+        return self._icp_target()[1]
+
+    @property
+    def pcd(self) -> o3d.geometry.PointCloud:
+        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(self.points))
+        pcd.normals = o3d.utility.Vector3dVector(self.normals)
+        return pcd
 
     def as_frame(self) -> Frame:
-        return Frame(0, self.pcd, np.asarray(self.pcd.points).mean(axis=0), len(self.pcd.points))
+        pts, nrm, tree = self._icp_target()
+        f = Frame(0, pts, nrm, pts.mean(axis=0), len(pts))
+        f._tree = tree
+        return f
 
 
 def register_to_map(
@@ -469,7 +696,10 @@ def register_to_map(
     The source is thinned to `map_icp_voxel_m` (the dense map carries the surface detail)."""
     src = frame
     if cfg.map_icp_voxel_m > cfg.icp_voxel_m:
-        src = Frame(frame.t_ns, frame.pcd.voxel_down_sample(cfg.map_icp_voxel_m), frame.centroid_H, frame.n_raw)
+        p = voxel_down(frame.pts, cfg.map_icp_voxel_m)[0]
+        src = Frame(frame.t_ns, p, np.zeros_like(p), frame.centroid_H, frame.n_raw)
+    if len(tmap) < cfg.min_points:
+        return RegResult(False, f"only {len(tmap)} map points")
     r = icp_refine(src, tmap.as_frame(), T0_GH, cfg, hazcam)
     r.method = "map"
     if r.ok:
@@ -500,7 +730,7 @@ class TofFrontEnd:
         self._last_dt_ns = 0
         self._rng = np.random.default_rng(self.cfg.seed)
         self.rejected = 0
-        self.map = TargetMap(self.cfg.map_voxel_m) if self.cfg.scan_to_map else None
+        self.map = TargetMap(self.cfg.map_voxel_m, self.cfg.map_max_weight) if self.cfg.scan_to_map else None
         self.map_used = 0  # odometry measurements that came from the scan-to-map registration
 
     def insert_map(self, index: int, T_GH: np.ndarray) -> None:
@@ -563,7 +793,7 @@ class TofFrontEnd:
         c = frame.centroid_H
         rng = float(np.linalg.norm(c))
         out = FrameResult(
-            True, "", t_ns=t_ns, centroid_H=c, range_m=rng, bearing_H=c / rng, n_points=len(frame.pcd.points)
+            True, "", t_ns=t_ns, centroid_H=c, range_m=rng, bearing_H=c / rng, n_points=len(frame.pts)
         )
         if self.last_index < 0:
             out.index = self._add_keyframe(frame)

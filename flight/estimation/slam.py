@@ -10,8 +10,10 @@ rate comes from the graph's poses over a few keyframes (Eq. 20), the Chaser rate
 bias-corrected gyro (Eq. 19 from poses when that is off), and after `min_observation_s` of Target
 chain the polhode analysis gives R_GP: the estimate then "snaps" from G to T (Eq. 21a-b), an event.
 Declared departure from the paper: the known Target geometry (geometry_check.py) picks the sign
-convention of R_GP, rejects polhode answers it cannot confirm, and gives a prior on t_GT; the
-factor graph and the polhode remain the estimator. Output dataclasses; health valid / degraded / lost.
+convention of R_GP, rejects polhode answers it cannot confirm, gives a prior on t_GT and (by
+default) refines R_GP's turn about the minor axis; the factor graph and the polhode remain the
+estimator of everything else. The Target rate of the window's midpoint is carried to the
+keyframe time by Euler's equations when the inertia is known. Output dataclasses; health valid / degraded / lost.
 State: IMU buffer, latest cloud, front end, graph, counters. No I/O, no clock; never raises.
 """
 
@@ -23,7 +25,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from flight.estimation.config import SlamConfig
-from flight.estimation.graph import GraphEstimate, TargetChaserGraph, skew
+from flight.estimation.graph import GraphEstimate, TargetChaserGraph, skew, so3_log
 from flight.estimation.polhode import PolhodeResult, _sign_convention, principal_axes, refine_with_momentum
 from flight.estimation.registration import TofFrontEnd
 from interfaces.timebase import s_to_ns
@@ -68,6 +70,27 @@ class SlamOutput:
     target: TargetEstimate | None
     events: list[str] = field(default_factory=list)
     counters: dict = field(default_factory=dict)
+
+
+def euler_propagate(w_T: np.ndarray, J_T: np.ndarray, dt_s: float, max_step_s: float = 0.25) -> np.ndarray:
+    """Body rate after dt_s of torque-free motion, J dw/dt = -w x (J w) (RK4), J_T in the same body frame."""
+    w = np.asarray(w_T, float).copy()
+    if dt_s <= 0:
+        return w
+    Ji = np.linalg.inv(J_T)
+    n = max(1, int(np.ceil(dt_s / max_step_s)))
+    h = dt_s / n
+
+    def f(x):
+        return -Ji @ np.cross(x, J_T @ x)
+
+    for _ in range(n):
+        k1 = f(w)
+        k2 = f(w + 0.5 * h * k1)
+        k3 = f(w + 0.5 * h * k2)
+        k4 = f(w + h * k3)
+        w = w + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return w
 
 
 class Slam:
@@ -257,7 +280,9 @@ class Slam:
         if cloud is not None:
             priors = self._loop_priors()
             self.counters["loop_candidates"] += len(priors)
-            tof = self.front.process(t_kf, cloud[1], loop_priors=priors, T_GH_ref=self._T_GH_ref())
+            T_GH_ref = self._T_GH_ref()
+            prior = None if first or T_GH_ref is None else self._motion_prior(t_kf, T_GH_ref)
+            tof = self.front.process(t_kf, cloud[1], prior=prior, loop_priors=priors, T_GH_ref=T_GH_ref)
             if not tof.accepted:
                 self.counters["clouds_rejected"] += 1
                 self._events.append(f"cloud rejected: {tof.reason}")
@@ -310,6 +335,42 @@ class Slam:
             return None
         try:
             return self._T_GH(k)
+        except RuntimeError:
+            return None
+
+    def _motion_prior(self, t_kf: int, T_GH_ref: np.ndarray) -> np.ndarray | None:
+        """Predicted T_ref_cur (H) of the new cloud: the Chaser pose from the IMU preintegrated to
+        t_kf, the Target attitude extrapolated at its rate over the last ToF keyframes (Eq. 20), the
+        camera position in G from the Target CoM staying put (Eq. 18). Seeds ICP much closer than a
+        repeat of the last registration step (measured: ~1 deg / 2.7 cm prior errors then). None
+        before two ToF keyframes (the front end's constant-rate prior is used)."""
+        import gtsam
+        from gtsam.symbol_shorthand import B, G, V, X
+
+        g = self.graph
+        if len(g.tof_keys) < 2 or self._pim is None:
+            return None
+        try:
+            est, k = g.estimate, g.k
+            j = g.tof_keys[-1]
+            i = g.tof_keys[max(0, len(g.tof_keys) - 1 - max(1, int(self.cfg.graph.rate_window_keyframes)))]
+            nav = gtsam.NavState(est.atPose3(X(k)), est.atVector(V(k)))
+            X_pred = self._pim.predict(nav, est.atConstantBias(B(k))).pose()
+            R_WG_j, R_WG_i = g.R_WG(j), g.R_WG(i)
+            w_G = so3_log(R_WG_i.T @ R_WG_j) / ((g.t_ns[j] - g.t_ns[i]) * 1e-9)
+            R_WG_new = R_WG_j @ gtsam.Rot3.Expmap(w_G * (t_kf - g.t_ns[j]) * 1e-9).matrix()
+            from flight.estimation.graph import K_PWT
+
+            p_WT = est.atPoint3(K_PWT)
+            Gj = est.atPose3(G(j))
+            p_GC = Gj.translation() + R_WG_new.T @ (X_pred.translation() - p_WT) - R_WG_j.T @ (
+                est.atPose3(X(j)).translation() - p_WT
+            )
+            T_GC = np.eye(4)
+            T_GC[:3, :3] = R_WG_new.T @ X_pred.rotation().matrix()
+            T_GC[:3, 3] = p_GC
+            T_GH_new = T_GC @ g.T_CH.matrix()
+            return np.linalg.inv(T_GH_ref) @ T_GH_new
         except RuntimeError:
             return None
 
@@ -441,7 +502,7 @@ class Slam:
         if self.J_T is not None:
             job["R_WG"] = self.graph.target_attitude_at_rates(pc.rate_baseline)
         if self.geom is not None and self.front.map is not None and len(self.front.map) >= 50:
-            job["pts"] = np.asarray(self.front.map.pcd.points).copy()
+            job["pts"] = self.front.map.points.copy()
             job["t0"] = np.asarray(self.graph.estimate.atPoint3(K_TGT)).copy()
         return job
 
@@ -530,6 +591,14 @@ class Slam:
         )
         return True, fit
 
+    def _rate_lag_s(self, est: GraphEstimate) -> float:
+        """[s] from the midpoint of the graph's Target-rate window (GraphEstimate.w_G) to the keyframe."""
+        keys = self.graph.tof_keys
+        if len(keys) < 2 or keys[-1] != est.k:
+            return 0.0
+        m = min(max(1, int(self.cfg.graph.rate_window_keyframes)), len(keys) - 1)
+        return 0.5 * (est.t_ns - self.graph.t_ns[keys[-1 - m]]) * 1e-9
+
     def _target(self, est: GraphEstimate) -> TargetEstimate | None:
         if est.R_WG is None:
             prev = self.last_output.target if self.last_output is not None else None
@@ -552,6 +621,11 @@ class Slam:
         R_TG = R_GT.T
         R_WT = R_WG @ R_GT
         w_T = R_TG @ w_G  # Eq. 21b
+        if self.J_T is not None and est.w_G is not None:
+            # the window's rate is that of its midpoint: carried to the keyframe by Euler's
+            # equations with the known inertia (torque-free; measured: a 2 s lag of the 4-keyframe
+            # window cost ~0.1 deg/s of the Target rate, the body rate drifting ~0.05 deg/s^2)
+            w_T = euler_propagate(w_T, self.J_T, self._rate_lag_s(est))
         S_p = self.axes.cov_R_GP
         Sigma_q = R_TG @ S_g @ R_TG.T + R_TP @ S_p @ R_TP.T
         Wx = skew(w_T)

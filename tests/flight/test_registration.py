@@ -192,3 +192,73 @@ def test_target_map_is_bounded_by_the_surface():
         tmap.insert(f, T)
     assert n1 > 500 and len(tmap) <= n1 * 1.05
     assert np.allclose(np.linalg.norm(np.asarray(tmap.pcd.normals), axis=1), 1.0)
+
+
+def test_front_end_is_bit_for_bit_reproducible():
+    """Two front ends on the same clouds give identical bytes (numpy/scipy ICP, no thread reduction)."""
+    cam = TargetCamera(range_sigma_m=0.01, outlier_frac=0.02, seed=5)
+    R1 = look_at(P1)
+    clouds = []
+    for k in range(4):
+        dR = Rotation.from_rotvec(np.radians([0.0, 4.0, 4.0]) * k).as_matrix()
+        clouds.append(cam.cloud(dR.T @ R1, dR.T @ P1))
+    runs = []
+    for _ in range(2):
+        fe = rg.TofFrontEnd(RegistrationConfig(loop_closure_every=0))
+        T_GH, out_bytes = None, b""
+        for k, c in enumerate(clouds):
+            out = fe.process(k * 1_000_000_000, c, T_GH_ref=T_GH)
+            assert out.accepted, out.reason
+            T_GH = np.eye(4) if T_GH is None else T_GH @ out.odom.T
+            fe.insert_map(out.index, T_GH)
+            out_bytes += T_GH.tobytes() + (out.odom.cov.tobytes() if out.odom is not None else b"")
+        runs.append(out_bytes + fe.map.points.tobytes())
+    assert runs[0] == runs[1]
+
+
+def test_dbscan_separates_clusters_and_noise():
+    rng = np.random.default_rng(0)
+    a = rng.uniform(0, 0.2, (300, 3)) * [1.0, 1.0, 0.0]  # two dense patches of surface
+    b = rng.uniform(0, 0.2, (200, 3)) * [1.0, 1.0, 0.0] + [1.0, 0.0, 0.0]
+    stray = np.array([[0.5, 0.5, 0.5], [-0.5, 0.3, 0.1]])
+    lab = rg.dbscan(np.vstack([a, b, stray]), 0.045, 4)
+    assert len(set(lab[:300])) == 1 and len(set(lab[300:500])) == 1 and lab[0] != lab[300]
+    assert np.all(lab[500:] == -1) and lab.min() == -1 and lab.max() == 1
+
+
+def test_normals_of_a_plane_face_the_camera_and_eigvec_matches_eigh():
+    rng = np.random.default_rng(1)
+    u, v = rng.uniform(-0.3, 0.3, (2, 2000))
+    n_true = np.array([0.2, -0.1, -1.0]) / np.linalg.norm([0.2, -0.1, -1.0])
+    e1 = np.cross(n_true, [1.0, 0.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(n_true, e1)
+    pts = np.array([0.0, 0.0, 1.5]) + u[:, None] * e1 + v[:, None] * e2 + rng.normal(0, 0.002, (2000, 1)) * n_true
+    nrm = rg.estimate_normals(pts, 0.045)
+    c = nrm @ n_true  # n_true points back towards the camera at the origin
+    assert np.median(c) > 0.998 and c.min() > 0.95, (np.median(c), c.min())
+    C = rng.normal(size=(500, 3, 3))
+    C = C @ C.transpose(0, 2, 1)
+    C[:5] = np.diag([1.0, 1.0, 2.0])  # a degenerate (repeated smallest) eigenvalue
+    v_ref = np.linalg.eigh(C)[1][:, :, 0]
+    v = rg.smallest_eigvec(C)
+    assert np.allclose(np.linalg.norm(v, axis=1), 1.0)
+    assert np.all(np.abs(np.sum(v[5:] * v_ref[5:], axis=1)) > 1 - 1e-9)
+    assert np.allclose(np.einsum("nij,nj->ni", C[:5], v[:5]), v[:5], atol=1e-9)  # eigenvalue 1
+
+
+def test_target_map_weight_cap_sets_how_fast_cells_follow_new_views():
+    rng = np.random.default_rng(2)
+    pts = rng.uniform(-0.2, 0.2, (400, 3)) * [1.0, 1.0, 0.0] + [0.0, 0.0, 1.5]
+    f = rg.Frame(0, pts, np.tile([0.0, 0.0, -1.0], (400, 1)), pts.mean(0), 400)
+    shift = np.eye(4)
+    shift[2, 3] = 0.003
+    means = {}
+    for cap in (1.0, 1e9):
+        tmap = rg.TargetMap(0.01, cap)
+        for _ in range(4):
+            tmap.insert(f, np.eye(4))
+        tmap.insert(f, shift)  # a later view 3 mm off
+        means[cap] = tmap.points[:, 2].mean() - 1.5
+    # capped at 1: the later view has (at least) half the weight; uncapped: a fifth
+    assert 0.0014 < means[1.0] < 0.0031 and 0.0004 < means[1e9] < 0.0008, means

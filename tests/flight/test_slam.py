@@ -121,3 +121,42 @@ def test_known_geometry_holds_back_axes_it_cannot_confirm():
     found = [ev for ev in events if "principal axes found" in ev]
     assert rejected and not found, events[-5:]
     assert outs[-1].target.frame == "G" and not outs[-1].target.axes_found
+
+
+def test_euler_propagate_matches_the_tumble_model():
+    from flight.estimation.slam import euler_propagate
+
+    sc = Scenario(duration_s=4.0)
+    i = int(round(3.0 * IMU_RATE_HZ))
+    w = euler_propagate(sc.w_T[0], sc.J_T, sc.t_s[i])
+    assert np.linalg.norm(w - sc.w_T[i]) < 1e-6 * np.linalg.norm(sc.w_T[0])
+    assert np.linalg.norm(sc.w_T[i] - sc.w_T[0]) > 1e-3 * np.linalg.norm(sc.w_T[0])  # the rate did change
+
+
+def _digest(outs) -> bytes:
+    b = b""
+    for o in outs:
+        b += o.chaser.p_WC.tobytes() + o.chaser.v_WC.tobytes() + o.chaser.q_WC.tobytes()
+        if o.target is not None:
+            b += o.target.q_WT.tobytes() + o.target.w_T.tobytes() + o.target.frame.encode()
+        b += repr(o.events).encode()
+    return b
+
+
+def test_threaded_polhode_replays_bit_for_bit():
+    """polhode_join_keyframes > 0 (the analysis in a worker thread, applied n keyframes later):
+    two runs on the same inputs give identical outputs (it was not so with Open3D's ICP)."""
+    sc = Scenario(duration_s=26.0)
+    cfg = SlamConfig(
+        J_T=tuple(sc.J_T.ravel()),
+        polhode=PolhodeConfig(min_observation_s=12.0, min_samples=10),
+        polhode_join_keyframes=2,
+        imu=ImuConfig(rest_init_s=2.0),
+    )
+    runs = []
+    for _ in range(2):
+        slam, outs, _ = _run(sc, cfg)
+        assert slam.counters["errors"] == 0
+        assert any("principal axes" in ev or "polhode" in ev for o in outs for ev in o.events)
+        runs.append(_digest(outs))
+    assert runs[0] == runs[1]
