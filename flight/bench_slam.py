@@ -351,7 +351,7 @@ def main(argv: list[str]) -> int:
     ap.add_argument(
         "--geometry-refine",
         type=float,
-        default=GEOMETRY_REFINE_DEG,
+        default=SlamConfig().geometry_refine_minor_turn_deg,
         metavar="DEG",
         help="refine R_GP's turn about the minor axis by the known geometry within +-DEG (0 = off, the paper's path)",
     )
