@@ -14,6 +14,8 @@ compared modulo the 180 deg turns about principal axes that no angular-velocity 
 resolve, see polhode.py; `target_att_signed_deg` is the same error without that modulo,
 small only when the known-geometry check picked the truth's sign convention); principal-axes
 error (largest angle between estimated and true axis lines in W at the last keyframe).
+`chaser_rel_pos_cm`: the Chaser position relative to the Target CoM (what the sensors observe;
+the W position is that plus the P_WT error, fixed by the initial placement prior).
 Keyframe time is host wall time of `Slam.step` calls that made a keyframe (registration + graph
 update + read-out, and the polhode analysis when it runs);
 `keyframe_cpu_ms_median` is the process CPU time of the same calls (host load inflates wall time).
@@ -24,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import threading
@@ -291,7 +294,7 @@ def score(run: Run, J_T: np.ndarray, R_CH: np.ndarray, p_CH: np.ndarray) -> dict
     _, R_TP = np.linalg.eigh(J_T)
     if np.linalg.det(R_TP) < 0:
         R_TP[:, 2] *= -1
-    ch = {"p": [], "v": [], "a": [], "w": []}
+    ch = {"p": [], "v": [], "a": [], "w": [], "rel": []}
     tg = {"a": [], "w": [], "a_signed": []}
     for out in run.outputs:
         tr = run.truth.get(out.chaser.t_ns)
@@ -304,6 +307,10 @@ def score(run: Run, J_T: np.ndarray, R_CH: np.ndarray, p_CH: np.ndarray) -> dict
         ch["a"].append(_angle_deg(R_WC.T @ Rotation.from_quat(c.q_WC).as_matrix()))
         ch["w"].append(np.degrees(np.linalg.norm(c.w_C - tr.w_C)))
         t = out.target
+        if t is not None:
+            # what the ToF can see: the Chaser relative to the Target CoM (the W position adds the
+            # error of the initial placement prior and of P_WT, which nothing measures afterwards)
+            ch["rel"].append(np.linalg.norm((c.p_WC - t.p_WT) - (tr.p_WC - tr.p_WT)) * 100)
         if t is not None and t.frame == "T":
             R_WT = Rotation.from_quat(tr.q_WT).as_matrix()
             R_est = Rotation.from_quat(t.q_WT).as_matrix()
@@ -336,6 +343,7 @@ def score(run: Run, J_T: np.ndarray, R_CH: np.ndarray, p_CH: np.ndarray) -> dict
         principal_axes_deg=pa,
         # without the modulo: right only if the sign convention matches the truth's T (known geometry)
         target_att_signed_deg=med(tg["a_signed"]),
+        chaser_rel_pos_cm=med(ch["rel"]),
         keyframes=len(run.outputs),
         target_keyframes_in_T=len(tg["a"]),
     )
@@ -410,6 +418,8 @@ def main(argv: list[str]) -> int:
     for k in fields:
         vals = [s[k] for s in scores.values()]
         result[k] = float(np.nanmax(vals)) if np.any(np.isfinite(vals)) else None
+    rel = [s["chaser_rel_pos_cm"] for s in scores.values()]
+    result["chaser_rel_pos_cm"] = float(np.nanmax(rel)) if np.any(np.isfinite(rel)) else None
     result["keyframe_ms_median"] = float(np.median(kf)) if kf.size else None
     result["keyframe_ms_p95"] = float(np.percentile(kf, 95)) if kf.size else None
     # process CPU time of the same calls (all threads of this process): less sensitive to a shared host
@@ -419,6 +429,7 @@ def main(argv: list[str]) -> int:
     result["scenarios"] = scores
     result["quick"] = bool(args.quick)
     result["wall_s"] = round(time.monotonic() - t0, 1)
+    result["load_avg_1min"] = round(os.getloadavg()[0], 2)  # the host is shared: wall times scale with it
     print(json.dumps(result))
     return 0 if runs and all(r.outputs for r in runs) else 1
 
