@@ -225,6 +225,23 @@ class PipelineConfig:
     # Online reference updates (flight/pipeline/approach_task.py): 1 = each SLAM estimate as is
     # (the paper); a < 1 = constant-gain filter, each reference jump shrunk to about a.
     reference_update_gain: float = field(default=1.0, metadata=within(0.01, 1.0, ""))
+    # Tumble filter (flight/pipeline/tumble_filter.py, with model_refinement): the refined keyframe
+    # poses are measurements of one torque-free trajectory (known inertia) and a CoM at rest.
+    tumble_filter: bool = False
+    # The refinement's attitude covariance times this is the filter's measurement covariance:
+    # measured on plant data, the refined attitude errors (1-3 deg, correlated over keyframes) are
+    # ~10x the fit's own sigma (median NEES ~200 for 3 dof), so 100.
+    filter_meas_scale: float = field(default=100.0, metadata=pos(""))
+    filter_q_w: float = field(default=1e-10, metadata=nonneg("rad^2/s^3"))  # rate random walk
+    filter_sigma_p_m: float = field(default=0.01, metadata=pos("m"))  # one refined CoM, 1-sigma
+    # CHARACTERIZED waits for this many filter updates on the current track (its start-up
+    # corrections are not the characterised state's error); the characterize timeout still applies.
+    characterize_min_updates: int = field(default=20, metadata=within(0, 1000, "1"))
+    # [s] The offset between the reference (plan rotated by the newest estimate) and the Chaser at
+    # the approach start is faded out over this time (flight/pipeline/approach_task.py); then the
+    # first online update is an ordinary one and the bound query's initial covariances are the
+    # measured update covariances. 0 = the offset is a jump at the first step (the paper).
+    start_fade_s: float = field(default=0.0, metadata=nonneg("s"))
     # Model-based refinement of SLAM's Target pose: the observed points aligned to the known
     # geometry (flight/pipeline/estimation_task.py); its fit covariance replaces Sigma_q.
     model_refinement: bool = False

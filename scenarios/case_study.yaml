@@ -30,9 +30,15 @@ flight:
     # SLAM's Target pose refined against the known geometry at each keyframe (SLAM alone: 5-9 cm
     # CoM and ~10 deg attitude error against truth, which no 5 cm mating tolerance survives).
     model_refinement: true
-    # Online updates through a constant-gain filter (gain 0.3: each reference jump ~0.3 of the
-    # innovation; lag ~3 s on the small remaining rate error); 1.0 = raw updates (the paper).
-    reference_update_gain: 0.3
+    # The refined poses feed a Kalman filter on the tumble (torque-free, known inertia) and the CoM;
+    # its estimate moves the reference as it is (gain 1.0): on plant data the rate error drops from
+    # ~0.15 deg/s (raw refined, 10 s fit) to ~0.05 deg/s and the MP predicted 20 s ahead from
+    # ~1.9 cm to ~1.3 cm (median).
+    tumble_filter: true
+    reference_update_gain: 1.0
+    # The plan is made from an estimate a plan lead (60-140 s) before its start; under the newest
+    # estimate its first point is 4-11 cm (measured) from the holding Chaser: faded out over 20 s.
+    start_fade_s: 20.0
   mpc:
     tube:
       # Ancillary gain: the paper's R = 1000 gives K ~ 0.03 N/m, which leaves the Chaser ~7 cm off

@@ -11,6 +11,10 @@ constant-gain filter that shrinks each reference jump (the tube's W) by about a,
 of a lag of about (update period / a) against the estimator on model (rate) errors.
 After the plan's end the reference holds the plan's last body-frame point (the mating point)
 co-rotating with the Target: that is the MATED hold.
+Start fade (`start_fade_s` > 0): the plan was made from an estimate a plan lead earlier, so under
+the newest estimate its first point is centimetres from where the Chaser holds; that offset is
+faded out smoothly over `start_fade_s` (part of the reference, with its feed-forward) instead of
+being a jump of several centimetres at the first step.
 
 Timing: the tracker task's period is 0.2 s, released at the first 16 ms tick at or after each
 nominal time (12/13 ticks alternately); the MPC's dt is 0.2 s and the reference window is
@@ -53,7 +57,7 @@ class TubeSample:
 
 
 class ApproachTask:
-    def __init__(self, cfg: TubeMpcConfig, J_T, mass_kg: float, update_gain: float = 1.0):
+    def __init__(self, cfg: TubeMpcConfig, J_T, mass_kg: float, update_gain: float = 1.0, start_fade_s: float = 0.0):
         self.cfg = cfg
         self.J_T = np.asarray(J_T, float).reshape(3, 3)
         self.mass_kg = mass_kg
@@ -64,6 +68,8 @@ class ApproachTask:
         self.ucbound_hash = ""
         self._est: tuple[int, np.ndarray, np.ndarray] | None = None
         self.update_gain = float(update_gain)
+        self.start_fade_s = float(start_fade_s)
+        self._anchor: tuple[int, np.ndarray] | None = None  # (t_ns, offset [m]) faded out from the start
 
     @property
     def ready(self) -> bool:
@@ -77,6 +83,7 @@ class ApproachTask:
         if not ref.set_plan(plan.t_start_ns, plan.dt_s, plan.x_ref_T[:, :3], plan.x_ref_T[:, 3:]):
             return False
         self.ref, self.plan = ref, plan
+        self._anchor = None
         if self._est is not None:
             ref.update_estimate(*self._est)
         return True
@@ -88,8 +95,13 @@ class ApproachTask:
         self.ucbound_hash = ucbound_hash
         return True
 
-    def update_estimate(self, t_ns: int, q_WT, w_T) -> bool:
+    def update_estimate(self, t_ns: int, q_WT, w_T, p_WT=None) -> bool:
+        """A new Target estimate; `p_WT` (optional) also moves the centre of mass the plan is rotated about."""
         q, w = np.asarray(q_WT, float), np.asarray(w_T, float)
+        if p_WT is not None and self.ref is not None:
+            p = np.asarray(p_WT, float)
+            if p.shape == (3,) and np.all(np.isfinite(p)):
+                self.ref.p_WT = p.copy()
         if not (q.shape == (4,) and w.shape == (3,) and np.all(np.isfinite(q)) and np.all(np.isfinite(w))):
             return False
         a = self.update_gain
@@ -114,6 +126,25 @@ class ApproachTask:
             q, w = qs[-1], ws[-1]
         return rerotate(np.asarray(p_T_MP, float), np.zeros(3), q, w, self.ref.p_WT)[:3]
 
+    def _faded(self, t_ns: int, x: np.ndarray, x_ref: np.ndarray):
+        """The reference with the start offset faded out: at the first step the offset d0 from the
+        reference (under the newest estimate) to the Chaser holding at the plan's start, then
+        d0 s(tau), s = 1 - 3 tau^2 + 2 tau^3, tau = (t - t_0) / start_fade_s (velocity d0 ds/dt, and
+        u_ref from the velocities as `ReferenceUpdater` does: the offset is a reference, not a jump)."""
+        if self._anchor is None:
+            self._anchor = (int(t_ns), x[:3] - x_ref[0, :3])
+        t0, d0 = self._anchor
+        dt = float(self.plan.dt_s)
+        k0 = int(round((t_ns - int(self.plan.t_start_ns)) / (dt * 1e9)))
+        t_k = int(self.plan.t_start_ns) * 1e-9 + (k0 + np.arange(len(x_ref))) * dt
+        tau = np.clip((t_k - t0 * 1e-9) / self.start_fade_s, 0.0, 1.0)
+        s = 1.0 - 3.0 * tau**2 + 2.0 * tau**3
+        ds = (-6.0 * tau + 6.0 * tau**2) / self.start_fade_s
+        xr = x_ref.copy()
+        xr[:, :3] += s[:, None] * d0
+        xr[:, 3:] += ds[:, None] * d0
+        return xr, self.mass_kg * np.diff(xr[:, 3:], axis=0) / dt
+
     def end_ns(self) -> int | None:
         if self.plan is None:
             return None
@@ -128,6 +159,8 @@ class ApproachTask:
             return np.zeros(3), None, [("no_reference", "reference window unavailable")]
         x_ref, u_ref = win
         x = np.r_[np.asarray(p_WC, float), np.asarray(v_WC, float)]
+        if self.start_fade_s > 0:
+            x_ref, u_ref = self._faded(t_ns, x, x_ref)
         out = self.mpc.step(t_ns, x, x_ref, u_ref)
         r = self.tightening
         sample = TubeSample(

@@ -17,6 +17,7 @@ from scipy.spatial.transform import Rotation
 from flight.estimation.config import SlamConfig
 from flight.estimation.slam import LOST, VALID, ChaserNav, Slam, TargetEstimate
 from flight.models.tumble import propagate
+from flight.pipeline.tumble_filter import TumbleFilter
 from flight.planning.geometry import TargetGeometry, load_geometry, sphere_sdf
 
 N_INNOVATIONS = 30  # consecutive-update innovations kept for the update-error statistics
@@ -44,7 +45,10 @@ class EstimationTask:
     """Holds the SLAM estimator; `step(t_ns)` runs a keyframe when one is due."""
 
     def __init__(self, cfg: SlamConfig, J_T, p_WC0, q_WC0, geometry: TargetGeometry | None = None,
-                 model_refinement: bool = False):  # fmt: skip
+                 model_refinement: bool = False, tumble_filter: dict | None = None):  # fmt: skip
+        """`tumble_filter` (with `model_refinement`): None = the refined poses as they are (rate from a
+        10 s fit); else the keyword arguments of `TumbleFilter` plus `meas_scale` (the refinement's
+        attitude covariance is multiplied by it) and `sigma_p_m` (a refined centre of mass, 1-sigma)."""
         if cfg.J_T is None:  # the Target inertia is known a priori (paper 4.4.1)
             cfg = replace(cfg, J_T=tuple(float(v) for v in np.asarray(J_T, float).ravel()))
         T = np.eye(4)
@@ -75,6 +79,16 @@ class EstimationTask:
         self.refinement: dict | None = None  # the last accepted model fit (for events and tests)
         self._last_fit = None
         self._att_hist: list[tuple[int, np.ndarray, float]] = []  # refined (t_ns, q_WT, sigma [rad])
+        tf = dict(tumble_filter) if tumble_filter is not None else None
+        self.meas_scale = float(tf.pop("meas_scale", 1.0)) if tf is not None else 1.0
+        self.sigma_p_m = float(tf.pop("sigma_p_m", 0.01)) if tf is not None else 0.01
+        self.filter: TumbleFilter | None = TumbleFilter(self.J_T, **tf) if tf is not None else None
+        # The 180 deg turns about the principal axes, in T (a relabelling for the tumble filter).
+        self._turns = [self.R_TP @ D @ self.R_TP.T for D in AXIS_FLIPS[1:]]
+        self.innovation_min_updates = 10  # accepted filter updates before innovations count
+        self._track_restarted = False
+        self.turn_log: list[tuple[int, np.ndarray]] = []  # (t_ns, F): relabellings q -> q F, w -> F w
+        self._new_fit_sample = False
 
     def add_imu(self, t_ns: int, a_C, w_C) -> None:
         self.slam.add_imu(t_ns, a_C, w_C)
@@ -93,6 +107,7 @@ class EstimationTask:
         self.chaser = out.chaser
         events = list(out.events)
         if out.target is not None and out.target.frame == "T" and out.target.R_GP is not None:
+            self._new_fit_sample = False
             self._fit_sample(out.target, out.chaser, chaser_pose)
             events += self._choose_flip()
             tgt = self._flipped(out.target)
@@ -140,6 +155,7 @@ class EstimationTask:
         R_WT = Rotation.from_quat(est.q_WT).as_matrix()  # SLAM's (unflipped) T
         p_T = (p_W - p_WT) @ R_WT
         self._fit_pts_G.append(p_T @ self._R_GT(est).T)
+        self._new_fit_sample = True
         del self._fit_pts_G[:-N_FIT_CLOUDS]
         self._fit_R_GT = self._R_GT(est)
 
@@ -202,6 +218,9 @@ class EstimationTask:
                                t_c=t_c, rms_m=rms)  # fmt: skip
         w_T, Sigma_w = R_c @ est.w_T, R_c @ est.Sigma_w @ R_c.T
         q_WT = Rotation.from_matrix(R_WT).as_quat()
+        if self.filter is not None:
+            out, ev = self._filtered(est, q_WT, p_WT, w_T, Sigma_w, 4.0 * cov_th, measured=not events)
+            return out, events + ev
         if not events:
             self._att_hist.append((int(est.t_ns), q_WT, float(np.sqrt(np.max(np.diag(4.0 * cov_th))))))
             del self._att_hist[:-RATE_FIT_KEYFRAMES]
@@ -210,6 +229,50 @@ class EstimationTask:
                 w_T, Sigma_w = rf
         out = replace(est, q_WT=q_WT, p_WT=p_WT, w_T=w_T, Sigma_q=4.0 * cov_th, Sigma_w=Sigma_w)
         return out, events
+
+    def _filtered(self, est, q_WT, p_WT, w_T, Sigma_w, Sigma_q, measured: bool) -> tuple[TargetEstimate, list[str]]:
+        """The refined pose through the tumble filter: a measurement when this keyframe's own cloud was
+        fitted (`measured` and a new cloud), else the filter's prediction to the keyframe's time.
+        Initialised on the first refined pose with SLAM's rate; a switch between the 180 deg axis
+        conventions (SLAM's or the x sign here) relabels the filter state; a lost track (attitudes
+        refused in a row) re-initialises the attitude on the newest pose and keeps the filter's rate.
+        After a relabelling or re-initialisation the innovation statistics restart (one track)."""
+        f, t, events = self.filter, int(est.t_ns), []
+        Sq = Sigma_q * self.meas_scale
+        Sp = np.eye(3) * self.sigma_p_m**2
+        if not f.initialised:
+            f.reset(t, q_WT, w_T, Sq, Sigma_w, p_WT, Sp)
+        elif f.lost:
+            f.n_resets += 1
+            _, _, w_f, _, Sw_f, _, _ = f.state()
+            f.reset(t, q_WT, w_f, Sq, Sw_f + Sigma_w, p_WT, Sp)
+            self.innovations, self._track_restarted = [], True
+            events.append(f"tumble filter re-initialised on the newest pose ({f.max_refused} refused in a row)")
+        elif measured and self._new_fit_sample:
+            f.update(t, q_WT, Sq, p_WT, Sp, turns=self._turns)
+            if f.turned is not None:
+                self.innovations, self._track_restarted = [], True
+                self.turn_log.append((t, self._turns[f.turned]))
+                f.n_updates = 0  # characterise only on a labelling that has held for a while
+                events.append("tumble filter relabelled: the Target axes switched by a 180 deg turn")
+        if t >= f.t_ns:
+            q, w, P = f.predict(t)
+            return replace(est, q_WT=q, w_T=w, p_WT=f.p.copy(), Sigma_q=P[:3, :3], Sigma_w=P[3:, 3:]), events
+        return est, events  # an estimate older than the filter's state (not expected): unchanged
+
+    def turn_since(self, t_ns: int) -> np.ndarray:
+        """The relabelling F (3, 3) of the estimates after `t_ns` relative to those at `t_ns`: an estimate
+        (q, w) of now is (q F, F w) in the labelling of then (F a 180 deg turn, F = F^T = F^-1)."""
+        F = np.eye(3)
+        for t, Fi in self.turn_log:
+            if t > t_ns:
+                F = F @ Fi
+        return F
+
+    def converged(self, min_updates: int) -> bool:
+        """True when the Target estimate is fit to characterise on: without the tumble filter always;
+        with it, after `min_updates` accepted keyframe attitudes on the current track and labelling."""
+        return self.filter is None or self.filter.n_updates >= min_updates
 
     def _rate_fit(self, w_guess: np.ndarray):
         """Rate from the refined attitudes: the torque-free motion from the oldest kept attitude
@@ -247,6 +310,11 @@ class EstimationTask:
             return
         if not (self.usable(prev) and self.usable(new)):
             return
+        if self._track_restarted:  # the previous estimate belongs to another track (or labelling)
+            self._track_restarted = False
+            return
+        if self.filter is not None and self.filter.n_updates < self.innovation_min_updates:
+            return  # the filter's start-up corrections are not the update error of a converged track
         qs, ws = propagate(prev.q_WT, prev.w_T, self.J_T, np.array([0.0, (new.t_ns - prev.t_ns) * 1e-9]))
         R_pred = Rotation.from_quat(qs[-1])
         d_th = (R_pred.inv() * Rotation.from_quat(new.q_WT)).as_rotvec()

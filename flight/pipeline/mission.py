@@ -20,6 +20,7 @@ from collections import deque
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from flight.control.tube import tighten_with_response
 from flight.executive.coordinator import Ev, Mode, State
@@ -43,10 +44,15 @@ class MissionPipeline:
         cfg = ex.cfg
         pc = self.pcfg = cfg.pipeline
         self.J_T = np.asarray(pc.J_T, float).reshape(3, 3)
-        self.est = EstimationTask(cfg.slam, self.J_T, pc.p_WC0, pc.q_WC0, model_refinement=pc.model_refinement)
+        tf = None
+        if pc.tumble_filter:
+            tf = {"q_w": pc.filter_q_w, "meas_scale": pc.filter_meas_scale, "sigma_p_m": pc.filter_sigma_p_m}
+        self.est = EstimationTask(cfg.slam, self.J_T, pc.p_WC0, pc.q_WC0, model_refinement=pc.model_refinement,
+                                  tumble_filter=tf)  # fmt: skip
         self.planning = PlanningTask(cfg.planner, self.J_T, pc.lut_path, pc.lut_sha256, pc.plan_lead_s,
                                      clock=host_clock_s)  # fmt: skip
-        self.approach = ApproachTask(cfg.mpc, self.J_T, cfg.planner.mass_kg, pc.reference_update_gain)
+        self.approach = ApproachTask(cfg.mpc, self.J_T, cfg.planner.mass_kg, pc.reference_update_gain,
+                                     pc.start_fade_s)  # fmt: skip
         self.p_T_MP = np.asarray(self.planning.planner.geom.p_T_MP, float)
         self.imu: list[tuple[int, np.ndarray, np.ndarray]] = []
         self.clouds: list[tuple[int, Any]] = []  # received, not yet one tick old (bounded)
@@ -164,7 +170,7 @@ class MissionPipeline:
             self._state_seen = c.state
         if c.state == State.CHARACTERIZE:
             est = self._effective_estimate()
-            if est is not None:
+            if est is not None and self.est.converged(self.pcfg.characterize_min_updates):
                 self.char_est = est
                 sq = np.sqrt(np.diag(est.Sigma_q))
                 sw = np.sqrt(np.diag(est.Sigma_w))
@@ -230,9 +236,13 @@ class MissionPipeline:
                   f"start at {plan.t_start_ns / 1e9:.2f} s (delay {rep.delay_s:.1f} s after the estimate), "
                   f"{'warm (LUT)' if rep.warm else 'cold'} start, cost {rep.cost:.4g} N^2 s", data)  # fmt: skip
         self._request_id += 1
-        self._query = make_query(self._request_id, plan, est.q_WT, est.w_T, est.t_ns, est.p_WT, est.Sigma_q,
-                                 est.Sigma_w, self.J_T, self.pcfg.bound, ex.cfg.slam.graph.keyframe_period_s,
-                                 ex.cfg.seed, self._update_cov())  # fmt: skip
+        ucov = self._update_cov()
+        # With the start fade the reference begins on the Chaser, so the first online update jumps
+        # like any other: its initial covariances are the update covariances (else the estimate's).
+        S_q, S_w = (ucov if ucov is not None and self.pcfg.start_fade_s > 0 else (est.Sigma_q, est.Sigma_w))
+        self._query = make_query(self._request_id, plan, est.q_WT, est.w_T, est.t_ns, est.p_WT, S_q, S_w,
+                                 self.J_T, self.pcfg.bound, ex.cfg.slam.graph.keyframe_period_s, ex.cfg.seed,
+                                 ucov)  # fmt: skip
         uq = self._query.Sigma_q_update
         ex._event(
             "info",
@@ -326,7 +336,15 @@ class MissionPipeline:
         # MP the Target leaves the HazCam's range gate and SLAM's degraded output is a prediction.
         if est is not None and est.frame == "T" and est.health == "valid" and est.t_ns != self._applied_est_t:
             self._applied_est_t = est.t_ns
-            self.approach.update_estimate(int(est.t_ns), est.q_WT, est.w_T)
+            # with the tumble filter the CoM estimate is the mean of many keyframes: it moves the reference too
+            p_WT = est.p_WT if self.est.filter is not None else None
+            q, w = est.q_WT, est.w_T
+            if self.plan is not None:  # the plan is in the labelling of its estimate: keep the estimates in it
+                F = self.est.turn_since(int(self.plan.t_estimate_ns))
+                if not np.allclose(F, np.eye(3)):
+                    q = Rotation.from_matrix(Rotation.from_quat(q).as_matrix() @ F).as_quat()
+                    w = F @ np.asarray(w, float)
+            self.approach.update_estimate(int(est.t_ns), q, w, p_WT)
         F, sample, events = self.approach.step(t_ns, nav.p_WC, nav.v_WC)
         for code, detail in events:
             self.ex._event("warning", "tube_mpc", code.upper(), detail)

@@ -109,3 +109,38 @@ def test_rate_from_refined_attitudes_beats_the_finite_difference_noise():
         errs.append(np.linalg.norm(w - ws[-1]))
     assert np.degrees(np.median(errs)) < 0.08  # SLAM's own rate: ~0.2 deg/s per axis
     assert np.degrees(np.sqrt(S[0, 0])) < 0.05
+
+
+def test_tumble_filter_relabels_on_an_axis_convention_switch_and_restarts_the_statistics():
+    task = EstimationTask(SlamConfig(), np.reshape(J_ENVISAT_T, (3, 3)), (0.0, 0.75, 0.0),
+                          (0.0, 0.0, -0.7071067811865476, 0.7071067811865476), model_refinement=True,
+                          tumble_filter={"meas_scale": 1.0})  # fmt: skip
+    J = task.J_T
+    w0 = np.radians([0.0, 3.53, 3.53])
+    t = np.arange(0.0, 30.0, 1.0)
+    qs, ws = propagate(np.array([0.0, 0.0, 0.0, 1.0]), w0, J, t)
+    F = task._turns[0]  # 180 deg about the principal x axis
+    S = np.eye(3) * np.radians(0.5) ** 2
+    outs, events = [], []
+    for k in range(len(t)):
+        q = qs[k] if k < 20 else (Rotation.from_quat(qs[k]) * Rotation.from_matrix(F)).as_quat()
+        est = _est(int(t[k] * 1e9), q, ws[k] if k == 0 else np.zeros(3))
+        task._new_fit_sample = True
+        out, ev = task._filtered(est, q, np.array([0.0, -0.75, 0.0]), ws[0], np.eye(3) * 1e-6, S, measured=True)
+        task._innovation(task.target, out)
+        task.target = out
+        outs.append(out)
+        events += ev
+    assert any("relabelled" in e for e in events) and task.filter.n_resets == 0
+    # after the switch the output follows the new convention: attitude q F, rate F^T w
+    last = outs[-1]
+    R_exp = Rotation.from_quat(qs[-1]) * Rotation.from_matrix(F)
+    assert np.degrees((R_exp.inv() * Rotation.from_quat(last.q_WT)).magnitude()) < 0.2
+    np.testing.assert_allclose(last.w_T, F.T @ ws[-1], atol=np.radians(0.01))
+    assert all(np.linalg.norm(d[:3]) < np.radians(1.0) for d in task.innovations)  # no 180 deg jump counted
+    # a plan made before the switch keeps its labelling: (q F, F w) is the old convention again
+    np.testing.assert_allclose(task.turn_since(int(t[19] * 1e9)), F, atol=1e-12)
+    np.testing.assert_allclose(task.turn_since(int(t[20] * 1e9)), np.eye(3))
+    R_old = Rotation.from_matrix(Rotation.from_quat(last.q_WT).as_matrix() @ F)
+    assert np.degrees((Rotation.from_quat(qs[-1]).inv() * R_old).magnitude()) < 0.2
+    assert task.filter.n_updates == len(t) - 21  # the count restarts with the new labelling

@@ -87,3 +87,28 @@ def test_start_time_passed_while_bounding_reobserves():
     p.bound_reply(BoundReply(1, True, "", {3.0: np.array([0.005] * 3 + [0.001] * 3)}, "cd" * 32))
     p.coordinate(_Plan.t_start_ns + 1, True)
     assert ex.coord.state == State.OBSERVE and "BOUND_LATE" in _codes(ex)
+
+
+def test_characterized_waits_for_the_tumble_filter_to_converge():
+    from flight.estimation.slam import TargetEstimate
+
+    cfg = FlightConfig()
+    cfg.pipeline.enabled = True
+    cfg.pipeline.model_refinement = True
+    cfg.pipeline.tumble_filter = True
+    cfg.pipeline.characterize_min_updates = 20
+    ex = FlightExecutive(cfg)
+    c, p = ex.coord, ex.pipe
+    c.state, c.entered_ns = State.CHARACTERIZE, 60_000_000_000
+    c.history.append(Transition(c.entered_ns, State.OBSERVE, "OBSERVE_DONE", State.CHARACTERIZE, "test"))
+    p._state_seen = State.CHARACTERIZE
+    est = TargetEstimate(61_000_000_000, "T", np.array([0.0, 0.0, 0.0, 1.0]), np.radians([0.0, 3.53, 3.53]),
+                         np.array([0.0, -0.75, 0.0]), np.eye(3) * 1e-4, np.eye(3) * 1e-6, R_GP=np.eye(3),
+                         axes_found=True)  # fmt: skip
+    p._effective_estimate = lambda: est
+    p.est.filter.n_updates = 19
+    p.coordinate(61_000_000_000, True)
+    assert c.state == State.CHARACTERIZE and "TARGET_CHARACTERIZED" not in _codes(ex)
+    p.est.filter.n_updates = 20
+    p.coordinate(61_100_000_000, True)
+    assert c.state == State.PLAN and "TARGET_CHARACTERIZED" in _codes(ex)

@@ -1,0 +1,154 @@
+"""A Kalman filter on the Target's tumble state (attitude, rate) and its centre of mass.
+
+Inputs: `update(t_ns, q_WT, Sigma_q, p_WT, Sigma_p)`: one refined keyframe pose (the SLAM pose
+aligned to the known geometry) with its covariances. Output (`state()`): q_WT, w_T, p_WT at the
+newest update and their covariances.
+Why: the raw refined poses scatter by 1-3 deg and ~1 cm from keyframe to keyframe, and a
+rate from two of them (10 s apart) by ~0.1-0.2 deg/s; the reference built on those lags or
+jumps, and a wrong rate at the last close-range keyframes grows into centimetres at the mating
+point over the hold. The Target's motion is known up to its state (torque free, known inertia,
+centre of mass at rest), so each keyframe is one more measurement of the same trajectory.
+Model: error state x = [d_theta (right perturbation in T: q = q_hat exp(d_theta)), d_w (T)];
+d_theta' = -w x d_theta + d_w, J d_w' = (Jw)x d_w - w x (J d_w); the mean is propagated with
+`flight.models.tumble.propagate`, the covariance with exp(A dt) per sub-step of at most
+`max_step_s`, plus a rate random walk `q_w` [(rad/s)^2/s] for unmodelled torque. Centre of mass:
+at rest in W with a random walk `q_p` [m^2/s]. An attitude measurement whose innovation is
+beyond the chi-square gate is refused (counted); after `max_refused` in a row `lost` is set (the
+caller re-initialises). A switch of the estimator between the 180 deg axis conventions is a
+relabelling of the state, not a measurement error (`update(..., turns=...)`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.linalg import expm
+from scipy.spatial.transform import Rotation
+
+from flight.models.tumble import propagate
+
+CHI2_3_999 = 16.27  # chi-square 3 dof, 99.9 %
+
+
+def _skew(v) -> np.ndarray:
+    x, y, z = v
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+
+
+class TumbleFilter:
+    def __init__(self, J_T, q_w: float = 0.0, q_p: float = 0.0, gate: float = CHI2_3_999, max_refused: int = 5,
+                 max_step_s: float = 0.5):  # fmt: skip
+        self.J = np.asarray(J_T, float).reshape(3, 3)
+        self.J_inv = np.linalg.inv(self.J)
+        self.q_w, self.q_p, self.gate = float(q_w), float(q_p), float(gate)
+        self.max_refused, self.max_step_s = int(max_refused), float(max_step_s)
+        self.t_ns: int | None = None
+        self.q = np.array([0.0, 0.0, 0.0, 1.0])
+        self.w = np.zeros(3)
+        self.P = np.eye(6)
+        self.p = np.zeros(3)
+        self.P_p = np.eye(3)
+        self.n_updates = 0  # accepted attitude updates since the (re-)initialisation
+        self.n_refused = 0  # refused in total
+        self._refused_run = 0
+        self.n_resets = 0
+        self.turned: int | None = None  # index of the relabelling `turns` applied by the last update
+
+    @property
+    def initialised(self) -> bool:
+        return self.t_ns is not None
+
+    def reset(self, t_ns: int, q_WT, w_T, Sigma_q, Sigma_w, p_WT, Sigma_p) -> None:
+        self.t_ns = int(t_ns)
+        self.q = np.asarray(q_WT, float) / np.linalg.norm(q_WT)
+        self.w = np.asarray(w_T, float).copy()
+        self.P = np.zeros((6, 6))
+        self.P[:3, :3] = np.asarray(Sigma_q, float)
+        self.P[3:, 3:] = np.asarray(Sigma_w, float)
+        self.p = np.asarray(p_WT, float).copy()
+        self.P_p = np.asarray(Sigma_p, float).copy()
+        self.n_updates = 0
+        self._refused_run = 0
+
+    def _A(self, w: np.ndarray) -> np.ndarray:
+        A = np.zeros((6, 6))
+        A[:3, :3] = -_skew(w)
+        A[:3, 3:] = np.eye(3)
+        A[3:, 3:] = self.J_inv @ (_skew(self.J @ w) - _skew(w) @ self.J)
+        return A
+
+    def predict(self, t_ns: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(q, w, P) propagated to t_ns (not stored); t_ns before the state's time: unchanged."""
+        dt = (int(t_ns) - self.t_ns) * 1e-9
+        if dt <= 0:
+            return self.q.copy(), self.w.copy(), self.P.copy()
+        n = max(1, int(np.ceil(dt / self.max_step_s - 1e-9)))
+        ts = np.linspace(0.0, dt, n + 1)
+        qs, ws = propagate(self.q, self.w, self.J, ts)
+        P = self.P
+        h = dt / n
+        for k in range(n):
+            F = expm(self._A(0.5 * (ws[k] + ws[k + 1])) * h)
+            P = F @ P @ F.T
+            P[3:, 3:] += np.eye(3) * self.q_w * h
+        return qs[-1], ws[-1], 0.5 * (P + P.T)
+
+    def update(self, t_ns: int, q_WT, Sigma_q, p_WT=None, Sigma_p=None, turns=()) -> bool:
+        """One refined keyframe pose; False if the attitude was refused by the gate.
+
+        `turns`: rotations F (3, 3) in T that relabel the body frame without information (the 180 deg
+        turns about principal axes that the estimator may switch between): a measurement more than
+        90 deg from the prediction is compared with each relabelled prediction q F, and the nearest
+        one, if the gate accepts it, relabels the state (q F, F^T w, the covariance rotated)."""
+        q, w, P = self.predict(t_ns)
+        dt = max(0.0, (int(t_ns) - self.t_ns) * 1e-9)
+        P_p = self.P_p + np.eye(3) * self.q_p * dt
+        self.t_ns = max(self.t_ns, int(t_ns))
+        self.q, self.w, self.P, self.P_p = q, w, P, P_p
+        R = np.asarray(Sigma_q, float)
+        r = (Rotation.from_quat(q).inv() * Rotation.from_quat(q_WT)).as_rotvec()
+        self.turned = None
+        if np.linalg.norm(r) > np.pi / 2 and len(turns):
+            Rm = Rotation.from_quat(q_WT)
+            rs = [(Rotation.from_quat(q) * Rotation.from_matrix(F)).inv() * Rm for F in turns]
+            i = int(np.argmin([x.magnitude() for x in rs]))
+            F = np.asarray(turns[i], float)
+            r_F = rs[i].as_rotvec()
+            B = np.zeros((6, 6))
+            B[:3, :3] = B[3:, 3:] = F.T
+            P_F = B @ P @ B.T
+            if float(r_F @ np.linalg.solve(P_F[:3, :3] + R, r_F)) <= self.gate:
+                q = (Rotation.from_quat(q) * Rotation.from_matrix(F)).as_quat()
+                w, P, r = F.T @ w, P_F, r_F
+                self.q, self.w, self.P = q, w, P
+                self.turned = i
+        S = P[:3, :3] + R
+        d2 = float(r @ np.linalg.solve(S, r))
+        accepted = d2 <= self.gate
+        if accepted:
+            K = np.linalg.solve(S, P[:3, :]).T  # P H^T S^-1, H = [I 0]
+            dx = K @ r
+            self.q = (Rotation.from_quat(q) * Rotation.from_rotvec(dx[:3])).as_quat()
+            self.w = w + dx[3:]
+            IKH = np.eye(6)
+            IKH[:, :3] -= K
+            self.P = IKH @ P @ IKH.T + K @ R @ K.T
+            self.n_updates += 1
+            self._refused_run = 0
+            if p_WT is not None and Sigma_p is not None:
+                Sp = P_p + np.asarray(Sigma_p, float)
+                Kp = np.linalg.solve(Sp, P_p).T
+                self.p = self.p + Kp @ (np.asarray(p_WT, float) - self.p)
+                self.P_p = (np.eye(3) - Kp) @ P_p
+        else:
+            self.n_refused += 1
+            self._refused_run += 1
+        return accepted
+
+    def state(self):
+        """(t_ns, q_WT, w_T, Sigma_q, Sigma_w, p_WT, Sigma_p) at the newest update."""
+        return (self.t_ns, self.q.copy(), self.w.copy(), self.P[:3, :3].copy(), self.P[3:, 3:].copy(),
+                self.p.copy(), self.P_p.copy())  # fmt: skip
+
+    @property
+    def lost(self) -> bool:
+        return self._refused_run >= self.max_refused

@@ -1,0 +1,89 @@
+"""Tumble filter: closed forms (static updates, centre-of-mass mean), convergence and consistency on the
+case study's torque-free tumble, the chi-square gate."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from flight.config import J_ENVISAT_T
+from flight.models.tumble import propagate
+from flight.pipeline.tumble_filter import TumbleFilter
+
+J = np.reshape(J_ENVISAT_T, (3, 3))
+W0 = np.radians([0.0, 3.53, 3.53])  # [rad/s] the case study's tumble
+Q0 = np.array([0.0, 0.0, 0.0, 1.0])
+
+
+def _noisy(q, sig, rng):
+    return (Rotation.from_quat(q) * Rotation.from_rotvec(rng.normal(0.0, sig, 3))).as_quat()
+
+
+def test_repeated_measurements_at_one_time_give_the_information_sum():
+    f = TumbleFilter(J)
+    s0, s = np.radians(2.0), np.radians(1.0)
+    f.reset(0, Q0, W0, np.eye(3) * s0**2, np.eye(3) * 1e-6, np.zeros(3), np.eye(3))
+    for _ in range(4):
+        assert f.update(0, Q0, np.eye(3) * s**2)
+    # no time passes: P_theta = (1/s0^2 + 4/s^2)^-1, the rate untouched (no correlation yet)
+    np.testing.assert_allclose(f.P[:3, :3], np.eye(3) / (1 / s0**2 + 4 / s**2), rtol=1e-9)
+    np.testing.assert_allclose(f.P[3:, 3:], np.eye(3) * 1e-6, rtol=1e-9)
+
+
+def test_centre_of_mass_is_the_weighted_mean():
+    f = TumbleFilter(J)
+    f.reset(0, Q0, W0, np.eye(3) * 1e-4, np.eye(3) * 1e-6, np.zeros(3), np.eye(3) * 1e6)
+    rng = np.random.default_rng(3)
+    ps = rng.normal(0.0, 0.01, (10, 3)) + np.array([0.0, -0.75, 0.0])
+    qs, _ = propagate(Q0, W0, J, np.arange(1, 11) * 1.0)
+    for k, p in enumerate(ps):
+        f.update(int((k + 1) * 1e9), qs[k], np.eye(3) * 1e-4, p, np.eye(3) * 1e-4)
+    np.testing.assert_allclose(f.p, ps.mean(axis=0), atol=1e-6)  # prior 1e6 m^2: nearly uninformative
+    np.testing.assert_allclose(f.P_p, np.eye(3) * 1e-5, rtol=1e-6)
+
+
+def test_noise_free_attitudes_recover_the_rate():
+    t = np.arange(0.0, 30.0, 1.0)
+    qs, ws = propagate(Q0, W0, J, t)
+    f = TumbleFilter(J)
+    w_bad = W0 + np.radians([0.3, -0.2, 0.2])  # SLAM's polhode rate error
+    f.reset(0, qs[0], w_bad, np.eye(3) * np.radians(1.0) ** 2, np.eye(3) * np.radians(0.3) ** 2, np.zeros(3),
+            np.eye(3))  # fmt: skip
+    for k in range(1, len(t)):
+        assert f.update(int(t[k] * 1e9), qs[k], np.eye(3) * np.radians(1.0) ** 2)
+    assert np.degrees(np.linalg.norm(f.w - ws[-1])) < 0.01
+    assert np.degrees((Rotation.from_quat(qs[-1]).inv() * Rotation.from_quat(f.q)).magnitude()) < 0.05
+
+
+def test_noisy_attitudes_give_a_consistent_and_small_rate_error():
+    """60 keyframes at 1 Hz with 1 deg attitude noise: the rate error is far below the two-point
+    finite difference (sqrt 2 deg / 10 s = 0.14 deg/s) and the filter's covariance describes it (NEES ~ 6)."""
+    t = np.arange(0.0, 60.0, 1.0)
+    qs, ws = propagate(Q0, W0, J, t)
+    sig = np.radians(1.0)
+    rng = np.random.default_rng(0)
+    nees, errs = [], []
+    for _ in range(20):
+        f = TumbleFilter(J)
+        w_init = W0 + rng.normal(0.0, np.radians(0.3), 3)
+        f.reset(0, _noisy(qs[0], sig, rng), w_init, np.eye(3) * sig**2, np.eye(3) * np.radians(0.3) ** 2,
+                np.zeros(3), np.eye(3))  # fmt: skip
+        for k in range(1, len(t)):
+            f.update(int(t[k] * 1e9), _noisy(qs[k], sig, rng), np.eye(3) * sig**2)
+        e = np.r_[(Rotation.from_quat(qs[-1]).inv() * Rotation.from_quat(f.q)).as_rotvec(), f.w - ws[-1]]
+        nees.append(e @ np.linalg.solve(f.P, e))
+        errs.append(np.linalg.norm(e[3:]))
+    assert np.degrees(np.median(errs)) < 0.03
+    assert 3.0 < np.mean(nees) < 10.0  # chi-square 6 dof: mean 6
+
+
+def test_a_flipped_attitude_is_refused_and_repeated_refusals_mean_lost():
+    t = np.arange(0.0, 12.0, 1.0)
+    qs, _ = propagate(Q0, W0, J, t)
+    f = TumbleFilter(J, max_refused=3)
+    f.reset(0, qs[0], W0, np.eye(3) * 1e-4, np.eye(3) * 1e-6, np.zeros(3), np.eye(3))
+    flip = Rotation.from_rotvec([np.pi, 0.0, 0.0])
+    for k in range(1, 4):
+        assert not f.update(int(t[k] * 1e9), (Rotation.from_quat(qs[k]) * flip).as_quat(), np.eye(3) * 1e-4)
+    assert f.lost and f.n_refused == 3
+    assert f.update(int(t[4] * 1e9), qs[4], np.eye(3) * 1e-4) and not f.lost
