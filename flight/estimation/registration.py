@@ -455,6 +455,16 @@ def _adjoint(T: np.ndarray) -> np.ndarray:
     return A
 
 
+def _jacobian(p: np.ndarray, n: np.ndarray) -> np.ndarray:
+    """Rows [p x n, n] of the point-to-plane residual's Jacobian (np.cross is slow on small arrays)."""
+    J = np.empty((len(p), 6))
+    J[:, 0] = p[:, 1] * n[:, 2] - p[:, 2] * n[:, 1]
+    J[:, 1] = p[:, 2] * n[:, 0] - p[:, 0] * n[:, 2]
+    J[:, 2] = p[:, 0] * n[:, 1] - p[:, 1] * n[:, 0]
+    J[:, 3:] = n
+    return J
+
+
 def point_to_plane_information(p: np.ndarray, n: np.ndarray) -> np.ndarray:
     """Information (unit noise) of the point-to-plane residuals n . (p - q), p the transformed
     source points, n the target normals, for a left perturbation [rot, trans] in the target frame.
@@ -462,7 +472,7 @@ def point_to_plane_information(p: np.ndarray, n: np.ndarray) -> np.ndarray:
     (e.g. a turn about the normal of a single face)."""
     if len(p) == 0:
         return np.zeros((6, 6))
-    J = np.hstack([np.cross(p, n), n])
+    J = _jacobian(p, n)
     return J.T @ J
 
 
@@ -513,7 +523,7 @@ def icp_point_to_plane(
             break
         prev = (fit, rmse)
         r = np.sum((pm - q) * nq, axis=1)
-        J = np.hstack([np.cross(pm, nq), nq])
+        J = _jacobian(pm, nq)
         try:
             x = np.linalg.solve(J.T @ J, -J.T @ r)
         except np.linalg.LinAlgError:
