@@ -169,6 +169,15 @@ def measure_latency(n: int, rate_hz: float) -> dict:
     }
 
 
+def _cpu_s(pid: int) -> float | None:
+    """CPU time (user + system, all threads) a process has used so far; None off Linux."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def measure_recorder(n: int) -> dict:
     ep = free_local_endpoint()
     with tempfile.TemporaryDirectory() as tmp:
@@ -179,9 +188,12 @@ def measure_recorder(n: int) -> dict:
         floods = [_spawn("--role", "flood", "--endpoint", ep, "--n", str(n // 2), "--first", str(1 + k * (n // 2)))
                   for k in range(2)]
         try:
+            host.wait_for_peer("recorder", 60.0)  # its imports are done; the floods start 1 s after this
+            cpu0 = _cpu_s(rec.pid)
             for flood in floods:
                 flood.wait(timeout=300)
             time.sleep(1.0)
+            cpu1 = _cpu_s(rec.pid)
             rec.send_signal(signal.SIGINT)
             rec.wait(timeout=60)
         finally:
@@ -191,7 +203,11 @@ def measure_recorder(n: int) -> dict:
             host.close()
         t = np.array([r.log_time_ns for r in read_session(out, topics=["rdv/@v1/plant/imu"])])
     rate = len(t) / ((t[-1] - t[0]) / 1e9) if len(t) > 1 else 0.0
-    return {"recorder_msgs_per_s": float(rate), "recorder_msgs": int(len(t)), "recorder_drops": int(n - len(t))}
+    # Messages per CPU-second of the recorder while it took the flood: the rate it would sustain
+    # on one core of its own, less sensitive than the wall rate to other jobs on shared cores.
+    cpu = None if cpu0 is None or cpu1 is None or cpu1 <= cpu0 else cpu1 - cpu0
+    return {"recorder_msgs_per_s": float(rate), "recorder_msgs": int(len(t)), "recorder_drops": int(n - len(t)),
+            "recorder_msgs_per_cpu_s": None if cpu is None else float(len(t) / cpu)}
 
 
 def main(argv: list[str]) -> int:
