@@ -2,7 +2,8 @@
 
 Live (default): starts the plant process (`python -m sim_plant.main`, localization stand-in off)
 in lockstep, subscribes as "flight" to plant/clock, plant/imu, plant/hazcam and plant/truth
-over Zenoh, feeds `flight.estimation.slam.Slam` tick by tick and acknowledges each tick. No
+over Zenoh, feeds `flight.estimation.slam.Slam` tick by tick (after the IMU and HazCam messages
+the tick names have arrived, so a live run is reproducible) and acknowledges each tick. No
 thrust is commanded (impellers nominal, nozzles closed, every tick): in the case study the
 Chaser holds; in the inspection run the plant's scripted path (lateral arc, vertical arc,
 approach/recede) moves it kinematically.
@@ -172,12 +173,22 @@ def run_live(name: str, duration_s: float, scripted: bool, quick: bool, log, rec
     ticks: list[msgs.ClockTick] = []
     cv = threading.Condition()
 
+    seen: set[tuple[int, int]] = set()  # (kind, seq) of received sensor messages
+
     def push(kind):
         def cb(m):
             with lock:
                 inbox.append((kind, m))
+                seen.add((kind, int(m.header.seq)))
+            with cv:
+                cv.notify_all()
 
         return cb
+
+    def arrived(tk) -> bool:
+        # Zenoh orders nothing across keys: the tick names the sensor messages published for it
+        with lock:
+            return all(s == 0 or (kind, s) in seen for kind, s in ((0, int(tk.imu_seq)), (1, int(tk.hazcam_seq))))
 
     def on_tick(m):
         with cv:
@@ -209,8 +220,12 @@ def run_live(name: str, duration_s: float, scripted: bool, quick: bool, log, rec
             last_wall = time.monotonic()
             for tk in sorted(batch, key=lambda m: m.tick):
                 t = int(tk.t_ns)
-                with lock:
-                    items, inbox[:] = list(inbox), []
+                with cv:
+                    if not cv.wait_for(lambda tk=tk: arrived(tk), timeout=10.0):
+                        log(f"tick {tk.tick}: its sensor messages did not arrive within 10 s; going on")
+                with lock:  # a later tick's messages (if the plant ran ahead) wait for that tick
+                    items = [x for x in inbox if x[1].header.t_sample_ns <= t]
+                    inbox[:] = [x for x in inbox if x[1].header.t_sample_ns > t]
                 for kind, m in sorted(items, key=lambda x: (x[1].header.t_sample_ns, x[0])):
                     (feeder.imu, feeder.hazcam, feeder.truth)[kind](m)
                 feeder.step(t)
