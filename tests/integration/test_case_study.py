@@ -1,11 +1,9 @@
-"""The shortened case study (scenarios/case_study_short.yaml) through real processes and Zenoh.
+"""The shortened case study (scenarios/case_study_short.yaml) through real processes and Zenoh (in CI).
 
 `rdv run` starts plant, ground, flight and the recorder as OS processes; the verdict comes
 from the recorded truth (`replay.evaluate`): MP reached within 5 cm and 1 cm/s in the
 Target's rotating frame and held 10 s, no collision, no constraint violation, every ground
-artifact hash in the log. Measured: 4.5-7 min of wall time on two loaded cores (the short
-scenario still needs a second observation round: its first 60 s characterisation is too coarse
-for the tube), so it is marked slow.
+artifact hash in the log and in the MCAP metadata. About 2.5-4 min of wall time on two cores.
 """
 
 from __future__ import annotations
@@ -15,7 +13,7 @@ import pytest
 from replay.bench_pipeline import run_case_study
 from replay.mcap_io import read_metadata
 
-pytestmark = [pytest.mark.integration, pytest.mark.slow]
+pytestmark = pytest.mark.integration
 
 
 @pytest.fixture(scope="module")
