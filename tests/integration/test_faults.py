@@ -748,7 +748,10 @@ def test_sensor_faults_during_approach_degraded_no_keepout_violation_every_fault
               "plant.faults.nan_burst_at_s=[100.0,160.0,200.0]", "plant.faults.nan_burst_ticks=5",
               "plant.faults.nan_sensors=[imu,localization]", "plant.faults.delay_s=0.2",
               "plant.faults.delay_from_s=140.0", "plant.faults.delay_until_s=190.0"]  # fmt: skip
-    with Rig(duration_s=330.0, scenario=SHORT, ground=True, recorder=True, plant=faults) as rig:
+    # flight holds at the mating point to the plant's end (a flight that exits on completion
+    # leaves the lockstep plant waiting out its ack timeout on every remaining tick)
+    with Rig(duration_s=330.0, scenario=SHORT, ground=True, recorder=True, plant=faults,
+             flight=["flight.pipeline.exit_when_complete=false"]) as rig:  # fmt: skip
         rig.procs["plant"].wait(timeout=1500)
         rig.procs["flight"].wait(timeout=60)
         time.sleep(0.5)
