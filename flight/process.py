@@ -222,7 +222,7 @@ class FlightProcess:
                     break
                 continue
             if not ticks:
-                self._idle()
+                self._idle(seen_tick)
                 waited = time.monotonic() - last_tick_wall
                 if seen_tick and waited > self.idle_exit_s:
                     self.log(f"flight: no clock tick for {waited:.1f} s: the plant has gone; exiting")
@@ -284,9 +284,15 @@ class FlightProcess:
         if self.on_tick_result is not None:
             self.on_tick_result(res)
 
-    def _idle(self) -> None:
-        """No tick: let the monitor see the host clock (a dead plant stops sim time in lockstep)."""
+    def _idle(self, plant_running: bool) -> None:
+        """No tick: let the monitor see the host clock (a dead plant stops sim time in lockstep).
+
+        Only once the plant has ticked: before its first tick it is starting up (imports, scene
+        set-up, which can hold its heartbeat thread off for longer than the wall timeout on a
+        loaded host), and `peer_timeout_s` bounds that wait instead."""
         self._drain_inputs()
+        if not plant_running:
+            return
         try:
             trips = self.ex.check_alive(time.monotonic_ns())
         except Exception:  # noqa: BLE001

@@ -68,3 +68,18 @@ def test_deterministic_mode_twice_gives_identical_control_outputs():
     _check_run(b)
     assert len(a.commands) >= 600
     assert sorted(a.commands) == sorted(b.commands)
+
+
+def test_flight_started_before_the_plant_does_not_take_its_start_up_for_a_lost_plant(tmp_path, repo_root):
+    """`rdv run` starts flight before the plant, which then imports and builds its scene for
+    seconds: the wall-clock plant_lost check is armed by the first clock tick, not before."""
+    from interfaces.launch import run, summarise
+
+    scenario = str(repo_root / "scenarios" / "case_study_short.yaml")
+    res = run(scenario, ["duration_s=4", "plant.hazcam.enabled=false", "flight.pipeline.enabled=false"],
+              tmp_path, timeout_s=120.0, processes=("recorder", "flight", "plant"))  # fmt: skip
+    summary = summarise(res)
+    assert res.returncodes == {"recorder": 0, "flight": 0, "plant": 0}, (tmp_path / "flight.log").read_text()
+    assert summary["sim_time_s"] >= 3.9, summary
+    trips = [e for e in summary["events"] if "SAFE_HOLD" in e or "plant_lost" in e]
+    assert not trips and summary["final_state"] == "MISSION_IDLE", (trips, summary["final_state"])  # no ground
