@@ -127,12 +127,28 @@ def _role_flood(ep: str, n: int, first_seq: int) -> None:
     time.sleep(1.0)
     for p in payloads:
         raw.put(p)
-    time.sleep(1.0)
+    # The last puts may still be queued on this side while the recorder catches up: keep the
+    # session open until the parent has seen the recorder go idle (it closes our stdin).
+    print("sent", flush=True)
+    sys.stdin.read()
     bus.close()
 
 
-def _spawn(*args: str) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "replay.bench_bus", *args])
+def _spawn(*args: str, **popen) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "replay.bench_bus", *args], **popen)
+
+
+def _wait_idle(pid: int, quiet_s: float = 0.5, timeout_s: float = 120.0) -> float | None:
+    """Wait until process `pid` has used (almost) no CPU for `quiet_s`; its CPU seconds then."""
+    t_end = time.monotonic() + timeout_s
+    last = _cpu_s(pid)
+    while last is not None and time.monotonic() < t_end:
+        time.sleep(quiet_s)
+        now = _cpu_s(pid)
+        if now is None or now - last < 0.05 * quiet_s:
+            return now
+        last = now
+    return last
 
 
 def measure_latency(n: int, rate_hz: float) -> dict:
@@ -185,15 +201,18 @@ def measure_recorder(n: int) -> dict:
         host = open_bus(BusConfig(listen=[ep]), "ground")
         rec = subprocess.Popen([sys.executable, "-m", "interfaces.cli", "record", "--connect", ep, "--out", str(out)],
                                stdout=subprocess.DEVNULL)
-        floods = [_spawn("--role", "flood", "--endpoint", ep, "--n", str(n // 2), "--first", str(1 + k * (n // 2)))
-                  for k in range(2)]
+        floods = [_spawn("--role", "flood", "--endpoint", ep, "--n", str(n // 2), "--first", str(1 + k * (n // 2)),
+                         stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+                  for k in range(2)]  # fmt: skip
         try:
             host.wait_for_peer("recorder", 60.0)  # its imports are done; the floods start 1 s after this
             cpu0 = _cpu_s(rec.pid)
             for flood in floods:
-                flood.wait(timeout=300)
-            time.sleep(1.0)
-            cpu1 = _cpu_s(rec.pid)
+                flood.stdout.readline()  # "sent" (or EOF if it died)
+            cpu1 = _wait_idle(rec.pid)  # the recorder has taken all that reached it
+            for flood in floods:
+                flood.stdin.close()
+                flood.wait(timeout=60)
             rec.send_signal(signal.SIGINT)
             rec.wait(timeout=60)
         finally:
