@@ -225,7 +225,9 @@ class Plant:
                 if pmc.timed_out
                 else "PMC commands resumed"
             )
-            events.append(PlantEvent(t, kind, "warning" if pmc.timed_out else "info", msg))
+            last_rx_ns = self.propulsion.s.last_rx_ns
+            last_rx_s = float("nan") if last_rx_ns is None else last_rx_ns / 1e9  # when the last command came in
+            events.append(PlantEvent(t, kind, "warning" if pmc.timed_out else "info", msg, last_rx_s))
             self._prev_timed_out = pmc.timed_out
         if pmc.commands_rejected != self._prev_rejected:
             events.append(

@@ -327,8 +327,12 @@ def test_kill_flight_pmc_timeout_idles_propulsion_chaser_drifts_plant_runs_on():
     assert any(e.code == "LOCKSTEP_ACK_TIMEOUT" for e in pev)
     begin = _first(pev, lambda e: e.code == "PMC_TIMEOUT_BEGIN")
     assert begin is not None
-    # PMC max_timeout 2 s after the last accepted command, to within a tick
-    dt_ns = begin.header.t_sample_ns - last_cmd
+    # PMC max_timeout 2 s after the last accepted command (the plant's own record: this observer
+    # may miss the last commands flight sent before it was killed), to within a tick
+    assert begin.data["value"], begin
+    last_rx_ns = round(float(begin.data["value"]) * NS)
+    assert last_rx_ns >= last_cmd, (last_rx_ns, last_cmd)  # the plant took every command the observer saw
+    dt_ns = begin.header.t_sample_ns - last_rx_ns
     assert 2 * NS <= dt_ns <= 2 * NS + 2 * TICK_NS, dt_ns
     after = [m for m in tel if m.header.t_sample_ns > begin.header.t_sample_ns]
     assert after and all(m.timed_out and max(m.nozzle_open) == 0.0 for m in after)
