@@ -297,10 +297,8 @@ class TargetChaserGraph:
                 )
             )
         del x_guess
-        # one iSAM2 update (one Gauss-Newton step on the affected cliques) per keyframe; a second,
-        # factor-free update cost ~1.6 ms of graph time and ~0.6 ms of marginals per keyframe for no
-        # measured accuracy (plant records: Chaser velocity 3.69/4.20 -> 3.54/3.60 mm/s, the rest alike)
         self.isam.update(graph, vals)
+        self.isam.update()
         self.estimate = self.isam.calculateEstimate()
         self.k = k
         self.t_ns[k] = int(t_ns)
