@@ -15,6 +15,8 @@ compared modulo the 180 deg turns about principal axes that no angular-velocity 
 resolve, see polhode.py; `target_att_signed_deg` is the same error without that modulo,
 small only when the known-geometry check picked the truth's sign convention); principal-axes
 error (largest angle between estimated and true axis lines in W at the last keyframe).
+`chaser_vel_before_axes_mm_s` / `_after_axes_`: the velocity median over the keyframes before /
+after the principal axes were found (diagnostic; the scored `chaser_vel_mm_s` is over all).
 `chaser_rel_pos_cm`: the Chaser position relative to the Target CoM (what the sensors observe;
 the W position is that plus the P_WT error, fixed by the initial placement prior).
 Keyframe time is host wall time of `Slam.step` calls that made a keyframe (registration + graph
@@ -309,7 +311,7 @@ def score(run: Run, J_T: np.ndarray, R_CH: np.ndarray, p_CH: np.ndarray) -> dict
     _, R_TP = np.linalg.eigh(J_T)
     if np.linalg.det(R_TP) < 0:
         R_TP[:, 2] *= -1
-    ch = {"p": [], "v": [], "a": [], "w": [], "rel": []}
+    ch = {"p": [], "v": [], "a": [], "w": [], "rel": [], "v_G": [], "v_T": []}
     tg = {"a": [], "w": [], "a_signed": []}
     for out in run.outputs:
         tr = run.truth.get(out.chaser.t_ns)
@@ -319,6 +321,8 @@ def score(run: Run, J_T: np.ndarray, R_CH: np.ndarray, p_CH: np.ndarray) -> dict
         R_WC = Rotation.from_quat(tr.q_WC).as_matrix()
         ch["p"].append(np.linalg.norm(c.p_WC - tr.p_WC) * 100)
         ch["v"].append(np.linalg.norm(c.v_WC - tr.v_WC) * 1000)
+        # split at the snap (the known-geometry prior on t_GT arrives with it)
+        ch["v_T" if out.target is not None and out.target.frame == "T" else "v_G"].append(ch["v"][-1])
         ch["a"].append(_angle_deg(R_WC.T @ Rotation.from_quat(c.q_WC).as_matrix()))
         ch["w"].append(np.degrees(np.linalg.norm(c.w_C - tr.w_C)))
         t = out.target
@@ -359,6 +363,8 @@ def score(run: Run, J_T: np.ndarray, R_CH: np.ndarray, p_CH: np.ndarray) -> dict
         # without the modulo: right only if the sign convention matches the truth's T (known geometry)
         target_att_signed_deg=med(tg["a_signed"]),
         chaser_rel_pos_cm=med(ch["rel"]),
+        chaser_vel_before_axes_mm_s=med(ch["v_G"]),
+        chaser_vel_after_axes_mm_s=med(ch["v_T"]),
         keyframes=len(run.outputs),
         target_keyframes_in_T=len(tg["a"]),
     )

@@ -108,6 +108,11 @@ class ImuConfig:
 class GraphConfig:
     """Factor graph (paper Fig. 5) and the priors that fix its gauge."""
 
+    # 1 Hz as the paper. Measured (replayed plant records, case study): more frequent ToF ties do not
+    # lower the Chaser velocity error, they raise it (median 3.65 mm/s at 1 s, 3.73 at 0.5 s, 3.87 at
+    # 0.2 s, 4.67 at 0.2 s with the keyframe-counted windows scaled), as the ties' errors are correlated over
+    # seconds (scan-to-map CoM-in-H error ~1 cm, autocorrelation 0.6-0.85 at 5 s) and N ties carry
+    # far less than N times the information the graph credits them with.
     keyframe_period_s: float = field(default=1.0, metadata=pos("s"))
     prior_p_WC_sigma_m: float = field(default=0.05, metadata=nonneg("m"))  # Chaser placement
     prior_att_WC_sigma_rad: float = field(default=0.02, metadata=nonneg("rad"))
