@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import argparse
 import fnmatch
+import json
+import sys
 import time
 from pathlib import Path
 
@@ -17,6 +19,7 @@ from interfaces import msgs
 from interfaces.bus import BusConfig, open_bus
 from interfaces.topics import topic_for_key
 from replay.mcap_io import read_session, salvage
+from replay.rerun import COMPONENTS
 
 
 def select(records, patterns: list[str] | None):
@@ -65,6 +68,27 @@ def republish(path: str | Path, bus_cfg: BusConfig, speed: float = 1.0, patterns
     return {"sent": sent, "skipped": skipped, "records": len(records)}
 
 
+def _rerun(component: str, session: str) -> int:
+    from replay.rerun import run_component
+
+    if not Path(session).is_file():
+        print(f"rdv replay: session file not found: {session}", file=sys.stderr)
+        return 2
+    try:
+        res = run_component(component, session)
+    except (ValueError, msgs.DecodeError) as exc:
+        print(f"rdv replay: {exc}", file=sys.stderr)
+        return 2
+    print(f"rdv replay --run {component}: {res.identical} of {res.compared} outputs identical "
+          f"({res.recorded} recorded, {res.produced} re-run); largest differences: attitude "
+          f"{res.max_att_diff_deg:.3g} deg, rate {res.max_rate_diff_deg_s:.3g} deg/s, "
+          f"position {res.max_pos_diff_m:.3g} m")
+    for note in res.notes:
+        print(f"  {note}")
+    print(json.dumps(res.as_dict()))
+    return 0 if res.reproduced else 1
+
+
 def main(argv: list[str]) -> int:
     if argv[:1] == ["export"]:
         from replay.export_rerun import main as export_main
@@ -75,7 +99,8 @@ def main(argv: list[str]) -> int:
 
         return report_main(argv[1:])
     parser = argparse.ArgumentParser(prog="rdv replay", description=__doc__,
-                                     epilog="also: rdv replay export SESSION --rerun OUT.rrd; rdv replay report SESSION")
+                                     epilog="also: rdv replay export SESSION --rerun OUT.rrd; "
+                                            "rdv replay report SESSION")
     parser.add_argument("session", help="MCAP session file")
     parser.add_argument("--speed", type=float, default=1.0,
                         help="N times faster than recorded; 0 = as fast as possible")
@@ -83,7 +108,12 @@ def main(argv: list[str]) -> int:
                         help="key patterns to keep (repeatable)")
     parser.add_argument("--connect", action="append", default=[], metavar="ENDPOINT")
     parser.add_argument("--listen", action="append", default=[], metavar="ENDPOINT")
+    parser.add_argument("--run", choices=COMPONENTS, default=None, metavar="COMPONENT",
+                        help=f"instead of re-publishing, re-run a flight component on the recorded inputs and compare "
+                             f"its outputs with the recorded ones ({', '.join(COMPONENTS)}); exit 1 on a difference")
     args = parser.parse_args(argv)
+    if args.run is not None:
+        return _rerun(args.run, args.session)
     if args.speed < 0:
         parser.error("--speed must be >= 0")
     counts = republish(args.session, BusConfig(connect=args.connect, listen=args.listen), args.speed, args.topics)

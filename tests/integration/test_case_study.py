@@ -12,6 +12,7 @@ import pytest
 
 from replay.bench_pipeline import run_case_study
 from replay.mcap_io import read_metadata
+from replay.rerun import rerun_estimation
 
 pytestmark = pytest.mark.integration
 
@@ -46,3 +47,9 @@ def test_the_ground_artifact_hashes_used_are_in_the_mcap_metadata(summary):
     meta = read_metadata(summary["session"]).get("ground_artifacts", {})
     used = {k: v for k, v in summary["artifacts"].items() if len(v) == 64}  # not a declared "none (...)"
     assert used and {k: meta.get(k) for k in used} == used, (meta, summary["artifacts"])
+
+
+def test_the_recorded_target_estimates_are_reproduced_bit_for_bit_by_a_re_run(summary):
+    """`rdv replay SESSION --run estimation`: flight's estimation re-run on the recorded inputs."""
+    res = rerun_estimation(summary["session"])
+    assert res.recorded > 100 and res.reproduced, res.as_dict()
