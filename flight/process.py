@@ -11,7 +11,9 @@ Per plant clock tick k at sim time t_k:
   4. publish telemetry: ft_cmd and nav every tick, status on change and at the report period,
      timing reports at the report period, events as they happen.
 Realtime clock: the same, except that the plant does not wait; when flight falls behind it
-runs only the newest tick and counts the ones it dropped.
+runs only the newest tick and counts the ones it dropped. The MLP's heavy tasks compute on
+the executive's MLP host thread and the ground bound query waits on its own thread, so neither
+blocks the LLP loop (in lockstep both block the tick: sim time pauses, runs stay deterministic).
 
 Nothing raises out of the loop: a failed publish or an error in the executive is counted and
 reported as an event, and the loop goes on. This module owns the wall-clock reads of flight
@@ -66,6 +68,16 @@ class ProcessStats:
     publish_errors: int = 0
     bad_frames: int = 0
     bound_queries: int = 0
+    slow_ticks: int = 0  # realtime: ticks that took longer than SLOW_TICK_S on the host (logged)
+
+
+SLOW_TICK_S = 0.1  # [s] host time of one realtime tick beyond which the loop logs where it went
+
+
+def _gc_collections() -> int:
+    import gc
+
+    return sum(st["collections"] for st in gc.get_stats())
 
 
 class _Inbox:
@@ -180,6 +192,8 @@ class FlightProcess:
                       "plan", "tube")
         }
         self._plan_id = 0
+        self._bound_lock = threading.Lock()
+        self._bound_replies: list = []  # realtime: (reply, events) from the query thread, for the loop
         self.artifacts: dict[str, str] = {}  # ground artifact -> content hash in use, from the events
         # authenticated runs: each PMC command carries an HMAC tag the plant checks (security.py)
         auth = CommandAuthenticator.for_bus(getattr(bus, "cfg", None))
@@ -248,6 +262,7 @@ class FlightProcess:
                     self._publish_status(self.t_ns)
                     self.stop.set()
                     break
+        self.ex.close()
         self._publish_timing(self.t_ns)
         self._publish_events([ExecEvent(self.t_ns, "info", "flight", "STOPPED", self._summary())])
         return 0
@@ -267,13 +282,17 @@ class FlightProcess:
                                     and ib.loc_seq >= want_loc, timeout=self.imu_wait_s)  # fmt: skip
             if not ok:
                 self.stats.imu_wait_timeouts += 1
+        w0, c0, g0 = time.perf_counter(), time.thread_time(), _gc_collections()
         self._drain_inputs()
+        self._take_bound_replies()
+        w1, c1 = time.perf_counter(), time.thread_time()
         try:
             res = self.ex.tick(t, time.monotonic_ns())
         except Exception as exc:  # noqa: BLE001 - the loop never dies on an executive error
             self.stats.loop_errors += 1
             text = traceback.format_exception_only(type(exc), exc)[-1].strip()
             res = TickResult(t, None, None, None, [ExecEvent(t, "error", "flight", "LOOP_ERROR", text)], False)
+        w2, c2 = time.perf_counter(), time.thread_time()
         self._bound_query(t)
         self._put("pmc_cmd", self._pmc_msg(res.command, t) if res.command is not None else None, t)
         ack = msgs.TickAck(tick=tk.tick, t_ns=t)
@@ -281,6 +300,15 @@ class FlightProcess:
         self._put("tick_ack", ack, t)
         self.stats.ticks += 1
         self._publish_telemetry(res)
+        w3, c3 = time.perf_counter(), time.thread_time()
+        if not self.lockstep and w3 - w0 > SLOW_TICK_S:
+            # Where a slow realtime tick went (wall/CPU of this thread: CPU well below wall is time
+            # the thread waited: for the GIL or for a core).
+            self.stats.slow_ticks += 1
+            parts = ((w1 - w0, c1 - c0), (w2 - w1, c2 - c1), (w3 - w2, c3 - c2))
+            ms = [f"{1e3 * w:.0f}/{1e3 * c:.0f}" for w, c in parts]
+            self.log(f"flight: slow tick at {t / NS_PER_S:.3f} s: inputs {ms[0]} ms, executive {ms[1]} ms, "
+                     f"publish {ms[2]} ms (wall/CPU), gc collections {_gc_collections() - g0}")  # fmt: skip
         if self.on_tick_result is not None:
             self.on_tick_result(res)
 
@@ -386,20 +414,46 @@ class FlightProcess:
         """BOUND: ask ground's ucbound queryable and hand the reply (or a timeout) to the executive.
 
         In lockstep this blocks the tick (the plant waits for the ack, so sim time pauses while
-        ground computes) and the run stays deterministic; in realtime it blocks the loop too,
-        and the ticks missed meanwhile are dropped and counted."""
-        from flight.pipeline.bound_client import query_msg, reply_from_msg
-
+        ground computes) and the run stays deterministic; in realtime the query waits on a
+        thread of its own and the reply is handed to the executive at the first tick after it."""
         q = self.ex.take_bound_query()
         if q is None:
             return
         self.stats.bound_queries += 1
+        if self.lockstep:
+            reply, events = self._ask_bound(q, t)
+            self._publish_events(events)
+            self.ex.bound_reply(reply)
+            return
+
+        def ask():
+            got = self._ask_bound(q, t)
+            with self._bound_lock:
+                self._bound_replies.append(got)
+
+        threading.Thread(target=ask, name="ucbound-query", daemon=True).start()
+
+    def _ask_bound(self, q, t: int):
+        """(BoundReply, events): ground's answer to `q`, or the declared missing reply."""
+        from flight.pipeline.bound_client import query_msg, reply_from_msg
+
+        events = []
         try:
             reply = self.bus.query("ground/ucbound", query_msg(q), timeout_s=q.timeout_s)
         except Exception as exc:  # noqa: BLE001 - a failed query is a missing reply (declared fallback)
-            self._publish_events([ExecEvent(t, "warning", "flight", "UCBOUND_QUERY_ERROR", repr(exc))])
+            events.append(ExecEvent(t, "warning", "flight", "UCBOUND_QUERY_ERROR", repr(exc)))
             reply = None
-        self.ex.bound_reply(reply_from_msg(reply, q.request_id))
+        return reply_from_msg(reply, q.request_id), events
+
+    def _take_bound_replies(self) -> None:
+        """Realtime: bound replies that arrived on the query thread, to the executive."""
+        if not self._bound_replies:
+            return
+        with self._bound_lock:
+            got, self._bound_replies = self._bound_replies, []
+        for reply, events in got:
+            self._publish_events(events)
+            self.ex.bound_reply(reply)
 
     def _publish_pipeline(self, outputs, t: int) -> None:
         for kind, data in outputs:
@@ -548,9 +602,13 @@ class FlightProcess:
         s = self.stats
         rep = self.ex.timing_report()
         misses = {t.name: t.deadline_misses for t in rep.tasks}
+        late = {t.name: f"{t.host_late}/{t.offloaded} (max {t.max_host_late_ms:.0f} ms)" for t in rep.tasks
+                if t.offloaded}  # fmt: skip
         return (
             f"{s.ticks} ticks, sim {self.t_ns / NS_PER_S:.3f} s, misses {misses}, imu waits timed out "
-            f"{s.imu_wait_timeouts}, dropped {s.ticks_dropped}, errors {s.loop_errors}"
+            f"{s.imu_wait_timeouts}, dropped {s.ticks_dropped}, errors {s.loop_errors}, "
+            f"max LLP control-output age {self.ex.max_ctl_age_ns / 1e6:.0f} ms, slow ticks {s.slow_ticks}"
+            + (f", MLP host results late/offloaded {late}" if late else "")
         )
 
 

@@ -16,6 +16,11 @@ Tasks (config `timing.tasks`):
   MLP  coordinator 10 Hz safety monitor + mission state machine (+ the pipeline's phase logic)
   MLP  planner  on demand (the pipeline's planner; without it PLAN completes on an injected event)
 
+Realtime (`realtime=True`): the MLP's heavy tasks (slam and planner with the pipeline) return an
+`Offload` and compute on one MLP host process (built from the same config), so they do not
+block the LLP loop (on Astrobee the MLP is another processor); in lockstep everything runs on
+the loop's thread as before.
+
 With `pipeline.enabled` (flight/pipeline/mission.py) the phases are real: CHARACTERIZE ends on
 SLAM's principal axes, PLAN on the planner's result, BOUND on the ground reply (handed in by the
 process: `take_bound_query` / `bound_reply`) and the tube design, MATED after the hold.
@@ -42,7 +47,7 @@ from flight.control.pd_tracker import PdTracker
 from flight.estimation.nav_placeholder import NavEstimate, NavPlaceholder
 from flight.executive.coordinator import Coordinator, Ev, Mode, State
 from flight.executive.safety import SafetyInputs, SafetyMonitor, Watchdog
-from flight.executive.scheduler import LLP, MLP, SchedEvent, Scheduler, TaskSpec, TimingReport
+from flight.executive.scheduler import LLP, MLP, HostWorker, ProcessHost, SchedEvent, Scheduler, TaskSpec, TimingReport
 from interfaces.timebase import LLP_TICK_NS, s_to_ns
 
 EVENTS_PER_KIND = 5  # scheduler events reported individually per (task, kind), then every 100th
@@ -126,6 +131,7 @@ class FlightExecutive:
                  host_clock_s: Callable[[], float] | None = None):  # fmt: skip
         self.cfg = cfg = cfg or FlightConfig()
         self.realtime = realtime
+        self._host_clock_s = host_clock_s
         self.nav = NavPlaceholder(cfg.nav)
         self.tracker = PdTracker(cfg.station_keeping)
         self.attitude = AttitudeController(cfg.attitude)
@@ -151,6 +157,7 @@ class FlightExecutive:
         self._status_changed = True
         self._tracker_stale = False
         self._t_ns = 0
+        self.max_ctl_age_ns = 0  # [ns] worst age of the LLP control output seen at a tick (reported)
         self._wall_ns: int | None = None
         self._tick_wall_ns: int | None = None  # host time of the last plant clock tick (the plant was alive)
         # Plug-in points for the later issues (each called inside its task, so it is charged):
@@ -193,7 +200,23 @@ class FlightExecutive:
             spec("planner", MLP, t.planner, self._task_planner),
         ]
         kw = {} if cpu_clock_ns is None else {"cpu_clock_ns": cpu_clock_ns}
+        self.mlp_host = None
+        if self.realtime and self.cfg.pipeline.enabled:
+            # A process of its own: a host thread would share the GIL with the LLP loop, and one
+            # long call inside SLAM or the planner holds it (the loop stalled in realtime).
+            from flight.pipeline.mission import MlpCompute
+
+            self.mlp_host = ProcessHost(MlpCompute, (self.cfg, self._host_clock_s), name="flight-mlp-host", nice=5)
+        elif self.realtime:
+            self.mlp_host = HostWorker("mlp-host")
+        if self.mlp_host is not None:
+            kw.update(workers={MLP: self.mlp_host}, wait_for_workers=False)
         self.sched = Scheduler(tasks, mode=tc.mode, llp_slowdown=tc.llp_slowdown, mlp_slowdown=tc.mlp_slowdown, **kw)
+
+    def close(self) -> None:
+        """End the MLP host thread (realtime), after the computation it is running."""
+        if self.mlp_host is not None:
+            self.mlp_host.close(timeout_s=1.0)
 
     def _install_tube_mpc(self) -> None:
         """Station keeping with the tube MPC: a constant reference at the hold point."""
@@ -273,7 +296,10 @@ class FlightExecutive:
         self._collect_sched_events()
         # The LLP control loop is supervised every tick (outside the emulated processors, as
         # `check_alive`): the 10 Hz coordinator alone could miss a stall of a few periods.
-        self.monitor.check_loop(t_ns, self.sched.output_time("ctl"))
+        ctl_t0 = self.sched.output_time("ctl")
+        if ctl_t0 is not None:
+            self.max_ctl_age_ns = max(self.max_ctl_age_ns, t_ns - ctl_t0)
+        self.monitor.check_loop(t_ns, ctl_t0)
         self._take_trips(t_ns, self.monitor.healthy)
         # Watchdog: serviced only while the executive itself is healthy (monitor fresh, LLP not
         # stalled, plant there). Mission faults put the Chaser in SAFE_HOLD with it still serviced.

@@ -31,6 +31,20 @@ task's fallback applies (``hold_last``/``skip_next``: no new output, consumers h
 Fault injection (`inject_stall`, config `flight.faults`): one run of a task is charged a
 given extra time, so the task stalls its processor in sim time, reproducibly in either mode.
 
+Host offload (realtime): a task's function may return an `Offload` instead of its output: it
+has snapshotted its inputs (on the main thread, at release), `compute()` is the computation
+and `apply(result)` turns the result into the output and does its side effects (events,
+state other tasks read) on the main thread. Without a `HostWorker` (lockstep) the three parts
+run at once, at release, as one run: today's behaviour, to the byte. With one whose results
+are not waited for (realtime), the computation runs on the worker (`HostWorker`, a thread, or
+`ProcessHost`, a process: one per emulated processor, FIFO, so its jobs stay sequential as on
+one processor) and the main thread goes on
+ticking: the job takes effect at the first tick at or after max(charged finish, host
+completion), where `apply` runs; a host completion later than the charged finish is counted
+(`host_late`, an event), not waited for. In measured mode the charge (prepare + compute CPU
+time) is known only at the host completion: until then the job occupies its emulated
+processor, and then it finishes at its charged time or at once if that has passed.
+
 Host garbage-collection time inside a run is an artefact of running the flight code in
 Python; it is measured with the collector's callbacks, excluded from the charge and reported
 per task (`gc_excluded_ms`).
@@ -38,7 +52,9 @@ per task (`gc_excluded_ms`).
 
 from __future__ import annotations
 
+import functools
 import gc
+import queue
 import threading
 import time
 import traceback
@@ -50,9 +66,219 @@ from interfaces.timebase import LLP_TICK_NS, ceil_to_tick
 
 LLP = "LLP"
 MLP = "MLP"
+_UNKNOWN_NS = 1 << 62  # [ns] processor time of an offloaded measured run until its charge is known
 PROCESSORS = (LLP, MLP)
 POLICIES = ("skip_next", "hold_last", "degrade")
 MODES = ("measured", "deterministic")
+
+
+def _identity(x: Any) -> Any:
+    return x
+
+
+@dataclass
+class Offload:
+    """What a task function returns to have its computation run on a host worker.
+
+    The function (main thread, at release) has taken its inputs; `compute()` must touch no
+    state the main thread reads or changes meanwhile; `apply(result)` runs on the main thread
+    when the output takes effect and returns the task output (None: no new output). `remote`
+    names the computation for a host in another process, which holds its own copy of the state
+    (`compute` is a closure over this process's)."""
+
+    compute: Callable[[], Any]
+    apply: Callable[[Any], Any] = _identity
+    remote: tuple[str, tuple] | None = None  # (method, args): the same computation on a `ProcessHost`'s state
+
+
+class HostJob:
+    """One offloaded computation: `done()`, then `value`, `ok`, `error`, `cpu_ns` (the worker
+    thread's CPU time of the computation, garbage collection excluded) and `gc_ns`."""
+
+    def __init__(self, fn: Callable[[], Any]):
+        self.fn = fn
+        self.value: Any = None
+        self.ok = False
+        self.error = ""
+        self.cpu_ns = 0
+        self.gc_ns = 0
+        self._done = threading.Event()
+
+    def done(self) -> bool:
+        return self._done.is_set()
+
+    def wait(self, timeout_s: float | None = None) -> bool:
+        return self._done.wait(timeout_s)
+
+    def _run(self, cpu_clock_ns: Callable[[], int], gcc: _GcClock | None) -> None:
+        g0 = gcc.total_ns() if gcc is not None else 0
+        c0 = cpu_clock_ns()
+        try:
+            self.value, self.ok = self.fn(), True
+        except Exception as exc:  # noqa: BLE001 - nothing raises out of a flight task
+            self.error = traceback.format_exception_only(type(exc), exc)[-1].strip()
+        c1 = cpu_clock_ns()
+        self.gc_ns = (gcc.total_ns() - g0) if gcc is not None else 0
+        self.cpu_ns = max(0, c1 - c0 - self.gc_ns)
+        self._done.set()
+
+
+class HostWorker:
+    """The host thread of an emulated processor: runs submitted computations one at a time,
+    in submission order. `submit(offload) -> HostJob`; `close()` ends the thread after its queue.
+    With the GIL the thread shares the interpreter with the loop (a long C call holds it)."""
+
+    def __init__(self, name: str = "mlp-host", exclude_gc: bool = True):
+        self._q: queue.SimpleQueue = queue.SimpleQueue()
+        self._gc = _gc_clock() if exclude_gc else None
+        self._thread = threading.Thread(target=self._loop, name=name, daemon=True)
+        self._thread.start()
+
+    def submit(self, off: Offload) -> HostJob:
+        job = HostJob(off.compute)
+        self._q.put(job)
+        return job
+
+    def close(self, timeout_s: float = 5.0) -> None:
+        self._q.put(None)
+        self._thread.join(timeout_s)
+
+    def _loop(self) -> None:
+        while True:
+            job = self._q.get()
+            if job is None:
+                return
+            job._run(time.thread_time_ns, self._gc)
+
+
+def _call(state: Any, why: str, method: str, args: tuple) -> Any:
+    if state is None:
+        raise RuntimeError(f"MLP host state not built: {why}")
+    return getattr(state, method)(*args)
+
+
+def _process_host_main(conn, factory: Callable[..., Any], args: tuple, nice: int = 0) -> None:
+    """The host process: builds its state, then runs (method, args) requests in order."""
+    import os
+
+    if nice:
+        # Below the loop's process for the OS (on two shared cores a keyframe starting on a newly woken
+        # host preempted the LLP loop for 150-400 ms): niced, and batch (no wakeup preemption).
+        try:
+            os.nice(nice)
+            os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
+        except (AttributeError, OSError):
+            pass
+    gcc = _GcClock(time.thread_time_ns)
+    why = ""
+    try:
+        state = factory(*args)
+    except Exception as exc:  # noqa: BLE001 - every request then fails with this reason
+        state, why = None, traceback.format_exception_only(type(exc), exc)[-1].strip()
+    while True:
+        try:
+            req = conn.recv()
+        except (EOFError, OSError):
+            return
+        if req is None:
+            return
+        job = HostJob(functools.partial(_call, state, why, *req))
+        job._run(time.thread_time_ns, gcc)
+        try:
+            conn.send((job.ok, job.value, job.error, job.cpu_ns, job.gc_ns))
+        except Exception as exc:  # noqa: BLE001 - an unpicklable result is a failed computation
+            conn.send((False, None, f"result not sent: {exc!r}", job.cpu_ns, job.gc_ns))
+
+
+class ProcessHost:
+    """An emulated processor's host in a process of its own (no GIL shared with the loop).
+
+    The process builds its state with `factory(*args)` (picklable; a spawned process, so the
+    caller's threads and sockets are not inherited), started at the first `submit` (not while
+    the flight process starts and subscribes: in realtime nothing waits for it), and runs each
+    submitted `Offload.remote` (method, args) on it, in order; results come back by pipe, read
+    by a thread here.
+    `cpu_ns` is the host process's thread CPU time of the call; `nice` > 0 runs the host below
+    the caller for the OS scheduler (niced, SCHED_BATCH), as the MLP must not take the LLP's core."""
+
+    def __init__(self, factory: Callable[..., Any], args: tuple = (), name: str = "mlp-host", nice: int = 0):
+        self._factory, self._args, self._name, self._nice = factory, args, name, int(nice)
+        self._jobs: list[HostJob] = []  # sent, result not back yet (FIFO)
+        self._lock = threading.Lock()
+        self._out: queue.SimpleQueue = queue.SimpleQueue()
+        self._proc = None
+
+    def _start(self) -> None:
+        import multiprocessing as mp
+
+        name = self._name
+        ctx = mp.get_context("spawn")
+        self._conn, child = ctx.Pipe()
+        self._proc = ctx.Process(target=_process_host_main, args=(child, self._factory, self._args, self._nice),
+                                 name=name, daemon=True)  # fmt: skip
+        self._proc.start()
+        child.close()
+        self._reader = threading.Thread(target=self._read, name=f"{name}-reader", daemon=True)
+        self._reader.start()
+        # Sending blocks while the pipe is full (a HazCam cloud is larger than its buffer, and the
+        # host may still be starting): a thread sends, so `submit` never blocks the loop.
+        self._sender = threading.Thread(target=self._send, name=f"{name}-sender", daemon=True)
+        self._sender.start()
+
+    def submit(self, off: Offload) -> HostJob:
+        if self._proc is None:
+            self._start()
+        job = HostJob(off.compute)
+        self._out.put((job, off.remote))
+        return job
+
+    def _send(self) -> None:
+        while True:
+            item = self._out.get()
+            if item is None:
+                try:
+                    self._conn.send(None)
+                except Exception:  # noqa: BLE001 - the host is gone already
+                    pass
+                return
+            job, remote = item
+            with self._lock:
+                self._jobs.append(job)
+            try:
+                self._conn.send(remote)
+            except Exception as exc:  # noqa: BLE001 - the host is gone: the job fails
+                with self._lock:
+                    if job in self._jobs:
+                        self._jobs.remove(job)
+                job.error = f"MLP host process: {exc!r}"
+                job._done.set()
+
+    def _read(self) -> None:
+        while True:
+            try:
+                ok, value, error, cpu_ns, gc_ns = self._conn.recv()
+            except (EOFError, OSError):
+                break
+            with self._lock:
+                job = self._jobs.pop(0)
+            job.ok, job.value, job.error, job.cpu_ns, job.gc_ns = ok, value, error, cpu_ns, gc_ns
+            job._done.set()
+        with self._lock:
+            jobs, self._jobs = self._jobs, []
+        for job in jobs:
+            job.error = "MLP host process ended"
+            job._done.set()
+
+    def close(self, timeout_s: float = 5.0) -> None:
+        if self._proc is None:
+            return
+        self._out.put(None)
+        self._sender.join(timeout_s)
+        self._proc.join(timeout_s)
+        if self._proc.is_alive():
+            self._proc.terminate()
+            self._proc.join(1.0)
+        self._conn.close()
 
 
 @dataclass
@@ -107,6 +333,9 @@ class TaskTiming:
     degraded_runs: int = 0
     exceptions: int = 0
     gc_excluded_ms: float = 0.0  # host garbage-collection time inside runs, not charged (x slowdown)
+    offloaded: int = 0  # runs computed on the host worker (realtime)
+    host_late: int = 0  # of those, completed on the host after their charged finish
+    max_host_late_ms: float = 0.0  # [ms] host completion after the charged finish (worst)
 
 
 @dataclass
@@ -183,6 +412,13 @@ class _Job:
     finish_ns: int | None = None
     effect_ns: int = 0
     missed: bool = False
+    host: HostJob | None = None  # offloaded computation (realtime), until collected
+    apply: Callable[[Any], Any] | None = None  # its main-thread part, run when it takes effect
+    prep_cpu_ns: int = 0  # [ns] measured mode: CPU time of the release part (charged with the host's)
+    executed_ns: int = 0  # [ns] emulated processor time given to the job so far
+    cancelled: bool = False
+    accounted: bool = True  # charge known and accounted (measured-mode offloads: at host completion)
+    done_wall: bool = True  # the host part has completed (always, without offload)
 
 
 @dataclass
@@ -214,7 +450,9 @@ class Scheduler:
     """Emulated LLP/MLP scheduler in sim time.
 
     Inputs: `tick(t_ns)` once per LLP tick (t_ns a multiple of the tick, ascending),
-    `request(name, t_ns)` to release an on-demand task. Outputs: `output(name)` (the last
+    `request(name, t_ns)` to release an on-demand task. `workers` ({processor: HostWorker}):
+    where tasks returning an `Offload` compute; `wait_for_workers` False (realtime): their
+    results are not waited for (see the module docstring), True: joined at release. Outputs: `output(name)` (the last
     output that has taken effect), `report(t_ns)`, `drain_events()`, and the optional `sink`
     callback `sink(name, output, t_effect_ns, t_sample_ns)` called when an output takes effect.
     State: per-processor job queues and per-task statistics. Reads no clock except the thread
@@ -231,6 +469,8 @@ class Scheduler:
         sink: Callable[[str, Any, int, int], None] | None = None,
         cpu_clock_ns: Callable[[], int] = time.thread_time_ns,
         exclude_gc: bool = True,
+        workers: dict[str, Any] | None = None,
+        wait_for_workers: bool = True,
     ):
         if mode not in MODES:
             raise ValueError(f"timing mode {mode!r} not one of {MODES}")
@@ -250,6 +490,10 @@ class Scheduler:
         self._t0_ns: int | None = None
         self._pending: list[_Job] = []
         self._stalls: dict[str, tuple[int, int]] = {}  # task -> (from [ns], extra charge [ns])
+        # Host workers per processor (`HostWorker` or a fake with `submit(fn) -> HostJob`-like).
+        self._workers: dict[str, Any] = dict(workers or {})
+        self._async = bool(self._workers) and not wait_for_workers
+        self._offloaded: list[_Job] = []  # jobs whose host computation is not collected yet
         names = set()
         for spec in tasks:
             spec.validate()
@@ -307,6 +551,7 @@ class Scheduler:
             self._t0_ns = t_ns
             for p in self._procs.values():
                 p.time_ns = t_ns
+        self._collect(t_ns)
         for p in self._procs.values():
             self._execute(p, t_ns)
         self._deliver(t_ns)
@@ -399,7 +644,8 @@ class Scheduler:
                 self._skip(ts, t_ns, "degraded: no degraded function")
                 return
             degraded, fn = True, spec.degraded_fn
-        output, ok, cpu_ns = self._run(spec, fn, t_ns)
+        output, ok, cpu_ns = self._run(spec, fn, t_ns, inline_offload=not self._async)
+        off = output if ok and isinstance(output, Offload) else None
         if not ok:
             ts.stats.exceptions += 1
             if spec.policy == "degrade" and spec.degraded_fn is not None and not degraded:
@@ -410,22 +656,43 @@ class Scheduler:
                 if not ok:
                     ts.stats.exceptions += 1
         proc = self._procs[spec.processor]
+        known = off is None or self.mode == "deterministic"  # measured offloads: at host completion
         if self.mode == "deterministic":
             cpu_ns = spec.degraded_cost_ns if degraded else spec.fixed_cost_ns
-        charged = int(round(cpu_ns * proc.slowdown))
+        stall_ns = 0
         stall = self._stalls.get(spec.name)
         if stall is not None and t_ns >= stall[0]:
             del self._stalls[spec.name]
-            charged += stall[1]
+            stall_ns = stall[1]
             self._event(t_ns, spec.name, "stall_injected", f"run charged {stall[1] / 1e6:.1f} ms more (injected fault)")
-        s = ts.stats
+        if spec.period_ns:
+            deadline = ceil_to_tick(ts.next_release_ns, self.tick_ns)  # done before the next release
+        else:
+            deadline = t_ns + spec.budget_ns
+        if known:
+            charged = int(round(cpu_ns * proc.slowdown)) + stall_ns
+            run_ns, keep = self._account(ts, t_ns, charged, degraded)
+        else:
+            charged, run_ns, keep = stall_ns, _UNKNOWN_NS, True
+        has_output = ok and output is not None and keep
+        job = _Job(ts, t_ns, run_ns, charged, None if off is not None else output, has_output, degraded, deadline)
+        if off is not None:
+            job.host = self._workers[spec.processor].submit(off)
+            job.apply, job.accounted, job.done_wall, job.prep_cpu_ns = off.apply, known, False, cpu_ns
+            ts.stats.offloaded += 1
+            self._offloaded.append(job)
+        ts.current = job
+        proc.queue.append(job)
+
+    def _account(self, ts: _TaskState, t_ns: int, charged: int, degraded: bool) -> tuple[int, bool]:
+        """A run's charge into the statistics and the overrun policy: (processor time it takes, output kept)."""
+        spec, s = ts.spec, ts.stats
         s.runs += 1
         s.degraded_runs += int(degraded)
         s.last_charged_ms = charged / 1e6
         s.max_charged_ms = max(s.max_charged_ms, charged / 1e6)
         ts.sum_charged_ns += charged
-        run_ns = charged
-        has_output = ok and output is not None
+        run_ns, keep = charged, True
         if charged > spec.budget_ns:
             s.overruns += 1
             self._event(
@@ -439,20 +706,57 @@ class Scheduler:
             elif spec.policy == "hold_last":
                 # The job is cut at its budget: it occupies the processor that long and its
                 # output is dropped, so consumers hold the last output that came in time.
-                run_ns = spec.budget_ns
-                has_output = False
+                run_ns, keep = spec.budget_ns, False
                 s.cancelled += 1
                 self._event(t_ns, spec.name, "cancelled", "cut at budget; holding last output")
             elif not degraded:
                 ts.degrade_left = max(ts.degrade_left, spec.degrade_cycles)
                 self._event(t_ns, spec.name, "degraded", f"next {spec.degrade_cycles} releases degraded")
-        if spec.period_ns:
-            deadline = ceil_to_tick(ts.next_release_ns, self.tick_ns)  # done before the next release
-        else:
-            deadline = t_ns + spec.budget_ns
-        job = _Job(ts, t_ns, run_ns, charged, output, has_output, degraded, deadline)
-        ts.current = job
-        proc.queue.append(job)
+        return run_ns, keep
+
+    def _collect(self, t_ns: int) -> None:
+        """Host computations completed since the last tick: their charge (measured mode), errors."""
+        keep = []
+        for job in self._offloaded:
+            hj = job.host
+            if not hj.done():
+                keep.append(job)
+                continue
+            job.done_wall = True
+            ts = job.task
+            if hj.gc_ns:
+                ts.stats.gc_excluded_ms += hj.gc_ns / 1e6
+            if not job.accounted:
+                job.accounted = True
+                proc = self._procs[ts.spec.processor]
+                job.charged_ns += int(round((job.prep_cpu_ns + hj.cpu_ns) * proc.slowdown))
+                run_ns, kept = self._account(ts, t_ns, job.charged_ns, job.degraded)
+                job.has_output = job.has_output and kept
+                if job.executed_ns > run_ns:  # it held the processor past its charge while unknown
+                    proc.busy_ns -= job.executed_ns - run_ns
+                job.remaining_ns = max(0, run_ns - job.executed_ns)
+            if not hj.ok:
+                ts.stats.exceptions += 1
+                job.has_output = False
+                self._event(t_ns, ts.spec.name, "exception", hj.error)
+                if ts.spec.policy == "degrade" and ts.spec.degraded_fn is not None:
+                    ts.degrade_left = max(ts.degrade_left, ts.spec.degrade_cycles)
+            if job.cancelled and hj.ok:
+                self._apply(job, t_ns)  # its side effects happen; its output is dropped
+        self._offloaded = keep
+
+    def _apply(self, job: _Job, t_ns: int) -> None:
+        """The main-thread part of an offloaded run (its output, events, shared state)."""
+        fn, job.apply = job.apply, None
+        try:
+            job.output = fn(job.host.value)
+        except Exception as exc:  # noqa: BLE001 - nothing raises out of a flight task
+            job.task.stats.exceptions += 1
+            job.has_output = False
+            self._event(t_ns, job.task.spec.name, "exception",
+                        traceback.format_exception_only(type(exc), exc)[-1].strip())  # fmt: skip
+        if job.output is None:
+            job.has_output = False
 
     def _skip(self, ts: _TaskState, t_ns: int, why: str) -> None:
         ts.stats.skipped += 1
@@ -461,12 +765,29 @@ class Scheduler:
     def _event(self, t_ns: int, task: str, kind: str, detail: str) -> None:
         self._events.append(SchedEvent(t_ns, task, kind, detail))
 
-    def _run(self, spec: TaskSpec, fn: Callable[[int], Any], t_ns: int) -> tuple[Any, bool, int]:
+    def _run(self, spec: TaskSpec, fn: Callable[[int], Any], t_ns: int,
+             inline_offload: bool = True) -> tuple[Any, bool, int]:  # fmt: skip
+        """One run of `fn` (measured CPU time). An `Offload` it returns is completed here (computed
+        inline, or on the processor's worker and joined) unless `inline_offload` is False."""
         measured = self.mode == "measured"
         g0 = self._gc.total_ns() if self._gc is not None else 0
         c0 = self._cpu() if measured else 0
+        host_ns = 0
         try:
             out, ok = fn(t_ns), True
+            if inline_offload and isinstance(out, Offload):
+                worker = self._workers.get(spec.processor)
+                if worker is None:
+                    out = out.apply(out.compute())
+                else:
+                    hj = worker.submit(out)
+                    hj.wait()
+                    host_ns = hj.cpu_ns
+                    if hj.gc_ns:
+                        self._tasks[spec.name].stats.gc_excluded_ms += hj.gc_ns / 1e6
+                    if not hj.ok:
+                        raise RuntimeError(hj.error)
+                    out = out.apply(hj.value)
         except Exception as exc:  # noqa: BLE001 - nothing raises out of a flight task
             out, ok = None, False
             self._event(t_ns, spec.name, "exception", traceback.format_exception_only(type(exc), exc)[-1].strip())
@@ -474,7 +795,7 @@ class Scheduler:
         gc_ns = (self._gc.total_ns() - g0) if self._gc is not None else 0
         if gc_ns:
             self._tasks[spec.name].stats.gc_excluded_ms += gc_ns / 1e6
-        return out, ok, max(0, c1 - c0 - gc_ns)
+        return out, ok, max(0, c1 - c0 - gc_ns) + (host_ns if measured else 0)
 
     def _cancel(self, job: _Job, t_ns: int, why: str) -> None:
         proc = self._procs[job.task.spec.processor]
@@ -482,6 +803,7 @@ class Scheduler:
             proc.queue.remove(job)
         job.finish_ns = t_ns
         job.has_output = False
+        job.cancelled = True
         job.task.stats.cancelled += 1
         job.task.current = None
         self._event(t_ns, job.task.spec.name, "cancelled", f"{why}; late output dropped, holding last")
@@ -502,6 +824,7 @@ class Scheduler:
                 break
             step = min(job.remaining_ns, until_ns - t)
             job.remaining_ns -= step
+            job.executed_ns += step
             proc.busy_ns += step
             t += step
         proc.time_ns = max(t, until_ns)
@@ -526,12 +849,22 @@ class Scheduler:
     def _deliver(self, t_ns: int) -> None:
         keep = []
         for job in self._pending:
-            if job.effect_ns > t_ns:
+            if job.effect_ns > t_ns or not job.done_wall:
                 keep.append(job)
                 continue
             ts = job.task
             if ts.current is job:
                 ts.current = None
+            if job.host is not None:
+                if t_ns > job.effect_ns:  # the host finished after the charged time: late, not waited for
+                    ts.stats.host_late += 1
+                    late_ms = (t_ns - job.effect_ns) / 1e6
+                    ts.stats.max_host_late_ms = max(ts.stats.max_host_late_ms, late_ms)
+                    why = f"host result {late_ms:.0f} ms after its charged finish"
+                    self._event(t_ns, ts.spec.name, "host_late", why)
+                    job.effect_ns = t_ns
+                if job.host.ok and job.apply is not None:
+                    self._apply(job, t_ns)
             if job.has_output:
                 ts.last_output = job.output
                 ts.last_output_ns = job.effect_ns

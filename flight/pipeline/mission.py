@@ -4,6 +4,9 @@
 data handed to the process) and is called from the executive's tasks:
   slam task (MLP 1 Hz)      `task_slam`: SLAM keyframe -> TargetInfo (+ the full estimate);
   planner task (MLP, on demand) `task_planner`: the plan from the characterised estimate;
+                            both return a scheduler `Offload` (inputs taken at release, the
+                            computation, its results applied on the main thread), so that in
+                            realtime they compute on the MLP host thread, off the LLP loop;
   coordinator task (10 Hz)  `coordinate`: raises the phase events from the task outputs that
                             have taken effect (CHARACTERIZED, PLAN_READY/FAILED, BOUND_READY/
                             INFEASIBLE), designs the tube from the ground reply, ends MATED;
@@ -17,6 +20,7 @@ Nothing raises: failures take the coordinator's declared transitions, with an ev
 from __future__ import annotations
 
 from collections import deque
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -38,19 +42,79 @@ def _fmt(v) -> str:
     return ",".join(repr(float(x)) for x in np.asarray(v, float).ravel())
 
 
+def _nav_pose_at(nav_history, t_ns: int):
+    """(p_WC, q_WC) of the navigation estimate nearest `t_ns` (None if none within 50 ms)."""
+    best = None
+    for n in nav_history:
+        if n.valid and (best is None or abs(n.t_ns - t_ns) < abs(best.t_ns - t_ns)):
+            best = n
+    if best is None or abs(best.t_ns - t_ns) > 50_000_000:
+        return None
+    return best.p_WC, best.q_WC
+
+
+@dataclass
+class _EstView:
+    """A copy of the estimator state the coordinator and tracker read, taken after a slam run."""
+
+    filter_updates: int | None  # accepted tumble-filter updates (None: no filter)
+    update_cov: tuple[np.ndarray, np.ndarray] | None  # `EstimationTask.update_covariance()`
+    turn_log: list[tuple[int, np.ndarray]] = field(default_factory=list)  # `EstimationTask.turn_log`
+
+    def converged(self, min_updates: int) -> bool:
+        """`EstimationTask.converged` on the copy."""
+        return self.filter_updates is None or self.filter_updates >= min_updates
+
+    def turn_since(self, t_ns: int) -> np.ndarray:
+        """`EstimationTask.turn_since` on the copy."""
+        F = np.eye(3)
+        for t, Fi in self.turn_log:
+            if t > t_ns:
+                F = F @ Fi
+        return F
+
+
+class MlpCompute:
+    """The MLP's heavy state and computations: the SLAM estimator and the planner.
+
+    Kept apart from the tasks' release and apply parts so that it can live on an MLP host: in
+    this process (lockstep, or a host thread) or in a host process of its own, built there
+    from the same config (realtime). Inputs: the samples and snapshots a release took."""
+
+    def __init__(self, cfg, host_clock_s=None):
+        pc = cfg.pipeline
+        J_T = np.asarray(pc.J_T, float).reshape(3, 3)
+        tf = None
+        if pc.tumble_filter:
+            tf = {"q_w": pc.filter_q_w, "meas_scale": pc.filter_meas_scale, "sigma_p_m": pc.filter_sigma_p_m}
+        self.est = EstimationTask(cfg.slam, J_T, pc.p_WC0, pc.q_WC0, model_refinement=pc.model_refinement,
+                                  tumble_filter=tf)  # fmt: skip
+        self.planning = PlanningTask(cfg.planner, J_T, pc.lut_path, pc.lut_sha256, pc.plan_lead_s,
+                                     clock=host_clock_s)  # fmt: skip
+
+    def slam(self, t_ns: int, feed, cloud, nav):
+        """One slam run: IMU samples and the newest cloud in, a keyframe when due; (output, view)."""
+        est = self.est
+        for s in feed:
+            est.add_imu(*s)
+        if cloud is not None:
+            est.add_cloud(*cloud)
+        out = est.step(t_ns, lambda t: _nav_pose_at(nav, t))
+        f = est.filter
+        return out, _EstView(None if f is None else f.n_updates, est.update_covariance(), list(est.turn_log))
+
+    def plan(self, t_estimate_ns: int, q_WT, w_T, p_WT, p_WC0):
+        return self.planning.plan(t_estimate_ns, q_WT, w_T, p_WT, p_WC0)
+
+
 class MissionPipeline:
     def __init__(self, ex: FlightExecutive, host_clock_s=None):
         self.ex = ex
         cfg = ex.cfg
         pc = self.pcfg = cfg.pipeline
         self.J_T = np.asarray(pc.J_T, float).reshape(3, 3)
-        tf = None
-        if pc.tumble_filter:
-            tf = {"q_w": pc.filter_q_w, "meas_scale": pc.filter_meas_scale, "sigma_p_m": pc.filter_sigma_p_m}
-        self.est = EstimationTask(cfg.slam, self.J_T, pc.p_WC0, pc.q_WC0, model_refinement=pc.model_refinement,
-                                  tumble_filter=tf)  # fmt: skip
-        self.planning = PlanningTask(cfg.planner, self.J_T, pc.lut_path, pc.lut_sha256, pc.plan_lead_s,
-                                     clock=host_clock_s)  # fmt: skip
+        self.mlp = MlpCompute(cfg, host_clock_s)
+        self.est, self.planning = self.mlp.est, self.mlp.planning
         self.approach = ApproachTask(cfg.mpc, self.J_T, cfg.planner.mass_kg, pc.reference_update_gain,
                                      pc.start_fade_s)  # fmt: skip
         self.p_T_MP = np.asarray(self.planning.planner.geom.p_T_MP, float)
@@ -59,6 +123,10 @@ class MissionPipeline:
         self.nav_history: deque = deque(maxlen=128)  # recent nav estimates (2 s at 62.5 Hz)
         self.outputs: list[tuple[str, Any]] = []  # ("target"|"plan"|"tube", data) for the process
         self.complete = False
+        self._has_filter = self.est.filter is not None
+        # What the main thread's tasks read of the estimator, as of the last slam run applied
+        # (in realtime the MLP host thread runs the estimator meanwhile).
+        self.est_view = _EstView(None if self.est.filter is None else 0, None, [])
         self._axes_reported = False
         self._applied_est_t: int | None = None
         self._reset_phase()
@@ -100,18 +168,27 @@ class MissionPipeline:
 
     # ------------------------------------------------------------------- slam
     def task_slam(self, t_ns: int):
-        from flight.executive.executive import TargetInfo
+        """Release part (main thread): take the samples at least one tick old; the keyframe is
+        `Offload.compute` (touches only the estimator), its results `_apply_slam` (main thread)."""
+        from flight.executive.scheduler import Offload
 
         cutoff = t_ns - LLP_TICK_NS
-        keep = []
+        feed, keep = [], []
         for s in sorted(self.imu, key=lambda x: x[0]):
-            (self.est.add_imu(*s) if s[0] <= cutoff else keep.append(s))
+            (feed if s[0] <= cutoff else keep).append(s)
         self.imu = keep
         ready = sorted((c for c in self.clouds if c[0] <= cutoff), key=lambda c: c[0])
-        if ready:
-            self.est.add_cloud(*ready[-1])  # SLAM uses the newest cloud per keyframe
+        cloud = ready[-1] if ready else None  # SLAM uses the newest cloud per keyframe
         self.clouds = [c for c in self.clouds if c[0] > cutoff]
-        out = self.est.step(t_ns, self._nav_pose_at)
+        nav = list(self.nav_history)  # the LLP's nav task appends to it meanwhile
+
+        args = (t_ns, feed, cloud, nav)
+        return Offload(lambda: self.mlp.slam(*args), lambda r: self._apply_slam(t_ns, *r), ("slam", args))
+
+    def _apply_slam(self, t_ns: int, out, view: _EstView):
+        from flight.executive.executive import TargetInfo
+
+        self.est_view = view
         ex = self.ex
         for e in out.events:
             ex._event("info", "slam", "SLAM", e)
@@ -132,13 +209,7 @@ class MissionPipeline:
 
     def _nav_pose_at(self, t_ns: int):
         """(p_WC, q_WC) of the navigation estimate nearest `t_ns` (None if none within 50 ms)."""
-        best = None
-        for n in self.nav_history:
-            if n.valid and (best is None or abs(n.t_ns - t_ns) < abs(best.t_ns - t_ns)):
-                best = n
-        if best is None or abs(best.t_ns - t_ns) > 50_000_000:
-            return None
-        return best.p_WC, best.q_WC
+        return _nav_pose_at(self.nav_history, t_ns)
 
     def _effective_estimate(self):
         info = self.ex.sched.output("slam")
@@ -149,6 +220,7 @@ class MissionPipeline:
 
     # ---------------------------------------------------------------- planner
     def task_planner(self, t_ns: int):
+        """Release part: the estimate and start point; the plan itself is `Offload.compute`."""
         est = self.char_est
         hold = self.ex.p_hold_W
         nav = self.ex._fresh_nav(t_ns)
@@ -157,9 +229,11 @@ class MissionPipeline:
         newest = self._effective_estimate()
         if newest is not None:
             est = newest
-        p0 = hold if hold is not None else nav.p_WC
-        res = self.planning.plan(int(est.t_ns), est.q_WT, est.w_T, est.p_WT, p0)
-        return (t_ns, est, res)
+        from flight.executive.scheduler import Offload
+
+        p0 = np.array(hold if hold is not None else nav.p_WC, float)
+        args = (int(est.t_ns), est.q_WT, est.w_T, est.p_WT, p0)
+        return Offload(lambda: self.mlp.plan(*args), lambda res: (t_ns, est, res), ("plan", args))
 
     # ------------------------------------------------------------ coordinator
     def coordinate(self, t_ns: int, healthy: bool) -> None:
@@ -170,7 +244,7 @@ class MissionPipeline:
             self._state_seen = c.state
         if c.state == State.CHARACTERIZE:
             est = self._effective_estimate()
-            if est is not None and self.est.converged(self.pcfg.characterize_min_updates):
+            if est is not None and self.est_view.converged(self.pcfg.characterize_min_updates):
                 self.char_est = est
                 sq = np.sqrt(np.diag(est.Sigma_q))
                 sw = np.sqrt(np.diag(est.Sigma_w))
@@ -265,7 +339,7 @@ class MissionPipeline:
         constant-gain reference filter: with gain a and independent estimate errors of
         covariance S, the applied jump has a^2 S 2/(2 - a), which the ground model (jump = the
         difference of two independent draws, 2 S_u) matches with S_u = a^2 S / (2 - a)."""
-        cov = self.est.update_covariance()
+        cov = self.est_view.update_cov
         a = self.pcfg.reference_update_gain
         if cov is None or a >= 1.0:
             return cov
@@ -337,10 +411,10 @@ class MissionPipeline:
         if est is not None and est.frame == "T" and est.health == "valid" and est.t_ns != self._applied_est_t:
             self._applied_est_t = est.t_ns
             # with the tumble filter the CoM estimate is the mean of many keyframes: it moves the reference too
-            p_WT = est.p_WT if self.est.filter is not None else None
+            p_WT = est.p_WT if self._has_filter else None
             q, w = est.q_WT, est.w_T
             if self.plan is not None:  # the plan is in the labelling of its estimate: keep the estimates in it
-                F = self.est.turn_since(int(self.plan.t_estimate_ns))
+                F = self.est_view.turn_since(int(self.plan.t_estimate_ns))
                 if not np.allclose(F, np.eye(3)):
                     q = Rotation.from_matrix(Rotation.from_quat(q).as_matrix() @ F).as_quat()
                     w = F @ np.asarray(w, float)

@@ -106,9 +106,9 @@ def test_characterized_waits_for_the_tumble_filter_to_converge():
                          np.array([0.0, -0.75, 0.0]), np.eye(3) * 1e-4, np.eye(3) * 1e-6, R_GP=np.eye(3),
                          axes_found=True)  # fmt: skip
     p._effective_estimate = lambda: est
-    p.est.filter.n_updates = 19
+    p.est_view.filter_updates = 19  # as a slam run leaves it
     p.coordinate(61_000_000_000, True)
     assert c.state == State.CHARACTERIZE and "TARGET_CHARACTERIZED" not in _codes(ex)
-    p.est.filter.n_updates = 20
+    p.est_view.filter_updates = 20
     p.coordinate(61_100_000_000, True)
     assert c.state == State.PLAN and "TARGET_CHARACTERIZED" in _codes(ex)

@@ -248,3 +248,86 @@ def test_flight_main_rejects_bad_config_naming_the_field(capsys):
     assert "timing.llp_slowdown" in capsys.readouterr().err
     assert main(["--set", "flight.tracker=lqr"]) == 2
     assert "flight.tracker" in capsys.readouterr().err
+
+
+def pipeline_loop(duration_s: float, *, realtime: bool = False, workers=None, pace_s: float = 0.0):
+    """The pipeline (SLAM on HazCam clouds) in closed loop with the plant, case_study_short's flight
+    and timing sections (deterministic costs); START at 0.5 s; `pace_s`: host seconds per tick (a
+    realtime loop). Returns (executive, digest of the commands, events and pipeline outputs, events,
+    host seconds of each executive tick)."""
+    import time
+
+    from flight.executive.scheduler import MLP
+    from interfaces.scenario import load_scenario
+    from sim_plant.config import load_plant_config
+
+    raw = dict(load_scenario("scenarios/case_study_short.yaml").raw)
+    plant = Plant(load_plant_config({**(raw.get("plant") or {}), "seed": raw["seed"]}))
+    ex = FlightExecutive(flight_config_from_scenario(raw), realtime=realtime, host_clock_s=time.perf_counter)
+    if workers is not None:  # offloaded, joined at release
+        ex.sched._workers = {MLP: workers}
+    out = plant.output()
+    h = hashlib.sha256()
+    events, tick_s = [], []
+    wall0 = time.perf_counter()
+    try:
+        for k in range(int(round(duration_s * 1e9 / LLP_TICK_NS))):
+            if pace_s:
+                time.sleep(max(0.0, wall0 + k * pace_s - time.perf_counter()))
+            t = k * LLP_TICK_NS
+            if out.imu is not None:
+                ex.add_imu(out.imu.t_ns, out.imu.accel_C, out.imu.gyro_C)
+            if out.localization is not None:
+                loc = out.localization
+                ex.add_pose(loc.t_ns, loc.p_WC, loc.q_WC, loc.sigma_p_m, loc.sigma_theta_rad)
+            if out.hazcam is not None:
+                ex.add_cloud(out.hazcam.t_ns, out.hazcam.points_H)
+            if k == 31:
+                ex.mission_command("start", "test")
+            ex.plant_heartbeat(t, t)
+            w0 = time.perf_counter()
+            res = ex.tick(t, t)
+            tick_s.append(time.perf_counter() - w0)
+            events += res.events
+            for e in res.events:
+                h.update(f"{e.t_ns} {e.code} {e.reason}".encode())
+            for kind, _ in res.outputs:
+                h.update(f"{t} {kind}".encode())
+            cmd = None
+            if res.command is not None:
+                cmd = PmcCommand(t, res.command.impeller_rpm, res.command.openings)
+                h.update(np.int64(t).tobytes() + res.command.openings.tobytes())
+            out = plant.step(t, cmd)
+    finally:
+        ex.close()
+    return ex, h.hexdigest(), events, np.array(tick_s)
+
+
+def test_lockstep_pipeline_offloaded_and_joined_is_identical_to_inline():
+    """The slam/planner task split (release, computation on a host thread, apply) changes nothing
+    in lockstep: the same commands, events and outputs to the byte as all parts run inline.
+    (A 140 s run through CHARACTERIZE into PLAN gave the same digest as before the split, too.)"""
+    from flight.executive.scheduler import HostWorker
+
+    ex1, d1, ev1, _ = pipeline_loop(7.0)
+    w = HostWorker("test-mlp-host")
+    try:
+        ex2, d2, _, _ = pipeline_loop(7.0, workers=w)
+    finally:
+        w.close()
+    assert d1 == d2
+    slam = by_name(ex1)["slam"]
+    assert slam.runs == 7 and slam.exceptions == 0 and ex1.sched.output("slam").source == "slam"
+    assert any(e.code == "SLAM" for e in ev1) and ex1.coord.state == State.OBSERVE
+
+
+def test_realtime_pipeline_computes_slam_on_the_mlp_host_process():
+    """Realtime, paced at wall-clock rate: slam runs in the MLP host process, its estimates take
+    effect, and no executive tick waits for a keyframe (inline, a keyframe tick takes its whole
+    computation: 50-300 ms on this code)."""
+    ex, _, events, tick_s = pipeline_loop(9.0, realtime=True, pace_s=LLP_TICK_NS / 1e9)
+    slam, ctl = by_name(ex)["slam"], by_name(ex)["ctl"]
+    assert slam.offloaded == 9 and slam.exceptions == 0
+    assert ex.sched.output("slam") is not None and ex.sched.output("slam").source == "slam"
+    assert ctl.runs == len(tick_s) and not [e for e in events if e.code == "EXCEPTION"]
+    assert tick_s.max() < 0.25, f"an executive tick took {tick_s.max():.3f} s (the fatal loop stall)"

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from flight.executive.scheduler import LLP, MLP, Scheduler, TaskSpec
+from flight.executive.scheduler import LLP, MLP, HostJob, HostWorker, Offload, Scheduler, TaskSpec
 from interfaces.timebase import LLP_TICK_NS
 
 T = LLP_TICK_NS  # [ns] 16 ms
@@ -349,3 +349,190 @@ def test_injected_stall_charges_one_run_in_sim_time_and_is_reported():
     assert s.output_sample_time("ctl") > 6 * T and s.output_time("ctl") > 6 * T + 304 * MS
     with pytest.raises(ValueError, match="no task"):
         s.inject_stall("nope", 0, 1)
+
+
+# ------------------------------------------------------------------ host offload (realtime MLP)
+class FakeWorker:
+    """A host worker whose computations complete only when the test says so (host wall time)."""
+
+    def __init__(self, cpu: FakeCpu | None = None):
+        self.cpu = cpu or FakeCpu()
+        self.jobs: list[HostJob] = []
+
+    def submit(self, off: Offload) -> HostJob:
+        job = HostJob(off.compute)
+        self.jobs.append(job)
+        return job
+
+    def complete(self) -> None:
+        """The oldest computation finishes (FIFO, one at a time as on one processor)."""
+        self.jobs.pop(0)._run(self.cpu, None)
+
+
+def _offload_task(log: list, cost_ms: float = 10.0, period_ns: int = 1000 * MS, cpu: FakeCpu | None = None,
+                  compute_ns: int = 0, policy: str = "skip_next", budget_ns: int = 800 * MS,
+                  fail: bool = False):  # fmt: skip
+    """An MLP task split as the pipeline's: inputs at release, computation, apply when in effect."""
+
+    def fn(t):
+        log.append(("release", t))
+
+        def compute():
+            if cpu is not None:
+                cpu.burn(compute_ns)
+            if fail:
+                raise ValueError("bad keyframe")
+            return t * 2
+
+        def apply(r):
+            log.append(("apply", r))
+            return r
+
+        return Offload(compute, apply)
+
+    return TaskSpec("slam", MLP, period_ns, budget_ns, policy, fn, fixed_cost_ns=int(cost_ms * MS))
+
+
+def _ctl_task(outs: list):
+    return TaskSpec("ctl", LLP, T, 8 * MS, "skip_next", lambda t: outs.append(t) or t, fixed_cost_ns=0)
+
+
+def test_offload_without_worker_runs_all_parts_at_release_as_a_plain_task():
+    log = []
+    s = Scheduler([_offload_task(log)], mode="deterministic", mlp_slowdown=10)  # 100 ms charged
+    s.tick(0)
+    assert log == [("release", 0), ("apply", 0)] and s.output("slam") is None
+    run(s, 8, T)  # finish at 100 ms -> effect at the tick at 112 ms
+    assert s.output("slam") == 0 and s.output_time("slam") == 7 * T
+
+
+def test_offload_joined_on_a_worker_thread_gives_the_same_outputs_and_times():
+    import threading
+
+    def outputs(workers, wait):
+        log, seen, where = [], [], []
+        spec = _offload_task(log)
+        inner = spec.fn
+
+        def fn(t):
+            off = inner(t)
+            c = off.compute
+            return Offload(lambda: where.append(threading.get_ident()) or c(), off.apply)
+
+        spec.fn = fn
+        s = Scheduler([spec], mode="deterministic", sink=lambda n, o, te, ts: seen.append((o, te, ts)),
+                      workers=workers, wait_for_workers=wait)  # fmt: skip
+        run(s, 200)
+        return seen, log, where
+
+    ref, ref_log, ref_where = outputs(None, True)
+    w = HostWorker("test-host")
+    try:
+        got, log, where = outputs({MLP: w}, True)
+    finally:
+        w.close()
+    assert got == ref and log == ref_log and len(ref) == 4
+    assert set(ref_where) == {threading.get_ident()} and threading.get_ident() not in set(where)
+
+
+def test_realtime_host_later_than_the_charge_takes_effect_when_done_and_is_counted():
+    log, ctl = [], []
+    wk = FakeWorker()
+    s = Scheduler([_offload_task(log), _ctl_task(ctl)], mode="deterministic", workers={MLP: wk},
+                  wait_for_workers=False)  # fmt: skip
+    run(s, 20)  # charged finish at 100 ms (effect tick 112 ms); the host has not finished by 304 ms
+    assert log == [("release", 0)] and s.output("slam") is None
+    assert ctl == [k * T for k in range(20)]  # the LLP went on ticking meanwhile
+    wk.complete()
+    s.tick(20 * T)
+    assert log[-1] == ("apply", 0) and s.output("slam") == 0 and s.output_time("slam") == 20 * T
+    rep = s.report().by_name()["slam"]
+    assert rep.host_late == 1 and rep.offloaded == 1 and rep.max_host_late_ms == pytest.approx((20 - 7) * 16)
+    assert [e.kind for e in s.drain_events()] == ["host_late"]
+
+
+def test_realtime_host_earlier_than_the_charge_takes_effect_at_the_charged_finish():
+    log = []
+    wk = FakeWorker()
+    s = Scheduler([_offload_task(log)], mode="deterministic", workers={MLP: wk}, wait_for_workers=False)
+    s.tick(0)
+    wk.complete()
+    run(s, 6, T)
+    assert s.output("slam") is None and log == [("release", 0)]  # apply waits for the effect time
+    s.tick(7 * T)
+    assert s.output("slam") == 0 and s.output_time("slam") == 7 * T and log[-1] == ("apply", 0)
+    assert s.report().by_name()["slam"].host_late == 0
+
+
+def test_realtime_measured_charge_is_known_at_host_completion_and_the_policy_acts():
+    cpu, wcpu = FakeCpu(), FakeCpu()
+    log = []
+    wk = FakeWorker(wcpu)
+    # 90 ms of host CPU x 10 = 900 ms > the 800 ms budget: an overrun, found at completion
+    spec = _offload_task(log, cpu=wcpu, compute_ns=90 * MS)
+    s = Scheduler([spec], mode="measured", mlp_slowdown=10, cpu_clock_ns=cpu, workers={MLP: wk},
+                  wait_for_workers=False)  # fmt: skip
+    run(s, 10)  # the host has not finished: the job holds its processor, charge unknown
+    rep = s.report().by_name()["slam"]
+    assert rep.runs == 0 and s.output("slam") is None
+    wk.complete()
+    run(s, 60, 10 * T)  # charged finish 900 ms -> effect tick 912 ms
+    rep = s.report().by_name()["slam"]
+    assert rep.runs == 1 and rep.max_charged_ms == pytest.approx(900.0) and rep.overruns == 1
+    assert s.output("slam") == 0 and s.output_time("slam") == 57 * T and rep.host_late == 0
+    run(s, 10, 70 * T)  # the release at 1 s is skipped (skip_next after the overrun)
+    assert s.report().by_name()["slam"].skipped == 1 and [x for x in log if x[0] == "release"] == [("release", 0)]
+
+
+def test_realtime_host_exception_is_counted_and_the_last_output_held():
+    log = []
+    wk = FakeWorker()
+    s = Scheduler([_offload_task(log, fail=True)], mode="deterministic", workers={MLP: wk}, wait_for_workers=False)
+    run(s, 3)
+    wk.complete()
+    run(s, 10, 3 * T)
+    rep = s.report().by_name()["slam"]
+    assert rep.exceptions == 1 and s.output("slam") is None and ("apply", 0) not in log
+    assert any(e.kind == "exception" and "bad keyframe" in e.detail for e in s.drain_events())
+
+
+def test_realtime_cancelled_job_still_applies_its_side_effects_but_not_its_output():
+    log = []
+    wk = FakeWorker()
+    # hold_last, 20 ticks charged (320 ms) with a 160 ms period: still running at the next release
+    spec = _offload_task(log, cost_ms=32.0, period_ns=10 * T, policy="hold_last", budget_ns=400 * MS)
+    s = Scheduler([spec], mode="deterministic", workers={MLP: wk}, wait_for_workers=False)
+    run(s, 11)  # cancelled at 160 ms
+    assert s.report().by_name()["slam"].cancelled == 1
+    wk.complete()  # the cancelled job's computation ends: its apply runs, its output is dropped
+    s.tick(11 * T)
+    assert ("apply", 0) in log and s.output("slam") is None
+
+
+def test_host_worker_runs_its_jobs_in_order_on_one_thread():
+    import threading
+
+    w = HostWorker("test-host")
+    seen = []
+    jobs = [w.submit(Offload(lambda i=i: seen.append((i, threading.get_ident())) or i)) for i in range(5)]
+    assert all(j.wait(5.0) for j in jobs)
+    w.close()
+    assert [i for i, _ in seen] == list(range(5)) and len({tid for _, tid in seen}) == 1
+    assert [j.value for j in jobs] == list(range(5)) and all(j.ok for j in jobs)
+
+
+def test_process_host_keeps_its_state_in_another_process_and_runs_in_order():
+    from flight.executive.scheduler import ProcessHost
+
+    h = ProcessHost(list, (), name="test-host")  # the host's state: a list built in its process
+    try:
+        jobs = [h.submit(Offload(lambda: None, remote=("append", (i,)))) for i in range(4)]
+        got = h.submit(Offload(lambda: None, remote=("copy", ())))
+        bad = h.submit(Offload(lambda: None, remote=("index", (99,))))
+        assert all(j.wait(30.0) for j in [*jobs, got, bad])
+        assert got.ok and got.value == [0, 1, 2, 3]
+        assert not bad.ok and "ValueError" in bad.error  # a failing call is reported, the host goes on
+        again = h.submit(Offload(lambda: None, remote=("__len__", ())))
+        assert again.wait(30.0) and again.value == 4
+    finally:
+        h.close()
