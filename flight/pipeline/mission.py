@@ -89,8 +89,8 @@ class MlpCompute:
             tf = {"q_w": pc.filter_q_w, "meas_scale": pc.filter_meas_scale, "sigma_p_m": pc.filter_sigma_p_m}
         self.est = EstimationTask(cfg.slam, J_T, pc.p_WC0, pc.q_WC0, model_refinement=pc.model_refinement,
                                   tumble_filter=tf)  # fmt: skip
-        self.planning = PlanningTask(cfg.planner, J_T, pc.lut_path, pc.lut_sha256, pc.plan_lead_s,
-                                     clock=host_clock_s)  # fmt: skip
+        self.planning = PlanningTask(cfg.planner, J_T, pc.lut_path, pc.lut_sha256, pc.plan_lead_s, clock=host_clock_s,
+                                     host_time_limit=cfg.timing.mode != "deterministic")  # fmt: skip
 
     def slam(self, t_ns: int, feed, cloud, nav):
         """One slam run: IMU samples and the newest cloud in, a keyframe when due; (output, view)."""

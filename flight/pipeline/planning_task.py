@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import traceback
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -23,11 +24,17 @@ from flight.planning.lut import Lut, LutError, load_lut
 from flight.planning.planner import Planner, PlanQuery, PlanResult, SolverReport
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
+UNLIMITED_S = 1e9  # [s] a host-time limit that never binds (NLopt and IPOPT take it as a number)
 
 
 class PlanningTask:
     def __init__(self, cfg: PlannerConfig, J_T, lut_path: str = "", lut_sha256: str = "",
-                 plan_lead_s: float = 0.0, clock: Callable[[], float] | None = None):  # fmt: skip
+                 plan_lead_s: float = 0.0, clock: Callable[[], float] | None = None,
+                 host_time_limit: bool = True):  # fmt: skip
+        """`host_time_limit` False (deterministic timing): the solves are bounded by `max_iter` only,
+        not by `max_time_s` of host time, so the plan does not depend on how busy the host is."""
+        if not host_time_limit:
+            cfg = replace(cfg, max_time_s=UNLIMITED_S)
         self.cfg = cfg
         self.J_T = np.asarray(J_T, float).reshape(3, 3)
         self.plan_lead_s = float(plan_lead_s)

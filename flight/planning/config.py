@@ -70,7 +70,7 @@ class PlannerConfig:
     collision_backend: str = field(default="analytic", metadata={"choices": ("analytic", "fcl")})
     ftol_rel: float = field(default=1e-6, metadata=pos("1"))
     max_iter: int = field(default=200, metadata=within(1, 100000, "1"))
-    max_time_s: float = field(default=2.0, metadata=pos("s"))  # per NLP solve (host time)
+    max_time_s: float = field(default=2.0, metadata=pos("s"))  # per NLP solve (host time; not in deterministic timing)
     propagation_step_s: float = field(default=0.25, metadata=pos("s"))  # RK4 step of the Target model
     check_dt_s: float = field(default=0.1, metadata=pos("s"))  # independent feasibility grid
     check_tol: float = field(default=1e-4, metadata=pos("1"))  # [m, m/s, N, N m] allowed violation

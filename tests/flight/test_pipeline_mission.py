@@ -112,3 +112,12 @@ def test_characterized_waits_for_the_tumble_filter_to_converge():
     p.est_view.filter_updates = 20
     p.coordinate(61_100_000_000, True)
     assert c.state == State.PLAN and "TARGET_CHARACTERIZED" in _codes(ex)
+
+
+def test_deterministic_timing_bounds_the_planner_by_iterations_not_host_time():
+    from flight.config import flight_config_from_scenario
+    from flight.pipeline.planning_task import UNLIMITED_S, PlanningTask
+
+    cfg = flight_config_from_scenario({"timing": {"mode": "deterministic"}})
+    assert PlanningTask(cfg.planner, np.eye(3), host_time_limit=False).cfg.max_time_s == UNLIMITED_S
+    assert PlanningTask(cfg.planner, np.eye(3)).cfg.max_time_s == cfg.planner.max_time_s < UNLIMITED_S
