@@ -4,15 +4,19 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from interfaces.config import ConfigError, nonneg
+from interfaces.config import ConfigError, nonneg, pos, within
 
 
 @dataclass
 class MissionScript:
     """Mission commands ground sends at given sim times (the operator's script)."""
 
-    start_at_s: float = field(default=0.5, metadata=nonneg("s"))   # START; negative disables
+    start_at_s: float = field(default=0.5, metadata=nonneg("s"))   # START at this sim time
     abort_at_s: float = field(default=-1.0, metadata={"units": "s"})  # ABORT when >= 0
+    # Until flight's status shows a command taken, it is sent again (same id: executed at most
+    # once) at this period, for at most `resend_for_s` (below flight's 30 s command age limit).
+    resend_period_s: float = field(default=1.0, metadata=pos("s"))
+    resend_for_s: float = field(default=20.0, metadata=within(0.0, 29.0, "s"))  # 0: send once
 
 
 @dataclass
