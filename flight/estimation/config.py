@@ -102,6 +102,11 @@ class ImuConfig:
     # priors are centred on the mean IMU reading (specific force is zero at rest in free fall),
     # with sigma = density / sqrt(duration), as Astrobee's bias initialiser does. 0 = off.
     rest_init_s: float = field(default=5.0, metadata=nonneg("s"))
+    # Rest is checked, not assumed: the calibration is skipped (data-sheet priors, first keyframe at
+    # once) when the means over consecutive windows of this length differ from the first window's by
+    # more than this many noise sigmas (white noise alone: ~1e-5 false alarms per start at 5 sigma).
+    rest_window_s: float = field(default=0.5, metadata=pos("s"))
+    rest_motion_sigmas: float = field(default=5.0, metadata=pos(""))
 
 
 @dataclass

@@ -190,9 +190,20 @@ class Slam:
             return None
         if self.graph.k < 0 and self._init is None and not self._rest_done:
             rest_ns = s_to_ns(self.cfg.imu.rest_init_s)
-            if rest_ns > 0 and t_ns - self.t0_ns < rest_ns:
+            moving = self._motion_seen(t_ns) if rest_ns > 0 else None
+            if rest_ns > 0 and t_ns - self.t0_ns < rest_ns and moving is None:
                 return None  # still calibrating the biases at rest
-            self._rest_calibration(t_ns)
+            if moving is None:
+                self._rest_calibration(t_ns)
+            else:
+                # not at rest: the mean reading holds the Chaser's own turn (campaign cases with a
+                # start offset turn at 0.3-0.9 deg/s from t = 0; taken as gyro bias it drifted the
+                # Chaser and the G frame ~0.5 deg/s and the polhode failed). The data-sheet bias
+                # priors stay, and the first keyframe is made now, while T_WC0 still holds.
+                self._rest_done = True
+                self._events.append(
+                    f"IMU bias calibration skipped: the Chaser is not at rest ({moving}); data-sheet bias priors"
+                )
         try:
             out = self._keyframe(t_ns)
         except Exception as exc:  # noqa: BLE001 - the estimator never raises into the executive
@@ -212,6 +223,32 @@ class Slam:
         while self.next_kf_ns <= t_ns:
             self.next_kf_ns += self.period_ns
         return out
+
+    def _motion_seen(self, t_ns: int) -> str | None:
+        """Whether the IMU samples so far contradict rest: the means over consecutive
+        `rest_window_s` windows differ from the first window's by more than `rest_motion_sigmas`
+        times what the noise densities allow (sigma of a window mean = density / sqrt(window)).
+        None while consistent with rest (or too few samples to tell), else a description."""
+        imu = self.cfg.imu
+        win_ns = s_to_ns(imu.rest_window_s)
+        samples = [x for x in self._imu if x[0] <= t_ns]
+        if win_ns <= 0 or len(samples) < 4:
+            return None
+        t = np.array([x[0] for x in samples], np.int64)
+        idx = (t - t[0]) // win_ns
+        n_full = int(idx[-1])  # windows before the last (possibly partial) one
+        if n_full < 2:
+            return None
+        sig = {"gyro": (2, imu.gyro_noise_density, "deg/s"), "accel": (1, imu.accel_noise_density, "m/s^2")}
+        for name, (col, nd, unit) in sig.items():
+            x = np.array([s[col] for s in samples])
+            means = np.array([x[idx == i].mean(axis=0) for i in range(n_full)])
+            tol = imu.rest_motion_sigmas * nd * np.sqrt(2.0 / imu.rest_window_s)
+            dev = np.abs(means[1:] - means[0]).max()
+            if dev > tol:
+                f = np.degrees if name == "gyro" else (lambda v: v)
+                return f"{name} window means differ by {f(dev):.3g} {unit} > {f(tol):.3g}"
+        return None
 
     def _rest_calibration(self, t_ns: int) -> None:
         """Bias priors from the mean IMU reading while at rest (before the first keyframe)."""

@@ -160,3 +160,36 @@ def test_threaded_polhode_replays_bit_for_bit():
         assert any("principal axes" in ev or "polhode" in ev for o in outs for ev in o.events)
         runs.append(_digest(outs))
     assert runs[0] == runs[1]
+
+
+def _imu_only_start(w_of_t, seed=0, duration_s=6.0):
+    """Slam fed only a synthetic IMU (noise at the data-sheet densities, small constant biases):
+    (first output, its events)."""
+    imu = ImuConfig()
+    rng = np.random.default_rng(seed)
+    b_g, b_a = np.array([2e-5, -1e-5, 3e-5]), np.array([1e-4, 0.0, -1e-4])
+    slam = Slam(SlamConfig(), T_WC0=np.eye(4), t0_ns=0)
+    for i in range(int(duration_s * IMU_RATE_HZ) + 1):
+        t = i / IMU_RATE_HZ
+        w = w_of_t(t) + b_g + imu.gyro_noise_density * np.sqrt(IMU_RATE_HZ) * rng.standard_normal(3)
+        a = b_a + imu.accel_noise_density * np.sqrt(IMU_RATE_HZ) * rng.standard_normal(3)
+        t_ns = int(round(t * 1e9))
+        slam.add_imu(t_ns, a, w)
+        out = slam.step(t_ns)
+        if out is not None:
+            return t, out.events
+    return None, []
+
+
+def test_rest_calibration_only_when_the_imu_shows_rest():
+    """At rest (noise only, 5 seeds): biases calibrated over 5 s, first keyframe then. Turning from
+    t = 0 (a campaign start offset: the hold controller turns the Chaser at up to ~0.9 deg/s), the
+    mean reading is not a bias: calibration skipped, first keyframe within ~1 s while T_WC0 holds."""
+    for seed in range(5):
+        t, ev = _imu_only_start(lambda t: np.zeros(3), seed)
+        assert t is not None and t >= 5.0, (seed, t)
+        assert any("IMU biases initialised at rest" in e for e in ev), ev
+    turn = np.radians([0.0, 0.3, -0.6])  # [rad/s^2 * s] rate ramping up over the first second
+    t, ev = _imu_only_start(lambda t: turn * min(t, 1.0), 0)
+    assert t is not None and t < 1.6, t
+    assert any("calibration skipped" in e for e in ev) and not any("initialised at rest" in e for e in ev), ev
