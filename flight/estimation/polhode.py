@@ -309,13 +309,47 @@ def refine_with_momentum(
         if sc < best_s:
             best, best_s = Rc, sc
 
-    def cost(rv):
-        return momentum_spread(best @ Rotation.from_rotvec(rv).as_matrix(), R_WG, w_G, J_P)
+    # the local search below can stall far from the axes when the polhode's answer is poor (short
+    # arc of a thin polhode: measured on campaign replays, spread 1.15 -> 0.23 where 0.02 is reached
+    # ten seconds later); a second start from the linear solution `momentum_axes_linear` is global
+    starts = [best]
+    R_lin = momentum_axes_linear(R_WG, w_G, J_P)
+    if R_lin is not None:
+        starts.append(R_lin)
+    for R0 in starts:
 
-    opt = minimize(cost, np.zeros(3), method="Nelder-Mead", options={"xatol": 1e-6, "fatol": 1e-10, "maxiter": 300})
-    if opt.fun < best_s and np.degrees(np.linalg.norm(opt.x)) <= max_turn_deg:
-        best, best_s = best @ Rotation.from_rotvec(opt.x).as_matrix(), float(opt.fun)
+        def cost(rv, R0=R0):
+            return momentum_spread(R0 @ Rotation.from_rotvec(rv).as_matrix(), R_WG, w_G, J_P)
+
+        opt = minimize(cost, np.zeros(3), method="Nelder-Mead", options={"xatol": 1e-6, "fatol": 1e-10, "maxiter": 300})
+        if opt.fun < best_s and np.degrees(np.linalg.norm(opt.x)) <= max_turn_deg:
+            best, best_s = R0 @ Rotation.from_rotvec(opt.x).as_matrix(), float(opt.fun)
     return best, s0, best_s
+
+
+def momentum_axes_linear(R_WG: np.ndarray, w_G: np.ndarray, J_P: np.ndarray) -> np.ndarray | None:
+    """R_GP (columns minor, intermediate, major) from L_W = R_WG J_G w_G constant, solved linearly:
+    the 6 entries of the symmetric J_G and L_W (3) are the null vector of the stacked equations;
+    J_G's eigenvectors (ascending) are the axes: a start for `refine_with_momentum`, which needs none."""
+    w = np.asarray(w_G, float)
+    sc = float(np.median(np.linalg.norm(w, axis=1))) or 1.0
+    x, y, z = (w / sc).T
+    o = np.zeros_like(x)
+    rows = [np.stack(r, 1) for r in ((x, o, o, y, z, o), (o, y, o, x, o, z), (o, o, z, o, x, y))]
+    Mw = np.stack(rows, 1)  # (N, 3, 6): J_G w = Mw j
+    RM = np.einsum("nij,njk->nik", np.asarray(R_WG, float), Mw)
+    A = np.concatenate([RM, -np.broadcast_to(np.eye(3), (len(w), 3, 3))], 2)
+    _, _, Vt = np.linalg.svd(A.reshape(-1, 9), full_matrices=False)
+    v = Vt[-1]
+    J_G = np.array([[v[0], v[3], v[4]], [v[3], v[1], v[5]], [v[4], v[5], v[2]]])
+    if np.trace(J_G) < 0:
+        J_G = -J_G
+    ev, V = np.linalg.eigh(J_G)
+    if not np.all(np.isfinite(ev)):
+        return None
+    if np.linalg.det(V) < 0:
+        V[:, 2] = -V[:, 2]
+    return V
 
 
 def _flat_spin(u: np.ndarray) -> PolhodeResult:

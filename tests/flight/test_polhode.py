@@ -130,3 +130,27 @@ def test_momentum_conservation_resolves_the_close_axes_of_envisat():
     assert s1 < s0
     assert np.all(_axis_errors_deg(R, R_GP_true) < 1.0)
     assert momentum_spread(R_GP_true, R_WG, w_G, ev) < 0.02
+
+
+@pytest.mark.parametrize("w0", [[0.730, -2.415, 4.153], [0.549, -4.331, 3.187]])
+def test_momentum_refinement_recovers_from_a_start_far_from_the_axes(w0):
+    """The campaign's tumbles (cases 0001, 0000): from a start 60 deg off the axes (a poor polhode
+    answer on a short arc) the local search alone stalls (measured: spread 0.49 -> 0.48 and
+    0.45 -> 0.44); the linear momentum solution gives a global start (-> 0.013, 0.012). The minor axis comes
+    out within 1 deg; the turn about it (J2, J3 3 % apart) only within a few degrees (measured
+    4.4 deg here), the angle slam.py leaves to the known geometry."""
+    from flight.estimation.polhode import momentum_axes_linear, refine_with_momentum
+
+    t = np.arange(0.0, 65.0, 1.0)
+    q, w_T = propagate(np.array([0.0, 0.0, 0.0, 1.0]), np.radians(w0), J_ENVISAT, t)
+    R_TG = Rotation.random(random_state=3).as_matrix()
+    R_WG = Rotation.from_quat(q).as_matrix() @ R_TG
+    w_G = w_T @ R_TG + np.random.default_rng(1).normal(0, np.radians(0.05), w_T.shape)
+    ev, R_TP = np.linalg.eigh(J_ENVISAT)
+    R_GP_true = R_TG.T @ R_TP
+    assert np.all(_axis_errors_deg(momentum_axes_linear(R_WG, w_G, ev), R_GP_true)[:1] < 3.0)
+    start = R_GP_true @ Rotation.from_rotvec(np.radians([40.0, 30.0, -30.0])).as_matrix()
+    R, s0, s1 = refine_with_momentum(start, R_WG, w_G, J_ENVISAT)
+    assert s1 < 0.03 < s0
+    err = _axis_errors_deg(R, R_GP_true)
+    assert err[0] < 1.0 and np.all(err < 6.0), err
