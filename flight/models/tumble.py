@@ -91,20 +91,24 @@ def propagate(
         return _propagate_one(q, w, J_T, J_inv, t_s, max_step_s)
     out_q = np.empty((len(t_s),) + q.shape)
     out_w = np.empty((len(t_s),) + w.shape)
-    t = 0.0
-    for k, tk in enumerate(t_s):
-        span = tk - t
-        if span < -1e-12:
-            raise ValueError(f"t_s must be ascending and >= 0; got {tk} after {t}")
-        if span > 0:
-            n = max(1, int(np.ceil(span / max_step_s - 1e-9)))
-            h = span / n
-            for _ in range(n):
-                q, w = rk4_step(q, w, J_T, h, J_inv)
-        t = tk
+    for k, (n, h) in enumerate(_sub_steps(t_s, max_step_s)):
+        for _ in range(n):
+            q, w = rk4_step(q, w, J_T, h, J_inv)
         out_q[k] = q
         out_w[k] = w
     return out_q, out_w
+
+
+def _sub_steps(t_s, max_step_s: float):
+    """Per sample time: (number, length [s]) of the RK4 sub-steps from the previous one (from 0)."""
+    t = 0.0
+    for tk in t_s:
+        span = float(tk) - t
+        if span < -1e-12:
+            raise ValueError(f"t_s must be ascending and >= 0; got {tk} after {t}")
+        n = max(1, int(np.ceil(span / max_step_s - 1e-9))) if span > 0 else 0
+        yield n, (span / n if n else 0.0)
+        t = float(tk)
 
 
 def _propagate_one(q, w, J_T, J_inv, t_s, max_step_s):
@@ -115,17 +119,9 @@ def _propagate_one(q, w, J_T, J_inv, t_s, max_step_s):
     st = [float(v) for v in q] + [float(v) for v in w]
     out_q = np.empty((len(t_s), 4))
     out_w = np.empty((len(t_s), 3))
-    t = 0.0
-    for k, tk in enumerate(t_s):
-        span = float(tk) - t
-        if span < -1e-12:
-            raise ValueError(f"t_s must be ascending and >= 0; got {tk} after {t}")
-        if span > 0:
-            n = max(1, int(np.ceil(span / max_step_s - 1e-9)))
-            h = span / n
-            for _ in range(n):
-                st = _rk4_one(st, J, Ji, h)
-        t = float(tk)
+    for k, (n, h) in enumerate(_sub_steps(t_s, max_step_s)):
+        for _ in range(n):
+            st = _rk4_one(st, J, Ji, h)
         out_q[k] = st[:4]
         out_w[k] = st[4:]
     return out_q, out_w
