@@ -14,10 +14,12 @@ Valid until the first re-observation: the replay follows the task, not the coord
 
 from __future__ import annotations
 
+import bisect
 import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -28,8 +30,18 @@ from interfaces.topics import topic
 from replay.mcap_io import read_metadata, read_session
 
 COMPONENTS = ("estimation",)
+NAV_HISTORY = 128  # navigation estimates flight keeps for placing clouds (MissionPipeline.nav_history)
 _KEYS = {name: topic(name).key for name in ("plant/imu", "plant/hazcam", "flight/nav", "flight/target_estimate",
                                             "flight/status")}  # fmt: skip
+
+
+class _Nav(NamedTuple):
+    """A recorded flight/nav estimate, in the fields flight's cloud placement reads."""
+
+    t_ns: int
+    valid: bool
+    p_WC: np.ndarray
+    q_WC: np.ndarray
 
 
 @dataclass
@@ -65,6 +77,8 @@ def _stripped(m: msgs.TargetEstimate) -> bytes:
 def _angle_deg(q1: np.ndarray, q2: np.ndarray) -> float:
     if not (np.all(np.isfinite(q1)) and np.all(np.isfinite(q2))) or not q1.any() or not q2.any():
         return 0.0
+    if np.array_equal(q1, q2):
+        return 0.0  # acos of a rounded unit dot product would say ~1e-6 deg
     d = abs(float(np.dot(q1 / np.linalg.norm(q1), q2 / np.linalg.norm(q2))))
     return math.degrees(2.0 * math.acos(min(1.0, d)))
 
@@ -90,19 +104,14 @@ def compare(result: RerunResult, recorded: msgs.TargetEstimate, produced: msgs.T
 
 def rerun_estimation(session: str | Path) -> RerunResult:
     from flight.config import flight_config_from_scenario
-    from flight.pipeline.estimation_task import EstimationTask
+    from flight.pipeline.mission import MlpCompute
     from flight.process import FlightProcess
 
     meta = read_metadata(session).get("rdv.session", {})
     if "config" not in meta:
         raise ValueError(f"{session}: no scenario configuration in the MCAP metadata (rdv.session/config)")
     cfg = flight_config_from_scenario(json.loads(meta["config"]))
-    pc = cfg.pipeline
-    tf = None
-    if pc.tumble_filter:
-        tf = {"q_w": pc.filter_q_w, "meas_scale": pc.filter_meas_scale, "sigma_p_m": pc.filter_sigma_p_m}
-    J_T = np.asarray(pc.J_T, float).reshape(3, 3)
-    est = EstimationTask(cfg.slam, J_T, pc.p_WC0, pc.q_WC0, model_refinement=pc.model_refinement, tumble_filter=tf)
+    mlp = MlpCompute(cfg)  # the estimator exactly as flight builds it
 
     imu, clouds, navs, recorded = [], [], [], []
     reobserve_ns = None
@@ -115,8 +124,7 @@ def rerun_estimation(session: str | Path) -> RerunResult:
         elif r.topic == _KEYS["plant/hazcam"]:
             clouds.append((t, unpack_f32(m.xyz_H, (int(m.height), int(m.width), 3))))
         elif r.topic == _KEYS["flight/nav"]:
-            if m.health == msgs.Health.HEALTH_VALID:
-                navs.append((t, np3(m.p_WC), npq(m.q_WC)))
+            navs.append(_Nav(t, m.health == msgs.Health.HEALTH_VALID, np3(m.p_WC), npq(m.q_WC)))
         elif r.topic == _KEYS["flight/target_estimate"]:
             recorded.append(m)
         elif (reobserve_ns is None and m.state == msgs.MissionState.MISSION_OBSERVE
@@ -124,7 +132,7 @@ def rerun_estimation(session: str | Path) -> RerunResult:
             reobserve_ns = t
     imu.sort(key=lambda s: s[0])
     clouds.sort(key=lambda c: c[0])
-    navs.sort(key=lambda n: n[0])
+    navs.sort(key=lambda n: n.t_ns)
     result = RerunResult("estimation", recorded=len(recorded))
     if not recorded:
         result.notes.append("the session has no flight/target_estimate to compare with")
@@ -133,16 +141,7 @@ def rerun_estimation(session: str | Path) -> RerunResult:
         recorded = [m for m in recorded if m.header.t_sample_ns < reobserve_ns]
         result.recorded = len(recorded)
         result.notes.append(f"compared up to the re-observation at {reobserve_ns / NS_PER_S:.2f} s")
-    nav_t = np.array([n[0] for n in navs], dtype=np.int64)
-
-    def nav_pose_at(t_ns: int):
-        if not len(nav_t):
-            return None
-        k = int(np.searchsorted(nav_t, t_ns))
-        best = min((j for j in (k - 1, k) if 0 <= j < len(navs)), key=lambda j: abs(nav_t[j] - t_ns))
-        if abs(int(nav_t[best]) - t_ns) > 50_000_000:
-            return None
-        return navs[best][1], navs[best][2]
+    nav_t = [n.t_ns for n in navs]
 
     period = s_to_ns(cfg.timing.tasks.slam.period_s)  # releases at k * period (phase 0), each on a tick
     t_end = imu[-1][0] + LLP_TICK_NS if imu else 0  # the session's last tick
@@ -155,16 +154,15 @@ def rerun_estimation(session: str | Path) -> RerunResult:
             break
         k += 1
         cutoff = t_rel - LLP_TICK_NS
+        i0 = i_imu
         while i_imu < len(imu) and imu[i_imu][0] <= cutoff:
-            est.add_imu(*imu[i_imu])
             i_imu += 1
         newest = None
         while i_cloud < len(clouds) and clouds[i_cloud][0] <= cutoff:
             newest = clouds[i_cloud]
             i_cloud += 1
-        if newest is not None:
-            est.add_cloud(*newest)
-        out = est.step(t_rel, nav_pose_at)
+        i_nav = bisect.bisect_right(nav_t, t_rel)  # flight's nav history: the newest NAV_HISTORY estimates
+        out, _ = mlp.slam(t_rel, imu[i0:i_imu], newest, navs[max(0, i_nav - NAV_HISTORY):i_nav])
         if out.new_keyframe and out.target is not None:
             produced.append(FlightProcess._target_msg(out.target))
     result.produced = len(produced)
