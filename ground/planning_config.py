@@ -32,8 +32,9 @@ class LutBuildConfig:
     rate_min_deg_s: float = field(default=1.0, metadata=nonneg("deg/s"))  # sampled |w_T0|
     rate_max_deg_s: float = field(default=5.0, metadata=pos("deg/s"))
     J_T: tuple[tuple[float, float, float], ...] = ENVISAT_J_T  # [kg m^2]
-    p_WT: tuple[float, float, float] = (0.0, 0.0, 0.0)  # [m] Target CoM
-    p_WC0: tuple[float, float, float] = (0.0, -1.5, 0.0)  # [m] nominal Chaser start (1.5 m along -y)
+    # The case-study placement in the JEM (sim_plant/config.py): the plan's box is the JEM walls.
+    p_WT: tuple[float, float, float] = (0.0, -0.75, 0.0)  # [m] Target CoM
+    p_WC0: tuple[float, float, float] = (0.0, 0.75, 0.0)  # [m] nominal Chaser start (1.5 m along +y)
     detour_m: float = field(default=0.4, metadata=nonneg("m"))  # multi-start mid-course offsets
     build_delays_s: list[float] | None = None  # start delays tried per entry (default: the planner's)
     out: str = "artifacts/lut/envisat_lut.npz"  # relative to the working directory

@@ -4,10 +4,10 @@ Frames and conventions (docs/notation.md): the NLP is posed in W about the Targe
 mass; the Target motion is the nominal torque-free propagation of the estimate.
 
 Constraint frames, decided here once:
-- position box: the JEM workspace (paper: ~1.4 x 2.8 x 3.4 m, the volume the robots' centres may
-  move in), an axis-aligned box in W bounding the Chaser's centre of mass, shrunk by
-  `box_tightening_m` (room for the tube MPC cross-section) and, with `box_includes_radius`, also
-  by the Chaser sphere radius (when the box is the module's walls rather than a motion volume);
+- position box: the JEM walls (paper: ~1.4 x 2.8 x 3.4 m), an axis-aligned box in W bounding the
+  Chaser's centre of mass, shrunk by `box_tightening_m` (room for the tube MPC cross-section) and,
+  with `box_includes_radius`, by the Chaser sphere radius; the MP must also stay inside it over
+  the hold that follows the approach (`hold_check_s`);
 - velocity box: per axis of W, `v_max_mps * vel_fraction`;
 - force: a ball |F_W| <= `force_fraction * min(F_MAX_C)`. The thrust box is per axis of C and C
   turns with the pointing rule; the ball is the largest attitude-independent set inside that box,
@@ -56,10 +56,19 @@ class PlannerConfig:
     torque_fraction: float = field(default=0.5, metadata=within(0.01, 1.0, "1"))
     v_max_mps: float = field(default=0.1, metadata=pos("m/s"))  # per axis of W
     vel_fraction: float = field(default=0.9, metadata=within(0.01, 1.0, "1"))
-    jem_center_W: tuple[float, float, float] = (0.0, -0.25, 0.0)  # [m] the Chaser waits at y = -1.5 m
+    # The JEM walls as the plant checks them (sim_plant WorkspaceConfig: centre, size, the Chaser
+    # sphere against the walls); a test keeps the two equal.
+    jem_center_W: tuple[float, float, float] = (0.0, 0.0, 0.0)  # [m]
     jem_size_W: tuple[float, float, float] = field(default=(2.8, 3.4, 1.4), metadata=pos("m"))
     box_tightening_m: float = field(default=0.05, metadata=nonneg("m"))
-    box_includes_radius: bool = False  # True: jem_size_W is the walls, shrink by the Chaser radius too
+    box_includes_radius: bool = True  # jem_size_W is the walls: shrink by the Chaser radius too
+    # The MP must stay inside the box for this long after the approach ends (the mission holds
+    # the MP for 10 s after MATED): a window whose MP then swings into a wall is not usable.
+    hold_check_s: float = field(default=15.0, metadata=nonneg("s"))
+    hold_check_dt_s: float = field(default=0.5, metadata=pos("s"))
+    # LUT rows are used only when the LUT was built for a Chaser start within this distance of the
+    # query's (both relative to the Target CoM); the linear boundary correction covers the rest.
+    lut_start_tol_m: float = field(default=0.3, metadata=nonneg("m"))
     collision_margin_m: float = field(default=0.03, metadata=nonneg("m"))  # at via points
     via_margin_fraction: float = field(default=0.03, metadata=within(0.0, 0.5, "1"))  # NLP vel/force/torque shrink
     via_margin_m: float = field(default=0.01, metadata=nonneg("m"))  # NLP position-box shrink

@@ -135,6 +135,10 @@ class Lut:
         dw = np.linalg.norm(self.arrays["w_T0"] - np.asarray(w_T0, dtype=float)[None, :], axis=1)
         return np.sqrt(ang**2 + (t_f * dw) ** 2)
 
+    def start_offset_m(self, p_WC0_rel: np.ndarray) -> float:
+        """Distance [m] between a Chaser start (relative to the Target CoM, in W) and the LUT's."""
+        return float(np.linalg.norm(np.asarray(self.arrays["p_WC0_rel"], float) - np.asarray(p_WC0_rel, float)))
+
     def nearest(self, q_WT0: np.ndarray, w_T0: np.ndarray) -> int:
         """Index of the nearest feasible entry; -1 when the table has none."""
         d = self.distances(q_WT0, w_T0)

@@ -157,6 +157,8 @@ class Planner:
         self.clock = clock
         c = self.cfg
         self.t_via = np.linspace(0.0, c.t_f_s, c.m_via)
+        n_hold = int(np.ceil(c.hold_check_s / c.hold_check_dt_s))
+        self.t_hold = c.t_f_s + np.linspace(0.0, n_hold * c.hold_check_dt_s, n_hold + 1)
         self.basis = make_basis(c.degree, c.n_free, c.t_f_s, self.t_via)
         self.energy = energy_gram(self.basis)
         self.lim: Limits = limits_from_config(c, self.geom.chaser_radius_m)
@@ -237,9 +239,10 @@ class Planner:
 
     # ------------------------------------------------------------------------------------------
     def prepare(self, q: PlanQuery, delays: list[float]) -> dict:
-        """Propagate the nominal Target over every candidate window (one compiled sweep)."""
+        """Propagate the nominal Target over every candidate window and its hold (one compiled sweep)."""
         c = self.cfg
-        times = np.unique(np.round(np.concatenate([d + self.t_via for d in delays]), 9))
+        windows = [d + self.t_via for d in delays] + [d + self.t_hold for d in delays]
+        times = np.unique(np.round(np.concatenate(windows), 9))
         traj = TargetTrajectory(q.q_WT0, q.w_T0, q.J_T, q.p_WT, q.v_WT, times, c.propagation_step_s)
         index = {float(t): i for i, t in enumerate(times)}
         return {"traj": traj, "index": index}
@@ -248,6 +251,20 @@ class Planner:
         idx = np.array([prep["index"][float(t)] for t in np.round(delay + self.t_via, 9)])
         tr = prep["traj"]
         return tr.R_WT[idx], tr.p_WT[idx], tr.v_WT[idx], tr.w_T[idx]
+
+    def hold_check(self, prep: dict, delay: float, p_T_MP: np.ndarray) -> str:
+        """Reason the MP leaves the tightened box during the hold after arrival ('' when it stays in)."""
+        idx = np.array([prep["index"][float(t)] for t in np.round(delay + self.t_hold, 9)])
+        tr = prep["traj"]
+        p_mp = tr.p_WT[idx] + tr.R_WT[idx] @ p_T_MP
+        out = np.any((p_mp < self.lim.lo_W) | (p_mp > self.lim.hi_W), axis=1)
+        if not out.any():
+            return ""
+        k = int(np.argmax(out))
+        return (
+            f"MP leaves the tightened workspace box {self.t_hold[k] - self.t_hold[0]:.1f} s into the hold "
+            f"(at {np.round(p_mp[k], 3).tolist()} m)"
+        )
 
     def precheck(self, q: PlanQuery, p_T_MP: np.ndarray, R_f, p_WTf, v_WTf, w_Tf, delay: float) -> str:
         """Reasons a window is infeasible before any solve ('' when none is found)."""
@@ -288,7 +305,8 @@ class Planner:
 
         The expected cost of a delay is the minimum-energy lower bound, raised to the cost of
         the LUT's nearest row for that delay when that row is a close match (constraints that
-        bite, e.g. a detour around the panel, show up only there).
+        bite, e.g. a detour around the panel, show up only there). A LUT built for a Chaser start
+        more than `lut_start_tol_m` from this one (relative to the Target) gives no rows.
         """
         bounds = []
         for d in delays:
@@ -296,6 +314,10 @@ class Planner:
             bounds.append(self.min_energy_cost(self.boundary(q, R[-1], p_WT[-1], v_WT[-1], w_T[-1], d, p_T_MP)))
         score = np.asarray(bounds)
         rows = {}
+        if lut is not None and lut.start_offset_m(np.asarray(q.p_WC0, float) - np.asarray(q.p_WT, float)) > (
+            self.cfg.lut_start_tol_m
+        ):
+            lut = None  # built for another Chaser start relative to the Target: its plans do not apply
         if lut is not None and len(delays):
             cand = lut.candidates(q.q_WT0, q.w_T0, q.J_T, delays)
             for k, d in enumerate(delays):
@@ -476,7 +498,7 @@ class Planner:
         usable = []
         for d in cand:
             R, p_WT, v_WT, w_T = self._window(prep, d)
-            why = self.precheck(q, p_T_MP, R[-1], p_WT[-1], v_WT[-1], w_T[-1], d)
+            why = self.precheck(q, p_T_MP, R[-1], p_WT[-1], v_WT[-1], w_T[-1], d) or self.hold_check(prep, d, p_T_MP)
             if why:
                 reasons.append(f"delay {d:g} s: {why}")
             else:

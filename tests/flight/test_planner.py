@@ -11,6 +11,8 @@ from flight.planning.planner import Planner, PlanQuery
 
 J_ENVISAT = np.array([[17023.3, 397.1, -2171.4], [397.1, 124825.7, 344.2], [-2171.4, 344.2, 129112.2]])
 W_CASE = np.deg2rad([0.0, 3.53, 3.53])  # [rad/s] case-study tumble
+P_WT = np.array([0.0, -0.75, 0.0])  # [m] case-study placement in the JEM (sim_plant/config.py)
+P_WC0 = np.array([0.0, 0.75, 0.0])  # [m]
 
 
 @pytest.fixture(scope="module")
@@ -26,8 +28,8 @@ def _query(seed=0, **kw):
         q_WT0=q0,
         w_T0=w0,
         J_T=J_ENVISAT,
-        p_WT=np.zeros(3),
-        p_WC0=np.array([0.0, -1.5, 0.0]),
+        p_WT=P_WT,
+        p_WC0=P_WC0,
     )
     args.update(kw)
     return PlanQuery(**args)
@@ -47,7 +49,7 @@ def test_final_state_matches_mp(case_plan):
     qT, wT = propagate(q.q_WT0, q.w_T0, q.J_T, np.array([t_end]), max_step_s=0.01)
     R = quat_to_matrix(qT[0])
     p_T_MP = np.array([0.55, 0.0, 0.0])
-    np.testing.assert_allclose(plan.x_ref_W[-1, :3], R @ p_T_MP, atol=1e-5)
+    np.testing.assert_allclose(plan.x_ref_W[-1, :3], P_WT + R @ p_T_MP, atol=1e-5)
     np.testing.assert_allclose(plan.x_ref_W[-1, 3:], R @ np.cross(wT[0], p_T_MP), atol=1e-6)
     # In the body frame the Chaser ends at the MP, at rest relative to T.
     np.testing.assert_allclose(plan.x_ref_T[-1, :3], p_T_MP, atol=1e-5)
@@ -62,11 +64,12 @@ def test_plan_respects_limits_recomputed_here(planner, case_plan):
     assert np.all(np.linalg.norm(plan.u_ref_W, axis=1) <= lim.F_lim + 1e-6)
     assert np.all(plan.x_ref_W[:, :3] <= lim.hi_W + 1e-6) and np.all(plan.x_ref_W[:, :3] >= lim.lo_W - 1e-6)
     R = quat_to_matrix(plan.q_WT_ref)
-    sd, _ = sphere_sdf(planner.geom, plan.x_ref_W[:, :3], R, np.zeros((len(R), 3)))
+    sd, _ = sphere_sdf(planner.geom, plan.x_ref_W[:, :3], R, np.tile(P_WT, (len(R), 1)))
     assert sd.min() >= -1e-4
     # +x of the Chaser on the Target CoM
     x_C = quat_to_matrix(plan.q_WC_ref)[:, :, 0]
-    u = -plan.x_ref_W[:, :3] / np.linalg.norm(plan.x_ref_W[:, :3], axis=1, keepdims=True)
+    r = P_WT - plan.x_ref_W[:, :3]
+    u = r / np.linalg.norm(r, axis=1, keepdims=True)
     assert np.all(np.sum(x_C * u, axis=1) > 1 - 1e-9)
     assert plan.t_start_ns == 1_000_000_000 + int(round(plan.delay_s * 1e9))
 
@@ -75,7 +78,7 @@ def test_check_catches_a_violating_trajectory(planner, case_plan):
     plan = case_plan.plan
     ctrl = plan.ctrl_W.copy()
     mid = len(ctrl) // 2
-    ctrl[mid - 2 : mid + 2] = 0.0  # drag the path through the Target's centre
+    ctrl[mid - 2 : mid + 2] = P_WT  # drag the path through the Target's centre
     viol, _ = planner.check(_query(), plan.delay_s, ctrl, planner.geom.p_T_MP)
     assert viol["collision"] > 0 and not planner.feasible(viol)
 
@@ -126,3 +129,27 @@ def test_plan_message_round_trip(case_plan):
     del m.u_ref_W[-1]
     with pytest.raises(msgs.DecodeError):
         plan_from_msg(m)
+
+
+def test_planner_box_is_the_plants_walls(planner):
+    """The plan's position box is the JEM walls the plant checks, less the Chaser sphere and the tightening."""
+    from sim_plant.config import WorkspaceConfig
+
+    ws = WorkspaceConfig()
+    half = 0.5 * np.asarray(ws.size_m) - planner.geom.chaser_radius_m - planner.cfg.box_tightening_m
+    np.testing.assert_allclose(planner.lim.hi_W, np.asarray(ws.center_W_m) + half)
+    np.testing.assert_allclose(planner.lim.lo_W, np.asarray(ws.center_W_m) - half)
+
+
+def test_hold_check_rejects_an_mp_that_swings_into_a_wall(planner):
+    """A flat spin about W y carries the MP (0.55 m along T x) round the x-z plane: at 6 deg/s it reaches
+    |z| = 0.55 m > the 0.45 m box within the 15 s hold after arrival; at 0.5 deg/s it stays below
+    (30-37.5 deg of turn, |z| <= 0.34 m)."""
+    J = np.diag([17023.3, 124825.7, 129112.2])
+    for rate_deg_s, leaves in ((6.0, True), (0.5, False)):
+        q = _query(q_WT0=np.array([0.0, 0.0, 0.0, 1.0]), w_T0=np.deg2rad([0.0, rate_deg_s, 0.0]), J_T=J)
+        prep = planner.prepare(q, [0.0])  # arrival at 60 s: a whole turn at 6 deg/s
+        why = planner.hold_check(prep, 0.0, planner.geom.p_T_MP)
+        assert bool(why) == leaves, why
+        if leaves:
+            assert "into the hold" in why

@@ -23,7 +23,7 @@ def planner():
 def _problem(planner, seed=1, delay=12.0):
     q0 = Rotation.random(random_state=seed).as_quat()
     w0 = Rotation.random(random_state=100 + seed).apply(np.deg2rad([0, 3.53, 3.53]))
-    q = PlanQuery(0, q0, w0, J_ENVISAT, np.zeros(3), np.array([0.0, -1.5, 0.0]))
+    q = PlanQuery(0, q0, w0, J_ENVISAT, np.array([0.0, -0.75, 0.0]), np.array([0.0, 0.75, 0.0]))  # case-study placement
     prep = planner.prepare(q, [delay])
     R, p, v, w = planner._window(prep, delay)
     p_mp = p[-1] + R[-1] @ planner.geom.p_T_MP

@@ -43,3 +43,28 @@ def test_cli_config_file_unknown_key_names_field(tmp_path, capsys):
     cfgfile.write_text("lut:\n  n_entries: 2\n  planner:\n    t_f_seconds: 60\n")
     rc = cli(["--config", str(cfgfile)])
     assert rc == 2 and "lut.planner.t_f_seconds" in capsys.readouterr().err
+
+
+def test_lut_row_warm_starts_the_planner_only_for_its_chaser_start():
+    """A row solved offline for a Target state warm-starts the online plan of that state; a LUT built
+    for a Chaser start on the other side of the Target (old layout) is not used (declared cold)."""
+    from flight.planning.lut import Lut
+    from flight.planning.planner import Planner, PlanQuery
+    from ground.lut_build import solve_entries
+    from interfaces.config import to_dict
+
+    cfg = LutBuildConfig(n_entries=1, build_delays_s=[0.0], detour_m=0.0)
+    q, w = np.array([[0.0, 0.0, 0.0, 1.0]]), np.deg2rad([[0.0, 3.53, 3.53]])
+    rows = solve_entries(to_dict(cfg), q, w)
+    assert rows["feasible"].all()
+    planner = Planner(cfg.planner)
+    p_WT, p_WC0 = np.asarray(cfg.p_WT), np.asarray(cfg.p_WC0)
+    const = {"J_T": np.asarray(cfg.J_T), "p_T_MP": planner.geom.p_T_MP, "t_f_s": np.array(cfg.planner.t_f_s),
+             "degree": np.array(cfg.planner.degree), "n_free": np.array(cfg.planner.n_free)}  # fmt: skip
+    query = PlanQuery(0, q[0], w[0], np.asarray(cfg.J_T), p_WT, p_WC0)
+    same = Lut.from_entries({**rows, **const, "p_WC0_rel": p_WC0 - p_WT})
+    res = planner.plan(query, lut=same, delays=[0.0])
+    assert res.plan is not None and res.report.warm
+    other = Lut.from_entries({**rows, **const, "p_WC0_rel": -(p_WC0 - p_WT)})
+    res = planner.plan(query, lut=other, delays=[0.0])
+    assert res.plan is not None and not res.report.warm
