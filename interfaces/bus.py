@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import atexit
 import collections
+import contextlib
 import ctypes
 import json
 import os
@@ -26,7 +27,7 @@ import zenoh
 from google.protobuf.message import Message
 
 from interfaces import msgs
-from interfaces.config import ConfigError, nonneg, pos
+from interfaces.config import ConfigError, nonneg, pos, within
 from interfaces.topics import QUERY_REPLIES, Qos, Topic, key_of, topic
 
 SOFTWARE_VERSION = "0.1.0"
@@ -72,6 +73,10 @@ class BusConfig:
     tls_root_ca: str = ""               # CA certificate (PEM) that signed every peer's certificate; "" = no TLS
     tls_certificate: str = ""           # this process's certificate (CN = process name), used to listen and connect
     tls_private_key: str = ""           # its private key (mode 0600)
+    # Real-time scheduling of Zenoh's threads (receive, transmit, and the direct callbacks run on
+    # them), set when the process's first session opens: they inherit it, the caller keeps its own.
+    rt_priority: int = field(default=0, metadata=within(0, 99))  # SCHED_FIFO priority; 0 = ordinary
+    rt_cpus: list[int] = field(default_factory=list)             # CPUs they may run on; [] = unchanged
 
     @property
     def authenticated(self) -> bool:
@@ -102,6 +107,11 @@ class BusConfig:
                         raise ConfigError(f"bus.{name}[{i}]", f"endpoint {ep!r} must be tls/... with bus.tls_root_ca")
         if self.acl_file and not Path(self.acl_file).is_file():
             raise ConfigError("bus.acl_file", f"{self.acl_file!r} is not a file")
+        if not 0 <= self.rt_priority <= 99:
+            raise ConfigError("bus.rt_priority", f"{self.rt_priority} is outside 0..99")
+        for i, cpu in enumerate(self.rt_cpus):
+            if not 0 <= cpu < (os.cpu_count() or 1):
+                raise ConfigError(f"bus.rt_cpus[{i}]", f"no CPU {cpu} on this machine")
 
     @staticmethod
     def _check_private_file(name: str, path: str) -> None:
@@ -262,7 +272,9 @@ class Bus:
         self.sim_time_ns = sim_time_ns or (lambda: -1)
         self.stats = BusStats()
         self.last_query_error = ""
-        self.session = zenoh.open(zenoh_config(cfg))
+        conf = zenoh_config(cfg)
+        with thread_scheduling(cfg.rt_priority, cfg.rt_cpus):
+            self.session = zenoh.open(conf)
         self._closed = False
         self._last_seq: dict[tuple[str, str], int] = {}
         self._seq_lock = threading.Lock()
@@ -542,6 +554,34 @@ class Bus:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+@contextlib.contextmanager
+def thread_scheduling(priority: int, cpus: list[int] | None = None):
+    """Run the block with the calling thread at SCHED_FIFO `priority` on `cpus`, then restore it.
+
+    Threads started inside the block (Zenoh's runtimes at the first session) keep the setting;
+    `priority` 0 and no `cpus` change nothing. Raises ConfigError when the OS refuses (no
+    CAP_SYS_NICE / RLIMIT_RTPRIO), rather than running quietly without it.
+    """
+    if priority <= 0 and not cpus:
+        yield
+        return
+    old_policy, old_param = os.sched_getscheduler(0), os.sched_getparam(0)
+    old_cpus = os.sched_getaffinity(0)
+    try:
+        if cpus:
+            os.sched_setaffinity(0, set(cpus))
+        if priority > 0:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, ValueError) as exc:
+        os.sched_setaffinity(0, old_cpus)
+        raise ConfigError("bus.rt_priority", f"cannot run at SCHED_FIFO {priority} on CPUs {cpus}: {exc}") from None
+    try:
+        yield
+    finally:
+        os.sched_setscheduler(0, old_policy, old_param)
+        os.sched_setaffinity(0, old_cpus)
 
 
 _threads_with_state: set[int] = set()

@@ -28,7 +28,8 @@ from pathlib import Path
 import numpy as np
 
 from interfaces import msgs
-from interfaces.bus import BusConfig, free_local_endpoint, open_bus
+from interfaces.bus import BusConfig, free_local_endpoint, open_bus, thread_scheduling
+from interfaces.config import ConfigError
 from interfaces.convert import pack_f32
 from interfaces.topics import topic
 from replay.mcap_io import read_session
@@ -50,11 +51,26 @@ def _paced(n: int, rate_hz: float, send) -> None:
         send(i)
 
 
-def _role_control(ep: str, n: int, rate_hz: float) -> None:
-    bus = open_bus(BusConfig(connect=[ep]), "flight")
+# Real-time scheduling of the control path (`--sched rt`): both ends on one CPU, so a message's
+# wake-ups preempt locally instead of by inter-processor interrupt, and the receiver above the
+# sender, so it runs as soon as the message is in its socket (docs/bus.md).
+RT_SENDER, RT_RECEIVER = 20, 30
+
+
+def _rt_cpu() -> int:
+    return max(os.sched_getaffinity(0))
+
+
+def _bus_sched(rt: int, cpu: int) -> dict:
+    return {"rt_priority": rt, "rt_cpus": [cpu]} if rt else {}
+
+
+def _role_control(ep: str, n: int, rate_hz: float, rt: int, cpu: int) -> None:
+    bus = open_bus(BusConfig(connect=[ep], **_bus_sched(rt, cpu)), "flight")
     pub = bus.publisher("flight/tick_ack")
     time.sleep(1.0)  # let the route establish before the first message
-    _paced(n, rate_hz, lambda i: pub.put(msgs.TickAck(tick=i, t_ns=time.monotonic_ns()), t_pub_ns=i))
+    with thread_scheduling(rt, [cpu] if rt else None):  # the sending task itself, as a control loop would be
+        _paced(n, rate_hz, lambda i: pub.put(msgs.TickAck(tick=i, t_ns=time.monotonic_ns()), t_pub_ns=i))
     time.sleep(0.5)
     bus.close()
 
@@ -62,20 +78,21 @@ def _role_control(ep: str, n: int, rate_hz: float) -> None:
 _FLOOR_MSG = struct.Struct("<q28x")  # 36 bytes, the size of the bus's TickAck
 
 
-def _role_floor(port: int, n: int, rate_hz: float) -> None:
+def _role_floor(port: int, n: int, rate_hz: float, rt: int, cpu: int) -> None:
     """The control exchange over a bare loopback TCP socket (no Zenoh, no protobuf)."""
-    with socket.create_connection(("127.0.0.1", port)) as s:
+    with socket.create_connection(("127.0.0.1", port)) as s, thread_scheduling(rt, [cpu] if rt else None):
         s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         _paced(n, rate_hz, lambda i: s.sendall(_FLOOR_MSG.pack(time.monotonic_ns())))
 
 
-def measure_floor(n: int, rate_hz: float) -> dict:
+def measure_floor(n: int, rate_hz: float, rt: bool = False) -> dict:
     """One-way latency of the same paced exchange between two processes over bare loopback TCP."""
-    with socket.socket() as srv:
+    cpu = _rt_cpu()
+    with socket.socket() as srv, thread_scheduling(RT_RECEIVER if rt else 0, [cpu] if rt else None):
         srv.bind(("127.0.0.1", 0))
         srv.listen(1)
         proc = _spawn("--role", "floor", "--endpoint", str(srv.getsockname()[1]), "--n", str(n),
-                      "--rate", str(rate_hz))
+                      "--rate", str(rate_hz), *_rt_args(RT_SENDER if rt else 0, cpu))
         srv.settimeout(60.0)
         lat_ns = []
         try:
@@ -151,25 +168,47 @@ def _wait_idle(pid: int, quiet_s: float = 0.5, timeout_s: float = 120.0) -> floa
     return last
 
 
-def measure_latency(n: int, rate_hz: float) -> dict:
-    ep = free_local_endpoint()
-    bus = open_bus(BusConfig(listen=[ep]), "ground")
+def _role_receiver(ep: str, rt: int, cpu: int) -> None:
+    """The control messages' receiver: prints "ready" once subscribed, then one JSON line of its results."""
+    bus = open_bus(BusConfig(listen=[ep], **_bus_sched(rt, cpu)), "ground")
     lat_ns: list[int] = []
     clouds: list[int] = []
     bus.subscribe("flight/tick_ack", lambda m: lat_ns.append(time.monotonic_ns() - m.t_ns))
     bus.subscribe("plant/hazcam", lambda m: clouds.append(m.frame_id))
-    duration = n / rate_hz + 1.0
-    ctl = _spawn("--role", "control", "--endpoint", ep, "--n", str(n), "--rate", str(rate_hz))
-    cld = _spawn("--role", "cloud", "--endpoint", ep, "--duration", str(duration))
-    try:
-        ctl.wait(timeout=duration + 60)
-        cld.wait(timeout=duration + 60)
-    finally:
-        for p in (ctl, cld):
-            if p.poll() is None:
-                p.kill()
+    print("ready", flush=True)
+    sys.stdin.read()  # the parent closes it when both senders have finished
     time.sleep(0.3)
     bus.close()
+    print(json.dumps({"lat_ns": lat_ns, "clouds": clouds}), flush=True)
+
+
+def _rt_args(rt: int, cpu: int) -> tuple[str, ...]:
+    return ("--rt", str(rt), "--cpu", str(cpu)) if rt else ()
+
+
+def measure_latency(n: int, rate_hz: float, rt: bool = False) -> dict:
+    """Control messages from one process to another while a third publishes clouds to the receiver."""
+    ep = free_local_endpoint()
+    duration = n / rate_hz + 1.0
+    cpu = _rt_cpu()
+    rcv = _spawn("--role", "receiver", "--endpoint", ep, *_rt_args(RT_RECEIVER if rt else 0, cpu),
+                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    procs = [rcv]
+    try:
+        if rcv.stdout.readline().strip() != "ready":
+            raise RuntimeError("the receiver process did not start")
+        procs.append(_spawn("--role", "control", "--endpoint", ep, "--n", str(n), "--rate", str(rate_hz),
+                            *_rt_args(RT_SENDER if rt else 0, cpu)))
+        procs.append(_spawn("--role", "cloud", "--endpoint", ep, "--duration", str(duration)))
+        for p in procs[1:]:
+            p.wait(timeout=duration + 60)
+        out, _ = rcv.communicate(input="", timeout=60)
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+    res = json.loads(out.strip().splitlines()[-1])
+    lat_ns, clouds = res["lat_ns"], res["clouds"]
     lat_us = np.array(lat_ns) / 1e3
     expected_clouds = max(clouds) if clouds else 0
     size = len(msgs.encode(msgs.TickAck(tick=n, t_ns=time.monotonic_ns(),
@@ -229,23 +268,44 @@ def measure_recorder(n: int) -> dict:
             "recorder_msgs_per_cpu_s": None if cpu is None else float(len(t) / cpu)}
 
 
+def _rt_permitted() -> bool:
+    try:
+        with thread_scheduling(1, None):
+            return True
+    except ConfigError:
+        return False
+
+
+def measure_control(n: int, rate_hz: float, rt: bool) -> dict:
+    """The bare-socket floor, then the bus, under one scheduling."""
+    return {**measure_floor(n, rate_hz, rt), **measure_latency(n, rate_hz, rt)}
+
+
 def main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="rdv bench bus", description=__doc__)
     parser.add_argument("--quick", action="store_true", help="short run (within 60 s on two cores)")
     parser.add_argument("--json", action="store_true", help="only the JSON line")
-    parser.add_argument("--role", choices=["control", "cloud", "flood", "floor"], help=argparse.SUPPRESS)
+    parser.add_argument("--sched", choices=["both", "rt", "ordinary"], default="both",
+                        help="scheduling of the control path: real-time (scored when the OS allows it), "
+                             "ordinary (reported as ordinary_*), or both (default)")
+    parser.add_argument("--role", choices=["control", "cloud", "flood", "floor", "receiver"], help=argparse.SUPPRESS)
     parser.add_argument("--endpoint", help=argparse.SUPPRESS)
     parser.add_argument("--n", type=int, default=0, help=argparse.SUPPRESS)
     parser.add_argument("--rate", type=float, default=1000.0, help=argparse.SUPPRESS)
     parser.add_argument("--duration", type=float, default=0.0, help=argparse.SUPPRESS)
     parser.add_argument("--first", type=int, default=1, help=argparse.SUPPRESS)
+    parser.add_argument("--rt", type=int, default=0, help=argparse.SUPPRESS)
+    parser.add_argument("--cpu", type=int, default=0, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     signal.signal(signal.SIGINT, signal.default_int_handler)
     if args.role == "control":
-        _role_control(args.endpoint, args.n, args.rate)
+        _role_control(args.endpoint, args.n, args.rate, args.rt, args.cpu)
+        return 0
+    if args.role == "receiver":
+        _role_receiver(args.endpoint, args.rt, args.cpu)
         return 0
     if args.role == "floor":
-        _role_floor(int(args.endpoint), args.n, args.rate)
+        _role_floor(int(args.endpoint), args.n, args.rate, args.rt, args.cpu)
         return 0
     if args.role == "cloud":
         _role_cloud(args.endpoint, args.duration)
@@ -255,16 +315,24 @@ def main(argv: list[str]) -> int:
         return 0
     n_ctl, rate, n_flood = (3000, 500.0, 100_000) if args.quick else (20_000, 1000.0, 400_000)
     t0 = time.monotonic()
-    result = {"mode": "quick" if args.quick else "full", "load_1min": round(os.getloadavg()[0], 2)}
-    result.update(measure_floor(n_ctl, rate))
-    result.update(measure_latency(n_ctl, rate))
+    rt = args.sched != "ordinary" and _rt_permitted()
+    result = {"mode": "quick" if args.quick else "full", "load_1min": round(os.getloadavg()[0], 2),
+              "sched": "rt" if rt else "ordinary"}
+    if rt and args.sched == "both":
+        result.update({f"ordinary_{k}": v for k, v in measure_control(n_ctl, rate, False).items()
+                       if k.startswith(("latency", "floor", "control_drops"))})
+    result.update(measure_control(n_ctl, rate, rt))
     result.update(measure_recorder(n_flood))
+    result["load_1min_end"] = round(os.getloadavg()[0], 2)
     result["wall_s"] = round(time.monotonic() - t0, 1)
     if not args.json:
-        print(f"control latency median {result['latency_us_median']:.0f} us, p99 {result['latency_us_p99']:.0f} us "
-              f"over {n_ctl} msgs at {rate:.0f} Hz with 5 Hz clouds (bare TCP floor: median "
-              f"{result['floor_us_median']:.0f} us, p99 {result['floor_us_p99']:.0f} us; load {result['load_1min']}); "
-              f"recorder {result['recorder_msgs_per_s']:.0f} msg/s")
+        print(f"control latency ({result['sched']} scheduling) median {result['latency_us_median']:.0f} us, "
+              f"p99 {result['latency_us_p99']:.0f} us over {n_ctl} msgs at {rate:.0f} Hz with 5 Hz clouds "
+              f"(bare TCP floor: median {result['floor_us_median']:.0f} us, p99 {result['floor_us_p99']:.0f} us; "
+              f"load {result['load_1min']}); recorder {result['recorder_msgs_per_s']:.0f} msg/s")
+        if "ordinary_latency_us_p99" in result:
+            print(f"ordinary scheduling: median {result['ordinary_latency_us_median']:.0f} us, p99 "
+                  f"{result['ordinary_latency_us_p99']:.0f} us (floor p99 {result['ordinary_floor_us_p99']:.0f} us)")
     print(json.dumps(result))
     return 0
 

@@ -1,5 +1,6 @@
 """Two real OS processes over loopback Zenoh: delivery, sequence accounting, rejection of bad payloads."""
 
+import json
 import os
 import subprocess
 import sys
@@ -154,3 +155,58 @@ def test_zenoh_runtimes_hand_acceptor_and_network_tasks_to_the_receive_runtime()
     finally:
         b.close()
         a.close()
+
+
+def _rt_allowed() -> bool:
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+    except (OSError, AttributeError):
+        return False
+    os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    return True
+
+
+RT_CHILD = textwrap.dedent(
+    """
+    import json, os, sys, time
+    from interfaces.bus import BusConfig, free_local_endpoint, open_bus
+    from interfaces import msgs
+    cpu = max(os.sched_getaffinity(0))
+    before = (os.sched_getscheduler(0), os.sched_getaffinity(0))
+    ep = free_local_endpoint()
+    a = open_bus(BusConfig(listen=[ep], rt_priority=7, rt_cpus=[cpu]), "ground")
+    got = []
+    a.subscribe("flight/tick_ack", lambda m: got.append((os.sched_getscheduler(0), os.sched_getparam(0).sched_priority,
+                                                         sorted(os.sched_getaffinity(0)))))
+    b = open_bus(BusConfig(connect=[ep]), "flight")
+    assert b.wait_for_peer("ground", 10.0)
+    time.sleep(0.3)
+    b.publisher("flight/tick_ack").put(msgs.TickAck(tick=1))
+    deadline = time.monotonic() + 10
+    while not got and time.monotonic() < deadline:
+        time.sleep(0.02)
+    after = (os.sched_getscheduler(0), os.sched_getaffinity(0))
+    b.close(); a.close()
+    print(json.dumps({"cb": got, "caller_kept": before == after, "cpu": cpu, "fifo": os.SCHED_FIFO}))
+    """
+)
+
+
+@pytest.mark.skipif(not _rt_allowed(), reason="SCHED_FIFO not permitted here (needs CAP_SYS_NICE)")
+def test_rt_priority_schedules_zenohs_threads_and_leaves_the_caller_alone():
+    """bus.rt_priority / rt_cpus reach the thread that runs a control callback; the opener keeps its own."""
+    out = subprocess.run([sys.executable, "-c", RT_CHILD], capture_output=True, text=True, timeout=60,
+                         cwd=Path(__file__).resolve().parents[2])
+    assert out.returncode == 0, out.stderr
+    res = json.loads(out.stdout.strip().splitlines()[-1])
+    assert res["cb"] == [[res["fifo"], 7, [res["cpu"]]]]
+    assert res["caller_kept"]
+
+
+def test_rt_priority_out_of_range_is_a_config_error():
+    from interfaces.config import ConfigError, build
+
+    with pytest.raises(ConfigError, match="rt_priority"):
+        build(BusConfig, {"rt_priority": 100}, "bus")
+    with pytest.raises(ConfigError, match="rt_cpus"):
+        build(BusConfig, {"rt_cpus": [10_000]}, "bus")
