@@ -24,11 +24,11 @@ flight:
     # (1 cm / 0.01 rad); SLAM's Chaser estimate is ~2 cm (bench slam), so it is the Target
     # that SLAM estimates here. nav_source: slam feeds SLAM's Chaser poses instead.
     nav_source: localization
-    # Built by `rdv ground lut build` (8 random tumbles x 12 delays). Its rows are far from the case
-    # study's state at every start delay (nearest 1.07-1.70 rad in the LUT's distance, the warm-start
-    # threshold is 0.5; measured), so the plan is a declared cold start: a denser table is needed.
+    # Built by `rdv ground lut build --config scenarios/lut_case_study.yaml` (200 random tumbles x 12
+    # delays, the case-study placement). A plan starts from a row only when the Target state at a
+    # candidate start is close to the row's; otherwise the plan is a declared cold start.
     lut_path: assets/case_study_lut.npz
-    lut_sha256: cbcf586ac8d4173e83a38eb05751c0263a0f36ebe0dfd27c4d23a6fc6e3c2a24
+    lut_sha256: 6aa6a1fb514af6373d55b7f5afbe8971be919c95e92546eb04d3d049bec8023a
     plan_lead_s: 75.0      # [s] plan response on the loaded MLP + the ground bound
     # SLAM's Target pose refined against the known geometry at each keyframe (SLAM alone: 5-9 cm
     # CoM and ~10 deg attitude error against truth, which no 5 cm mating tolerance survives).
