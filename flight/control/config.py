@@ -26,7 +26,8 @@ class TubeConfig:
     # State box X: off by default. The paper's section 4.3 example tightens only U; with its
     # w_max the tube's velocity extent (~0.28 m/s) exceeds Astrobee's 0.1 m/s limit.
     state_constraints: bool = False
-    p_max_W_m: tuple[float, float, float] = field(default=(0.7, 1.4, 1.7), metadata=pos("m"))
+    # Chaser centre about the JEM centre: the walls (2.8 x 3.4 x 1.4 m) less the 0.2 m sphere.
+    p_max_W_m: tuple[float, float, float] = field(default=(1.2, 1.5, 0.5), metadata=pos("m"))
     v_max_mps: tuple[float, float, float] = field(default=(0.1, 0.1, 0.1), metadata=pos("m/s"))
     # Rakovic et al. 2005: Z = (1 - alpha)^-1 F_s with alpha <= eps_rel / (1 + eps_rel), so Z lies
     # within eps_rel times F_s's coordinate extent of the minimal RPI set in every coordinate.
