@@ -77,6 +77,12 @@ class BusConfig:
     # them), set when the process's first session opens: they inherit it, the caller keeps its own.
     rt_priority: int = field(default=0, metadata=within(0, 99))  # SCHED_FIFO priority; 0 = ordinary
     rt_cpus: list[int] = field(default_factory=list)             # CPUs they may run on; [] = unchanged
+    # Zenoh link buffers (0 = Zenoh's defaults: 64 kB batches, a receive pool of one batch). Each
+    # received batch stays allocated while any of its samples is queued, and a batch the pool
+    # cannot supply is allocated and zeroed whole: a 36-byte express message then costs 64 kB of
+    # memset. The recorder, which queues samples, takes small batches and a deep pool (docs/bus.md).
+    batch_bytes: int = field(default=0, metadata=within(0, 65535, "B"))  # links negotiate the smaller side's
+    rx_pool_bytes: int = field(default=0, metadata=within(0, 1 << 30, "B"))  # receive buffers per link
 
     @property
     def authenticated(self) -> bool:
@@ -136,6 +142,10 @@ def zenoh_config(cfg: BusConfig) -> zenoh.Config:
     # lets peers that only know a common neighbour connect to each other directly.
     conf.insert_json5("listen/endpoints", json.dumps(list(cfg.listen) or ["tcp/127.0.0.1:0"]))
     conf.insert_json5("connect/endpoints", json.dumps(list(cfg.connect)))
+    if cfg.batch_bytes:
+        conf.insert_json5("transport/link/tx/batch_size", json.dumps(cfg.batch_bytes))
+    if cfg.rx_pool_bytes:
+        conf.insert_json5("transport/link/rx/buffer_size", json.dumps(cfg.rx_pool_bytes))
     if cfg.user:
         cfg.validate()
         password = Path(cfg.password_file).read_text().strip()

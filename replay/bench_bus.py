@@ -88,7 +88,7 @@ def _role_floor(port: int, n: int, rate_hz: float, rt: int, cpu: int) -> None:
 def measure_floor(n: int, rate_hz: float, rt: bool = False) -> dict:
     """One-way latency of the same paced exchange between two processes over bare loopback TCP."""
     cpu = _rt_cpu()
-    with socket.socket() as srv, thread_scheduling(RT_RECEIVER if rt else 0, [cpu] if rt else None):
+    with socket.socket() as srv:
         srv.bind(("127.0.0.1", 0))
         srv.listen(1)
         proc = _spawn("--role", "floor", "--endpoint", str(srv.getsockname()[1]), "--n", str(n),
@@ -97,7 +97,7 @@ def measure_floor(n: int, rate_hz: float, rt: bool = False) -> dict:
         lat_ns = []
         try:
             conn, _ = srv.accept()
-            with conn:
+            with conn, thread_scheduling(RT_RECEIVER if rt else 0, [cpu] if rt else None):
                 buf = b""
                 while len(lat_ns) < n:
                     chunk = conn.recv(4096)

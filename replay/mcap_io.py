@@ -10,11 +10,14 @@ from __future__ import annotations
 
 import json
 import struct
+import sys
+from array import array
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
 
+from mcap.opcode import Opcode
 from mcap.reader import make_reader
 from mcap.records import Channel, Chunk, MessageIndex, Metadata, Schema
 from mcap.records import Message as McapMessage
@@ -52,41 +55,106 @@ _MESSAGE_RECORD = struct.Struct("<BQHIQQ")  # opcode, record length, channel, se
 _OPCODE_MESSAGE = 0x05
 
 
-class _OnePackWriter(Writer):
-    """The mcap library's Writer, with each Message record packed in one call.
+class _FlatIndex(MessageIndex):
+    """A chunk's MessageIndex kept as one flat [log_time, offset, ...] list, written in one call."""
 
-    The library writes the six fields of a Message record separately; at tens of thousands of
-    messages per second that is most of the recorder's time. The bookkeeping below mirrors
-    `Writer.add_message` and `ChunkBuilder.add_message` of mcap 1.x (pinned < 2); a test checks
-    the output is byte-identical to the library's.
+    def __init__(self, channel_id: int):
+        super().__init__(channel_id=channel_id, records=[])
+        self.flat: list[int] = []
+
+    def write(self, stream) -> None:
+        stream.start_record(Opcode.MESSAGE_INDEX)
+        stream.write2(self.channel_id)
+        stream.write4(len(self.flat) * 8)
+        packed = array("Q", self.flat)
+        if sys.byteorder != "little":
+            packed.byteswap()
+        stream.write(packed.tobytes())
+        stream.finish_record()
+
+
+class _OnePackWriter(Writer):
+    """The mcap library's Writer, with the Message records of a chunk gathered in Python lists.
+
+    The library writes the six fields of a Message record separately, updates its statistics and
+    writes each chunk's message index entry by entry; at tens of thousands of messages per second
+    that was most of the recorder's time. Here each record is packed in one call and appended to
+    a list; the list is handed to the library's chunk builder (records joined, index entries and
+    statistics added) before anything else touches the chunk: a schema or channel registered, the
+    chunk full, a flush or the finish. This mirrors `Writer` and `ChunkBuilder` of mcap 1.x
+    (pinned < 2); a test checks the output is byte-identical to the library's.
     """
 
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._pending: list[bytes] = []
+        self._pending_len = 0
+        self._pending_base = 0            # chunk offset of the first pending record
+        self._pending_index: dict[int, list[int]] = {}
+        self._pending_t_min = 0
+        self._pending_t_max = 0
+
     def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0):
-        chunk = self._Writer__chunk_builder
-        if chunk is None:
-            return super().add_message(channel_id, log_time, data, publish_time, sequence)
-        stats = self._Writer__statistics
-        if stats.message_count == 0:
-            stats.message_start_time = log_time
-        else:
-            stats.message_start_time = min(log_time, stats.message_start_time)
-        stats.message_end_time = max(log_time, stats.message_end_time)
-        stats.channel_message_counts[channel_id] += 1
-        stats.message_count += 1
-        if chunk.num_messages == 0:
-            chunk.message_start_time = log_time
-        else:
-            chunk.message_start_time = min(chunk.message_start_time, log_time)
-        chunk.message_end_time = max(chunk.message_end_time, log_time)
-        index = chunk.message_indices.get(channel_id)
-        if not index:
-            index = chunk.message_indices[channel_id] = MessageIndex(channel_id=channel_id, records=[])
-        out = chunk.record_writer
-        index.records.append((log_time, out.count))
-        chunk.num_messages += 1
-        out.write(_MESSAGE_RECORD.pack(_OPCODE_MESSAGE, 22 + len(data), channel_id, sequence, log_time, publish_time))
-        out.write(data)
-        self._Writer__maybe_finalize_chunk()
+        pending = self._pending
+        if not pending:
+            chunk = self._Writer__chunk_builder
+            if chunk is None:
+                return super().add_message(channel_id, log_time, data, publish_time, sequence)
+            self._pending_base = chunk.count
+            self._pending_t_min = self._pending_t_max = log_time
+        elif log_time < self._pending_t_min:
+            self._pending_t_min = log_time
+        elif log_time > self._pending_t_max:
+            self._pending_t_max = log_time
+        index = self._pending_index.get(channel_id)
+        if index is None:
+            index = self._pending_index[channel_id] = []
+        index.append(log_time)
+        index.append(self._pending_base + self._pending_len)
+        record = _MESSAGE_RECORD.pack(_OPCODE_MESSAGE, 22 + len(data), channel_id, sequence, log_time, publish_time)
+        pending.append(record)
+        pending.append(data)
+        self._pending_len += 31 + len(data)
+        if self._pending_base + self._pending_len > self._Writer__chunk_size:
+            self._hand_over()
+            self._Writer__maybe_finalize_chunk()
+
+    def _hand_over(self) -> None:
+        """Move the pending records into the library's chunk builder and statistics."""
+        if not self._pending:
+            return
+        chunk, stats = self._Writer__chunk_builder, self._Writer__statistics
+        t_min, t_max = self._pending_t_min, self._pending_t_max
+        n = 0
+        for channel_id, flat in self._pending_index.items():
+            index = chunk.message_indices.get(channel_id)
+            if index is None:
+                index = chunk.message_indices[channel_id] = _FlatIndex(channel_id)
+            index.flat.extend(flat)
+            stats.channel_message_counts[channel_id] += len(flat) // 2
+            n += len(flat) // 2
+        chunk.record_writer.write(b"".join(self._pending))
+        chunk.message_start_time = t_min if chunk.num_messages == 0 else min(chunk.message_start_time, t_min)
+        chunk.message_end_time = max(chunk.message_end_time, t_max)
+        chunk.num_messages += n
+        stats.message_start_time = t_min if stats.message_count == 0 else min(stats.message_start_time, t_min)
+        stats.message_end_time = max(stats.message_end_time, t_max)
+        stats.message_count += n
+        self._pending.clear()
+        self._pending_index.clear()
+        self._pending_len = 0
+
+    def register_schema(self, *args, **kwargs) -> int:
+        self._hand_over()
+        return super().register_schema(*args, **kwargs)
+
+    def register_channel(self, *args, **kwargs) -> int:
+        self._hand_over()
+        return super().register_channel(*args, **kwargs)
+
+    def _Writer__finalize_chunk(self) -> None:  # the library's private hook (flush, finish, chunk full)
+        self._hand_over()
+        Writer._Writer__finalize_chunk(self)
 
 
 class SessionWriter:
@@ -101,6 +169,8 @@ class SessionWriter:
         self._w.start(profile=PROFILE, library=f"rendezvous-pipeline {msgs.SCHEMA_DIGEST}")
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
+        self._by_key: dict[str, tuple[bytes, int]] = {}  # key -> (envelope last seen on it, channel id)
+        self._header = msgs.Header()
         self.messages = 0
         self.rejected = 0
         meta = {"schema_digest": msgs.SCHEMA_DIGEST}
@@ -120,17 +190,34 @@ class SessionWriter:
 
     def write_payload(self, key: str, payload: bytes, log_time_ns: int) -> bool:
         """Record one enveloped bus payload; False (and counted) if its envelope is refused."""
-        try:
-            spec, _maj, _min = msgs.peek(payload)
-        except msgs.DecodeError:
-            self.rejected += 1
-            return False
+        known = self._by_key.get(key)
+        if known is not None and payload.startswith(known[0]):
+            cid = known[1]
+        else:  # a new key, or an envelope that differs from the last one seen on it
+            try:
+                spec, _maj, _min = msgs.peek(payload)
+            except msgs.DecodeError:
+                self.rejected += 1
+                return False
+            cid = self._channel(key, spec)
+            self._by_key[key] = (bytes(payload[: msgs.ENVELOPE_SIZE]), cid)
         pb = payload[msgs.ENVELOPE_SIZE :]
-        h = header_of(pb)
-        self._w.add_message(self._channel(key, spec), log_time=int(log_time_ns), data=pb,
-                            publish_time=max(0, h.t_pub_ns), sequence=h.seq & 0xFFFFFFFF)
+        seq, t_pub_ns = self._header_fields(pb)
+        self._w.add_message(cid, log_time=int(log_time_ns), data=pb, publish_time=t_pub_ns, sequence=seq)
         self.messages += 1
         return True
+
+    def _header_fields(self, pb: bytes) -> tuple[int, int]:
+        """(seq mod 2^32, t_pub_ns >= 0) of a message's Header, parsed into one reused Header."""
+        h = self._header
+        if len(pb) > 2 and pb[0] == 0x0A and pb[1] < 0x80:  # field 1 of a one-byte length: every real header
+            try:
+                h.ParseFromString(memoryview(pb)[2 : 2 + pb[1]])
+            except Exception:
+                h.Clear()
+        else:
+            h = header_of(pb)
+        return h.seq & 0xFFFFFFFF, max(0, h.t_pub_ns)
 
     def write_message(self, key: str, msg, log_time_ns: int) -> None:
         self.write_payload(key, msgs.encode(msg), log_time_ns)

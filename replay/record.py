@@ -8,6 +8,7 @@ at most about that much data, and the salvage reader recovers the rest.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import threading
 import time
 from dataclasses import dataclass, field
@@ -29,6 +30,10 @@ class RecorderConfig:
     chunk_size_bytes: int = field(default=1 << 20, metadata={"range": (1024, 1 << 30)})
     compression: str = field(default="zstd", metadata={"choices": ("zstd", "lz4", "none")})
     key_expr: str = f"{PREFIX}/@v{MAJOR}/**"  # a verbatim @v chunk: wildcards never cross it
+    # The recorder's Zenoh links: samples wait in its queue holding their receive batch, so small
+    # batches from a deep pool (recycled, not allocated and zeroed per batch; docs/bus.md).
+    link_batch_bytes: int = field(default=8192, metadata={"range": (0, 65535), "units": "B"})
+    link_rx_pool_bytes: int = field(default=4 << 20, metadata={"range": (0, 1 << 30), "units": "B"})
 
 
 class Recorder:
@@ -117,7 +122,9 @@ def main(argv: list[str]) -> int:
     metadata = session_metadata_from_config(scenario.raw, scenario.common.seed, SOFTWARE_VERSION)
     metadata["scenario"] = scenario.path
     stop = stop_on_signals()
-    bus = open_bus(scenario.common.bus, "recorder")
+    bus_cfg = dataclasses.replace(scenario.common.bus, batch_bytes=cfg.link_batch_bytes,
+                                  rx_pool_bytes=cfg.link_rx_pool_bytes)
+    bus = open_bus(bus_cfg, "recorder")
     recorder = Recorder(bus, cfg, metadata)
     bus.start_heartbeat()
     print(f"rdv record: writing {cfg.out}", flush=True)

@@ -111,8 +111,14 @@ def test_one_pack_writer_output_is_byte_identical_to_the_library_writer(tmp_path
         sid = w.register_schema("s", "protobuf", b"x")
         cids = [w.register_channel(f"t{i}", "protobuf", sid) for i in range(3)]
         for i in range(2000):
-            w.add_message(cids[i % 3], log_time=10_000 - i if i % 7 == 0 else i, data=bytes([i % 256]) * (i % 50),
-                          publish_time=2 * i, sequence=i)
+            if i == 700:  # a schema and a channel first seen in the middle of a chunk
+                cids.append(w.register_channel("late", "protobuf", w.register_schema("s2", "protobuf", b"y")))
+            if i == 1000:
+                w.add_metadata("m", {"k": "v"})
+            if i % 450 == 449:
+                w.flush()  # the recorder closes a chunk every flush period
+            w.add_message(cids[i % len(cids)], log_time=10_000 - i if i % 7 == 0 else i,
+                          data=bytes([i % 256]) * (i % 50), publish_time=2 * i, sequence=i)
         w.finish()
         return buf.getvalue()
 
