@@ -76,6 +76,9 @@ class TimingConfig:
     mlp_slowdown: float = field(default=10.0, metadata=within(1e-3, 1e6, ""))
     tasks: TasksConfig = field(default_factory=TasksConfig)
     report_period_s: float = field(default=1.0, metadata=pos("s"))
+    # Lockstep, deterministic mode, `rdv flight`: the MLP's heavy tasks on a host process in parallel
+    # with the LLP loop, joined when their results take effect ("process"), or on the loop ("inline").
+    lockstep_mlp: str = field(default="process", metadata={"choices": ("process", "inline")})
 
 
 @dataclass

@@ -33,7 +33,12 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if args.start:
         cfg.coordinator.auto_start = True
-    executive = FlightExecutive(cfg, realtime=scenario.common.clock == "realtime", host_clock_s=time.perf_counter)
+    executive = FlightExecutive(cfg, realtime=scenario.common.clock == "realtime", host_clock_s=time.perf_counter,
+                                mlp_process=cfg.timing.lockstep_mlp == "process")  # fmt: skip
+    # Before the bus announces flight (the lockstep plant starts ticking then): the MLP host's start-up
+    # must not compete with the first ticks, nor outlast the plant's ack timeout.
+    if not executive.wait_ready(120.0):
+        print("rdv flight: the MLP host process did not start; its tasks fail (counted)", file=sys.stderr)
     stop = stop_on_signals()
     holder: dict = {}
     bus = open_bus(scenario.common.bus, "flight", sim_time_ns=lambda: holder["p"].t_ns if "p" in holder else 0)

@@ -69,6 +69,11 @@ class ProcessStats:
     bad_frames: int = 0
     bound_queries: int = 0
     slow_ticks: int = 0  # realtime: ticks that took longer than SLOW_TICK_S on the host (logged)
+    # [s] host time of the ticks (lockstep: the rest of the loop's wall time is waiting for the plant)
+    inputs_wall_s: float = 0.0  # waiting for the tick's sensor data, draining the inbox
+    exec_wall_s: float = 0.0  # the executive (with any wait for the MLP host's results)
+    exec_cpu_s: float = 0.0  # the same, the loop thread's CPU time
+    publish_wall_s: float = 0.0
 
 
 SLOW_TICK_S = 0.1  # [s] host time of one realtime tick beyond which the loop logs where it went
@@ -264,12 +269,15 @@ class FlightProcess:
                     break
         self.ex.close()
         self._publish_timing(self.t_ns)
-        self._publish_events([ExecEvent(self.t_ns, "info", "flight", "STOPPED", self._summary())])
+        summary = self._summary()
+        self._publish_events([ExecEvent(self.t_ns, "info", "flight", "STOPPED", summary)])
+        self.log(f"flight: stopped: {summary}")
         return 0
 
     def _step(self, tk: msgs.ClockTick) -> None:
         t = int(tk.t_ns)
         self.t_ns = t
+        wq = time.perf_counter()
         if self.lockstep:
             ib = self.inbox
             want_cam = int(tk.hazcam_seq) if self.ex.pipe is not None else 0
@@ -283,6 +291,7 @@ class FlightProcess:
             if not ok:
                 self.stats.imu_wait_timeouts += 1
         w0, c0, g0 = time.perf_counter(), time.thread_time(), _gc_collections()
+        self.stats.inputs_wall_s += w0 - wq
         self._drain_inputs()
         self._take_bound_replies()
         w1, c1 = time.perf_counter(), time.thread_time()
@@ -301,6 +310,11 @@ class FlightProcess:
         self.stats.ticks += 1
         self._publish_telemetry(res)
         w3, c3 = time.perf_counter(), time.thread_time()
+        st = self.stats
+        st.inputs_wall_s += w1 - w0
+        st.exec_wall_s += w2 - w1
+        st.exec_cpu_s += c2 - c1
+        st.publish_wall_s += w3 - w2
         if not self.lockstep and w3 - w0 > SLOW_TICK_S:
             # Where a slow realtime tick went (wall/CPU of this thread: CPU well below wall is time
             # the thread waited: for the GIL or for a core).
@@ -609,6 +623,8 @@ class FlightProcess:
             f"{s.imu_wait_timeouts}, dropped {s.ticks_dropped}, errors {s.loop_errors}, "
             f"max LLP control-output age {self.ex.max_ctl_age_ns / 1e6:.0f} ms, slow ticks {s.slow_ticks}"
             + (f", MLP host results late/offloaded {late}" if late else "")
+            + f"; loop host time: inputs {s.inputs_wall_s:.1f} s, executive {s.exec_wall_s:.1f} s "
+            f"({s.exec_cpu_s:.1f} s CPU), publish {s.publish_wall_s:.1f} s"
         )
 
 

@@ -18,8 +18,11 @@ Tasks (config `timing.tasks`):
 
 Realtime (`realtime=True`): the MLP's heavy tasks (slam and planner with the pipeline) return an
 `Offload` and compute on one MLP host process (built from the same config), so they do not
-block the LLP loop (on Astrobee the MLP is another processor); in lockstep everything runs on
-the loop's thread as before.
+block the LLP loop (on Astrobee the MLP is another processor). Lockstep with `mlp_process` (and
+deterministic timing): the same host process computes them while the loop ticks the LLP, and the
+scheduler waits for a result at the tick it takes effect (`join_at_effect`), so a run is the same
+whatever the host's speed, on two host cores instead of one; otherwise everything runs on the
+loop's thread.
 
 With `pipeline.enabled` (flight/pipeline/mission.py) the phases are real: CHARACTERIZE ends on
 SLAM's principal axes, PLAN on the planner's result, BOUND on the ground reply (handed in by the
@@ -128,9 +131,10 @@ class FlightExecutive:
 
     def __init__(self, cfg: FlightConfig | None = None, realtime: bool = False,
                  cpu_clock_ns: Callable[[], int] | None = None,
-                 host_clock_s: Callable[[], float] | None = None):  # fmt: skip
+                 host_clock_s: Callable[[], float] | None = None, mlp_process: bool = False):  # fmt: skip
         self.cfg = cfg = cfg or FlightConfig()
         self.realtime = realtime
+        self.mlp_process = mlp_process
         self._host_clock_s = host_clock_s
         self.nav = NavPlaceholder(cfg.nav)
         self.tracker = PdTracker(cfg.station_keeping)
@@ -201,20 +205,33 @@ class FlightExecutive:
         ]
         kw = {} if cpu_clock_ns is None else {"cpu_clock_ns": cpu_clock_ns}
         self.mlp_host = None
-        if self.realtime and self.cfg.pipeline.enabled:
+        self._host_ready = None
+        lockstep_join = (not self.realtime and self.mlp_process and self.cfg.pipeline.enabled
+                         and tc.mode == "deterministic")  # fmt: skip
+        if (self.realtime or lockstep_join) and self.cfg.pipeline.enabled:
             # A process of its own: a host thread would share the GIL with the LLP loop, and one
             # long call inside SLAM or the planner holds it (the loop stalled in realtime).
             from flight.pipeline.mission import MlpCompute
 
+            # Niced below the loop: it must not take the LLP's core (realtime), nor, in lockstep, delay
+            # the plant's and flight's wall-clock heartbeats (a 0.44 s gap tripped plant_lost at load 10).
             self.mlp_host = ProcessHost(MlpCompute, (self.cfg, self._host_clock_s), name="flight-mlp-host", nice=5)
+            if lockstep_join:
+                self._host_ready = self.mlp_host.start()  # its imports overlap the flight process's start-up
         elif self.realtime:
             self.mlp_host = HostWorker("mlp-host")
         if self.mlp_host is not None:
-            kw.update(workers={MLP: self.mlp_host}, wait_for_workers=False)
+            kw.update(workers={MLP: self.mlp_host}, wait_for_workers=False, join_at_effect=lockstep_join)
         self.sched = Scheduler(tasks, mode=tc.mode, llp_slowdown=tc.llp_slowdown, mlp_slowdown=tc.mlp_slowdown, **kw)
 
+    def wait_ready(self, timeout_s: float) -> bool:
+        """Lockstep with an MLP host process: wait until it has built its state (False: not within
+        the timeout, or failed), so that its start-up does not compete with the first ticks."""
+        job = self._host_ready
+        return job is None or (job.wait(timeout_s) and job.ok)
+
     def close(self) -> None:
-        """End the MLP host thread (realtime), after the computation it is running."""
+        """End the MLP host (thread or process), after the computation it is running."""
         if self.mlp_host is not None:
             self.mlp_host.close(timeout_s=1.0)
 

@@ -45,6 +45,14 @@ completion), where `apply` runs; a host completion later than the charged finish
 time) is known only at the host completion: until then the job occupies its emulated
 processor, and then it finishes at its charged time or at once if that has passed.
 
+Lockstep offload (`join_at_effect`, deterministic mode only): the computation is submitted at
+release as in realtime, so the MLP host computes while the loop goes on ticking the LLP, but a
+job whose charged finish has come is *waited for* (blocking) instead of running late: `apply`
+runs at its effect tick, which the fixed charge fixes at release. The host computes on the
+release's inputs, FIFO, so the outputs and their times are the same whatever the host's speed
+(a cancelled job is joined at its cancellation). Against the inline run only the time of
+`apply`'s side effects moves, from release to effect (as in realtime).
+
 Host garbage-collection time inside a run is an artefact of running the flight code in
 Python; it is measured with the collector's callbacks, excluded from the charge and reported
 per task (`gc_excluded_ms`).
@@ -151,9 +159,11 @@ class HostWorker:
             job._run(time.thread_time_ns, self._gc)
 
 
-def _call(state: Any, why: str, method: str, args: tuple) -> Any:
+def _call(state: Any, why: str, method: str | None, args: tuple) -> Any:
     if state is None:
         raise RuntimeError(f"MLP host state not built: {why}")
+    if method is None:  # `ProcessHost.start`'s readiness check
+        return True
     return getattr(state, method)(*args)
 
 
@@ -224,6 +234,11 @@ class ProcessHost:
         # host may still be starting): a thread sends, so `submit` never blocks the loop.
         self._sender = threading.Thread(target=self._send, name=f"{name}-sender", daemon=True)
         self._sender.start()
+
+    def start(self) -> HostJob:
+        """Start the process now (not at the first `submit`); the job completes once its state is
+        built (`ok` False, with the reason, if building failed)."""
+        return self.submit(Offload(lambda: True, remote=(None, ())))
 
     def submit(self, off: Offload) -> HostJob:
         if self._proc is None:
@@ -452,9 +467,12 @@ class Scheduler:
     Inputs: `tick(t_ns)` once per LLP tick (t_ns a multiple of the tick, ascending),
     `request(name, t_ns)` to release an on-demand task. `workers` ({processor: HostWorker}):
     where tasks returning an `Offload` compute; `wait_for_workers` False (realtime): their
-    results are not waited for (see the module docstring), True: joined at release. Outputs: `output(name)` (the last
-    output that has taken effect), `report(t_ns)`, `drain_events()`, and the optional `sink`
-    callback `sink(name, output, t_effect_ns, t_sample_ns)` called when an output takes effect.
+    results are not waited for (see the module docstring), True: joined at release;
+    `join_at_effect` (with False, deterministic mode): joined at the tick they take effect, waiting
+    at most `join_timeout_s` of host time (after that, for the rest of the run, as in realtime).
+    Outputs: `output(name)` (the last output that has taken effect), `report(t_ns)`, `drain_events()`,
+    and the optional `sink` callback `sink(name, output, t_effect_ns, t_sample_ns)` called when an
+    output takes effect.
     State: per-processor job queues and per-task statistics. Reads no clock except the thread
     CPU time around task runs in measured mode (`cpu_clock_ns`, injectable for tests).
     """
@@ -471,9 +489,14 @@ class Scheduler:
         exclude_gc: bool = True,
         workers: dict[str, Any] | None = None,
         wait_for_workers: bool = True,
+        join_at_effect: bool = False,
+        join_timeout_s: float = 600.0,
     ):
         if mode not in MODES:
             raise ValueError(f"timing mode {mode!r} not one of {MODES}")
+        if join_at_effect and (wait_for_workers or mode != "deterministic"):
+            # measured: the charge, so the effect time, is known only once the host has computed
+            raise ValueError("join_at_effect needs wait_for_workers=False and deterministic mode")
         if llp_slowdown <= 0 or mlp_slowdown <= 0:
             raise ValueError("slowdown factors must be positive")
         self.mode = mode
@@ -493,6 +516,8 @@ class Scheduler:
         # Host workers per processor (`HostWorker` or a fake with `submit(fn) -> HostJob`-like).
         self._workers: dict[str, Any] = dict(workers or {})
         self._async = bool(self._workers) and not wait_for_workers
+        self._join = self._async and join_at_effect
+        self._join_timeout_s = float(join_timeout_s)
         self._offloaded: list[_Job] = []  # jobs whose host computation is not collected yet
         names = set()
         for spec in tasks:
@@ -551,7 +576,8 @@ class Scheduler:
             self._t0_ns = t_ns
             for p in self._procs.values():
                 p.time_ns = t_ns
-        self._collect(t_ns)
+        if not self._join:  # joined jobs are collected when they take effect (`_deliver`)
+            self._collect(t_ns)
         for p in self._procs.values():
             self._execute(p, t_ns)
         self._deliver(t_ns)
@@ -716,34 +742,45 @@ class Scheduler:
 
     def _collect(self, t_ns: int) -> None:
         """Host computations completed since the last tick: their charge (measured mode), errors."""
-        keep = []
-        for job in self._offloaded:
-            hj = job.host
-            if not hj.done():
-                keep.append(job)
-                continue
-            job.done_wall = True
-            ts = job.task
-            if hj.gc_ns:
-                ts.stats.gc_excluded_ms += hj.gc_ns / 1e6
-            if not job.accounted:
-                job.accounted = True
-                proc = self._procs[ts.spec.processor]
-                job.charged_ns += int(round((job.prep_cpu_ns + hj.cpu_ns) * proc.slowdown))
-                run_ns, kept = self._account(ts, t_ns, job.charged_ns, job.degraded)
-                job.has_output = job.has_output and kept
-                if job.executed_ns > run_ns:  # it held the processor past its charge while unknown
-                    proc.busy_ns -= job.executed_ns - run_ns
-                job.remaining_ns = max(0, run_ns - job.executed_ns)
-            if not hj.ok:
-                ts.stats.exceptions += 1
-                job.has_output = False
-                self._event(t_ns, ts.spec.name, "exception", hj.error)
-                if ts.spec.policy == "degrade" and ts.spec.degraded_fn is not None:
-                    ts.degrade_left = max(ts.degrade_left, ts.spec.degrade_cycles)
-            if job.cancelled and hj.ok:
-                self._apply(job, t_ns)  # its side effects happen; its output is dropped
-        self._offloaded = keep
+        done = [job for job in self._offloaded if job.host.done()]
+        for job in done:
+            self._collect_job(job, t_ns)
+
+    def _join_job(self, job: _Job, t_ns: int) -> None:
+        """`join_at_effect`: wait for the job's host computation, then collect it. A host that has
+        not answered within the timeout turns the scheduler to realtime behaviour for the run."""
+        if job.host.wait(self._join_timeout_s):
+            self._collect_job(job, t_ns)
+        else:
+            self._join = False
+            why = f"no host result within {self._join_timeout_s:.0f} s: results no longer waited for"
+            self._event(t_ns, job.task.spec.name, "host_timeout", why)
+
+    def _collect_job(self, job: _Job, t_ns: int) -> None:
+        """A completed host computation: its charge (measured mode), its error, a cancelled job's apply."""
+        self._offloaded.remove(job)
+        hj = job.host
+        job.done_wall = True
+        ts = job.task
+        if hj.gc_ns:
+            ts.stats.gc_excluded_ms += hj.gc_ns / 1e6
+        if not job.accounted:
+            job.accounted = True
+            proc = self._procs[ts.spec.processor]
+            job.charged_ns += int(round((job.prep_cpu_ns + hj.cpu_ns) * proc.slowdown))
+            run_ns, kept = self._account(ts, t_ns, job.charged_ns, job.degraded)
+            job.has_output = job.has_output and kept
+            if job.executed_ns > run_ns:  # it held the processor past its charge while unknown
+                proc.busy_ns -= job.executed_ns - run_ns
+            job.remaining_ns = max(0, run_ns - job.executed_ns)
+        if not hj.ok:
+            ts.stats.exceptions += 1
+            job.has_output = False
+            self._event(t_ns, ts.spec.name, "exception", hj.error)
+            if ts.spec.policy == "degrade" and ts.spec.degraded_fn is not None:
+                ts.degrade_left = max(ts.degrade_left, ts.spec.degrade_cycles)
+        if job.cancelled and hj.ok:
+            self._apply(job, t_ns)  # its side effects happen; its output is dropped
 
     def _apply(self, job: _Job, t_ns: int) -> None:
         """The main-thread part of an offloaded run (its output, events, shared state)."""
@@ -807,6 +844,8 @@ class Scheduler:
         job.task.stats.cancelled += 1
         job.task.current = None
         self._event(t_ns, job.task.spec.name, "cancelled", f"{why}; late output dropped, holding last")
+        if self._join and job in self._offloaded:
+            self._join_job(job, t_ns)  # its side effects at a time the host's speed does not move
 
     def _execute(self, proc: _Processor, until_ns: int) -> None:
         """Run queued jobs on the emulated processor (preemptive fixed priority) up to `until_ns`.
@@ -847,6 +886,9 @@ class Scheduler:
         self._pending.append(job)
 
     def _deliver(self, t_ns: int) -> None:
+        if self._join:
+            for job in [j for j in self._pending if j.effect_ns <= t_ns and not j.done_wall]:
+                self._join_job(job, t_ns)
         keep = []
         for job in self._pending:
             if job.effect_ns > t_ns or not job.done_wall:

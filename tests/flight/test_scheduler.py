@@ -536,3 +536,133 @@ def test_process_host_keeps_its_state_in_another_process_and_runs_in_order():
         assert again.wait(30.0) and again.value == 4
     finally:
         h.close()
+
+
+def _sleepy_offload_task(log: list, sleep_s, cost_ms: float = 10.0, **kw):
+    """`_offload_task` whose computation takes `sleep_s(t)` of host wall time (a slow MLP host)."""
+    import time
+
+    spec = _offload_task(log, cost_ms=cost_ms, **kw)
+    inner = spec.fn
+
+    def fn(t):
+        off = inner(t)
+        c = off.compute
+        return Offload(lambda: time.sleep(sleep_s(t)) or c(), off.apply)
+
+    spec.fn = fn
+    return spec
+
+
+def _joined(spec, ctl=None, **kw):
+    tasks = [spec] + ([_ctl_task(ctl)] if ctl is not None else [])
+    w = HostWorker("test-host")
+    seen = []
+    s = Scheduler(tasks, mode="deterministic", workers={MLP: w}, wait_for_workers=False, join_at_effect=True,
+                  sink=lambda n, o, te, ts: seen.append((n, o, te, ts)), **kw)  # fmt: skip
+    return s, w, seen
+
+
+def test_lockstep_join_waits_at_the_effect_tick_for_a_host_slower_than_the_charge():
+    import time
+
+    log, ctl = [], []
+    s, w, seen = _joined(_sleepy_offload_task(log, lambda t: 0.3), ctl)  # 100 ms charged: effect tick 112 ms
+    try:
+        w0 = time.perf_counter()
+        run(s, 7)  # the LLP goes on ticking while the host computes
+        assert time.perf_counter() - w0 < 0.25 and ctl == [k * T for k in range(7)] and s.output("slam") is None
+        s.tick(7 * T)  # the charged finish: waits for the host, then takes effect at this tick
+        assert time.perf_counter() - w0 >= 0.3
+    finally:
+        w.close()
+    assert s.output("slam") == 0 and s.output_time("slam") == 7 * T and log == [("release", 0), ("apply", 0)]
+    rep = s.report().by_name()["slam"]
+    assert rep.offloaded == 1 and rep.host_late == 0 and ("slam", 0, 7 * T, 0) in seen
+
+
+def test_lockstep_join_gives_the_outputs_and_times_of_the_inline_run_whatever_the_host_speed():
+    import random
+
+    def inline():
+        log, seen = [], []
+        s = Scheduler([_offload_task(log), _ctl_task([])], mode="deterministic",
+                      sink=lambda n, o, te, ts: seen.append((n, o, te, ts)))  # fmt: skip
+        run(s, 200)
+        return seen, [x for x in log if x[0] == "apply"]
+
+    def joined(delays):
+        log = []
+        s, w, seen = _joined(_sleepy_offload_task(log, lambda t: delays.pop()), [])
+        try:
+            run(s, 200)
+        finally:
+            w.close()
+        return seen, [x for x in log if x[0] == "apply"]
+
+    rng = random.Random(3)
+    ref = inline()
+    assert len([x for x in ref[0] if x[0] == "slam"]) == 4
+    assert joined([0.0] * 4) == ref
+    assert joined([rng.uniform(0.0, 0.15) for _ in range(4)]) == ref  # sometimes later than the 7-tick charge
+
+
+def test_lockstep_join_host_exception_is_counted_at_the_effect_tick():
+    log = []
+    s, w, _ = _joined(_sleepy_offload_task(log, lambda t: 0.05, fail=True))
+    try:
+        run(s, 7)
+        assert s.report().by_name()["slam"].exceptions == 0  # not known before its effect tick
+        s.tick(7 * T)
+    finally:
+        w.close()
+    rep = s.report().by_name()["slam"]
+    assert rep.exceptions == 1 and s.output("slam") is None and ("apply", 0) not in log
+    ev = s.drain_events()
+    assert [(e.t_ns, e.kind) for e in ev] == [(7 * T, "exception")] and "bad keyframe" in ev[0].detail
+
+
+def test_lockstep_join_cancelled_job_applies_its_side_effects_at_its_cancellation():
+    log = []
+    spec = _sleepy_offload_task(log, lambda t: 0.05, cost_ms=32.0, period_ns=10 * T, policy="hold_last",
+                                budget_ns=400 * MS)  # fmt: skip
+    s, w, _ = _joined(spec)
+    try:
+        run(s, 10)
+        assert ("apply", 0) not in log
+        s.tick(10 * T)  # still running at its next release: cancelled, joined, side effects now
+        assert ("apply", 0) in log and s.output("slam") is None
+    finally:
+        w.close()
+    assert s.report().by_name()["slam"].cancelled == 1
+
+
+def test_lockstep_join_of_a_host_that_never_answers_times_out_once_and_goes_on_as_realtime():
+    log = []
+    wk = FakeWorker()
+    s = Scheduler([_offload_task(log)], mode="deterministic", workers={MLP: wk}, wait_for_workers=False,
+                  join_at_effect=True, join_timeout_s=0.01)  # fmt: skip
+    run(s, 10)
+    assert [e.kind for e in s.drain_events()] == ["host_timeout"] and s.output("slam") is None
+    wk.complete()
+    s.tick(10 * T)
+    assert s.output("slam") == 0 and s.output_time("slam") == 10 * T and s.report().by_name()["slam"].host_late == 1
+
+
+def test_lockstep_join_needs_deterministic_timing_and_unjoined_workers():
+    with pytest.raises(ValueError, match="join_at_effect"):
+        Scheduler([_offload_task([])], mode="measured", workers={MLP: FakeWorker()}, wait_for_workers=False,
+                  join_at_effect=True)  # fmt: skip
+    with pytest.raises(ValueError, match="join_at_effect"):
+        Scheduler([_offload_task([])], mode="deterministic", workers={MLP: FakeWorker()}, join_at_effect=True)
+
+
+def test_process_host_start_reports_its_state_built():
+    from flight.executive.scheduler import ProcessHost
+
+    h = ProcessHost(list, (), name="test-host")
+    try:
+        ready = h.start()
+        assert ready.wait(30.0) and ready.ok and ready.value is True
+    finally:
+        h.close()
