@@ -8,7 +8,12 @@ campaign:
   workers: null                  # LocalCluster workers; null: cores // 2 (a case keeps ~2 cores busy)
   case_timeout_s: 3600.0         # [s] wall-clock limit of one case (rdv run --timeout-s)
   processes: [recorder, ground, flight, plant]
-  overrides: []                  # scenario --set applied to every case
+  # Scenario --set applied to every case. Cases run several to a machine, in lockstep: there a
+  # stalled plant stops sim time and does no harm, but at load 11-14 on 2 cores a live plant went
+  # unscheduled for 0.41-0.42 s and flight's wall-clock plant_lost check (0.4 s, sized for
+  # detecting a frozen plant, issue 9 scenario 2) put two cases in SAFE_HOLD (measured
+  # 2026-12-14). A dead plant is still caught, 2 s after its last message.
+  overrides: [flight.safety.heartbeat_wall_timeout_s=2.0]
   keep_sessions: all             # all | failed (delete session.mcap of passed cases)
   tumble:                        # Target w_T0 (in T)
     axis: sphere                 # sphere: uniform direction | cone: within cone_half_angle_deg of axis_T | fixed
