@@ -186,6 +186,7 @@ class EstimationTask:
             return []
         best = 2 if self.flip == 0 else 0
         old, self.flip = self.flip, best
+        self._last_fit = None  # a correction of the other labelling (neither a start nor a fallback)
         return [f"principal-axis signs by the Target geometry: variant {old} -> {best} "
                 f"(median surface distance [m] {np.round(scores, 4).tolist()})"]  # fmt: skip
 
@@ -199,7 +200,13 @@ class EstimationTask:
             return est, []
         F = self.R_TP @ AXIS_FLIPS[self.flip] @ self.R_TP.T
         p = (np.vstack(self._fit_pts_G) @ self._fit_R_GT) @ F  # points in the chosen T
-        fit = refine_to_geometry(self.geom, p)
+        # From the last accepted correction first: SLAM's T drifts from the body as the principal
+        # axes are re-fitted (for a near-symmetric tumble by 20-40 deg, measured), step by step.
+        fit = None
+        if self._last_fit is not None:
+            fit = refine_to_geometry(self.geom, p, R0=self._last_fit[0], t0=self._last_fit[1])
+        if fit is None:
+            fit = refine_to_geometry(self.geom, p)
         events = []
         if fit is None:
             if self._last_fit is None:
@@ -352,15 +359,21 @@ class EstimationTask:
 
 
 def refine_to_geometry(geom: TargetGeometry, p_T: np.ndarray, iters: int = 10, trim_m: tuple = (0.15, 0.05, 0.03),
-                       max_angle_deg: float = 20.0, max_shift_m: float = 0.15, min_inliers: float = 0.5):  # fmt: skip
+                       max_angle_deg: float = 20.0, max_shift_m: float = 0.15, min_inliers: float = 0.5,
+                       R0: np.ndarray | None = None, t0: np.ndarray | None = None,
+                       max_total_deg: float = 60.0):  # fmt: skip
     """Rigid (R, t) with R p + t on the geometry's surface (Gauss-Newton, trimmed); None if poor.
 
-    Returns (R, t, cov_theta (3, 3) [rad^2], rms [m])."""
+    Starts from (R0, t0) (default: none); poor = the rotation moved more than `max_angle_deg`
+    from the start, or the whole rotation exceeds `max_total_deg`, or |t| > `max_shift_m`, or
+    fewer than `min_inliers` of the points fit. Returns (R, t, cov_theta (3, 3) [rad^2], rms [m])."""
     n = len(p_T)
     if n < 50:
         return None
     eye = np.broadcast_to(np.eye(3), (n, 3, 3))
-    R, t = np.eye(3), np.zeros(3)
+    R = np.eye(3) if R0 is None else np.array(R0, float)
+    t = np.zeros(3) if t0 is None else np.array(t0, float)
+    R_start = R.copy()
     cov, rms, frac = np.eye(3), np.inf, 0.0
     for it in range(iters):
         q = p_T @ R.T + t
@@ -381,7 +394,8 @@ def refine_to_geometry(geom: TargetGeometry, p_T: np.ndarray, iters: int = 10, t
         t = Rotation.from_rotvec(dx[:3]).as_matrix() @ t + dx[3:]
         rms = float(np.sqrt(np.mean(r[m] ** 2)))
         cov = rms**2 * np.linalg.inv(H)[:3, :3]
-    ang = np.degrees(np.linalg.norm(Rotation.from_matrix(R).as_rotvec()))
-    if ang > max_angle_deg or np.linalg.norm(t) > max_shift_m or frac < min_inliers:
+    step = np.degrees(np.linalg.norm(Rotation.from_matrix(R @ R_start.T).as_rotvec()))
+    total = np.degrees(np.linalg.norm(Rotation.from_matrix(R).as_rotvec()))
+    if step > max_angle_deg or total > max_total_deg or np.linalg.norm(t) > max_shift_m or frac < min_inliers:
         return None
     return R, t, cov, rms

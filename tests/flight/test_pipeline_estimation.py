@@ -86,6 +86,21 @@ def test_model_refinement_recovers_a_pose_error():
     assert rms < 0.01 and np.all(np.sqrt(np.diag(cov)) < np.radians(0.5))
 
 
+def test_model_refinement_follows_a_large_error_from_the_last_correction():
+    """A 32 deg frame error (a near-symmetric tumble's axes about T x) is beyond one refinement's
+    20 deg step from scratch, and recovered when started from the last correction (24 deg)."""
+    task = _task()
+    p = _surface_points(task, seed=3)
+    p = p + np.random.default_rng(6).normal(0, 0.005, p.shape)  # [m] range noise
+    R_err = Rotation.from_rotvec(np.radians([32.0, 0.0, 0.0])).as_matrix()
+    p_err = p @ R_err.T
+    assert refine_to_geometry(task.geom, p_err) is None
+    R0 = Rotation.from_rotvec(np.radians([-24.0, 0.0, 0.0])).as_matrix()
+    R_c, t_c, cov, rms = refine_to_geometry(task.geom, p_err, R0=R0, t0=np.zeros(3))
+    assert np.degrees(np.linalg.norm(Rotation.from_matrix(R_c @ R_err).as_rotvec())) < 0.5
+    assert np.linalg.norm(t_c) < 0.01 and rms < 0.01
+
+
 def test_model_refinement_refuses_points_that_are_not_the_target():
     task = _task()
     rng = np.random.default_rng(5)
