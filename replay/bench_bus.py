@@ -68,7 +68,9 @@ def _bus_sched(rt: int, cpu: int) -> dict:
 def _role_control(ep: str, n: int, rate_hz: float, rt: int, cpu: int) -> None:
     bus = open_bus(BusConfig(connect=[ep], **_bus_sched(rt, cpu)), "flight")
     pub = bus.publisher("flight/tick_ack")
-    time.sleep(1.0)  # let the route establish before the first message
+    if not bus.wait_for_peer("ground", 60.0):
+        raise SystemExit("bench bus: the receiver never came up")
+    time.sleep(1.0)  # let its subscriptions' routes reach us before the first message
     with thread_scheduling(rt, [cpu] if rt else None):  # the sending task itself, as a control loop would be
         _paced(n, rate_hz, lambda i: pub.put(msgs.TickAck(tick=i, t_ns=time.monotonic_ns()), t_pub_ns=i))
     time.sleep(0.5)
@@ -121,6 +123,7 @@ def _role_cloud(ep: str, duration_s: float) -> None:
     bus = open_bus(BusConfig(connect=[ep]), "plant")
     pub = bus.publisher("plant/hazcam")
     cloud = pack_f32(np.random.default_rng(0).normal(size=HAZCAM_SHAPE))
+    bus.wait_for_peer("ground", 60.0)
     time.sleep(0.8)
     t0 = time.monotonic()
     k = 0
@@ -193,13 +196,14 @@ def measure_latency(n: int, rate_hz: float, rt: bool = False) -> dict:
     cpu = _rt_cpu()
     rcv = _spawn("--role", "receiver", "--endpoint", ep, *_rt_args(RT_RECEIVER if rt else 0, cpu),
                  stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
-    procs = [rcv]
+    # The three start together (their imports take seconds); the sender waits for the receiver.
+    procs = [rcv,
+             _spawn("--role", "control", "--endpoint", ep, "--n", str(n), "--rate", str(rate_hz),
+                    *_rt_args(RT_SENDER if rt else 0, cpu)),
+             _spawn("--role", "cloud", "--endpoint", ep, "--duration", str(duration))]
     try:
         if rcv.stdout.readline().strip() != "ready":
             raise RuntimeError("the receiver process did not start")
-        procs.append(_spawn("--role", "control", "--endpoint", ep, "--n", str(n), "--rate", str(rate_hz),
-                            *_rt_args(RT_SENDER if rt else 0, cpu)))
-        procs.append(_spawn("--role", "cloud", "--endpoint", ep, "--duration", str(duration)))
         for p in procs[1:]:
             p.wait(timeout=duration + 60)
         out, _ = rcv.communicate(input="", timeout=60)
@@ -319,8 +323,9 @@ def main(argv: list[str]) -> int:
     result = {"mode": "quick" if args.quick else "full", "load_1min": round(os.getloadavg()[0], 2),
               "sched": "rt" if rt else "ordinary"}
     if rt and args.sched == "both":
-        result.update({f"ordinary_{k}": v for k, v in measure_control(n_ctl, rate, False).items()
-                       if k.startswith(("latency", "floor", "control_drops"))})
+        n_ord = n_ctl // 2 if args.quick else n_ctl  # --quick: half as many, to stay within its 60 s
+        result.update({f"ordinary_{k}": v for k, v in measure_control(n_ord, rate, False).items()
+                       if k.startswith(("latency", "floor", "control_drops", "control_msgs"))})
     result.update(measure_control(n_ctl, rate, rt))
     result.update(measure_recorder(n_flood))
     result["load_1min_end"] = round(os.getloadavg()[0], 2)
