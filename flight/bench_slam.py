@@ -8,6 +8,7 @@ thrust is commanded (impellers nominal, nozzles closed, every tick): in the case
 Chaser holds; in the inspection run the plant's scripted path (lateral arc, vertical arc,
 approach/recede) moves it kinematically.
 `--from-mcap FILE` runs the same estimator on a recorded session instead (plant/* channels).
+`--seed N` sets the plant's noise seed of the live runs (the Chaser metrics differ much between seeds).
 
 Scores (paper Table 1 style, medians over keyframes of the L2 error): Chaser position,
 velocity, attitude, rate; Target attitude and rate in T (after the principal axes are found;
@@ -164,8 +165,10 @@ class _Feeder:
         self.run.first_centroid_H = s.front.keyframes[min(s.front.keyframes)].centroid_H if s.front.keyframes else None
 
 
-def run_live(name: str, duration_s: float, scripted: bool, quick: bool, log, record: list | None = None) -> Run:
-    """Plant process in lockstep over Zenoh; this process is "flight"."""
+def run_live(
+    name: str, duration_s: float, scripted: bool, quick: bool, log, record: list | None = None, seed: int = 0
+) -> Run:
+    """Plant process in lockstep over Zenoh; this process is "flight". `seed`: the plant's noise seed."""
     run = Run(name)
     feeder = _Feeder(run, slam_config(quick), record)
     ep = free_local_endpoint()
@@ -203,7 +206,11 @@ def run_live(name: str, duration_s: float, scripted: bool, quick: bool, log, rec
     bus.subscribe("plant/clock", on_tick)
     ack = bus.publisher("flight/tick_ack")
     pmc = bus.publisher("flight/pmc_cmd")
-    sets = ["plant.localization.enabled=false", f"plant.scripted_motion.enabled={'true' if scripted else 'false'}"]
+    sets = [
+        "plant.localization.enabled=false",
+        f"plant.scripted_motion.enabled={'true' if scripted else 'false'}",
+        f"plant.seed={int(seed)}",
+    ]
     cmd = [sys.executable, "-m", "sim_plant.main", "--connect", ep, "--duration-s", str(duration_s)]
     for s in sets:
         cmd += ["--set", s]
@@ -374,6 +381,7 @@ def main(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(prog="rdv bench slam", description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="case study only, 75 s (polhode after 40 s)")
     ap.add_argument("--json", action="store_true", help="(the last line is JSON in any case)")
+    ap.add_argument("--seed", type=int, default=0, help="the plant's noise seed (live runs; default 0)")
     ap.add_argument("--from-mcap", action="append", default=[], metavar="FILE", help="recorded session(s)")
     ap.add_argument("--record", metavar="DIR", help="save each live run's decoded inputs to DIR/<scenario>.pkl")
     ap.add_argument("--from-record", action="append", default=[], metavar="FILE", help="replay a --record file")
@@ -419,7 +427,7 @@ def main(argv: list[str]) -> int:
         runs = []
         for name, dur, scripted in live:
             rec = [] if args.record else None
-            runs.append(run_live(name, dur, scripted, args.quick, log, rec))
+            runs.append(run_live(name, dur, scripted, args.quick, log, rec, args.seed))
             if rec is not None:
                 import pickle
                 from pathlib import Path
@@ -449,6 +457,7 @@ def main(argv: list[str]) -> int:
     result["targets"] = dict(TABLE1_HALF, keyframe_ms_median=50.0)
     result["scenarios"] = scores
     result["quick"] = bool(args.quick)
+    result["seed"] = args.seed
     result["wall_s"] = round(time.monotonic() - t0, 1)
     result["load_avg_1min"] = round(os.getloadavg()[0], 2)  # the host is shared: wall times scale with it
     print(json.dumps(result))

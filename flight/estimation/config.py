@@ -55,6 +55,11 @@ class RegistrationConfig:
     gnc_max_iters: int = field(default=100, metadata=within(1, None, ""))
     icp_max_dist_m: float = field(default=0.04, metadata=pos("m"))
     icp_max_iters: int = field(default=30, metadata=within(1, None, ""))
+    # ICP stops when its Gauss-Newton step [rad, m] is shorter than this (see icp_point_to_plane).
+    # Measured on replayed plant records (seeds 0/1, both scenarios): 1e-3 saved ~6 ms CPU per keyframe
+    # but raised the Chaser velocity median in 4 of 4 runs (+0.2-0.5 mm/s); running ICP to full
+    # convergence (80 iterations) did not lower the ToF tie error either.
+    icp_step_tol: float = field(default=5e-4, metadata=pos(""))
     icp_fitness_min: float = field(default=0.5, metadata=within(0.0, 1.0, ""))
     icp_rmse_max_m: float = field(default=0.02, metadata=pos("m"))
     prior_max_jump_deg: float = field(default=10.0, metadata=pos("deg"))  # ICP result this far from prior: distrust

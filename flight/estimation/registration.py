@@ -41,7 +41,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import open3d as o3d
-from scipy.sparse import coo_matrix, csr_matrix
+from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
@@ -156,8 +156,8 @@ def crop_cloud(cloud_H, cfg: RegistrationConfig, hazcam: HazCamConfig) -> tuple[
         return None, f"cloud shape {arr.shape}, expected {shape}"
     if not np.issubdtype(arr.dtype, np.floating):
         return None, f"cloud dtype {arr.dtype}, expected float"
-    pts = arr.reshape(-1, 3).astype(np.float64)
-    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    pts = arr.reshape(-1, 3)
+    pts = pts[np.isfinite(pts).all(axis=1)].astype(np.float64)  # converted after the (cheaper) mask
     if pts.shape[0] == 0:
         return None, "cloud has no finite points"
     r = np.linalg.norm(pts, axis=1)
@@ -169,9 +169,10 @@ def crop_cloud(cloud_H, cfg: RegistrationConfig, hazcam: HazCamConfig) -> tuple[
     return pts, ""
 
 
-def voxel_down(pts: np.ndarray, voxel_m: float, nrm: np.ndarray | None = None):
+def voxel_down(pts: np.ndarray, voxel_m: float, nrm: np.ndarray | None = None, return_inverse: bool = False):
     """Mean point (and summed normal) per cell of a fixed voxel grid (origin at 0), in key order:
-    deterministic and independent of the cloud's extent. Returns (points, normal sums or None, counts)."""
+    deterministic and independent of the cloud's extent. Returns (points, normal sums or None, counts,
+    keys), and each input point's cell index as a fifth item when `return_inverse`."""
     keys = np.floor(pts / voxel_m).astype(np.int64)
     key = (keys[:, 0] + (1 << 20)) << 42 | (keys[:, 1] + (1 << 20)) << 21 | (keys[:, 2] + (1 << 20))
     uk, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
@@ -180,7 +181,7 @@ def voxel_down(pts: np.ndarray, voxel_m: float, nrm: np.ndarray | None = None):
     ns = None
     if nrm is not None:
         ns = np.stack([np.bincount(inv, nrm[:, i], len(uk)) for i in range(3)], axis=1)
-    return out, ns, cnt, uk
+    return (out, ns, cnt, uk, inv) if return_inverse else (out, ns, cnt, uk)
 
 
 def dbscan(pts: np.ndarray, eps: float, min_points: int, pairs: np.ndarray | None = None) -> np.ndarray:
@@ -244,12 +245,14 @@ def estimate_normals(pts: np.ndarray, radius_m: float, pairs: np.ndarray | None 
     n = len(pts)
     if pairs is None:
         pairs = cKDTree(pts).query_pairs(radius_m, output_type="ndarray")
-    i = np.concatenate([pairs[:, 0], pairs[:, 1], np.arange(n)])
-    j = np.concatenate([pairs[:, 1], pairs[:, 0], np.arange(n)])
-    A = csr_matrix((np.ones(len(i)), (i, j)), shape=(n, n))
+    # neighbour sums by a COO product (no CSR conversion: its index sort cost more than the product)
+    i = np.concatenate([pairs[:, 0], pairs[:, 1]])
+    j = np.concatenate([pairs[:, 1], pairs[:, 0]])
+    A = coo_matrix((np.ones(len(i)), (i, j)), shape=(n, n))
     x = pts - pts.mean(axis=0)  # centred: the sums below stay well conditioned
     iu = [(0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)]
-    S = A @ np.column_stack([np.ones(n), x] + [x[:, a] * x[:, b] for a, b in iu])  # neighbourhood sums
+    F = np.column_stack([np.ones(n), x] + [x[:, a] * x[:, b] for a, b in iu])
+    S = F + A @ F  # neighbourhood sums, the point itself included
     cnt, s1 = S[:, 0], S[:, 1:4]
     s2 = np.empty((n, 3, 3))
     for c, (a, b) in enumerate(iu):
@@ -273,10 +276,9 @@ def prepare(t_ns: int, pts: np.ndarray, cfg: RegistrationConfig) -> tuple[Frame 
     per axis with no bias. All steps are numpy / scipy (deterministic, single-threaded)."""
     p = voxel_down(pts, cfg.icp_voxel_m)[0] if cfg.icp_voxel_m > 0 else np.asarray(pts, float)
     # clusters and normals on a coarse copy (one radius search serves both); each fine point
-    # takes its nearest coarse point's normal (a 4.5 cm patch either way, at a fraction of the cost)
-    coarse = voxel_down(p, cfg.voxel_m)[0]
+    # takes the normal of its coarse cell (a 4.5 cm patch either way, at a fraction of the cost)
+    coarse, _, _, _, nn = voxel_down(p, cfg.voxel_m, return_inverse=True)
     ctree = cKDTree(coarse)
-    _, nn = ctree.query(p, k=1)
     pairs = ctree.query_pairs(cfg.normal_radius_m, output_type="ndarray")
     if cfg.cluster and len(p) > 0:
         same = abs(cfg.cluster_eps_m - cfg.normal_radius_m) < 1e-12
@@ -550,7 +552,14 @@ def icp_refine(
 ) -> RegResult:
     """Point-to-plane ICP from T0 with the fitness test; covariance from the ICP information."""
     T, fit, rmse, p, n = icp_point_to_plane(
-        src.pts, dst.pts, dst.nrm, dst.tree, T0, cfg.icp_max_dist_m, max_iters or cfg.icp_max_iters
+        src.pts,
+        dst.pts,
+        dst.nrm,
+        dst.tree,
+        T0,
+        cfg.icp_max_dist_m,
+        max_iters or cfg.icp_max_iters,
+        step_tol=cfg.icp_step_tol,
     )
     out = RegResult(False, "", T=T, method="icp", fitness=fit, rmse_m=rmse, n_inliers=len(p))
     if fit < cfg.icp_fitness_min:
@@ -659,12 +668,11 @@ class TargetMap:
         self.w[i] = tot
         new = ~found
         if new.any():
-            keys = np.concatenate([self.keys, uk[new]])
-            order = np.argsort(keys, kind="stable")
-            self.keys = keys[order]
-            self.p = np.concatenate([self.p, pv[new]])[order]
-            self.n = np.concatenate([self.n, nv[new]])[order]
-            self.w = np.concatenate([self.w, c[new]])[order]
+            at = pos[new]  # where the new (sorted, distinct) keys go: the arrays stay in key order
+            self.keys = np.insert(self.keys, at, uk[new])
+            self.p = np.insert(self.p, at, pv[new], axis=0)
+            self.n = np.insert(self.n, at, nv[new], axis=0)
+            self.w = np.insert(self.w, at, c[new])
         self.n_inserted += 1
         self._target = None
 

@@ -262,3 +262,15 @@ def test_target_map_weight_cap_sets_how_fast_cells_follow_new_views():
         means[cap] = tmap.points[:, 2].mean() - 1.5
     # capped at 1: the later view has (at least) half the weight; uncapped: a fifth
     assert 0.0014 < means[1.0] < 0.0031 and 0.0004 < means[1e9] < 0.0008, means
+
+
+def test_target_map_merges_new_cells_in_key_order():
+    """Views inserted one after another (uncapped weights) give the voxel means of all their points, keys sorted."""
+    rng = np.random.default_rng(3)
+    views = [rng.uniform(-0.2, 0.2, (n, 3)) + [0.0, 0.0, 1.5] for n in (800, 600, 900)]
+    tmap = rg.TargetMap(0.02, 1e9)
+    for p in views:
+        tmap.insert(rg.Frame(0, p, np.tile([0.0, 0.0, -1.0], (len(p), 1)), p.mean(0), len(p)), np.eye(4))
+    ref, _, cnt, keys = rg.voxel_down(np.vstack(views), 0.02)
+    assert np.all(np.diff(tmap.keys) > 0) and np.array_equal(tmap.keys, keys)
+    assert np.allclose(tmap.p, ref, atol=1e-12) and np.array_equal(tmap.w, cnt.astype(float))
