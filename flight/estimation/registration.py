@@ -194,7 +194,8 @@ def dbscan(pts: np.ndarray, eps: float, min_points: int, pairs: np.ndarray | Non
     deg = np.bincount(pairs.ravel(), minlength=n) + 1
     core = deg >= min_points
     labels = np.full(n, -1)
-    cc = pairs[core[pairs[:, 0]] & core[pairs[:, 1]]]
+    c0, c1 = core[pairs[:, 0]], core[pairs[:, 1]]
+    cc = pairs[c0 & c1]
     g = coo_matrix((np.ones(len(cc)), (cc[:, 0], cc[:, 1])), shape=(n, n))
     _, comp = connected_components(g, directed=False)
     # number the components of core points in order of their first point
@@ -204,8 +205,7 @@ def dbscan(pts: np.ndarray, eps: float, min_points: int, pairs: np.ndarray | Non
     remap = np.full(comp.max() + 1, -1)
     remap[np.unique(comp[cidx])[order]] = np.arange(len(order))
     labels[cidx] = remap[comp[cidx]]
-    e = np.vstack([pairs, pairs[:, ::-1]])  # directed edges (i, j): border i next to core j
-    e = e[~core[e[:, 0]] & core[e[:, 1]]]
+    e = np.vstack([pairs[~c0 & c1], pairs[c0 & ~c1][:, ::-1]])  # directed edges (i, j): border i next to core j
     if len(e):
         big = np.iinfo(np.int64).max
         lab = np.full(n, big)
