@@ -213,9 +213,11 @@ class FlightExecutive:
             # long call inside SLAM or the planner holds it (the loop stalled in realtime).
             from flight.pipeline.mission import MlpCompute
 
-            # Niced below the loop: it must not take the LLP's core (realtime), nor, in lockstep, delay
-            # the plant's and flight's wall-clock heartbeats (a 0.44 s gap tripped plant_lost at load 10).
-            self.mlp_host = ProcessHost(MlpCompute, (self.cfg, self._host_clock_s), name="flight-mlp-host", nice=5)
+            # Realtime: niced below the loop, it must not take the LLP's core. Lockstep: the loop waits
+            # for it when a result is due, so it gets a fair share (niced, the loop waited 316 s of a
+            # 523 s run for it at load 11-13).
+            nice = 0 if lockstep_join else 5
+            self.mlp_host = ProcessHost(MlpCompute, (self.cfg, self._host_clock_s), name="flight-mlp-host", nice=nice)
             if lockstep_join:
                 self._host_ready = self.mlp_host.start()  # its imports overlap the flight process's start-up
         elif self.realtime:
