@@ -166,9 +166,10 @@ class _Feeder:
 
 
 def run_live(
-    name: str, duration_s: float, scripted: bool, quick: bool, log, record: list | None = None, seed: int = 0
+    name: str, duration_s: float, scripted: bool, quick: bool, log, record: list | None = None, seed: int | None = None
 ) -> Run:
-    """Plant process in lockstep over Zenoh; this process is "flight". `seed`: the plant's noise seed."""
+    """Plant process in lockstep over Zenoh; this process is "flight". `seed`: the plant's noise seed
+    (None: the plant's default, the scenario's seed)."""
     run = Run(name)
     feeder = _Feeder(run, slam_config(quick), record)
     ep = free_local_endpoint()
@@ -209,8 +210,7 @@ def run_live(
     sets = [
         "plant.localization.enabled=false",
         f"plant.scripted_motion.enabled={'true' if scripted else 'false'}",
-        f"plant.seed={int(seed)}",
-    ]
+    ] + ([] if seed is None else [f"plant.seed={int(seed)}"])
     cmd = [sys.executable, "-m", "sim_plant.main", "--connect", ep, "--duration-s", str(duration_s)]
     for s in sets:
         cmd += ["--set", s]
@@ -381,7 +381,7 @@ def main(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(prog="rdv bench slam", description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="case study only, 75 s (polhode after 40 s)")
     ap.add_argument("--json", action="store_true", help="(the last line is JSON in any case)")
-    ap.add_argument("--seed", type=int, default=0, help="the plant's noise seed (live runs; default 0)")
+    ap.add_argument("--seed", type=int, default=None, help="the plant's noise seed (live runs; default: the plant's)")
     ap.add_argument("--from-mcap", action="append", default=[], metavar="FILE", help="recorded session(s)")
     ap.add_argument("--record", metavar="DIR", help="save each live run's decoded inputs to DIR/<scenario>.pkl")
     ap.add_argument("--from-record", action="append", default=[], metavar="FILE", help="replay a --record file")
