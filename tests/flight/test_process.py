@@ -250,7 +250,8 @@ def test_flight_main_rejects_bad_config_naming_the_field(capsys):
     assert "flight.tracker" in capsys.readouterr().err
 
 
-def pipeline_loop(duration_s: float, *, realtime: bool = False, workers=None, pace_s: float = 0.0):
+def pipeline_loop(duration_s: float, *, realtime: bool = False, workers=None, pace_s: float = 0.0,
+                  mlp_process: bool = False):  # fmt: skip
     """The pipeline (SLAM on HazCam clouds) in closed loop with the plant, case_study_short's flight
     and timing sections (deterministic costs); START at 0.5 s; `pace_s`: host seconds per tick (a
     realtime loop). Returns (executive, digest of the commands, events and pipeline outputs, events,
@@ -263,7 +264,8 @@ def pipeline_loop(duration_s: float, *, realtime: bool = False, workers=None, pa
 
     raw = dict(load_scenario("scenarios/case_study_short.yaml").raw)
     plant = Plant(load_plant_config({**(raw.get("plant") or {}), "seed": raw["seed"]}))
-    ex = FlightExecutive(flight_config_from_scenario(raw), realtime=realtime, host_clock_s=time.perf_counter)
+    ex = FlightExecutive(flight_config_from_scenario(raw), realtime=realtime, host_clock_s=time.perf_counter,
+                         mlp_process=mlp_process)  # fmt: skip
     if workers is not None:  # offloaded, joined at release
         ex.sched._workers = {MLP: workers}
     out = plant.output()
