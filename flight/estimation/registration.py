@@ -41,7 +41,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import open3d as o3d
-from scipy.sparse import coo_matrix
+from scipy.sparse import coo_matrix, csr_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
@@ -169,10 +169,9 @@ def crop_cloud(cloud_H, cfg: RegistrationConfig, hazcam: HazCamConfig) -> tuple[
     return pts, ""
 
 
-def voxel_down(pts: np.ndarray, voxel_m: float, nrm: np.ndarray | None = None, return_inverse: bool = False):
+def voxel_down(pts: np.ndarray, voxel_m: float, nrm: np.ndarray | None = None):
     """Mean point (and summed normal) per cell of a fixed voxel grid (origin at 0), in key order:
-    deterministic and independent of the cloud's extent. Returns (points, normal sums or None, counts,
-    keys), and each input point's cell index as a fifth item when `return_inverse`."""
+    deterministic and independent of the cloud's extent. Returns (points, normal sums or None, counts)."""
     keys = np.floor(pts / voxel_m).astype(np.int64)
     key = (keys[:, 0] + (1 << 20)) << 42 | (keys[:, 1] + (1 << 20)) << 21 | (keys[:, 2] + (1 << 20))
     uk, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
@@ -181,7 +180,7 @@ def voxel_down(pts: np.ndarray, voxel_m: float, nrm: np.ndarray | None = None, r
     ns = None
     if nrm is not None:
         ns = np.stack([np.bincount(inv, nrm[:, i], len(uk)) for i in range(3)], axis=1)
-    return (out, ns, cnt, uk, inv) if return_inverse else (out, ns, cnt, uk)
+    return out, ns, cnt, uk
 
 
 def dbscan(pts: np.ndarray, eps: float, min_points: int, pairs: np.ndarray | None = None) -> np.ndarray:
@@ -245,14 +244,12 @@ def estimate_normals(pts: np.ndarray, radius_m: float, pairs: np.ndarray | None 
     n = len(pts)
     if pairs is None:
         pairs = cKDTree(pts).query_pairs(radius_m, output_type="ndarray")
-    # neighbour sums by a COO product (no CSR conversion: its index sort cost more than the product)
-    i = np.concatenate([pairs[:, 0], pairs[:, 1]])
-    j = np.concatenate([pairs[:, 1], pairs[:, 0]])
-    A = coo_matrix((np.ones(len(i)), (i, j)), shape=(n, n))
+    i = np.concatenate([pairs[:, 0], pairs[:, 1], np.arange(n)])
+    j = np.concatenate([pairs[:, 1], pairs[:, 0], np.arange(n)])
+    A = csr_matrix((np.ones(len(i)), (i, j)), shape=(n, n))
     x = pts - pts.mean(axis=0)  # centred: the sums below stay well conditioned
     iu = [(0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)]
-    F = np.column_stack([np.ones(n), x] + [x[:, a] * x[:, b] for a, b in iu])
-    S = F + A @ F  # neighbourhood sums, the point itself included
+    S = A @ np.column_stack([np.ones(n), x] + [x[:, a] * x[:, b] for a, b in iu])  # neighbourhood sums
     cnt, s1 = S[:, 0], S[:, 1:4]
     s2 = np.empty((n, 3, 3))
     for c, (a, b) in enumerate(iu):
@@ -276,9 +273,10 @@ def prepare(t_ns: int, pts: np.ndarray, cfg: RegistrationConfig) -> tuple[Frame 
     per axis with no bias. All steps are numpy / scipy (deterministic, single-threaded)."""
     p = voxel_down(pts, cfg.icp_voxel_m)[0] if cfg.icp_voxel_m > 0 else np.asarray(pts, float)
     # clusters and normals on a coarse copy (one radius search serves both); each fine point
-    # takes the normal of its coarse cell (a 4.5 cm patch either way, at a fraction of the cost)
-    coarse, _, _, _, nn = voxel_down(p, cfg.voxel_m, return_inverse=True)
+    # takes its nearest coarse point's normal (a 4.5 cm patch either way, at a fraction of the cost)
+    coarse = voxel_down(p, cfg.voxel_m)[0]
     ctree = cKDTree(coarse)
+    _, nn = ctree.query(p, k=1)
     pairs = ctree.query_pairs(cfg.normal_radius_m, output_type="ndarray")
     if cfg.cluster and len(p) > 0:
         same = abs(cfg.cluster_eps_m - cfg.normal_radius_m) < 1e-12
