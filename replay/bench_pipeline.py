@@ -6,6 +6,11 @@ scenarios/case_study_short.yaml, and prints the truth-based verdict of `replay.e
 last stdout line is one JSON object: success, mp_pos_err_cm, mp_vel_err_mm_s, min_clearance_m,
 collisions, constraint_violations, deadline_misses, realtime_factor (sim s per wall s over the
 whole run, process start-up included), mcap_bytes, plus wall_s, sim_time_s and the reasons.
+
+In lockstep flight computes slam and the planner on its MLP host process in parallel with the LLP
+loop (`--set timing.lockstep_mlp=inline` runs them on the loop, the A/B); flight.log ends with the
+loop's host time (inputs, executive wall and CPU, publish): executive wall above its CPU is mostly
+the loop waiting for the host's results.
 """
 
 from __future__ import annotations

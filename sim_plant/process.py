@@ -81,9 +81,17 @@ class _Latest:
             m, self._cmd = self._cmd, None
             return m
 
-    def wait_ack(self, tick: int, timeout_s: float) -> bool:
+    def wait_ack(self, tick: int, timeout_s: float, stop: threading.Event | None = None) -> bool:
+        """Wait until `tick` is acknowledged (True), the timeout passes or `stop` is set (False; checked
+        every 0.1 s: a stopped run need not sit out the ack timeout when flight has gone)."""
+        deadline = time.monotonic() + timeout_s
         with self._cv:
-            return self._cv.wait_for(lambda: self.acked >= tick, timeout=timeout_s)
+            while True:
+                remaining = deadline - time.monotonic()
+                if self._cv.wait_for(lambda: self.acked >= tick, timeout=max(0.0, min(0.1, remaining))):
+                    return True
+                if remaining <= 0.1 or (stop is not None and stop.is_set()):
+                    return False
 
 
 class PlantProcess:
@@ -237,7 +245,9 @@ class PlantProcess:
             if plant.t_ns >= self.end_ns:
                 break
             if self.lockstep and not self.standalone:
-                self._acked_this_tick = self._latest.wait_ack(tick, self.ack_timeout_s)
+                self._acked_this_tick = self._latest.wait_ack(tick, self.ack_timeout_s, self.stop)
+                if not self._acked_this_tick and self.stop.is_set():
+                    break  # stopped while waiting (the launcher ends the run after flight): no extra tick
                 if not self._acked_this_tick:
                     self.ack_timeouts += 1
                     if not missing:

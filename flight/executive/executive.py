@@ -217,9 +217,13 @@ class FlightExecutive:
             # for it when a result is due, so it gets a fair share (niced, the loop waited 316 s of a
             # 523 s run for it at load 11-13).
             nice = 0 if lockstep_join else 5
-            self.mlp_host = ProcessHost(MlpCompute, (self.cfg, self._host_clock_s), name="flight-mlp-host", nice=nice)
+            # Lockstep: forked now, before the bus's threads exist, with the pipeline imported (a spawned
+            # host imports it again: 4.5-4.7 s more start-up at load 12); realtime: spawned when first used.
+            method = "fork" if lockstep_join else "spawn"
+            self.mlp_host = ProcessHost(MlpCompute, (self.cfg, self._host_clock_s), name="flight-mlp-host", nice=nice,
+                                        start_method=method)  # fmt: skip
             if lockstep_join:
-                self._host_ready = self.mlp_host.start()  # its imports overlap the flight process's start-up
+                self._host_ready = self.mlp_host.start()
         elif self.realtime:
             self.mlp_host = HostWorker("mlp-host")
         if self.mlp_host is not None:
@@ -233,9 +237,10 @@ class FlightExecutive:
         return job is None or (job.wait(timeout_s) and job.ok)
 
     def close(self) -> None:
-        """End the MLP host (thread or process), after the computation it is running."""
+        """End the MLP host (thread or process), after the computation it is running (lockstep: its
+        results are not waited for any more, so it is ended within 0.2 s)."""
         if self.mlp_host is not None:
-            self.mlp_host.close(timeout_s=1.0)
+            self.mlp_host.close(timeout_s=1.0 if self.realtime else 0.2)
 
     def _install_tube_mpc(self) -> None:
         """Station keeping with the tube MPC: a constant reference at the hold point."""

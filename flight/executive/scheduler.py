@@ -204,15 +204,19 @@ class ProcessHost:
     """An emulated processor's host in a process of its own (no GIL shared with the loop).
 
     The process builds its state with `factory(*args)` (picklable; a spawned process, so the
-    caller's threads and sockets are not inherited), started at the first `submit` (not while
-    the flight process starts and subscribes: in realtime nothing waits for it), and runs each
+    caller's threads and sockets are not inherited; `start_method="fork"` inherits the imported
+    modules instead, safe only before the caller has started threads), started at the first
+    `submit` or `start()` (not while the flight process starts and subscribes: in realtime
+    nothing waits for it), and runs each
     submitted `Offload.remote` (method, args) on it, in order; results come back by pipe, read
     by a thread here.
     `cpu_ns` is the host process's thread CPU time of the call; `nice` > 0 runs the host below
     the caller for the OS scheduler (niced, SCHED_BATCH), as the MLP must not take the LLP's core."""
 
-    def __init__(self, factory: Callable[..., Any], args: tuple = (), name: str = "mlp-host", nice: int = 0):
+    def __init__(self, factory: Callable[..., Any], args: tuple = (), name: str = "mlp-host", nice: int = 0,
+                 start_method: str = "spawn"):  # fmt: skip
         self._factory, self._args, self._name, self._nice = factory, args, name, int(nice)
+        self._method = start_method
         self._jobs: list[HostJob] = []  # sent, result not back yet (FIFO)
         self._lock = threading.Lock()
         self._out: queue.SimpleQueue = queue.SimpleQueue()
@@ -222,7 +226,7 @@ class ProcessHost:
         import multiprocessing as mp
 
         name = self._name
-        ctx = mp.get_context("spawn")
+        ctx = mp.get_context(self._method)
         self._conn, child = ctx.Pipe()
         self._proc = ctx.Process(target=_process_host_main, args=(child, self._factory, self._args, self._nice),
                                  name=name, daemon=True)  # fmt: skip
