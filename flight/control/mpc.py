@@ -14,7 +14,10 @@ and h_l. PIQP is an interior-point method: its API takes no primal/dual starting
 only carried-over state is the factorisation pattern and preconditioner
 (`preconditioner_reuse_on_update`).
 Recursive feasibility needs a reference consistent with the dynamics and u_ref inside the
-tightened box; otherwise a solve may fail, which triggers the declared fallback.
+tightened box; otherwise a solve may fail. The declared fallback: the same QP without the
+terminal equality (terminal cost kept, tube constraints kept; a second PIQP structure), then the
+last feasible plan shifted, then SAFE_HOLD. (Campaign case 4: six consecutive failures near the
+end of an approach put the Chaser in SAFE_HOLD next to the tumbling Target.)
 """
 
 from __future__ import annotations
@@ -99,9 +102,10 @@ class TubeMpc:
     Inputs per step: t_ns, the Chaser state x_W = [p_WC, v_WC] (6,), the W-frame reference
     x_ref_W (N+1, 6) and u_ref_W (N, 3) for the next N steps. Output: `ControlOutput`.
     State: the tube design (from `set_tube`), the PIQP solver with its structure, the last
-    feasible plan and the consecutive-fallback count. Never raises from `step`: bad input or a
-    solver failure holds the last feasible plan shifted (up to hold_steps_max steps), then
-    requests SAFE_HOLD (u damps the velocity with the ancillary gain); each carries an event.
+    feasible plan and the consecutive-fallback count. Never raises from `step`: a failed solve is
+    retried without the terminal equality (event `terminal_relaxed`); bad input or a failure of
+    both holds the last feasible plan shifted (up to hold_steps_max steps), then requests
+    SAFE_HOLD (u damps the velocity with the ancillary gain); each carries an event.
     """
 
     def __init__(self, cfg: TubeMpcConfig | None = None, tightening: TighteningResult | None = None):
@@ -112,7 +116,8 @@ class TubeMpc:
         self._solver = None
         self._plan: tuple[np.ndarray, np.ndarray] | None = None
         self._hold = 0
-        self.counters = {"ok": 0, "hold": 0, "safe_hold": 0, "bad_input": 0, "solver_failure": 0}
+        self.counters = {"ok": 0, "hold": 0, "safe_hold": 0, "bad_input": 0, "solver_failure": 0,
+                         "terminal_relaxed": 0}  # fmt: skip
         if tightening is not None:
             self.set_tube(tightening)
 
@@ -140,9 +145,25 @@ class TubeMpc:
         c, b, h_l = qp_vectors(self.design, N, term, np.zeros(6), z0, np.zeros((N, 3)), self._GS, gS)
         s.setup(H, c, Aeq, b, G, h_l, self._h_u, x_l, x_u)
         self._solver = s
+        self._relaxed = self._relaxed_solver() if term == "equality" else None
         self._plan = None
         self._hold = 0
         return True
+
+    def _relaxed_solver(self):
+        """The same QP without the terminal equality (terminal cost only): the recovery solve."""
+        N = self.N
+        H, Aeq, G, gS, x_l, x_u = build_qp(self.design, N, "none")
+        s = piqp.SparseSolver()
+        s.settings.eps_abs = self.cfg.mpc.eps_abs
+        s.settings.eps_rel = self.cfg.mpc.eps_rel
+        s.settings.max_iter = self.cfg.mpc.max_iter
+        s.settings.preconditioner_reuse_on_update = True
+        s.settings.compute_timings = False
+        c, b, h_l = qp_vectors(self.design, N, "none", np.zeros(6), np.zeros((N + 1, 6)), np.zeros((N, 3)),
+                               self._GS, gS)  # fmt: skip
+        s.setup(H, c, Aeq, b, G, h_l, np.full(G.shape[0], np.inf), x_l, x_u)
+        return s
 
     def update_bound(self, t_ns: int, w_max, sigma: float | None = None) -> tuple[TighteningResult, tuple]:
         """Tighten for a new W bound; install it if feasible, else keep the current tube.
@@ -187,6 +208,19 @@ class TubeMpc:
         s = self._solver
         s.update(c=c, b=b, h_l=h_l)
         status = s.solve()
+        events = ()
+        if status != piqp.PIQP_SOLVED and self._relaxed is not None:
+            # Recovery: the terminal equality (the reference reached at the horizon's end) dropped,
+            # its Riccati cost kept; the tube constraints stay. A reference jump larger than the
+            # tube's bound (an online update) can make only the equality unreachable.
+            first = status
+            c2, b2, h2 = qp_vectors(self.design, N, "none", x, xr, ur, self._GS, self._gS)
+            self._relaxed.update(c=c2, b=b2, h_l=h2)
+            status = self._relaxed.solve()
+            if status == piqp.PIQP_SOLVED:
+                s = self._relaxed
+                self.counters["terminal_relaxed"] += 1
+                events = (MpcEvent(t_ns, "terminal_relaxed", f"{first}: solved without the terminal equality"),)
         if status != piqp.PIQP_SOLVED:
             self.counters["solver_failure"] += 1
             return self._fallback(t_ns, x, MpcEvent(t_ns, "solver_failure", str(status)))
@@ -195,9 +229,8 @@ class TubeMpc:
         z_plan = y[:nz].reshape(N + 1, 6)
         v_plan = y[nz:].reshape(N, 3)
         u, clipped = self._control(v_plan[0], z_plan[0], x)
-        events = ()
         if clipped > 1e-6:
-            events = (MpcEvent(t_ns, "input_clipped", f"ancillary input exceeded U by {clipped:.3g} N"),)
+            events += (MpcEvent(t_ns, "input_clipped", f"ancillary input exceeded U by {clipped:.3g} N"),)
         self._plan = (z_plan, v_plan)
         self._hold = 0
         self.counters["ok"] += 1

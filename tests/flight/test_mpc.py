@@ -123,7 +123,7 @@ def test_bad_state_holds_plan_then_requests_safe_hold(tres):
     assert mpc.counters["bad_input"] == 3
 
 
-def test_solver_failure_falls_back(tres):
+def test_unreachable_terminal_point_is_recovered_without_the_equality(tres):
     d = tres.design
     mpc = TubeMpc(TubeMpcConfig(), tres)
     ur = np.zeros((N, 3))
@@ -132,9 +132,26 @@ def test_solver_failure_falls_back(tres):
     far = xr.copy()
     far[-1, :3] += 50.0  # terminal point unreachable in 5 s within the tightened input box
     out = mpc.step(1, xr[0], far, ur)
+    assert out.status == STATUS_OK and out.events[0].code == "terminal_relaxed"
+    assert mpc.counters["terminal_relaxed"] == 1 and mpc.counters["solver_failure"] == 0
+    # the recovered plan still keeps the tightened input box and heads for the far point
+    assert np.all(np.abs(out.v_plan) <= d.u_hi + 1e-7)
+    assert np.linalg.norm(out.z_plan[-1, :3] - far[-1, :3]) < np.linalg.norm(xr[0, :3] - far[-1, :3])
+
+
+def test_solver_failure_falls_back(tres):
+    d = tres.design
+    ok = TubeMpc(TubeMpcConfig(), tres)
+    ur = np.zeros((N, 3))
+    xr = consistent_reference(d, ur, np.r_[0.0, 1.5, 0.0, 0.0, 0.0, 0.0])
+    x, xs, us = saturating_case(d)
+    assert ok.step(0, xr[0], xr, ur).status == STATUS_OK
+    starved = TubeMpc(TubeMpcConfig(mpc=MpcConfig(max_iter=1)), tres)  # neither solve can converge
+    starved._plan, starved._hold = ok._plan, 0
+    out = starved.step(1, x, xs, us)
     assert out.status == STATUS_HOLD
     assert out.events[0].code == "solver_failure"
-    assert mpc.counters["solver_failure"] == 1
+    assert starved.counters["solver_failure"] == 1
 
 
 def test_no_tube_and_garbage_never_raise():
