@@ -307,6 +307,8 @@ class FlightProcess:
         ack = msgs.TickAck(tick=tk.tick, t_ns=t)
         ack.header.t_sample_ns = t
         self._put("tick_ack", ack, t)
+        if self.lockstep:
+            self.ex.released_plant(time.monotonic_ns())
         self.stats.ticks += 1
         self._publish_telemetry(res)
         w3, c3 = time.perf_counter(), time.thread_time()

@@ -521,6 +521,13 @@ class FlightExecutive:
             sev = "error" if tr.dst == State.SAFE_HOLD else "warning" if tr.dst == State.ABORT else "info"
             self._event(sev, "coordinator", tr.dst.value, tr.reason, {"from": tr.src.value, "event": tr.event.value})
 
+    def released_plant(self, wall_ns: int) -> None:
+        """Flight acknowledged its tick at host time `wall_ns`: in lockstep the plant cannot tick before
+        that, so the wall-clock plant_lost age counts from here (time flight itself spent in the tick,
+        e.g. joining the MLP host, is not the plant's silence)."""
+        if self._tick_wall_ns is None or wall_ns > self._tick_wall_ns:
+            self._tick_wall_ns = int(wall_ns)
+
     def check_alive(self, wall_ns: int) -> list[ExecEvent]:
         """Between ticks (none arriving): the monitor on the host clock, for a lost plant.
 

@@ -333,3 +333,14 @@ def test_realtime_pipeline_computes_slam_on_the_mlp_host_process():
     assert ex.sched.output("slam") is not None and ex.sched.output("slam").source == "slam"
     assert ctl.runs == len(tick_s) and not [e for e in events if e.code == "EXCEPTION"]
     assert tick_s.max() < 0.25, f"an executive tick took {tick_s.max():.3f} s (the fatal loop stall)"
+
+
+def test_lockstep_plant_silence_counts_from_flights_ack_not_from_the_tick():
+    """A tick that kept flight busy for 0.35 s (e.g. joining the MLP host) followed by 0.1 s of plant
+    latency is not a lost plant: the plant cannot tick before flight's ack (timeout 0.4 s)."""
+    ex = FlightExecutive(flight_config_from_scenario({"flight": {}}))
+    S = 1_000_000_000
+    ex.tick(LLP_TICK_NS, 100 * S)  # tick arrives at host time 100 s
+    ex.released_plant(100 * S + int(0.35 * S))  # acknowledged 0.35 s later
+    assert not any("plant_lost" in e.reason for e in ex.check_alive(100 * S + int(0.45 * S)))
+    assert any("plant_lost" in e.reason for e in ex.check_alive(100 * S + int(0.80 * S)))
