@@ -213,10 +213,10 @@ class FlightExecutive:
             # long call inside SLAM or the planner holds it (the loop stalled in realtime).
             from flight.pipeline.mission import MlpCompute
 
-            # Realtime: niced below the loop, it must not take the LLP's core. Lockstep: the loop waits
-            # for it when a result is due, so it gets a fair share (niced, the loop waited 316 s of a
-            # 523 s run for it at load 11-13).
-            nice = 0 if lockstep_join else 5
+            # Niced below the loop and batch (`ProcessHost`): it must not take the LLP's core (realtime),
+            # nor delay the lockstep chain's wake-ups (at nice 0 flight's median clock->ack went from
+            # 0.3-0.5 ms to 2.1 ms at load 11-17, the scheduler's wake-up granularity against a CPU hog).
+            nice = 5
             # Lockstep: forked now, before the bus's threads exist, with the pipeline imported (a spawned
             # host imports it again: 4.5-4.7 s more start-up at load 12); realtime: spawned when first used.
             method = "fork" if lockstep_join else "spawn"
