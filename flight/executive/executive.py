@@ -410,6 +410,10 @@ class FlightExecutive:
             d = self.cfg.coordinator.abort_retreat_m
             self._retreat_W = self._target().p_WT + (r / n * d if n > 1e-6 else np.array([0.0, d, 0.0]))
         if mode == Mode.HOLD_HERE:
+            # Holding still inside the keep-out radius of a tumbling Target is not safe (campaign
+            # case 4: its panel struck a Chaser holding beside it): there SAFE_HOLD backs off as ABORT.
+            if np.linalg.norm(self._hold_here_W - self._target().p_WT) < self.cfg.safety.keepout_radius_m:
+                return self._retreat_W
             return self._hold_here_W
         if mode == Mode.RETREAT:
             return self._retreat_W

@@ -26,9 +26,9 @@ LLP_TASKS = ("nav", "ctl", "tracker")
 
 
 def closed_loop(duration_s: float, timing: dict, flight: dict | None = None, *, seed: int = 1,
-                hook=None, feed_sensors=lambda t: True):  # fmt: skip
+                hook=None, feed_sensors=lambda t: True, plant: dict | None = None):  # fmt: skip
     """Run plant + executive; returns (executive, hold errors [m], command digest, events)."""
-    plant = Plant(build(PlantConfig, {"hazcam": {"enabled": False}, "seed": seed}, "plant"))
+    plant = Plant(build(PlantConfig, {"hazcam": {"enabled": False}, "seed": seed, **(plant or {})}, "plant"))
     ex = FlightExecutive(flight_config_from_scenario({"timing": timing, "flight": flight or {}}))
     out = plant.output()
     h = hashlib.sha256()
@@ -156,6 +156,16 @@ def test_abort_retreats_to_the_abort_distance():
     nav = ex.sched.output("nav")
     d = np.linalg.norm(nav.p_WC - np.asarray(ex.cfg.p_WT_prior))
     assert d == pytest.approx(1.7, abs=0.05)
+
+
+def test_safe_hold_inside_the_keepout_radius_backs_off_instead_of_holding_still():
+    """The Chaser starts 0.9 m from the Target (keep-out radius 1.0 m): the keepout trip puts it in
+    SAFE_HOLD, which there retreats to the abort distance (1.5 m) rather than holding beside it."""
+    ex, _, _, _ = closed_loop(60.0, {"mode": "deterministic"}, plant={"chaser": {"p_WC0_m": [0.0, 0.15, 0.0]}})
+    assert ex.coord.state == State.SAFE_HOLD
+    nav = ex.sched.output("nav")
+    d = np.linalg.norm(nav.p_WC - np.asarray(ex.cfg.p_WT_prior))
+    assert d == pytest.approx(ex.cfg.coordinator.abort_retreat_m, abs=0.1)
 
 
 @pytest.mark.parametrize("mode", ["deterministic", "measured"])
