@@ -486,8 +486,10 @@ class Bus:
         pub = self.publisher(f"{self.process}/heartbeat")
 
         def loop() -> None:
-            count = 0
-            while not self._hb_stop.wait(period):
+            # Fixed rate (beat k due at start + k period), so the time a beat takes to build and put
+            # does not stretch every period after it.
+            count, start = 0, time.monotonic()
+            while not self._hb_stop.wait(max(0.0, start + (count + 1) * period - time.monotonic())):
                 count += 1
                 try:
                     pub.put(self._heartbeat_msg(count))
