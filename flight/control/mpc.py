@@ -135,12 +135,7 @@ class TubeMpc:
         self._H, self._Aeq, self._G = H, Aeq, G
         self._x_l, self._x_u = x_l, x_u
         self._h_u = np.full(G.shape[0], np.inf)
-        s = piqp.SparseSolver()
-        s.settings.eps_abs = self.cfg.mpc.eps_abs
-        s.settings.eps_rel = self.cfg.mpc.eps_rel
-        s.settings.max_iter = self.cfg.mpc.max_iter
-        s.settings.preconditioner_reuse_on_update = True
-        s.settings.compute_timings = False
+        s = self._new_solver()
         z0 = np.zeros((N + 1, 6))
         c, b, h_l = qp_vectors(self.design, N, term, np.zeros(6), z0, np.zeros((N, 3)), self._GS, gS)
         s.setup(H, c, Aeq, b, G, h_l, self._h_u, x_l, x_u)
@@ -150,16 +145,21 @@ class TubeMpc:
         self._hold = 0
         return True
 
-    def _relaxed_solver(self):
-        """The same QP without the terminal equality (terminal cost only): the recovery solve."""
-        N = self.N
-        H, Aeq, G, gS, x_l, x_u = build_qp(self.design, N, "none")
+    def _new_solver(self):
+        """A PIQP sparse solver with the configured settings (factorisation reused across updates)."""
         s = piqp.SparseSolver()
         s.settings.eps_abs = self.cfg.mpc.eps_abs
         s.settings.eps_rel = self.cfg.mpc.eps_rel
         s.settings.max_iter = self.cfg.mpc.max_iter
         s.settings.preconditioner_reuse_on_update = True
         s.settings.compute_timings = False
+        return s
+
+    def _relaxed_solver(self):
+        """The same QP without the terminal equality (terminal cost only): the recovery solve."""
+        N = self.N
+        H, Aeq, G, gS, x_l, x_u = build_qp(self.design, N, "none")
+        s = self._new_solver()
         c, b, h_l = qp_vectors(self.design, N, "none", np.zeros(6), np.zeros((N + 1, 6)), np.zeros((N, 3)),
                                self._GS, gS)  # fmt: skip
         s.setup(H, c, Aeq, b, G, h_l, np.full(G.shape[0], np.inf), x_l, x_u)
