@@ -41,7 +41,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import open3d as o3d
-from scipy.sparse import coo_matrix, csr_matrix
+from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
@@ -183,10 +183,27 @@ def voxel_down(pts: np.ndarray, voxel_m: float, nrm: np.ndarray | None = None):
     return out, ns, cnt, uk
 
 
-def dbscan(pts: np.ndarray, eps: float, min_points: int, pairs: np.ndarray | None = None) -> np.ndarray:
+def neighbour_csr(pairs: np.ndarray, n: int) -> csr_matrix:
+    """Symmetric 0/1 adjacency of the (i < j) index pairs plus the diagonal, as CSR with each row's
+    columns ascending: what csr_matrix((ones, (i, j))) builds, without its per-row index sort
+    (one sort of the flat keys; the same structure, so products with it are bit-identical)."""
+    a, b = pairs[:, 0].astype(np.int64), pairs[:, 1].astype(np.int64)
+    key = np.sort(np.concatenate([a * n + b, b * n + a, np.arange(n, dtype=np.int64) * (n + 1)]))
+    rows = key // n
+    ptr = np.zeros(n + 1, np.int64)
+    np.cumsum(np.bincount(rows, minlength=n), out=ptr[1:])
+    idx_t = np.int32 if n < 2**31 and len(key) < 2**31 else np.int64
+    A = csr_matrix((np.ones(len(key)), (key - rows * n).astype(idx_t), ptr.astype(idx_t)), shape=(n, n))
+    A.has_sorted_indices = True
+    return A
+
+
+def dbscan(
+    pts: np.ndarray, eps: float, min_points: int, pairs: np.ndarray | None = None, adj: csr_matrix | None = None
+) -> np.ndarray:
     """DBSCAN labels (-1 = noise): core points (>= min_points within eps, itself included) joined
     into components, border points take the lowest label of their core neighbours. `pairs`: the
-    (i < j) index pairs within eps, if already known."""
+    (i < j) index pairs within eps, if already known; `adj`: their `neighbour_csr`, if built."""
     n = len(pts)
     if pairs is None:
         pairs = cKDTree(pts).query_pairs(eps, output_type="ndarray")
@@ -194,9 +211,10 @@ def dbscan(pts: np.ndarray, eps: float, min_points: int, pairs: np.ndarray | Non
     core = deg >= min_points
     labels = np.full(n, -1)
     c0, c1 = core[pairs[:, 0]], core[pairs[:, 1]]
-    cc = pairs[c0 & c1]
-    g = coo_matrix((np.ones(len(cc)), (cc[:, 0], cc[:, 1])), shape=(n, n))
-    _, comp = connected_components(g, directed=False)
+    # components of the core-core graph (symmetric: its strong components are the undirected ones;
+    # numbered below by first point, so the library's own numbering does not matter)
+    g = adj if adj is not None and core.all() else neighbour_csr(pairs[c0 & c1], n)
+    _, comp = connected_components(g, directed=True, connection="strong")
     # number the components of core points in order of their first point
     cidx = np.flatnonzero(core)
     _, first = np.unique(comp[cidx], return_index=True)
@@ -237,16 +255,19 @@ def smallest_eigvec(C: np.ndarray) -> np.ndarray:
     return v
 
 
-def estimate_normals(pts: np.ndarray, radius_m: float, pairs: np.ndarray | None = None) -> np.ndarray:
+def estimate_normals(
+    pts: np.ndarray, radius_m: float, pairs: np.ndarray | None = None, adj: csr_matrix | None = None
+) -> np.ndarray:
     """Unit normals: smallest principal direction of each point's neighbours within radius_m
     (itself included), oriented towards the camera at the origin. `pairs`: the (i < j) index pairs
-    within radius_m, if already known (the clustering's); sums over them, no k-NN query."""
+    within radius_m, if already known (the clustering's), `adj` their `neighbour_csr`; sums over
+    them, no k-NN query."""
     n = len(pts)
-    if pairs is None:
-        pairs = cKDTree(pts).query_pairs(radius_m, output_type="ndarray")
-    i = np.concatenate([pairs[:, 0], pairs[:, 1], np.arange(n)])
-    j = np.concatenate([pairs[:, 1], pairs[:, 0], np.arange(n)])
-    A = csr_matrix((np.ones(len(i)), (i, j)), shape=(n, n))
+    if adj is None:
+        if pairs is None:
+            pairs = cKDTree(pts).query_pairs(radius_m, output_type="ndarray")
+        adj = neighbour_csr(pairs, n)
+    A = adj
     x = pts - pts.mean(axis=0)  # centred: the sums below stay well conditioned
     iu = [(0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)]
     S = A @ np.column_stack([np.ones(n), x] + [x[:, a] * x[:, b] for a, b in iu])  # neighbourhood sums
@@ -278,9 +299,10 @@ def prepare(t_ns: int, pts: np.ndarray, cfg: RegistrationConfig) -> tuple[Frame 
     ctree = cKDTree(coarse)
     _, nn = ctree.query(p, k=1)
     pairs = ctree.query_pairs(cfg.normal_radius_m, output_type="ndarray")
+    adj = neighbour_csr(pairs, len(coarse))
     if cfg.cluster and len(p) > 0:
         same = abs(cfg.cluster_eps_m - cfg.normal_radius_m) < 1e-12
-        labels = dbscan(coarse, cfg.cluster_eps_m, 4, pairs if same else None)
+        labels = dbscan(coarse, cfg.cluster_eps_m, 4, pairs if same else None, adj if same else None)
         if labels.size and labels.max() >= 0:
             # keep every sizeable cluster: thin parts (the boom) can split the Target in two, and
             # picking only the largest would flip between bus and panel; stray returns are tiny
@@ -291,7 +313,7 @@ def prepare(t_ns: int, pts: np.ndarray, cfg: RegistrationConfig) -> tuple[Frame 
     n = len(p)
     if n < cfg.min_points:
         return None, f"only {n} points after downsampling and clustering"
-    cn = estimate_normals(coarse, cfg.normal_radius_m, pairs)
+    cn = estimate_normals(coarse, cfg.normal_radius_m, pairs, adj)
     f = Frame(t_ns, p, cn[nn], p.mean(axis=0), pts.shape[0], cfg.fpfh_radius_voxels * cfg.voxel_m, cfg.voxel_m)
     return f, ""
 

@@ -226,6 +226,26 @@ def test_dbscan_separates_clusters_and_noise():
     assert np.all(lab[500:] == -1) and lab.min() == -1 and lab.max() == 1
 
 
+def test_neighbour_csr_is_the_sorted_csr_and_dbscan_with_it_gives_the_same_labels():
+    from scipy.sparse import csr_matrix
+    from scipy.spatial import cKDTree
+
+    rng = np.random.default_rng(3)
+    pts = np.vstack([rng.normal(size=(400, 3)) * 0.05, rng.uniform(-1, 1, (40, 3))])  # a blob and strays
+    n = len(pts)
+    pairs = cKDTree(pts).query_pairs(0.045, output_type="ndarray")
+    i = np.concatenate([pairs[:, 0], pairs[:, 1], np.arange(n)])
+    j = np.concatenate([pairs[:, 1], pairs[:, 0], np.arange(n)])
+    ref = csr_matrix((np.ones(len(i)), (i, j)), shape=(n, n))
+    A = rg.neighbour_csr(pairs, n)
+    assert np.array_equal(A.indptr, ref.indptr) and np.array_equal(A.indices, ref.indices)
+    F = rng.normal(size=(n, 10))
+    assert np.array_equal(A @ F, ref @ F)  # the same summation order: bit-identical sums
+    for mp in (2, 4, 8):  # all-core, some border, many noise points
+        assert np.array_equal(rg.dbscan(pts, 0.045, mp, pairs, A), rg.dbscan(pts, 0.045, mp))
+    assert rg.neighbour_csr(np.zeros((0, 2), int), 0).shape == (0, 0)
+
+
 def test_normals_of_a_plane_face_the_camera_and_eigvec_matches_eigh():
     rng = np.random.default_rng(1)
     u, v = rng.uniform(-0.3, 0.3, (2, 2000))
