@@ -268,7 +268,7 @@ def pipeline_loop(duration_s: float, *, realtime: bool = False, workers=None, pa
     host seconds of each executive tick)."""
     import time
 
-    from flight.executive.scheduler import MLP
+    from flight.executive.scheduler import MLP, ProcessHost
     from interfaces.scenario import load_scenario
     from sim_plant.config import load_plant_config
 
@@ -278,6 +278,11 @@ def pipeline_loop(duration_s: float, *, realtime: bool = False, workers=None, pa
                          mlp_process=mlp_process)  # fmt: skip
     if workers is not None:  # offloaded, joined at release
         ex.sched._workers = {MLP: workers}
+    if realtime and isinstance(ex.mlp_host, ProcessHost):
+        # the host process started and built before the paced loop: spawning it imports the
+        # pipeline (5-10 s at load 10), which is start-up, not what a realtime run is judged on
+        ready = ex.mlp_host.start()
+        assert ready.wait(120.0) and ready.ok, f"the MLP host process did not start: {ready.error}"
     out = plant.output()
     h = hashlib.sha256()
     events, tick_s = [], []

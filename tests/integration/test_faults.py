@@ -13,6 +13,7 @@ A scenario that needs flight behaviour which does not exist yet is a strict xfai
 from __future__ import annotations
 
 import functools
+import gc
 import json
 import os
 import signal
@@ -175,6 +176,12 @@ class Rig:
             f.close()
 
     def __enter__(self) -> Rig:
+        # The observer is the instrument that times arrivals: its own cyclic garbage collections
+        # must not show up as bus latency. Late in a full test session a gen-2 collection in this
+        # process took 560-700 ms at load 11 and read as a 376 ms flight heartbeat gap.
+        self._gc_was_enabled = gc.isenabled()
+        gc.collect()
+        gc.disable()
         try:
             return self.start()
         except BaseException:
@@ -183,6 +190,8 @@ class Rig:
 
     def __exit__(self, *exc) -> None:
         self.close()
+        if self._gc_was_enabled:
+            gc.enable()
 
     def log(self, name: str) -> str:
         f = self.logs.get(name)
