@@ -11,7 +11,13 @@ from flight.executive.executive import FlightExecutive
 from flight.process import FlightProcess
 from interfaces.bus import open_bus
 from interfaces.config import ConfigError
-from interfaces.scenario import add_process_args, nonneg_seconds, scenario_from_args, stop_on_signals
+from interfaces.scenario import (
+    add_process_args,
+    freeze_startup_heap,
+    nonneg_seconds,
+    scenario_from_args,
+    stop_on_signals,
+)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -53,6 +59,7 @@ def main(argv: list[str] | None = None) -> int:
             log=lambda s: print(s, file=sys.stderr),
         )
         holder["p"] = proc
+        freeze_startup_heap()
         return proc.run()
     finally:
         bus.close()

@@ -7,7 +7,13 @@ import time
 
 from interfaces.bus import open_bus
 from interfaces.config import build
-from interfaces.scenario import add_process_args, nonneg_seconds, scenario_from_args, stop_on_signals
+from interfaces.scenario import (
+    add_process_args,
+    freeze_startup_heap,
+    nonneg_seconds,
+    scenario_from_args,
+    stop_on_signals,
+)
 
 
 def main(argv: list[str]) -> int:
@@ -34,6 +40,7 @@ def main(argv: list[str]) -> int:
     server = UcBoundServer(UcBoundService(cfg.ucbound.max_trials, cfg.ucbound.cache_size), time.monotonic)
     proc = GroundProcess(bus, cfg, server, sim_time)
     bus.start_heartbeat()
+    freeze_startup_heap()
     print("rdv ground: serving ground/ucbound, mission script", cfg.mission, flush=True)
     stop.wait(args.duration_s)
     proc.close()

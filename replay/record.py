@@ -18,7 +18,13 @@ from interfaces import msgs
 from interfaces.bus import SOFTWARE_VERSION, Bus, open_bus
 from interfaces.config import build, pos
 from interfaces.msgs import MAJOR
-from interfaces.scenario import add_process_args, nonneg_seconds, scenario_from_args, stop_on_signals
+from interfaces.scenario import (
+    add_process_args,
+    freeze_startup_heap,
+    nonneg_seconds,
+    scenario_from_args,
+    stop_on_signals,
+)
 from interfaces.topics import PREFIX, topic
 from replay.mcap_io import SessionWriter, session_metadata_from_config
 
@@ -127,6 +133,7 @@ def main(argv: list[str]) -> int:
     bus = open_bus(bus_cfg, "recorder")
     recorder = Recorder(bus, cfg, metadata)
     bus.start_heartbeat()
+    freeze_startup_heap()
     print(f"rdv record: writing {cfg.out}", flush=True)
     stop.wait(args.duration_s)
     recorder.close()

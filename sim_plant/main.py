@@ -7,7 +7,13 @@ import sys
 
 from interfaces.bus import open_bus
 from interfaces.config import ConfigError
-from interfaces.scenario import add_process_args, nonneg_seconds, scenario_from_args, stop_on_signals
+from interfaces.scenario import (
+    add_process_args,
+    freeze_startup_heap,
+    nonneg_seconds,
+    scenario_from_args,
+    stop_on_signals,
+)
 
 from .config import load_plant_config
 from .plant import Plant
@@ -49,6 +55,7 @@ def main(argv: list[str] | None = None) -> int:
             stop=stop,
             log=lambda s: print(s, file=sys.stderr),
         )
+        freeze_startup_heap()
         return proc.run()
     finally:
         bus.close()
