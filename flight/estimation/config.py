@@ -68,6 +68,9 @@ class RegistrationConfig:
     loop_closure_min_fitness: float = field(default=0.8, metadata=within(0.0, 1.0, ""))
     loop_closure_max_turn_deg: float = field(default=20.0, metadata=pos("deg"))  # predicted view change
     loop_closure_min_age: int = field(default=10, metadata=within(1, None, "keyframes"))
+    # a loop closure whose relative rotation is this far from the graph's is a false match (the
+    # Target's box-like bus matches itself turned 90/180 deg) and is dropped (slam.py, counted)
+    loop_closure_max_disagree_deg: float = field(default=30.0, metadata=pos("deg"))
     # scan-to-map: register each cloud against the accumulated Target map in G (voxel map of the
     # registered clouds); keyframe-to-keyframe registration is the fallback
     scan_to_map: bool = True

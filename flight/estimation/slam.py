@@ -147,6 +147,7 @@ class Slam:
             tof_accepted=0,
             loop_closures=0,
             loop_candidates=0,
+            loop_closures_rejected=0,
             errors=0,
             clouds_unused=0,
         )
@@ -331,11 +332,7 @@ class Slam:
                 kwargs = dict(tof_first_centroid_H=tof.centroid_H, range_bearing_H=rb)
             elif tof.odom is not None and self.graph.tof_keys:
                 ref_k = self._kf_of_tof[tof.ref_index]
-                loops = [
-                    (self._kf_of_tof[lc.ref_index], lc.result.T, lc.result.cov)
-                    for lc in tof.loops
-                    if lc.ref_index in self._kf_of_tof
-                ]
+                loops = self._consistent_loops(ref_k, tof)
                 kwargs = dict(tof_odom=(ref_k, tof.odom.T, tof.odom.cov), range_bearing_H=rb, loops=loops)
                 self.counters["loop_closures"] += len(loops)
         if first:
@@ -358,6 +355,33 @@ class Slam:
         out = SlamOutput(self._chaser(est), self._target(est), self._events, dict(self.counters))
         self._events = []
         self.last_output = out
+        return out
+
+    def _consistent_loops(self, ref_k: int, tof) -> list:
+        """The frame's loop closures as graph factors (old keyframe, T_old_cur, cov), without those whose
+        rotation is more than `loop_closure_max_disagree_deg` from the graph's (T_GH of the old keyframe
+        vs the reference's composed with this odometry): a false match on the Target's symmetric bus,
+        which the graph would follow (campaign case 8: one loop 179 deg off turned the G frame by
+        175 deg over 8 keyframes and bent its history; no principal axes in 600 s). Counted, an event."""
+        from flight.estimation.registration import rotation_angle
+
+        out = []
+        lim = np.radians(self.cfg.registration.loop_closure_max_disagree_deg)
+        for lc in tof.loops:
+            k_old = self._kf_of_tof.get(lc.ref_index)
+            if k_old is None:
+                continue
+            try:
+                pred = np.linalg.inv(self._T_GH(k_old)) @ self._T_GH(ref_k) @ tof.odom.T
+            except RuntimeError:
+                pred = None
+            if pred is not None:
+                d = rotation_angle(pred[:3, :3].T @ lc.result.T[:3, :3])
+                if d > lim:
+                    self.counters["loop_closures_rejected"] += 1
+                    self._events.append(f"loop closure dropped: {np.degrees(d):.1f} deg from the graph's relative pose")
+                    continue
+            out.append((k_old, lc.result.T, lc.result.cov))
         return out
 
     def _T_GH(self, k: int) -> np.ndarray:

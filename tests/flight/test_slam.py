@@ -193,3 +193,32 @@ def test_rest_calibration_only_when_the_imu_shows_rest():
     t, ev = _imu_only_start(lambda t: turn * min(t, 1.0), 0)
     assert t is not None and t < 1.6, t
     assert any("calibration skipped" in e for e in ev) and not any("initialised at rest" in e for e in ev), ev
+
+
+def test_a_loop_closure_far_from_the_graphs_relative_pose_is_dropped():
+    """A global match of the symmetric bus turned 180 deg (fitness alone accepts it) must not reach the graph;
+    one that agrees with the graph to a few degrees does. The graph's poses are faked (this tests the gate)."""
+    from flight.estimation.registration import FrameResult, LoopClosure, RegResult
+
+    s = Slam(SlamConfig())
+    poses = {}
+    for k in range(3):  # camera poses in G: turning 10 deg per keyframe about z
+        T = np.eye(4)
+        T[:3, :3] = Rotation.from_euler("z", 10.0 * k, degrees=True).as_matrix()
+        T[:3, 3] = [0.1 * k, 0.0, 0.0]
+        poses[k] = T
+    s._T_GH = lambda k: poses[k]
+    s._kf_of_tof = {0: 0, 1: 1, 2: 2, 3: 3}
+    odom = np.linalg.inv(poses[2]) @ poses[2]  # the new frame (index 3) at the reference's pose
+    true_rel = np.linalg.inv(poses[0]) @ poses[2] @ odom
+    near = true_rel.copy()
+    near[:3, :3] = near[:3, :3] @ Rotation.from_euler("x", 3.0, degrees=True).as_matrix()
+    flipped = np.linalg.inv(poses[1]) @ poses[2] @ odom
+    flipped[:3, :3] = flipped[:3, :3] @ Rotation.from_euler("x", 180.0, degrees=True).as_matrix()
+    cov = np.eye(6) * 1e-4
+    tof = FrameResult(True, index=3, ref_index=2, odom=RegResult(True, T=odom))
+    tof.loops = [LoopClosure(0, RegResult(True, T=near, cov=cov)), LoopClosure(1, RegResult(True, T=flipped, cov=cov))]
+    loops = s._consistent_loops(2, tof)
+    assert [k for k, _, _ in loops] == [0]
+    assert s.counters["loop_closures_rejected"] == 1
+    assert any("loop closure dropped" in e for e in s._events)
