@@ -27,7 +27,7 @@ import time
 
 import numpy as np
 
-from flight.control.config import TubeMpcConfig
+from flight.control.config import MpcConfig, TubeMpcConfig
 from flight.control.mpc import STATUS_OK, TubeMpc
 from flight.control.reference import looping_plan_T, rerotate
 from flight.control.tube import tighten, tighten_with_response
@@ -146,7 +146,10 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--quick", action="store_true", help="fewer tracking trials (<= 60 s on two cores)")
     ap.add_argument("--json", action="store_true", help="(the last line is JSON in any case)")
     args = ap.parse_args(argv)
-    cfg = TubeMpcConfig()
+    # The section 4.3 example: a Target at the W origin and a 1.5 m looping plan, which leaves the JEM
+    # walls, so the nominal box (a JEM placement constraint, tests/flight/test_mpc) is off here, as in
+    # the CasADi models compared against.
+    cfg = TubeMpcConfig(mpc=MpcConfig(nominal_box=False))
     trials = 10 if args.quick else 100
     n_steps = int(round(PLAN_S / cfg.tube.dt_s))
     uc_trials = 10_000

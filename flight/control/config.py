@@ -61,6 +61,20 @@ class MpcConfig:
     # After a failure the shifted last feasible plan is used for at most this many steps.
     hold_steps_max: int = field(default=5, metadata={"range": (0, 500)})
     terminal: str = field(default="equality", metadata={"choices": ("equality", "none")})
+    # Nominal box (campaign cases 7, 18): the nominal positions z_i stay within the walls less the
+    # sphere (tube.p_max_W_m) less this margin, the nominal velocities within tube.v_max_mps, and the
+    # reference is clipped into that box (so the terminal equality stays reachable). Not tube-tightened:
+    # S's position extent on the campaign bounds is 0.2-2.5 m, wider than the room; the margin covers
+    # the measured tracking + navigation error at a wall (<= 2 cm). The re-rotated plan moved 9.5 and
+    # 47 cm off the planned path under newer Target estimates and the Chaser touched the walls.
+    nominal_box: bool = True
+    nominal_wall_margin_m: float = field(default=0.03, metadata=nonneg("m"))
+    # Online reference updates (flight.pipeline.approach_task): after the first update of a plan (the
+    # re-anchoring on the newest estimate, which may be tens of degrees off the plan's prediction), an
+    # estimate whose attitude or rate jumps more than this from the last applied one, propagated, is
+    # rejected (campaign case 4: a 156 deg jump at 0.6 m from the Target; measured jumps are <= 0.5 deg).
+    update_gate_deg: float = field(default=10.0, metadata=pos("deg"))
+    update_gate_w_deg_s: float = field(default=1.0, metadata=pos("deg/s"))
 
 
 @dataclass

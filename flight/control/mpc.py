@@ -5,9 +5,12 @@ QP (decision y = [z_0 .. z_N, v_0 .. v_{N-1}], x = [p_W, v_W]):
     s.t. z_{i+1} = A z_i + B v_i                   (Eq. 4-7)
          x - z_0 in S                             (initial nominal state free within x minus S)
          v_i in U minus K S,  z_i in X minus S    (tightened boxes; X optional)
+         z_i in B                                  (nominal box: walls less sphere less margin, |v| <= v_max)
          z_N = xr_N                               (terminal constraint, when terminal="equality")
-and the applied input u = v_0 + K (x - z_0) (Eq. 26-27). S is the RPI template polygon set of
-`flight.control.tube` (it contains the Rakovic set Z), written as 3M linear rows on z_0.
+and the applied input u = v_0 + K (x - z_0) (Eq. 26-27). With the nominal box B (`mpc.nominal_box`)
+the reference is clipped into B before the solve, so the terminal equality stays inside it.
+S is the RPI template polygon set of `flight.control.tube` (it contains the Rakovic set Z), written as
+3M linear rows on z_0.
 
 Structure (matrices) is set up once per tube design; each step updates only the vectors c, b
 and h_l. PIQP is an interior-point method: its API takes no primal/dual starting point, so the
@@ -61,8 +64,9 @@ class ControlOutput:
     tube_hash: str = ""  # the tube design in use (stamp into TubeStatus)
 
 
-def build_qp(design: TubeDesign, N: int, terminal: str):
-    """Sparse QP matrices for horizon N (vectors depending on x and the reference are separate)."""
+def build_qp(design: TubeDesign, N: int, terminal: str, box: tuple[np.ndarray, np.ndarray] | None = None):
+    """Sparse QP matrices for horizon N (vectors depending on x and the reference are separate).
+    `box` (lo, hi) (6,): the nominal state box, intersected with the design's (tightened) X."""
     A, B, Q, R, P = design.A, design.B, design.Q, design.R, design.P
     nx, nu = 6, 3
     nz, nv = nx * (N + 1), nu * N
@@ -81,9 +85,30 @@ def build_qp(design: TubeDesign, N: int, terminal: str):
     Aeq = sp.vstack(rows, format="csc")
     GS, gS = design.S.rows()
     G = sp.hstack([sp.csc_matrix(GS), sp.csc_matrix((GS.shape[0], nz + nv - nx))], format="csc")
-    x_l = np.r_[np.tile(design.x_lo, N + 1), np.tile(-design.u_hi, N)]
-    x_u = np.r_[np.tile(design.x_hi, N + 1), np.tile(design.u_hi, N)]
+    z_lo, z_hi = design.x_lo, design.x_hi
+    if box is not None:
+        z_lo, z_hi = np.maximum(z_lo, box[0]), np.minimum(z_hi, box[1])
+    x_l = np.r_[np.tile(z_lo, N + 1), np.tile(-design.u_hi, N)]
+    x_u = np.r_[np.tile(z_hi, N + 1), np.tile(design.u_hi, N)]
     return H, Aeq, G, gS, x_l, x_u
+
+
+def predicted_state_rows(design: TubeDesign, N: int) -> tuple[sp.csc_matrix, np.ndarray]:
+    """Rows Gb (3N, n_y) and offsets Pb (3N, 6) with Gb y + Pb x = the position of z_i + A_K^i (x - z_0),
+    i = 1..N: where the ancillary law takes the Chaser without disturbance (A_K = A + B K), kept in
+    the nominal box (positions only: the walls; the velocity box is on the nominal)."""
+    nx, nz, nv = 6, 6 * (N + 1), 3 * N
+    A_K = design.A + design.B @ design.K
+    Gb = sp.lil_matrix((3 * N, nz + nv))
+    Pb = np.zeros((3 * N, nx))
+    M = np.eye(nx)
+    for i in range(1, N + 1):
+        M = A_K @ M
+        r = slice((i - 1) * 3, i * 3)
+        Gb[r, 0:nx] = -M[:3]
+        Gb[r, i * nx : i * nx + 3] = np.eye(3)
+        Pb[r] = M[:3]
+    return Gb.tocsc(), Pb
 
 
 def qp_vectors(design: TubeDesign, N: int, terminal: str, x, x_ref, u_ref, GS, gS):
@@ -103,7 +128,8 @@ class TubeMpc:
     x_ref_W (N+1, 6) and u_ref_W (N, 3) for the next N steps. Output: `ControlOutput`.
     State: the tube design (from `set_tube`), the PIQP solver with its structure, the last
     feasible plan and the consecutive-fallback count. Never raises from `step`: a failed solve is
-    retried without the terminal equality (event `terminal_relaxed`); bad input or a failure of
+    retried without the terminal equality (event `terminal_relaxed`), with the nominal box then also
+    without the predicted-position rows (event `box_relaxed`); bad input or a failure of
     both holds the last feasible plan shifted (up to hold_steps_max steps), then requests
     SAFE_HOLD (u damps the velocity with the ancillary gain); each carries an event.
     """
@@ -117,9 +143,19 @@ class TubeMpc:
         self._plan: tuple[np.ndarray, np.ndarray] | None = None
         self._hold = 0
         self.counters = {"ok": 0, "hold": 0, "safe_hold": 0, "bad_input": 0, "solver_failure": 0,
-                         "terminal_relaxed": 0}  # fmt: skip
+                         "terminal_relaxed": 0, "box_relaxed": 0, "ref_clipped": 0}  # fmt: skip
+        self.box = self._nominal_box()
         if tightening is not None:
             self.set_tube(tightening)
+
+    def _nominal_box(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """(lo, hi) (6,) of the nominal box about the JEM centre (W origin), None when off."""
+        c = self.cfg
+        if not c.mpc.nominal_box:
+            return None
+        p = np.asarray(c.tube.p_max_W_m, float) - c.mpc.nominal_wall_margin_m
+        hi = np.r_[np.maximum(p, 0.0), np.asarray(c.tube.v_max_mps, float)]
+        return -hi, hi
 
     # -- setup (BOUND phase) ---------------------------------------------------------------
     def set_tube(self, tightening: TighteningResult) -> bool:
@@ -129,21 +165,37 @@ class TubeMpc:
         self.design = tightening.design
         self.tube_hash = tightening.tube_hash
         N, term = self.N, self.cfg.mpc.terminal
-        H, Aeq, G, gS, x_l, x_u = build_qp(self.design, N, term)
+        H, Aeq, G, gS, x_l, x_u = build_qp(self.design, N, term, self.box)
         self._GS = G[:, :6].toarray()
         self._gS = gS
+        self._pred = None
+        if self.box is not None:
+            Gb, Pb = predicted_state_rows(self.design, N)
+            G = sp.vstack([G, Gb], format="csc")
+            self._pred = (Pb, np.tile(self.box[0][:3], N), np.tile(self.box[1][:3], N))
         self._H, self._Aeq, self._G = H, Aeq, G
         self._x_l, self._x_u = x_l, x_u
-        self._h_u = np.full(G.shape[0], np.inf)
         s = self._new_solver()
         z0 = np.zeros((N + 1, 6))
         c, b, h_l = qp_vectors(self.design, N, term, np.zeros(6), z0, np.zeros((N, 3)), self._GS, gS)
-        s.setup(H, c, Aeq, b, G, h_l, self._h_u, x_l, x_u)
+        h_l, h_u = self._h_bounds(h_l, np.zeros(6))
+        s.setup(H, c, Aeq, b, G, h_l, h_u, x_l, x_u)
         self._solver = s
-        self._relaxed = self._relaxed_solver() if term == "equality" else None
+        self._relaxed = self._relaxed_solver() if term == "equality" or self._pred is not None else None
+        self._relaxed_free = self._relaxed_solver(rows=False) if self._pred is not None else None
         self._plan = None
         self._hold = 0
         return True
+
+    def _h_bounds(self, h_l: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Inequality bounds: the tube rows (h_l, no upper bound), then with the nominal box the rows of
+        the predicted Chaser position (`predicted_state_rows`) between the box's position bounds."""
+        h_u = np.full(len(h_l), np.inf)
+        if self._pred is None:
+            return h_l, h_u
+        Pb, lo, hi = self._pred
+        px = Pb @ x
+        return np.r_[h_l, lo - px], np.r_[h_u, hi - px]
 
     def _new_solver(self):
         """A PIQP sparse solver with the configured settings (factorisation reused across updates)."""
@@ -155,14 +207,19 @@ class TubeMpc:
         s.settings.compute_timings = False
         return s
 
-    def _relaxed_solver(self):
-        """The same QP without the terminal equality (terminal cost only): the recovery solve."""
+    def _relaxed_solver(self, rows: bool = True):
+        """The same QP without the terminal equality (terminal cost only): the recovery solve; with
+        `rows` False also without the predicted-position rows (the nominal box bounds kept), the last
+        recovery, feasible whenever the tube rows are."""
         N = self.N
-        H, Aeq, G, gS, x_l, x_u = build_qp(self.design, N, "none")
+        H, Aeq, G, gS, x_l, x_u = build_qp(self.design, N, "none", self.box)
+        if rows and self._pred is not None:
+            G = sp.vstack([G, predicted_state_rows(self.design, N)[0]], format="csc")
         s = self._new_solver()
         c, b, h_l = qp_vectors(self.design, N, "none", np.zeros(6), np.zeros((N + 1, 6)), np.zeros((N, 3)),
                                self._GS, gS)  # fmt: skip
-        s.setup(H, c, Aeq, b, G, h_l, np.full(G.shape[0], np.inf), x_l, x_u)
+        h_l, h_u = self._h_bounds(h_l, np.zeros(6)) if rows else (h_l, np.full(len(h_l), np.inf))
+        s.setup(H, c, Aeq, b, G, h_l, h_u, x_l, x_u)
         return s
 
     def update_bound(self, t_ns: int, w_max, sigma: float | None = None) -> tuple[TighteningResult, tuple]:
@@ -204,23 +261,41 @@ class TubeMpc:
             which = "x_ref_W" if xr is None else "u_ref_W"
             ev = MpcEvent(t_ns, "bad_reference", f"{which} not finite or wrong shape")
             return self._fallback(t_ns, x, ev)
+        if self.box is not None:
+            lo, hi = np.maximum(self.design.x_lo, self.box[0]), np.minimum(self.design.x_hi, self.box[1])
+            xc = np.clip(xr, lo, hi)
+            if not np.array_equal(xc, xr):
+                self.counters["ref_clipped"] += 1
+            xr = xc
         c, b, h_l = qp_vectors(self.design, N, self.cfg.mpc.terminal, x, xr, ur, self._GS, self._gS)
         s = self._solver
-        s.update(c=c, b=b, h_l=h_l)
+        h_l, h_u = self._h_bounds(h_l, x)
+        s.update(c=c, b=b, h_l=h_l, h_u=h_u)
         status = s.solve()
         events = ()
         if status != piqp.PIQP_SOLVED and self._relaxed is not None:
             # Recovery: the terminal equality (the reference reached at the horizon's end) dropped,
             # its Riccati cost kept; the tube constraints stay. A reference jump larger than the
             # tube's bound (an online update) can make only the equality unreachable.
+            # With the nominal box the predicted-position rows stay; if that fails too, they are dropped
+            # (the nominal box bounds kept): x already beyond the box and moving out (event box_relaxed).
             first = status
             c2, b2, h2 = qp_vectors(self.design, N, "none", x, xr, ur, self._GS, self._gS)
-            self._relaxed.update(c=c2, b=b2, h_l=h2)
+            h2l, h2u = self._h_bounds(h2, x)
+            self._relaxed.update(c=c2, b=b2, h_l=h2l, h_u=h2u)
             status = self._relaxed.solve()
             if status == piqp.PIQP_SOLVED:
                 s = self._relaxed
                 self.counters["terminal_relaxed"] += 1
                 events = (MpcEvent(t_ns, "terminal_relaxed", f"{first}: solved without the terminal equality"),)
+            elif self._relaxed_free is not None:
+                self._relaxed_free.update(c=c2, b=b2, h_l=h2)
+                status = self._relaxed_free.solve()
+                if status == piqp.PIQP_SOLVED:
+                    s = self._relaxed_free
+                    self.counters["box_relaxed"] += 1
+                    events = (MpcEvent(t_ns, "box_relaxed", f"{first}: solved without the terminal equality and "
+                                       "the predicted-position box"),)
         if status != piqp.PIQP_SOLVED:
             self.counters["solver_failure"] += 1
             return self._fallback(t_ns, x, MpcEvent(t_ns, "solver_failure", str(status)))

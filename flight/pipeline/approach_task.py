@@ -11,10 +11,19 @@ constant-gain filter that shrinks each reference jump (the tube's W) by about a,
 of a lag of about (update period / a) against the estimator on model (rate) errors.
 After the plan's end the reference holds the plan's last body-frame point (the mating point)
 co-rotating with the Target: that is the MATED hold.
+Update gate: after the first update of a plan (the re-anchoring on the newest estimate), an estimate
+whose attitude or rate is more than `mpc.update_gate_deg` / `mpc.update_gate_w_deg_s` from the last
+applied one (propagated to its time) is rejected, counted and reported (campaign case 4: a 156 deg
+jump of the estimate at 0.6 m from the Target moved the reference 1.1 m).
 Start fade (`start_fade_s` > 0): the plan was made from an estimate a plan lead earlier, so under
-the newest estimate its first point is centimetres from where the Chaser holds; that offset is
-faded out smoothly over `start_fade_s` (part of the reference, with its feed-forward) instead of
-being a jump of several centimetres at the first step.
+the newest estimate its first point is centimetres (up to tens of centimetres) from where the Chaser
+holds, and it moves: a point fixed in T 1.5 m from the centre moves at 0.1 m/s in W when the
+predicted rate is a few deg/s off (campaign case 13: 0.125 m/s). Both offsets, position and
+velocity, are faded out smoothly over `start_fade_s` (part of the reference, with its feed-forward):
+the reference starts on the Chaser's state instead of asking for a jump.
+Force box: the MPC's input box is per axis of W; the thrust box F_MAX_C is per axis of C. Given the
+Chaser attitude, a force outside the C box is scaled down (direction kept) to `F_C_FRACTION` of it
+(case 13: 0.385 N commanded along C y, limit 0.216 N).
 
 Timing: the tracker task's period is 0.2 s, released at the first 16 ms tick at or after each
 nominal time (12/13 ticks alternately); the MPC's dt is 0.2 s and the reference window is
@@ -34,6 +43,9 @@ from flight.control.mpc import TubeMpc
 from flight.control.reference import ReferenceUpdater, rerotate
 from flight.control.tube import TighteningResult
 from flight.models.tumble import propagate
+from flight.planning.config import F_MAX_C
+
+F_C_FRACTION = 0.97  # of F_MAX_C: the LLP applies the 5 Hz force at its own, later attitude
 
 
 @dataclass
@@ -69,7 +81,12 @@ class ApproachTask:
         self._est: tuple[int, np.ndarray, np.ndarray] | None = None
         self.update_gain = float(update_gain)
         self.start_fade_s = float(start_fade_s)
-        self._anchor: tuple[int, np.ndarray] | None = None  # (t_ns, offset [m]) faded out from the start
+        self._anchor: tuple[int, np.ndarray, np.ndarray] | None = None  # (t_ns, d0 [m], e0 [m/s]) faded out
+        self._gate_armed = False  # the first update after set_plan re-anchors without the gate
+        self._pending: list[tuple[str, str]] = []
+        self.counters = {"updates": 0, "updates_rejected": 0, "force_scaled": 0}
+        self._scaling = False
+        self._rejecting = False
 
     @property
     def ready(self) -> bool:
@@ -84,6 +101,7 @@ class ApproachTask:
             return False
         self.ref, self.plan = ref, plan
         self._anchor = None
+        self._gate_armed = False
         if self._est is not None:
             ref.update_estimate(*self._est)
         return True
@@ -98,13 +116,27 @@ class ApproachTask:
     def update_estimate(self, t_ns: int, q_WT, w_T, p_WT=None) -> bool:
         """A new Target estimate; `p_WT` (optional) also moves the centre of mass the plan is rotated about."""
         q, w = np.asarray(q_WT, float), np.asarray(w_T, float)
+        if not (q.shape == (4,) and w.shape == (3,) and np.all(np.isfinite(q)) and np.all(np.isfinite(w))):
+            return False
+        a = self.update_gain
+        if self._est is not None and self._gate_armed and self.ref is not None:
+            t0, q0, w0 = self._est
+            qs, ws = propagate(q0, w0, self.J_T, np.array([0.0, max(t_ns - t0, 0) * 1e-9]))
+            jump_deg = float(np.degrees((Rotation.from_quat(qs[-1]).inv() * Rotation.from_quat(q)).magnitude()))
+            jump_w = float(np.degrees(np.linalg.norm(w - ws[-1])))
+            if jump_deg > self.cfg.mpc.update_gate_deg or jump_w > self.cfg.mpc.update_gate_w_deg_s:
+                self.counters["updates_rejected"] += 1
+                if not self._rejecting:
+                    self._pending.append(("reference_update_rejected", f"estimate jumps {jump_deg:.1f} deg, "
+                                      f"{jump_w:.2f} deg/s from the applied one (gate {self.cfg.mpc.update_gate_deg} "
+                                      f"deg, {self.cfg.mpc.update_gate_w_deg_s} deg/s; first of a run)"))
+                self._rejecting = True
+                return False
+        self._rejecting = False
         if p_WT is not None and self.ref is not None:
             p = np.asarray(p_WT, float)
             if p.shape == (3,) and np.all(np.isfinite(p)):
                 self.ref.p_WT = p.copy()
-        if not (q.shape == (4,) and w.shape == (3,) and np.all(np.isfinite(q)) and np.all(np.isfinite(w))):
-            return False
-        a = self.update_gain
         if self._est is not None and a < 1.0 and t_ns >= self._est[0]:
             t0, q0, w0 = self._est
             qs, ws = propagate(q0, w0, self.J_T, np.array([0.0, (t_ns - t0) * 1e-9]))
@@ -113,7 +145,11 @@ class ApproachTask:
             q = (R_pred * Rotation.from_rotvec(a * d)).as_quat()
             w = ws[-1] + a * (w - ws[-1])
         self._est = (int(t_ns), q, w)
-        return self.ref.update_estimate(*self._est) if self.ref is not None else True
+        if self.ref is None:
+            return True
+        self._gate_armed = True
+        self.counters["updates"] += 1
+        return self.ref.update_estimate(*self._est)
 
     def mp_W(self, t_ns: int, p_T_MP) -> np.ndarray | None:
         """[m] the mating point in W at t_ns by the newest Target estimate (None before one)."""
@@ -127,22 +163,25 @@ class ApproachTask:
         return rerotate(np.asarray(p_T_MP, float), np.zeros(3), q, w, self.ref.p_WT)[:3]
 
     def _faded(self, t_ns: int, x: np.ndarray, x_ref: np.ndarray):
-        """The reference with the start offset faded out: at the first step the offset d0 from the
-        reference (under the newest estimate) to the Chaser holding at the plan's start, then
-        d0 s(tau), s = 1 - 3 tau^2 + 2 tau^3, tau = (t - t_0) / start_fade_s (velocity d0 ds/dt, and
-        u_ref from the velocities as `ReferenceUpdater` does: the offset is a reference, not a jump)."""
+        """The reference with the start offset faded out: at the first step the offsets d0 (position)
+        and e0 (velocity) from the reference (under the newest estimate) to the Chaser holding at the
+        plan's start, then d0 s(tau) + e0 T g(tau), s = 1 - 3 tau^2 + 2 tau^3, g = tau (1 - tau)^2,
+        tau = (t - t_0) / T, T = start_fade_s (velocity d0 ds/dt + e0 (1 - tau)(1 - 3 tau), and u_ref
+        from the velocities as `ReferenceUpdater` does: the offset is a reference, not a jump)."""
         if self._anchor is None:
-            self._anchor = (int(t_ns), x[:3] - x_ref[0, :3])
-        t0, d0 = self._anchor
+            self._anchor = (int(t_ns), x[:3] - x_ref[0, :3], x[3:] - x_ref[0, 3:])
+        t0, d0, e0 = self._anchor
         dt = float(self.plan.dt_s)
         k0 = int(round((t_ns - int(self.plan.t_start_ns)) / (dt * 1e9)))
         t_k = int(self.plan.t_start_ns) * 1e-9 + (k0 + np.arange(len(x_ref))) * dt
         tau = np.clip((t_k - t0 * 1e-9) / self.start_fade_s, 0.0, 1.0)
         s = 1.0 - 3.0 * tau**2 + 2.0 * tau**3
         ds = (-6.0 * tau + 6.0 * tau**2) / self.start_fade_s
+        g = self.start_fade_s * tau * (1.0 - tau) ** 2
+        dg = (1.0 - tau) * (1.0 - 3.0 * tau)
         xr = x_ref.copy()
-        xr[:, :3] += s[:, None] * d0
-        xr[:, 3:] += ds[:, None] * d0
+        xr[:, :3] += s[:, None] * d0 + g[:, None] * e0
+        xr[:, 3:] += ds[:, None] * d0 + dg[:, None] * e0
         return xr, self.mass_kg * np.diff(xr[:, 3:], axis=0) / dt
 
     def end_ns(self) -> int | None:
@@ -150,8 +189,34 @@ class ApproachTask:
             return None
         return int(self.plan.t_start_ns) + int(round(float(self.plan.t_s[-1]) * 1e9))
 
-    def step(self, t_ns: int, p_WC, v_WC) -> tuple[np.ndarray, TubeSample | None, list[tuple[str, str]]]:
-        """Force in W [N], the telemetry sample, and (code, detail) events."""
+    def _force_in_c_box(self, F_W: np.ndarray, q_WC) -> np.ndarray:
+        """F_W scaled (direction kept) so that its C components are within F_C_FRACTION F_MAX_C."""
+        if q_WC is None:
+            return F_W
+        q = np.asarray(q_WC, float)
+        if q.shape != (4,) or not np.all(np.isfinite(q)) or not np.linalg.norm(q) > 0.5:
+            return F_W
+        F_C = Rotation.from_quat(q).as_matrix().T @ F_W
+        lim = F_C_FRACTION * np.asarray(F_MAX_C, float)
+        k = float(np.max(np.abs(F_C) / lim))
+        scaled = k > 1.0
+        if scaled:
+            self.counters["force_scaled"] += 1
+            if not self._scaling:
+                self._pending.append(("force_scaled", f"F_C {np.round(F_C, 3).tolist()} N outside the thrust box: "
+                                      f"scaled by {1.0 / k:.3f}"))
+            F_W = F_W / k
+        self._scaling = scaled
+        return F_W
+
+    def step(self, t_ns: int, p_WC, v_WC, q_WC=None) -> tuple[np.ndarray, TubeSample | None, list[tuple[str, str]]]:
+        """Force in W [N], the telemetry sample, and (code, detail) events. With the Chaser attitude
+        `q_WC` the force is kept inside the thrust box in C."""
+        pending, self._pending = self._pending, []
+        F, sample, events = self._step(t_ns, p_WC, v_WC, q_WC)
+        return F, sample, pending + events
+
+    def _step(self, t_ns, p_WC, v_WC, q_WC):
         if not self.ready:
             return np.zeros(3), None, [("approach_not_ready", "no plan, tube or Target estimate")]
         win = self.ref.window(t_ns, self.mpc.N)
@@ -162,10 +227,11 @@ class ApproachTask:
         if self.start_fade_s > 0:
             x_ref, u_ref = self._faded(t_ns, x, x_ref)
         out = self.mpc.step(t_ns, x, x_ref, u_ref)
+        u_W = self._force_in_c_box(np.asarray(out.u_W, float), q_WC)
         r = self.tightening
         sample = TubeSample(
-            t_ns, x, np.asarray(out.z, float), x_ref[0], np.asarray(out.v, float), np.asarray(out.u_W, float),
+            t_ns, x, np.asarray(out.z, float), x_ref[0], np.asarray(out.v, float), u_W,
             out.z_plan, str(out.status), not out.safe_hold_request, self.mpc.tube_hash, self.ucbound_hash,
             np.asarray(r.w_max, float), np.asarray(r.u_tightened, float), float(r.margin),
         )  # fmt: skip
-        return np.asarray(out.u_W, float), sample, [(e.code, e.detail) for e in out.events]
+        return u_W, sample, [(e.code, e.detail) for e in out.events]

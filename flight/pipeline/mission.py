@@ -419,7 +419,7 @@ class MissionPipeline:
                     q = Rotation.from_matrix(Rotation.from_quat(q).as_matrix() @ F).as_quat()
                     w = F @ np.asarray(w, float)
             self.approach.update_estimate(int(est.t_ns), q, w, p_WT)
-        F, sample, events = self.approach.step(t_ns, nav.p_WC, nav.v_WC)
+        F, sample, events = self.approach.step(t_ns, nav.p_WC, nav.v_WC, nav.q_WC)
         for code, detail in events:
             self.ex._event("warning", "tube_mpc", code.upper(), detail)
         if sample is None:

@@ -11,6 +11,11 @@ W43 = np.array([0.05, 0.05, 0.05, 5e-5, 5e-5, 5e-5])  # [m, m/s]
 N = 25
 
 
+def _cfg(**mpc) -> TubeMpcConfig:
+    """The MPC without the nominal box (its test references leave it: the box is tested on its own)."""
+    return TubeMpcConfig(mpc=MpcConfig(**{"nominal_box": False, **mpc}))
+
+
 @pytest.fixture(scope="module")
 def tres():
     return tighten(TubeMpcConfig().tube, W43)
@@ -33,7 +38,7 @@ def saturating_case(d):
 
 def test_kkt_conditions_at_piqp_solution(tres):
     d = tres.design
-    mpc = TubeMpc(TubeMpcConfig(), tres)
+    mpc = TubeMpc(_cfg(), tres)
     x, xr, ur = saturating_case(d)
     out = mpc.step(0, x, xr, ur)
     assert out.status == STATUS_OK
@@ -66,7 +71,7 @@ def test_piqp_and_casadi_agree(tres):
     from flight.control.mpc_casadi import CasadiMpc
 
     d = tres.design
-    mpc = TubeMpc(TubeMpcConfig(), tres)
+    mpc = TubeMpc(_cfg(), tres)
     cas = CasadiMpc(d, N)
     rng = np.random.default_rng(3)
     cases = [saturating_case(d)]
@@ -84,7 +89,7 @@ def test_piqp_and_casadi_agree(tres):
 
 def test_closed_loop_stays_in_tube_and_inside_U(tres):
     d = tres.design
-    cfg = TubeMpcConfig()
+    cfg = _cfg()
     mpc = TubeMpc(cfg, tres)
     n = 60
     ur = np.tile([0.02, -0.01, 0.005], (n + N, 1))
@@ -102,7 +107,7 @@ def test_closed_loop_stays_in_tube_and_inside_U(tres):
 
 def test_bad_state_holds_plan_then_requests_safe_hold(tres):
     d = tres.design
-    cfg = TubeMpcConfig(mpc=MpcConfig(hold_steps_max=2))
+    cfg = _cfg(hold_steps_max=2)
     mpc = TubeMpc(cfg, tres)
     ur = np.zeros((N, 3))
     xr = consistent_reference(d, ur, np.r_[0.0, 1.5, 0.0, 0.0, 0.0, 0.0])
@@ -125,7 +130,7 @@ def test_bad_state_holds_plan_then_requests_safe_hold(tres):
 
 def test_unreachable_terminal_point_is_recovered_without_the_equality(tres):
     d = tres.design
-    mpc = TubeMpc(TubeMpcConfig(), tres)
+    mpc = TubeMpc(_cfg(), tres)
     ur = np.zeros((N, 3))
     xr = consistent_reference(d, ur, np.r_[0.0, 1.5, 0.0, 0.0, 0.0, 0.0])
     assert mpc.step(0, xr[0], xr, ur).status == STATUS_OK
@@ -141,12 +146,12 @@ def test_unreachable_terminal_point_is_recovered_without_the_equality(tres):
 
 def test_solver_failure_falls_back(tres):
     d = tres.design
-    ok = TubeMpc(TubeMpcConfig(), tres)
+    ok = TubeMpc(_cfg(), tres)
     ur = np.zeros((N, 3))
     xr = consistent_reference(d, ur, np.r_[0.0, 1.5, 0.0, 0.0, 0.0, 0.0])
     x, xs, us = saturating_case(d)
     assert ok.step(0, xr[0], xr, ur).status == STATUS_OK
-    starved = TubeMpc(TubeMpcConfig(mpc=MpcConfig(max_iter=1)), tres)  # neither solve can converge
+    starved = TubeMpc(_cfg(max_iter=1), tres)  # neither solve can converge
     starved._plan, starved._hold = ok._plan, 0
     out = starved.step(1, x, xs, us)
     assert out.status == STATUS_HOLD
@@ -185,10 +190,80 @@ def test_update_bound_keeps_good_tube_on_bad_or_infeasible_w(tres):
 def test_output_plan_is_not_overwritten_by_the_next_solve(tres):
     """PIQP's result buffer is reused; the held plan and returned arrays must be copies."""
     d = tres.design
-    mpc = TubeMpc(TubeMpcConfig(), tres)
+    mpc = TubeMpc(_cfg(), tres)
     ur = np.zeros((N, 3))
     xr = consistent_reference(d, ur, np.r_[0.0, 1.5, 0.0, 0.0, 0.0, 0.0])
     a = mpc.step(0, xr[0], xr, ur)
     z_copy = a.z_plan.copy()
     mpc.step(1, xr[0] + 0.3, xr + 0.1, ur + 0.01)
     np.testing.assert_array_equal(a.z_plan, z_copy)
+
+
+def test_nominal_box_keeps_the_nominal_inside_the_walls_when_the_reference_leaves_them(tres):
+    """Campaign cases 7/18: the re-rotated reference ran past the floor and the ceiling. With the
+    nominal box the nominal plan and the closed loop stay inside the walls less the sphere less the
+    margin; without it they follow the reference through the floor."""
+    d = tres.design
+    zmin = -(0.5 - MpcConfig().nominal_wall_margin_m)  # floor for the Chaser centre [m]
+    n = 80
+    ur = np.zeros((n + N, 3))
+    xr = np.zeros((n + N + 1, 6))
+    xr[:, 2] = np.linspace(-0.40, -0.62, n + N + 1)  # reference sinking 12 cm below the floor bound
+    xr[:, 5] = (xr[1, 2] - xr[0, 2]) / 0.2
+    results = {}
+    for box in (True, False):
+        mpc = TubeMpc(_cfg(nominal_box=box), tres)
+        x = xr[0].copy()
+        lo = 0.0
+        for k in range(n):
+            out = mpc.step(k * 200_000_000, x, xr[k : k + N + 1], ur[k : k + N])
+            assert out.status == STATUS_OK
+            if box:
+                assert np.all(out.z_plan[:, 2] >= zmin - 1e-7)
+                assert np.all(np.abs(out.z_plan[:, 3:]) <= 0.1 + 1e-7)
+            x = d.A @ x + d.B @ out.u_W
+            lo = min(lo, x[2])
+        results[box] = (lo, mpc.counters)
+    assert results[True][0] >= zmin - 0.005  # the state settles on the bound (ancillary lag: mm)
+    assert results[True][1]["ref_clipped"] > 0 and results[True][1]["terminal_relaxed"] == 0
+    assert results[False][0] < zmin - 0.05  # without the box it follows the reference out
+
+
+def test_nominal_box_is_the_configured_walls_less_the_margin():
+    cfg = TubeMpcConfig(mpc=MpcConfig(nominal_wall_margin_m=0.04))
+    lo, hi = TubeMpc(cfg).box
+    np.testing.assert_allclose(hi, [1.16, 1.46, 0.46, 0.1, 0.1, 0.1])
+    np.testing.assert_allclose(lo, -hi)
+    assert TubeMpc(_cfg()).box is None
+
+
+def test_predicted_state_rows_are_the_ancillary_closed_loop_without_disturbance(tres):
+    from flight.control.mpc import predicted_state_rows
+
+    d = tres.design
+    rng = np.random.default_rng(3)
+    Z = rng.normal(size=(N + 1, 6))
+    V = rng.normal(size=(N, 3))
+    x = rng.normal(size=6)
+    Gb, Pb = predicted_state_rows(d, N)
+    got = (Gb @ np.r_[Z.ravel(), V.ravel()] + Pb @ x).reshape(N, 3)
+    A_K = d.A + d.B @ d.K
+    e = x - Z[0]
+    for i in range(1, N + 1):
+        e = A_K @ e
+        np.testing.assert_allclose(got[i - 1], (Z[i] + e)[:3], atol=1e-12)
+
+
+def test_state_beyond_the_box_moving_out_is_recovered_without_the_predicted_rows(tres):
+    """Navigation puts the Chaser 4 cm past the floor bound, still sinking: the predicted-position rows
+    cannot hold; the last recovery (nominal box bounds only) solves instead of a hold or SAFE_HOLD,
+    and the command pushes back up."""
+    mpc = TubeMpc(_cfg(nominal_box=True), tres)
+    ur = np.zeros((N, 3))
+    xr = np.zeros((N + 1, 6))
+    xr[:, 2] = -0.40
+    x = np.r_[0.0, 0.0, -0.51, 0.0, 0.0, -0.08]
+    out = mpc.step(0, x, xr, ur)
+    assert out.status == STATUS_OK and [e.code for e in out.events] == ["box_relaxed"]
+    assert mpc.counters["box_relaxed"] == 1 and out.u_W[2] > 0
+    assert np.all(out.z_plan[:, 2] >= -0.47 - 1e-7)

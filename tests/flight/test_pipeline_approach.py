@@ -26,22 +26,91 @@ def test_the_start_offset_is_faded_out_with_a_consistent_velocity_and_feed_forwa
     x_ref = np.zeros((N + 1, 6))
     x_ref[:, 0] = np.linspace(0.0, 0.01, N + 1)  # some reference motion
     x_ref[:, 3] = 0.01 / (N * 0.2)
-    x = np.r_[0.03, -0.04, 0.0, 0.0, 0.0, 0.0]  # the Chaser, 5 cm off the reference's first point
+    x = np.r_[0.03, -0.04, 0.0, 0.0, 0.02, 0.0]  # the Chaser, 5 cm off the reference's first point, moving
     t0 = _Plan.t_start_ns
     xr, ur = a._faded(t0, x, x_ref)
-    np.testing.assert_allclose(xr[0, :3], x[:3], atol=1e-12)  # starts on the Chaser
-    np.testing.assert_allclose(xr[0, 3:], x_ref[0, 3:], atol=1e-12)  # ds/dt = 0 at the start
+    np.testing.assert_allclose(xr[0], x, atol=1e-12)  # starts on the Chaser's position and velocity
     np.testing.assert_allclose(ur, 9.58 * np.diff(xr[:, 3:], axis=0) / 0.2, atol=1e-12)
-    # half way: s = 1/2 and ds/dt = -1.5 / fade_s (smoothstep); after the fade: the reference itself
-    tau = 0.5
+    # half way: s = 1/2, ds/dt = -1.5 / T (smoothstep), g = T/8, dg/dt = -1/4; after the fade: the reference itself
+    tau, T = 0.5, 20.0
     xr, _ = a._faded(t0 + int(10e9), x, x_ref)
-    d0 = x[:3] - x_ref[0, :3]
-    np.testing.assert_allclose(xr[0, :3] - x_ref[0, :3], 0.5 * d0, atol=1e-12)
-    np.testing.assert_allclose(xr[0, 3:] - x_ref[0, 3:], (-6 * tau + 6 * tau**2) / 20.0 * d0, atol=1e-12)
+    d0, e0 = x[:3] - x_ref[0, :3], x[3:] - x_ref[0, 3:]
+    np.testing.assert_allclose(xr[0, :3] - x_ref[0, :3], 0.5 * d0 + T / 8 * e0, atol=1e-12)
+    np.testing.assert_allclose(xr[0, 3:] - x_ref[0, 3:], (-6 * tau + 6 * tau**2) / T * d0 - 0.25 * e0, atol=1e-12)
     xr, _ = a._faded(t0 + int(20e9), x, x_ref)
     np.testing.assert_allclose(xr, x_ref, atol=1e-15)
+
+
+def test_a_velocity_offset_at_the_start_is_faded_without_a_jump():
+    """Campaign case 13: under the newest estimate the plan's first point moved at 0.125 m/s in W while
+    the Chaser held still; the reference now starts at rest and its velocity changes smoothly."""
+    a = _task()
+    x_ref = np.zeros((2, 6))
+    x_ref[:, 3] = -0.125
+    x_ref[1, 0] = -0.125 * 0.2
+    x = np.zeros(6)
+    t0 = _Plan.t_start_ns
+    v = [a._faded(t0 + int(k * 0.2e9), x, x_ref + [k * -0.025, 0, 0, 0, 0, 0])[0][0, 3] for k in range(101)]
+    assert v[0] == 0.0 and abs(v[-1] + 0.125) < 1e-12
+    assert np.max(np.abs(np.diff(v))) <= 4 * 0.125 / 20.0 * 0.2 * 1.001  # at most 4 e0 / T (at the start), no step
 
 
 def test_no_fade_configured_leaves_the_reference():
     a = _task(0.0)
     assert a.start_fade_s == 0.0 and a._anchor is None
+
+
+def _ready_task():
+    """A task with a trivial plan (hold the MP co-rotating), a tube and an estimate."""
+    from flight.control.tube import tighten
+
+    cfg = FlightConfig()
+    a = ApproachTask(cfg.mpc, np.reshape(J_ENVISAT_T, (3, 3)), 9.58, 1.0, 0.0)
+
+    class P:
+        t_start_ns = 0
+        dt_s = 0.2
+        t_s = np.arange(51) * 0.2
+        x_ref_T = np.tile([0.0, 1.0, 0.0, 0.0, 0.0, 0.0], (51, 1))
+
+    w0 = np.radians([0.0, 3.53, 3.53])
+    assert a.set_plan(P(), [0.0, -0.75, 0.0], (0, [0.0, 0.0, 0.0, 1.0], w0))
+    assert a.set_tube(tighten(cfg.mpc.tube, [0.005, 0.002, 0.005, 2e-4, 2e-4, 2e-4]), "h")
+    return a, w0
+
+
+def test_update_gate_rejects_a_jump_after_the_first_update_only():
+    from scipy.spatial.transform import Rotation
+
+    a, w0 = _ready_task()
+    q30 = Rotation.from_rotvec(np.radians([30.0, 0.0, 0.0])).as_quat()
+    # the first update after the plan re-anchors however far it is from the plan's prediction
+    assert a.update_estimate(1_000_000_000, q30, w0)
+    # then a 156 deg jump (campaign case 4) is rejected and reported once per run of rejections
+    from flight.models.tumble import propagate
+
+    qs, ws = propagate(q30, w0, a.J_T, np.array([0.0, 1.0, 2.0]))
+    flip = (Rotation.from_quat(qs[1]) * Rotation.from_rotvec(np.radians([156.0, 0, 0]))).as_quat()
+    assert not a.update_estimate(2_000_000_000, flip, ws[1])
+    assert not a.update_estimate(2_500_000_000, flip, ws[1])
+    assert a.counters["updates_rejected"] == 2 and a._est[0] == 1_000_000_000
+    _, _, events = a.step(2_600_000_000, [0.0, 0.25, 0.0], [0.0, 0.0, 0.0])
+    assert [c for c, _ in events].count("reference_update_rejected") == 1
+    # a consistent estimate (0.3 deg, 0.05 deg/s off the prediction) is applied
+    q_ok = (Rotation.from_quat(qs[2]) * Rotation.from_rotvec(np.radians([0.3, 0, 0]))).as_quat()
+    assert a.update_estimate(3_000_000_000, q_ok, ws[2] + np.radians([0.05, 0, 0]))
+    assert a._est[0] == 3_000_000_000
+
+
+def test_force_outside_the_thrust_box_in_C_is_scaled_with_its_direction():
+    from flight.pipeline.approach_task import F_C_FRACTION
+    from flight.planning.config import F_MAX_C
+
+    a, _ = _ready_task()
+    F_W = np.array([0.1, -0.38, 0.03])  # case 13's size; C = W here: 0.38 N along C y (limit 0.216 N)
+    out = a._force_in_c_box(F_W, [0.0, 0.0, 0.0, 1.0])
+    np.testing.assert_allclose(np.cross(out, F_W), 0.0, atol=1e-12)
+    assert abs(abs(out[1]) - F_C_FRACTION * F_MAX_C[1]) < 1e-12 and np.all(np.abs(out) <= np.asarray(F_MAX_C))
+    small = np.array([0.05, 0.05, 0.05])
+    np.testing.assert_array_equal(a._force_in_c_box(small, [0.0, 0.0, 0.0, 1.0]), small)
+    assert a.counters["force_scaled"] == 1
