@@ -70,6 +70,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+from interfaces.scenario import freeze_startup_heap
 from interfaces.timebase import LLP_TICK_NS, ceil_to_tick
 
 LLP = "LLP"
@@ -185,6 +186,7 @@ def _process_host_main(conn, factory: Callable[..., Any], args: tuple, nice: int
         state = factory(*args)
     except Exception as exc:  # noqa: BLE001 - every request then fails with this reason
         state, why = None, traceback.format_exception_only(type(exc), exc)[-1].strip()
+    freeze_startup_heap()  # the built state and the imports: out of every later full collection
     while True:
         try:
             req = conn.recv()
