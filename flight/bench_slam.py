@@ -18,11 +18,17 @@ small only when the known-geometry check picked the truth's sign convention); pr
 error (largest angle between estimated and true axis lines in W at the last keyframe).
 `chaser_vel_before_axes_mm_s` / `_after_axes_`: the velocity median over the keyframes before /
 after the principal axes were found (diagnostic; the scored `chaser_vel_mm_s` is over all).
+`chaser_vel_smoothed_mm_s`: the velocity median of the graph's final (end-of-run, smoothed) estimate at
+the same keyframes (diagnostic: what the graph's information gives in hindsight; the scored figure is
+the causal estimate at each newest keyframe).
 `chaser_rel_pos_cm`: the Chaser position relative to the Target CoM (what the sensors observe;
 the W position is that plus the P_WT error, fixed by the initial placement prior).
 Keyframe time is host wall time of `Slam.step` calls that made a keyframe (registration + graph
 update + read-out, and the polhode analysis when it runs);
-`keyframe_cpu_ms_median` is the process CPU time of the same calls (host load inflates wall time).
+`keyframe_cpu_ms_median` is the process CPU time of the same calls (host load inflates wall time);
+in a live run it includes the bus's own threads (Zenoh) while the call runs.
+`keyframe_thread_cpu_ms_median`: the CPU time of the calling thread only, the estimator's own (it runs
+in that thread; Open3D's FPFH, used only by global registration and loop closures, may use more).
 Last stdout line: one JSON object. Each field is the worse of the scenarios run.
 """
 
@@ -82,10 +88,12 @@ class Run:
     truth: dict = field(default_factory=dict)
     kf_ms: list = field(default_factory=list)
     kf_cpu_ms: list = field(default_factory=list)
+    kf_thread_ms: list = field(default_factory=list)
     first_tof_ns: int | None = None
     events: list = field(default_factory=list)
     counters: dict = field(default_factory=dict)
     R_GP_final: np.ndarray | None = None
+    v_smoothed: dict = field(default_factory=dict)  # keyframe t_ns -> the final graph's v_WC [m/s]
 
 
 GEOMETRY_REFINE_DEG = SlamConfig().geometry_refine_minor_turn_deg  # [deg] --geometry-refine overrides it
@@ -148,11 +156,12 @@ class _Feeder:
     def step(self, t_ns: int) -> None:
         if self.rec is not None:
             self.rec.append(("step", t_ns))
-        t0, c0 = time.perf_counter(), time.process_time()
+        t0, c0, h0 = time.perf_counter(), time.process_time(), time.thread_time()
         out = self.slam.step(t_ns)
         if out is not None:
             self.run.kf_ms.append((time.perf_counter() - t0) * 1e3)
             self.run.kf_cpu_ms.append((time.process_time() - c0) * 1e3)
+            self.run.kf_thread_ms.append((time.thread_time() - h0) * 1e3)
             self.run.outputs.append(out)
             self.run.events += [(out.chaser.t_ns, e) for e in out.events]
 
@@ -160,6 +169,11 @@ class _Feeder:
         s = self.slam
         self.run.counters = dict(s.counters)
         self.run.R_GP_final = None if s.axes is None else s.axes.R_GP
+        from gtsam.symbol_shorthand import V
+
+        for k, t in s.graph.t_ns.items():
+            if s.graph.estimate.exists(V(k)):
+                self.run.v_smoothed[t] = np.asarray(s.graph.estimate.atVector(V(k)), float)
         keys = s.graph.tof_keys
         self.run.first_tof_ns = s.graph.t_ns[keys[0]] if keys else None
         self.run.first_centroid_H = s.front.keyframes[min(s.front.keyframes)].centroid_H if s.front.keyframes else None
@@ -318,7 +332,7 @@ def score(run: Run, J_T: np.ndarray, R_CH: np.ndarray, p_CH: np.ndarray) -> dict
     _, R_TP = np.linalg.eigh(J_T)
     if np.linalg.det(R_TP) < 0:
         R_TP[:, 2] *= -1
-    ch = {"p": [], "v": [], "a": [], "w": [], "rel": [], "v_G": [], "v_T": []}
+    ch = {"p": [], "v": [], "a": [], "w": [], "rel": [], "v_G": [], "v_T": [], "v_sm": []}
     tg = {"a": [], "w": [], "a_signed": []}
     for out in run.outputs:
         tr = run.truth.get(out.chaser.t_ns)
@@ -328,6 +342,8 @@ def score(run: Run, J_T: np.ndarray, R_CH: np.ndarray, p_CH: np.ndarray) -> dict
         R_WC = Rotation.from_quat(tr.q_WC).as_matrix()
         ch["p"].append(np.linalg.norm(c.p_WC - tr.p_WC) * 100)
         ch["v"].append(np.linalg.norm(c.v_WC - tr.v_WC) * 1000)
+        if out.chaser.t_ns in run.v_smoothed:
+            ch["v_sm"].append(np.linalg.norm(run.v_smoothed[out.chaser.t_ns] - tr.v_WC) * 1000)
         # split at the snap (the known-geometry prior on t_GT arrives with it)
         ch["v_T" if out.target is not None and out.target.frame == "T" else "v_G"].append(ch["v"][-1])
         ch["a"].append(_angle_deg(R_WC.T @ Rotation.from_quat(c.q_WC).as_matrix()))
@@ -372,6 +388,7 @@ def score(run: Run, J_T: np.ndarray, R_CH: np.ndarray, p_CH: np.ndarray) -> dict
         chaser_rel_pos_cm=med(ch["rel"]),
         chaser_vel_before_axes_mm_s=med(ch["v_G"]),
         chaser_vel_after_axes_mm_s=med(ch["v_T"]),
+        chaser_vel_smoothed_mm_s=med(ch["v_sm"]),
         keyframes=len(run.outputs),
         target_keyframes_in_T=len(tg["a"]),
     )
@@ -454,6 +471,8 @@ def main(argv: list[str]) -> int:
     # process CPU time of the same calls (all threads of this process): less sensitive to a shared host
     cpu = np.concatenate([np.asarray(r.kf_cpu_ms, float) for r in runs]) if runs else np.zeros(0)
     result["keyframe_cpu_ms_median"] = float(np.median(cpu)) if cpu.size else None
+    thr = np.concatenate([np.asarray(r.kf_thread_ms, float) for r in runs]) if runs else np.zeros(0)
+    result["keyframe_thread_cpu_ms_median"] = float(np.median(thr)) if thr.size else None
     result["targets"] = dict(TABLE1_HALF, keyframe_ms_median=50.0)
     result["scenarios"] = scores
     result["quick"] = bool(args.quick)
