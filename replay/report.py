@@ -104,6 +104,26 @@ def rotation_error_deg(q_true: np.ndarray, q_est: np.ndarray) -> np.ndarray:
     return out
 
 
+X_TURN = np.diag([1.0, -1.0, -1.0])  # the 180 deg turn about T x: it keeps the mating point (on T x)
+
+
+def target_errors_deg(q_true, w_true, q_est, w_est) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Target attitude [deg] and rate [deg/s] errors per row, each taken modulo the 180 deg turn about
+    T x (estimate q_true F, F w_true: a relabelling the estimator may make, as the geometry hardly
+    tells it apart and the mating point does not move), and the raw attitude error [deg]."""
+    raw = rotation_error_deg(q_true, q_est)
+    F = Rotation.from_matrix(X_TURN)
+    ok = np.all(np.isfinite(q_true), axis=1)
+    q_turned = np.full_like(np.asarray(q_true, float), np.nan)
+    if ok.any():
+        q_turned[ok] = (Rotation.from_quat(q_true[ok]) * F).as_quat()
+    turned = rotation_error_deg(q_turned, q_est)
+    use = np.nan_to_num(turned, nan=np.inf) < np.nan_to_num(raw, nan=np.inf)
+    att = np.where(use, turned, raw)
+    w_ref = np.where(use[:, None], w_true @ X_TURN, w_true)
+    return att, np.degrees(np.linalg.norm(w_est - w_ref, axis=1)), raw
+
+
 def mp_state(q_WT: np.ndarray, w_T: np.ndarray, p_WT: np.ndarray, v_WT: np.ndarray, p_T_MP: np.ndarray):
     """Mating point position and velocity in W [m, m/s] from the Target state rows."""
     R = quat_to_matrix(q_WT)
@@ -244,11 +264,12 @@ def fig_estimates(data: SessionData, rep: Report) -> None:
         ax.legend(fontsize=7, ncol=3)
         _mark_snap(ax, t_snap)
         ax = axs[2, 1]
-        att = rotation_error_deg(nearest_rows(t_e, tr.t_s, tr["q_WT"]), q_e)
-        werr = np.degrees(np.linalg.norm(w_e - interp_rows(t_e, tr.t_s, tr["w_T"]), axis=1))
+        att, werr, raw = target_errors_deg(nearest_rows(t_e, tr.t_s, tr["q_WT"]), interp_rows(t_e, tr.t_s, tr["w_T"]),
+                                           q_e, w_e)  # fmt: skip
+        ax.semilogy(t_e, np.maximum(raw, 1e-3), color="0.6", lw=0.7, label="attitude error, raw [deg]")
         ax.semilogy(t_e, np.maximum(att, 1e-3), color="tab:orange", label="attitude error [deg]")
         ax.semilogy(t_e, np.maximum(werr, 1e-4), color="tab:cyan", label="rate error [deg/s]")
-        ax.set_title("Target estimate error vs truth", fontsize=9)
+        ax.set_title("Target estimate error vs truth (modulo the 180 deg turn about T x)", fontsize=9)
         ax.set_ylabel("[deg], [deg/s]")
         ax.legend(fontsize=7)
         _mark_snap(ax, t_snap)
@@ -658,12 +679,14 @@ def headline(data: SessionData, geom: TargetGeometry) -> dict[str, object]:
     if data.target_estimate is not None and tr is not None and t_snap is not None:
         t_e, q_e, w_e = target_estimate_rows(data)
         after = t_e >= t_snap
-        att = rotation_error_deg(nearest_rows(t_e[after], tr.t_s, tr["q_WT"]), q_e[after])
-        we = np.linalg.norm(w_e[after] - interp_rows(t_e[after], tr.t_s, tr["w_T"]), axis=1)
+        t_a = t_e[after]
+        att, we, raw = target_errors_deg(nearest_rows(t_a, tr.t_s, tr["q_WT"]), interp_rows(t_a, tr.t_s, tr["w_T"]),
+                                         q_e[after], w_e[after])  # fmt: skip
         if np.any(np.isfinite(att)):
             h["target_att_err_median_deg"] = round(float(np.nanmedian(att)), 3)
+            h["target_att_err_raw_median_deg"] = round(float(np.nanmedian(raw)), 3)
         if np.any(np.isfinite(we)):
-            h["target_rate_err_median_deg_s"] = round(float(np.degrees(np.nanmedian(we))), 4)
+            h["target_rate_err_median_deg_s"] = round(float(np.nanmedian(we)), 4)
     try:
         ph, _ = aligned_polhode(data)
     except Exception:  # noqa: BLE001 - a headline number, not worth the report
@@ -728,8 +751,9 @@ LABELS = {
     "chaser_pos_err_median_cm": "Chaser position error, median [cm]",
     "chaser_vel_err_median_mm_s": "Chaser velocity error, median [mm/s]",
     "chaser_att_err_median_deg": "Chaser attitude error, median [deg]",
-    "target_att_err_median_deg": "Target attitude error after snap, median [deg]",
-    "target_rate_err_median_deg_s": "Target rate error after snap, median [deg/s]",
+    "target_att_err_median_deg": "Target attitude error after snap, modulo the 180 deg turn about T x, median [deg]",
+    "target_att_err_raw_median_deg": "Target attitude error after snap, raw, median [deg]",
+    "target_rate_err_median_deg_s": "Target rate error after snap, modulo the 180 deg turn about T x, median [deg/s]",
     "principal_axes_err_deg": "principal axes error (R_GP vs truth, mod 180 deg turns) [deg]",
     "tube_contained_steps": "tube MPC steps with x in z + Z",
     "tube_infeasible_steps": "tube MPC infeasible steps",

@@ -206,3 +206,25 @@ def test_cli_writes_next_to_the_session_by_default_and_dispatches_from_rdv_repla
     assert "0 figures" in capsys.readouterr().out
     with pytest.raises(SystemExit):
         main([str(tmp_path / "missing.mcap")])
+
+
+def test_target_errors_are_taken_modulo_the_180_deg_turn_about_T_x_only():
+    from replay.report import X_TURN, target_errors_deg
+
+    rng = np.random.default_rng(3)
+    q_true = Rotation.random(6, random_state=4).as_quat()
+    w_true = np.radians(rng.normal(0.0, 3.0, (6, 3)))
+    small = Rotation.from_rotvec(np.radians([0.0, 2.0, 0.0]))  # a 2 deg estimation error
+    dw = np.radians([0.1, 0.0, 0.0])
+    # rows 0-2: the estimate in the truth's labelling; rows 3-5: relabelled by the turn about T x
+    turned = np.arange(6) >= 3
+    R_est = Rotation.from_quat(q_true) * small
+    R_est = Rotation.concatenate([R_est[i] * Rotation.from_matrix(X_TURN) if turned[i] else R_est[i] for i in range(6)])
+    w_est = np.where(turned[:, None], w_true @ X_TURN, w_true) + dw
+    att, werr, raw = target_errors_deg(q_true, w_true, R_est.as_quat(), w_est)
+    assert np.allclose(att, 2.0, atol=1e-6) and np.allclose(werr, 0.1, atol=1e-9)
+    assert np.allclose(raw[:3], 2.0, atol=1e-6) and np.all(raw[3:] > 170.0)
+    # a turn about T y (which moves the mating point) is not forgiven
+    R_y = Rotation.from_quat(q_true) * Rotation.from_matrix(np.diag([-1.0, 1.0, -1.0]))
+    att_y, _, _ = target_errors_deg(q_true, w_true, R_y.as_quat(), w_true)
+    assert np.all(att_y > 170.0)
