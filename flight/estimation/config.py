@@ -194,6 +194,12 @@ class SlamConfig:
     # mean distance; a map on the right axes sits at ~0.01 m, wrong axes at 0.03-0.04 m, plant data)
     geometry_reject_ratio: float = field(default=1.05, metadata=within(1.0, None, ""))
     geometry_accept_cost_m: float = field(default=0.02, metadata=pos("m"))
+    # a re-fit changes the labelling in use (a 180 deg turn of the axes) only if the other sign
+    # variant's surface cost is this much lower (relative). The turn about T x is nearly a symmetry
+    # of the bus: on campaign records (cases 0, 9) the turned labelling cost 0.89-1.29 times the one
+    # in use at each re-fit (26 re-fits), lower in 17, while the one in use was right (filter
+    # within 1.5 deg of truth); each switch resets the tumble filter and its innovation statistics
+    geometry_relabel_margin: float = field(default=0.3, metadata=within(0.0, 1.0, ""))
     # > 0 searches the turn of R_GP about the minor principal axis within +- this, by the known
     # geometry: for a near-symmetric body (Envisat: J2, J3 3 % apart) the polhode and momentum
     # conservation leave that one angle weakly determined (measured on plant data: 4-15 deg off at

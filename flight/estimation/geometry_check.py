@@ -87,8 +87,13 @@ def resolve_with_geometry(
     max_points: int = 1500,
     seed: int = 0,
     corr_points: float = 50.0,
+    prefer: int | None = None,
+    prefer_margin: float = 0.0,
 ) -> GeometryFit:
     """Sign variant of R_GP and t_GT that best place the G-frame points `p_G` on the known surface.
+
+    `prefer` (a KLEIN index) is kept unless the best variant's cost is below (1 - prefer_margin)
+    times its cost: a hysteresis for re-fits, whose sign the geometry may hardly tell apart.
 
     The covariance of t_GT is the Gauss-Newton one with the inlier rmse as noise, inflated by
     `corr_points` (map points are not independent: neighbouring voxels share registration errors),
@@ -104,6 +109,8 @@ def resolve_with_geometry(
         fits.append((R_GT, *fit_translation(geom, p_G, R_GT, t0_GT, clip_m)))
     costs = np.array([f[2] for f in fits])
     v = int(np.argmin(costs))
+    if prefer is not None and v != prefer and not costs[v] < (1.0 - prefer_margin) * costs[prefer]:
+        v = int(prefer)
     R_GT, t, cost, info, rmse = fits[v]
     if not np.isfinite(rmse):
         return GeometryFit(False, "no inliers for any sign variant", costs=costs)
@@ -113,6 +120,12 @@ def resolve_with_geometry(
         return GeometryFit(False, "translation not determined by the geometry", costs=costs)
     cov = 0.5 * (cov + cov.T) + np.eye(3) * 0.01**2
     return GeometryFit(True, "", v, R_GT, t, cov, costs, rmse)
+
+
+def nearest_variant(R_GP: np.ndarray, R_ref: np.ndarray) -> int:
+    """The KLEIN index K for which R_GP K is the nearest rotation to R_ref (largest trace of R_ref^T R_GP K)."""
+    M = np.asarray(R_ref, float).T @ np.asarray(R_GP, float)
+    return int(np.argmax([np.trace(M @ K) for K in KLEIN]))
 
 
 def refine_minor_axis_turn(

@@ -616,11 +616,18 @@ class Slam:
         variant places the map on the known surface (truncated mean distance above
         `geometry_accept_cost_m`), or when it fits worse than the axes in use re-fitted on the same
         map (by `geometry_reject_ratio`): of the polhode's answers, the one the geometry confirms best stays."""
-        from flight.estimation.geometry_check import refine_minor_axis_turn, resolve_with_geometry
+        from flight.estimation.geometry_check import nearest_variant, refine_minor_axis_turn, resolve_with_geometry
         from flight.estimation.polhode import KLEIN
 
         pts, t0, clip = job["pts"], job["t0"], self.cfg.geometry_clip_m
-        fit = resolve_with_geometry(self.geom, pts, res.R_GP, self.R_TP, t0, clip_m=clip)
+        # A re-fit keeps the labelling in use (the variant nearest the axes in use) unless another
+        # fits clearly better: the polhode's own sign is arbitrary per fit.
+        prefer = None if job["R_axes"] is None else nearest_variant(res.R_GP, job["R_axes"])
+        fit = resolve_with_geometry(self.geom, pts, res.R_GP, self.R_TP, t0, clip_m=clip, prefer=prefer,
+                                    prefer_margin=self.cfg.geometry_relabel_margin)  # fmt: skip
+        if prefer is not None and fit.ok and fit.variant != prefer:
+            events.append(f"principal axes relabelled by the known geometry: variant {fit.variant} fits "
+                          f"{fit.costs[fit.variant]:.4f} m, the one in use {fit.costs[prefer]:.4f} m")  # fmt: skip
         if not fit.ok:
             events.append(f"known geometry check failed: {fit.reason}")
             return True, None

@@ -7,7 +7,7 @@ from scipy.spatial.transform import Rotation
 
 from flight.estimation import registration as rg
 from flight.estimation.config import HazCamConfig, RegistrationConfig
-from flight.estimation.geometry_check import resolve_with_geometry
+from flight.estimation.geometry_check import nearest_variant, resolve_with_geometry
 from flight.estimation.polhode import KLEIN
 from flight.planning.geometry import load_geometry
 from tests.flight.slam_fixtures import J_ENVISAT, TargetCamera, look_at
@@ -85,3 +85,27 @@ def test_optional_minor_axis_turn_is_recovered():
     err = np.degrees(Rotation.from_matrix(R_GP_true.T @ R).magnitude())
     assert err < 1.5 and abs(np.degrees(th) + 6.0) < 1.5, (err, np.degrees(th))
     assert np.linalg.norm(fit.t_GT - t_GT) < 0.03
+
+
+def test_nearest_variant_undoes_a_180_deg_relabelling():
+    R_ref = Rotation.from_rotvec([0.3, -0.2, 0.5]).as_matrix()
+    small = Rotation.from_rotvec(np.radians([2.0, -1.0, 1.5])).as_matrix()
+    for v, K in enumerate(KLEIN):
+        assert nearest_variant(R_ref @ small @ K, R_ref) == v  # (R_ref small K) K_v is nearest R_ref
+
+
+def test_a_preferred_variant_is_kept_unless_another_fits_clearly_better():
+    geom = load_geometry()
+    R_TP = _R_TP()
+    R_TG = Rotation.from_rotvec([0.4, -0.9, 0.3]).as_matrix()
+    p_G = _map_points(R_TG, np.array([0.05, -0.12, 0.08]))
+    R_GP = R_TG.T @ R_TP  # the right axes: variant 0 fits best, clearly
+    free = resolve_with_geometry(geom, p_G, R_GP, R_TP, t0_GT=np.zeros(3))
+    assert free.variant == 0
+    worst = int(np.argmax(free.costs))
+    ratio = free.costs[0] / free.costs[worst]
+    # kept while the best is not better by the margin; overruled once it is
+    kept = resolve_with_geometry(geom, p_G, R_GP, R_TP, np.zeros(3), prefer=worst, prefer_margin=1.0 - ratio + 0.01)
+    assert kept.variant == worst and kept.ok
+    over = resolve_with_geometry(geom, p_G, R_GP, R_TP, np.zeros(3), prefer=worst, prefer_margin=1.0 - ratio - 0.01)
+    assert over.variant == 0
