@@ -26,6 +26,7 @@ from interfaces.scenario import REPO_ROOT, load_scenario, nonneg_seconds, stop_o
 from interfaces.security import RunCredentials, generate_run_credentials
 
 START_ORDER = ("recorder", "ground", "flight", "plant")
+POLL_S = 0.05  # [s] how often the launcher checks whether the run has ended (it counts in the run's wall time)
 
 
 @dataclass
@@ -118,7 +119,7 @@ def run(scenario: str, overrides: list[str], run_dir: Path, timeout_s: float,
         while ender.popen.poll() is None and time.monotonic() - t0 < timeout_s and not (stop and stop.is_set()):
             if "flight" in by_name and by_name["flight"].popen.poll() is not None:
                 break
-            time.sleep(0.2)
+            time.sleep(POLL_S)
     finally:
         codes = stop_processes(procs)
         if creds is not None:
@@ -127,7 +128,9 @@ def run(scenario: str, overrides: list[str], run_dir: Path, timeout_s: float,
 
 
 def summarise(result: RunResult) -> dict:
-    """What a user wants first: did it run, for how long, what was published, how it ended."""
+    """What a user wants first: did it run, for how long, what was published, how it ended.
+    The truth-based evaluation runs as a subprocess alongside this process's pass over the
+    session (two cores: the two passes overlap)."""
     summary: dict = {"run_dir": str(result.run_dir), "returncodes": result.returncodes,
                      "wall_s": round(result.wall_s, 2)}
     if not result.session.exists():
@@ -135,24 +138,20 @@ def summarise(result: RunResult) -> dict:
         return summary
     from interfaces import msgs  # the reader side only needs the contract
 
-    counts: Counter = Counter()
+    evaluation = _Evaluation(result.session, result.wall_s)
+    counts, t_max, statuses, events, error = _overview(result.session)
     last_status = None
-    events = []
-    t_max = 0
+    ev_lines = []
     try:
-        from mcap.reader import make_reader
-
-        with open(result.session, "rb") as f:
-            for schema, channel, message in make_reader(f).iter_messages():
-                counts[channel.topic] += 1
-                t_max = max(t_max, message.publish_time)
-                if schema.name == "rdv.v1.MissionStatus":
-                    last_status = msgs.MissionStatus.FromString(message.data)
-                elif schema.name == "rdv.v1.Event" and len(events) < 50:
-                    ev = msgs.Event.FromString(message.data)
-                    events.append(f"{ev.header.source}:{ev.code}: {ev.reason}")
+        if statuses:
+            last_status = msgs.MissionStatus.FromString(statuses[-1])
+        for pb in events:
+            ev = msgs.Event.FromString(pb)
+            ev_lines.append(f"{ev.header.source}:{ev.code}: {ev.reason}")
     except Exception as exc:
-        summary["session_error"] = f"{type(exc).__name__}: {exc}"
+        error = error or f"{type(exc).__name__}: {exc}"
+    if error:
+        summary["session_error"] = error
     summary.update({
         "session": str(result.session),
         "session_bytes": result.session.stat().st_size,
@@ -160,25 +159,88 @@ def summarise(result: RunResult) -> dict:
         "messages": dict(sorted(counts.items())),
         "final_state": msgs.MissionState.Name(last_status.state) if last_status else None,
         "final_reason": last_status.reason if last_status else None,
-        "events": events,
+        "events": ev_lines,
     })
-    summary.update(evaluate_session(result.session, result.wall_s))
+    summary.update(evaluation.result())
     return summary
 
 
-def evaluate_session(session: Path, wall_s: float, timeout_s: float = 600.0) -> dict:
+_STATUS_SCHEMA, _EVENT_SCHEMA, _MAX_EVENTS = "rdv.v1.MissionStatus", "rdv.v1.Event", 50
+
+
+def _overview(session: Path) -> tuple[dict, int, list[bytes], list[bytes], str]:
+    """(messages per topic, latest publish time [ns], the MissionStatus payloads, the first 50 Event
+    payloads, error). One scan of a complete file's chunks; the mcap reader for a cut file, where
+    what was read before the error counts."""
+    from interfaces.session_scan import scan_session
+
+    try:
+        scan = scan_session(session, schemas=(_STATUS_SCHEMA, _EVENT_SCHEMA))
+    except Exception:  # noqa: BLE001 - the reader below reads what it can and says what failed
+        scan = None
+    if scan is not None:
+        statuses = [m.data for m in scan.messages if m.schema_name == _STATUS_SCHEMA]
+        events = [m.data for m in scan.messages if m.schema_name == _EVENT_SCHEMA][:_MAX_EVENTS]
+        return scan.counts, scan.publish_time_max_ns, statuses[-1:], events, ""
+    counts: Counter = Counter()
+    statuses, events = [], []
+    t_max = 0
+    try:
+        from mcap.reader import make_reader
+
+        with open(session, "rb") as f:
+            for schema, channel, message in make_reader(f).iter_messages():
+                counts[channel.topic] += 1
+                t_max = max(t_max, message.publish_time)
+                if schema.name == _STATUS_SCHEMA:
+                    statuses[:] = [message.data]
+                elif schema.name == _EVENT_SCHEMA and len(events) < _MAX_EVENTS:
+                    events.append(message.data)
+    except Exception as exc:
+        return counts, t_max, statuses, events, f"{type(exc).__name__}: {exc}"
+    return counts, t_max, statuses, events, ""
+
+
+class _Evaluation:
     """Truth-based success fields (`replay.evaluate`), run as a subprocess: the dependency
     direction forbids interfaces from importing replay, and a subprocess keeps the launcher's
-    own imports light. Returns {"evaluation_error": ...} when it fails."""
-    cmd = [sys.executable, "-m", "replay.evaluate", str(session), "--wall-s", repr(float(wall_s)), "--json"]
-    try:
-        cp = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s, cwd=str(REPO_ROOT))
-        lines = [ln for ln in cp.stdout.splitlines() if ln.strip()]
-        if cp.returncode != 0 or not lines:
-            return {"evaluation_error": (cp.stderr or cp.stdout).strip().splitlines()[-1:]}
-        return json.loads(lines[-1])
-    except (subprocess.TimeoutExpired, OSError, json.JSONDecodeError) as exc:
-        return {"evaluation_error": f"{type(exc).__name__}: {exc}"}
+    own imports light. Started at construction; `result()` waits, and returns
+    {"evaluation_error": ...} when it fails."""
+
+    def __init__(self, session: Path, wall_s: float, timeout_s: float = 600.0):
+        cmd = [sys.executable, "-m", "replay.evaluate", str(session), "--wall-s", repr(float(wall_s)), "--json"]
+        self.timeout_s = timeout_s
+        self.error = None
+        self.popen = None
+        try:
+            self.popen = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                          cwd=str(REPO_ROOT))  # fmt: skip
+        except OSError as exc:
+            self.error = {"evaluation_error": f"{type(exc).__name__}: {exc}"}
+        self.t0 = time.monotonic()
+
+    def result(self) -> dict:
+        if self.popen is None:
+            return self.error
+        try:
+            remaining = max(0.0, self.timeout_s - (time.monotonic() - self.t0))
+            out, err = self.popen.communicate(timeout=remaining)
+        except subprocess.TimeoutExpired as exc:
+            self.popen.kill()
+            self.popen.communicate()
+            return {"evaluation_error": f"{type(exc).__name__}: {exc}"}
+        lines = [ln for ln in out.splitlines() if ln.strip()]
+        if self.popen.returncode != 0 or not lines:
+            return {"evaluation_error": (err or out).strip().splitlines()[-1:]}
+        try:
+            return json.loads(lines[-1])
+        except json.JSONDecodeError as exc:
+            return {"evaluation_error": f"{type(exc).__name__}: {exc}"}
+
+
+def evaluate_session(session: Path, wall_s: float, timeout_s: float = 600.0) -> dict:
+    """Truth-based success fields of a session (`replay.evaluate` as a subprocess, see `_Evaluation`)."""
+    return _Evaluation(session, wall_s, timeout_s).result()
 
 
 def write_report(session: Path, out_dir: Path, timeout_s: float = 600.0) -> Path | None:

@@ -26,19 +26,17 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from mcap.reader import make_reader
-from scipy.spatial.transform import Rotation
 
 from flight.planning.config import F_MAX_C
 from flight.planning.geometry import load_geometry
-from interfaces import msgs
-from interfaces.topics import topic
 from replay.session_data import load_session
 
 V_MAX_M_S = 0.1  # [m/s] per axis of W (paper 2.3)
 POS_TOL_M = 0.05  # [m]
 VEL_TOL_M_S = 0.01  # [m/s]
 HOLD_S = 10.0  # [s]
+# The only series the verdict reads: the session's other channels are not decoded.
+STREAMS = ("truth", "timing", "events", "ft_cmd")
 
 
 def _episodes(flags: np.ndarray) -> int:
@@ -48,22 +46,21 @@ def _episodes(flags: np.ndarray) -> int:
     return int(f[0]) + int(np.count_nonzero(f[1:] & ~f[:-1]))
 
 
-def _ft_cmd_force(path: str) -> np.ndarray:
-    key = topic("flight/ft_cmd").key
-    out = []
-    with open(path, "rb") as f:
-        try:
-            for _, _ch, m in make_reader(f).iter_messages(topics=[key]):
-                c = msgs.ForceTorqueCommand.FromString(m.data)
-                out.append((c.F_C.x, c.F_C.y, c.F_C.z))
-        except Exception:  # noqa: BLE001 - a cut file: what was read counts
-            pass
-    return np.asarray(out, float).reshape(-1, 3)
+def rotation_matrices(q: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) matrices of (N, 4) scalar-last quaternions, each normalised first (as scipy's
+    `Rotation.from_quat(q).as_matrix()`, whose import alone took ~0.6 s of the evaluation)."""
+    q = np.asarray(q, float)
+    x, y, z, w = np.moveaxis(q / np.linalg.norm(q, axis=-1, keepdims=True), -1, 0)
+    xx, yy, zz, ww = x * x, y * y, z * z, w * w
+    xy, xz, xw, yz, yw, zw = x * y, x * z, x * w, y * z, y * w, z * w
+    return np.stack([np.stack([xx - yy - zz + ww, 2 * (xy - zw), 2 * (xz + yw)], -1),
+                     np.stack([2 * (xy + zw), -xx + yy - zz + ww, 2 * (yz - xw)], -1),
+                     np.stack([2 * (xz - yw), 2 * (yz + xw), -xx - yy + zz + ww], -1)], -2)  # fmt: skip
 
 
 def mp_errors(truth, p_T_MP: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """[m], [m/s] Chaser distance to the MP and speed relative to the rotating frame T, per truth row."""
-    R_WT = Rotation.from_quat(truth["q_WT"]).as_matrix()
+    R_WT = rotation_matrices(truth["q_WT"])
     R_TW = np.transpose(R_WT, (0, 2, 1))
     p_T = np.einsum("kij,kj->ki", R_TW, truth["p_WC"] - truth["p_WT"])
     v_T = np.einsum("kij,kj->ki", R_TW, truth["v_WC"] - truth["v_WT"]) - np.cross(truth["w_T"], p_T)
@@ -94,7 +91,7 @@ def mp_hold_errors(truth, t_mated_s: float, p_T_MP: np.ndarray, hold_s: float = 
 
 def evaluate(path: str | Path, wall_s: float | None = None, hold_s: float = HOLD_S) -> dict:
     path = str(path)
-    d = load_session(path)
+    d = load_session(path, streams=STREAMS)
     out: dict = {"success": False, "mp_pos_err_cm": None, "mp_vel_err_mm_s": None, "min_clearance_m": None,
                  "collisions": None, "constraint_violations": None, "deadline_misses": None,
                  "realtime_factor": None, "mcap_bytes": Path(path).stat().st_size}  # fmt: skip
@@ -114,7 +111,7 @@ def evaluate(path: str | Path, wall_s: float | None = None, hold_s: float = HOLD
     out["min_clearance_m"] = None if not np.any(np.isfinite(clr)) else round(float(np.nanmin(clr)), 4)
     out["collisions"] = _episodes(tr["collision"])
     v = np.abs(tr["v_WC"])
-    F = _ft_cmd_force(path)
+    F = d.ft_cmd["F_C"] if d.ft_cmd is not None else np.zeros((0, 3))  # NaN rows (absent F_C) never count
     viol = {
         "speed": _episodes(np.any(v > V_MAX_M_S, axis=1)),
         "force": _episodes(np.any(np.abs(F) > np.asarray(F_MAX_C) * (1 + 1e-9), axis=1)) if len(F) else 0,
@@ -177,8 +174,13 @@ def main(argv: list[str]) -> int:
     if not args.json:
         for k, v in res.items():
             print(f"{k}: {v}")
-    print(json.dumps(res, default=lambda x: None if isinstance(x, float) and math.isnan(x) else str(x)))
+    print(to_json(res))
     return 0
+
+
+def to_json(res: dict) -> str:
+    """The JSON line of a verdict (what `rdv run`'s summary reads back)."""
+    return json.dumps(res, default=lambda x: None if isinstance(x, float) and math.isnan(x) else str(x))
 
 
 if __name__ == "__main__":

@@ -8,7 +8,9 @@ so a session without a plan still reports. Times are the messages' `header.t_sam
 quaternions, absent vectors, arrays of the wrong length) become NaN rows.
 
 HazCam clouds are large: they are loaded only when asked (`hazcam=True`), every
-`hazcam_stride`-th frame, at most `hazcam_max_points` points each.
+`hazcam_stride`-th frame, at most `hazcam_max_points` points each. `streams` narrows what is
+decoded to the series a caller uses (the evaluator needs 4 of the 9): a complete file is read by
+one pass over its chunks (`interfaces.session_scan`) that copies out only those channels.
 """
 
 from __future__ import annotations
@@ -21,9 +23,10 @@ from mcap.reader import make_reader
 
 from interfaces import msgs
 from interfaces.convert import unpack_f32
+from interfaces.session_scan import scan_session
 from interfaces.timebase import ns_to_s
 from interfaces.topics import topic
-from replay.mcap_io import read_metadata, read_session, salvage
+from replay.mcap_io import RecordedMessage, read_metadata, read_session, salvage
 
 NAN3 = (np.nan, np.nan, np.nan)
 NAN4 = (np.nan, np.nan, np.nan, np.nan)
@@ -37,8 +40,12 @@ SUBJECTS = {
     "timing": "flight/timing",
     "status": "flight/status",
     "hazcam": "plant/hazcam",
+    "ft_cmd": "flight/ft_cmd",
 }
 EVENT_SUBJECTS = ("plant/events", "flight/events", "ground/events")
+# What `load_session` decodes unless told otherwise (HazCam clouds by their own flag).
+DEFAULT_STREAMS = ("truth", "nav", "target_estimate", "plan", "tube", "timing", "status", "events")
+STREAMS = tuple(SUBJECTS) + ("events",)
 
 
 @dataclass
@@ -139,6 +146,7 @@ class SessionData:
     timing: dict[str, TaskStats] = field(default_factory=dict)
     timing_meta: Series | None = None      # llp/mlp slowdown per report
     status: Series | None = None
+    ft_cmd: Series | None = None           # commanded F_C [N], tau_C [N m] (only when asked)
     events: list[EventRow] = field(default_factory=list)
     hazcam: list[HazCamCloud] = field(default_factory=list)
 
@@ -200,15 +208,22 @@ class _Collector:
 
 
 def load_session(path: str | Path, hazcam: bool = False, hazcam_stride: int = 1,
-                 hazcam_max_points: int = 20_000) -> SessionData:
-    """Read a session (complete or cut) into per-topic arrays. Raises only if the file cannot be opened."""
+                 hazcam_max_points: int = 20_000, streams=None) -> SessionData:  # fmt: skip
+    """Read a session (complete or cut) into per-topic arrays. Raises only if the file cannot be opened
+    (or `streams` names an unknown stream). `streams`: the series to decode (default
+    DEFAULT_STREAMS; the others stay None or empty); "hazcam" is added when `hazcam` is set."""
     path = str(path)
+    names = set(DEFAULT_STREAMS if streams is None else streams)
+    unknown = names - set(STREAMS)
+    if unknown:
+        raise ValueError(f"load_session: streams {sorted(unknown)} unknown; choose from {list(STREAMS)}")
+    if hazcam:
+        names.add("hazcam")
     keys = {name: topic(sub).key for name, sub in SUBJECTS.items()}
     event_keys = {topic(s).key for s in EVENT_SUBJECTS}
-    wanted = [k for n, k in keys.items() if n != "hazcam" or hazcam] + sorted(event_keys)
+    wanted_set = {k for n, k in keys.items() if n in names} | (event_keys if "events" in names else set())
     data = SessionData(path=path, complete=True)
-    records = _records(path, data)
-    wanted_set = set(wanted)
+    records, counted = _records(path, data, wanted_set)
 
     truth = _Collector(["p_WC", "v_WC", "q_WC", "w_C", "p_WT", "v_WT", "q_WT", "w_T",
                         "clearance_m", "wall_clearance_m", "collision", "F_C", "tau_C"])
@@ -218,10 +233,12 @@ def load_session(path: str | Path, hazcam: bool = False, hazcam_stride: int = 1,
                        "u_W", "w_max", "feasible", "margin", "solve_ms", "status", "tube_hash", "ucbound_hash"])
     status = _Collector(["state", "state_name", "armed", "reason", "content_hashes"])
     tmeta = _Collector(["llp_slowdown", "mlp_slowdown", "mode"])
+    ft = _Collector(["F_C", "tau_C"])
     tasks: dict[str, dict] = {}
     hz_i = 0
     for rec in records:
-        data.counts[rec.topic] = data.counts.get(rec.topic, 0) + 1
+        if not counted:
+            data.counts[rec.topic] = data.counts.get(rec.topic, 0) + 1
         if rec.topic not in wanted_set:
             continue
         if rec.topic == keys["hazcam"]:
@@ -274,6 +291,8 @@ def load_session(path: str | Path, hazcam: bool = False, hazcam_stride: int = 1,
             sev = msgs.Severity.Name(m.severity) if m.severity in msgs.Severity.values() else str(m.severity)
             data.events.append(EventRow(t, k.split("/", 2)[-1], sev.removeprefix("SEVERITY_"), m.component,
                                         m.code, m.reason, dict(m.data)))
+        elif k == keys["ft_cmd"]:
+            ft.add(t, F_C=_v3(m, "F_C"), tau_C=_v3(m, "tau_C"))
         elif k == keys["hazcam"]:
             cloud = _cloud(m, t, hazcam_max_points)
             if cloud is not None:
@@ -281,6 +300,7 @@ def load_session(path: str | Path, hazcam: bool = False, hazcam_stride: int = 1,
 
     data.truth, data.nav, data.target_estimate = truth.series(), nav.series(), est.series()
     data.tube, data.status, data.timing_meta = tube.series(), status.series(), tmeta.series()
+    data.ft_cmd = ft.series()
     if data.tube is not None and data.tube_horizons:
         order = np.argsort(np.asarray(tube.t), kind="stable")
         data.tube_horizons = [data.tube_horizons[i] for i in order]
@@ -296,26 +316,40 @@ def load_session(path: str | Path, hazcam: bool = False, hazcam_stride: int = 1,
     return data
 
 
-def _records(path: str, data: SessionData):
-    """The session's messages: streamed from a complete file, else salvaged (and `data` says so)."""
+def _records(path: str, data: SessionData, wanted: set[str]):
+    """The session's messages, and whether `data.counts` is filled already. A complete file: one
+    scan that counts every topic and keeps only the `wanted` ones (the library's reader when the
+    file has no chunk index or the scan fails on it). A cut file: all messages salvaged, and
+    `data` says so."""
     try:
-        with open(path, "rb") as f:
-            complete = make_reader(f).get_summary() is not None
+        scan = scan_session(path, topics=wanted, metadata=True)
     except FileNotFoundError:
         raise
     except Exception:  # noqa: BLE001 - a cut file fails in several ways
-        complete = False
-    if complete:
+        scan = None
+    if scan is not None:
+        data.metadata, data.counts = scan.metadata, scan.counts
+        return [RecordedMessage(m.topic, m.schema_name, m.log_time_ns, m.publish_time_ns, m.sequence, m.data)
+                for m in scan.messages], True  # fmt: skip
+    if _has_summary(path):
         try:
             data.metadata = read_metadata(path)
         except Exception:  # noqa: BLE001 - metadata is optional
             pass
-        return read_session(path)
+        return read_session(path), False
     res = salvage(path)
     data.complete = False
     data.salvage_error = res.error or "no summary section"
     data.metadata = res.metadata
-    return res.messages
+    return res.messages, False
+
+
+def _has_summary(path: str) -> bool:
+    with open(path, "rb") as f:
+        try:
+            return make_reader(f).get_summary() is not None
+        except Exception:  # noqa: BLE001 - a cut file fails in several ways
+            return False
 
 
 def _plan(m, rec) -> Plan:

@@ -9,9 +9,10 @@ import time
 from pathlib import Path
 
 import pytest
+from mcap.reader import make_reader
 
-from interfaces.launch import write_report
-from tests.replay.session_fixture import build_session
+from interfaces.launch import RunResult, summarise, write_report
+from tests.replay.session_fixture import EVENTS, build_session
 
 
 def test_the_report_of_a_session_is_written_and_its_index_returned(tmp_path):
@@ -26,6 +27,29 @@ def test_a_file_that_is_no_session_gives_no_report_and_says_why(tmp_path, capsys
     bad.write_bytes(b"not an mcap file at all")
     assert write_report(bad, tmp_path / "report") is None
     assert "no report" in capsys.readouterr().err
+
+
+def test_summary_of_a_session_counts_every_topic_and_has_the_last_status_events_and_verdict(tmp_path):
+    fx = build_session(tmp_path / "s.mcap")
+    s = summarise(RunResult(tmp_path, fx.path, {"plant": 0}, 12.0))
+    with open(fx.path, "rb") as f:
+        counts: dict = {}
+        for _s, ch, _m in make_reader(f).iter_messages():
+            counts[ch.topic] = counts.get(ch.topic, 0) + 1
+    assert s["messages"] == dict(sorted(counts.items())) and "session_error" not in s
+    assert s["final_state"] == "MISSION_MATED"
+    assert s["events"] == [f"{sub.split('/')[0]}:{code}: {code.lower()} at {t}" for t, sub, _sev, _c, code in EVENTS]
+    assert "evaluation_error" not in s and s["sim_time_s"] == 60.0 and s["realtime_factor"] == 5.0
+    assert s["mp_pos_err_cm"] == pytest.approx(2.0, abs=0.05)  # the fixture ends MP_OFFSET_W = 2 cm off
+
+
+def test_summary_of_a_cut_session_says_what_failed_and_still_evaluates_the_salvaged_part(tmp_path):
+    fx = build_session(tmp_path / "s.mcap")
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(fx.path.read_bytes()[: fx.path.stat().st_size // 2])
+    s = summarise(RunResult(tmp_path, cut, {"plant": 0}, 12.0))
+    assert "session_error" in s and "evaluation_error" not in s
+    assert 0 < s["sim_time_s"] < 60.0 and s["success"] is False
 
 
 def _children(pid: int) -> list[int]:
