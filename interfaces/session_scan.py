@@ -12,6 +12,8 @@ cut file, or one written unchunked): the caller then falls back to the library's
 from __future__ import annotations
 
 import struct
+import sys
+from array import array
 from collections.abc import Collection
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,7 +24,9 @@ from mcap.records import Chunk
 
 _RECORD = struct.Struct("<BQ")  # opcode, record length
 _MESSAGE = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+_INDEX = struct.Struct("<HI")  # channel id, byte length of the (log time, offset) pairs
 _OPCODE_MESSAGE = 0x05
+_OPCODE_MESSAGE_INDEX = 0x07
 
 
 @dataclass
@@ -38,7 +42,7 @@ class ScannedMessage:
 @dataclass
 class SessionScan:
     counts: dict[str, int] = field(default_factory=dict)   # messages per topic, every channel
-    publish_time_max_ns: int = 0                            # over every message
+    publish_time_max_ns: int = 0                            # over every message (0 if not asked)
     messages: list[ScannedMessage] = field(default_factory=list)  # the chosen channels, log-time order
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
 
@@ -58,11 +62,12 @@ def _decompress(chunk: Chunk) -> bytes:
 
 
 def scan_session(path: str | Path, topics: Collection[str] = (), schemas: Collection[str] = (),
-                 metadata: bool = False) -> SessionScan | None:  # fmt: skip
-    """Counts and publish times of every message; the records of channels whose topic is in `topics`
-    or whose schema name is in `schemas`, ordered as `iter_messages(log_time_order=True)` orders
-    them (log time, then position in the file). None if the file has no readable summary or no chunk
-    index; an error in a chunk raises."""
+                 metadata: bool = False, publish_times: bool = True) -> SessionScan | None:  # fmt: skip
+    """Counts of every topic; the records of channels whose topic is in `topics` or whose schema name
+    is in `schemas`, ordered as `iter_messages(log_time_order=True)` orders them (log time, then
+    position in the file); with `publish_times` the latest publish time of any message, which needs
+    every record read: without it the chunks' message indexes give the counts and the records'
+    offsets. None if the file has no readable summary or no chunk index; an error in a chunk raises."""
     with open(path, "rb") as f:
         try:
             reader = make_reader(f)
@@ -85,6 +90,9 @@ def scan_session(path: str | Path, topics: Collection[str] = (), schemas: Collec
         t_pub_max = 0
         unpack_record, unpack_message = _RECORD.unpack_from, _MESSAGE.unpack_from
         for ci in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+            if not publish_times and ci.message_index_length:
+                _from_index(f, ci, keep, per_channel, kept)
+                continue
             f.seek(ci.chunk_start_offset + _RECORD.size)
             data = _decompress(Chunk.read(ReadDataStream(f)))
             pos, end = 0, len(data)
@@ -108,3 +116,35 @@ def scan_session(path: str | Path, topics: Collection[str] = (), schemas: Collec
     out.messages = [ScannedMessage(info[cid][0], info[cid][1], t_log, t_pub, seq, pb)
                     for t_log, cid, seq, t_pub, pb in kept]  # fmt: skip
     return out
+
+
+def _from_index(f, ci, keep: set[int], per_channel: dict[int, int], kept: list) -> None:
+    """One chunk through its message index: counts per channel, and the kept channels' records
+    (in file order) from the chunk, decompressed only if it holds any."""
+    f.seek(ci.chunk_start_offset + ci.chunk_length)
+    block = f.read(ci.message_index_length)
+    wanted: list[tuple[int, int, int]] = []  # (offset in the chunk, log time, channel id)
+    pos = 0
+    while pos + _RECORD.size <= len(block):
+        op, length = _RECORD.unpack_from(block, pos)
+        body = pos + _RECORD.size
+        pos = body + length
+        if op != _OPCODE_MESSAGE_INDEX:
+            continue
+        cid, nbytes = _INDEX.unpack_from(block, body)
+        per_channel[cid] = per_channel.get(cid, 0) + nbytes // 16
+        if cid in keep and nbytes:
+            pairs = array("Q")
+            pairs.frombytes(block[body + _INDEX.size : body + _INDEX.size + nbytes])
+            if sys.byteorder != "little":
+                pairs.byteswap()
+            wanted.extend(zip(pairs[1::2], pairs[0::2], [cid] * (nbytes // 16), strict=True))
+    if not wanted:
+        return
+    f.seek(ci.chunk_start_offset + _RECORD.size)
+    data = _decompress(Chunk.read(ReadDataStream(f)))
+    wanted.sort()
+    for off, _t_index, cid in wanted:
+        _op, length = _RECORD.unpack_from(data, off)
+        _cid, seq, t_log, t_pub = _MESSAGE.unpack_from(data, off + _RECORD.size)
+        kept.append((t_log, cid, seq, t_pub, data[off + _RECORD.size + _MESSAGE.size : off + _RECORD.size + length]))

@@ -322,7 +322,7 @@ def _records(path: str, data: SessionData, wanted: set[str]):
     file has no chunk index or the scan fails on it). A cut file: all messages salvaged, and
     `data` says so."""
     try:
-        scan = scan_session(path, topics=wanted, metadata=True)
+        scan = scan_session(path, topics=wanted, metadata=True, publish_times=False)
     except FileNotFoundError:
         raise
     except Exception:  # noqa: BLE001 - a cut file fails in several ways

@@ -52,15 +52,17 @@ def _library(path, keep):
 
 
 @pytest.mark.parametrize("compression", ["zstd", "lz4", "none"])
-def test_scan_matches_the_library_reader_in_counts_publish_time_and_order(tmp_path, compression):
+@pytest.mark.parametrize("publish_times", [True, False])  # every record walked / the message indexes
+def test_scan_matches_the_library_reader_in_counts_publish_time_and_order(tmp_path, compression, publish_times):
     p = tmp_path / "s.mcap"
     _write(p, compression)
     with open(p, "rb") as f:
         assert len(make_reader(f).get_summary().chunk_indexes) > 4
-    scan = scan_session(p, topics=[EVENTS], schemas=["rdv.v1.MissionStatus"], metadata=True)
+    scan = scan_session(p, topics=[EVENTS], schemas=["rdv.v1.MissionStatus"], metadata=True,
+                        publish_times=publish_times)  # fmt: skip
     counts, t_pub_max, kept = _library(p, lambda t, s: t == EVENTS or s == "rdv.v1.MissionStatus")
     assert scan.counts == counts and sum(counts.values()) > 240
-    assert scan.publish_time_max_ns == t_pub_max == 10**12
+    assert scan.publish_time_max_ns == (t_pub_max if publish_times else 0) and t_pub_max == 10**12
     got = [(m.topic, m.schema_name, m.log_time_ns, m.publish_time_ns, m.sequence, m.data) for m in scan.messages]
     assert got == kept
     with open(p, "rb") as f:  # the file order is not the log-time order: the scan sorted
