@@ -147,14 +147,35 @@ class GraphConfig:
     # Eq. 18 (Target translationally stationary): "relative" is the paper's factor between
     # consecutive keyframes; "absolute" ties each keyframe's implied Target CoM to the one P_WT
     # variable (Eq. 18 summed), which also bounds slow Chaser attitude and position drift.
-    kinematic_form: str = field(default="absolute", metadata={"choices": ("absolute", "relative")})
+    kinematic_form: str = field(default="absolute", metadata={"choices": ("absolute", "relative", "gauss_markov")})
     kinematic_sigma_m: float = field(default=0.01, metadata=pos("m"))  # per keyframe
+    # "gauss_markov": the tie error is a first-order Gauss-Markov process (stationary sigma
+    # kinematic_sigma_m) whose correlation decays with the view change (scan-to-map errors persist while the
+    # same part of the map is in view): a = exp(-view turn / this angle) between consecutive ToF keyframes,
+    # default the HazCam's horizontal field of view. Not the default: measured on bench records (default
+    # seed) it lowered the Chaser velocity median 3.61 -> 3.30 (case study), 3.46 -> 3.35 mm/s (inspection)
+    # but raised the inspection position error 1.66 -> 2.25 cm (over the 2 cm bar); with the early t_GT
+    # prior below, seeds 0/1/2: 3.12/3.17, 4.40/4.72, 4.59/4.45 against 3.42/3.94, 4.47/4.75, 4.61/4.44 mm/s.
+    tie_correlation_angle_deg: float = field(default=62.0, metadata=pos("deg"))
     # the Target rate (Eq. 20) of each keyframe's output is taken over this many ToF keyframes
     # (1 = the paper's consecutive poses); the rate is that of the window's midpoint
     rate_window_keyframes: int = field(default=4, metadata=within(1, None, "keyframes"))
     # the Chaser rate from the bias-corrected gyro mean over this window before the keyframe
     # (0 = Eq. 19 from consecutive poses, which lags by half a keyframe period while the Chaser turns)
     chaser_rate_gyro_window_s: float = field(default=0.2, metadata=nonneg("s"))
+    # > 0: from this long after the first ToF keyframe until the principal axes are found, a provisional
+    # polhode answer checked by the known geometry (SlamConfig.use_known_geometry) gives only a prior on
+    # t_GT, every `geometry_t_GT_early_every` keyframes. 0 = off (t_GT from Eq. 18 alone until the axes).
+    # Before the axes Eq. 18 leaves t_GT 6-9 cm off (the graph's own sigma 3-7 cm: over a part turn of the
+    # Target the CoM offset trades against the accelerometer bias), the implied Chaser circles and its
+    # velocity error is ~6-7 mm/s. Measured with 30 s (bench records, seeds 0/1/2 x case study/inspection;
+    # geometry-confirmed answers from 37-45 s): velocity before the axes 6.8/6.9, 5.2/5.4, 6.2/5.5 ->
+    # 4.0/4.1, 4.4/4.8, 5.8/4.7 mm/s; Chaser position relative to the Target CoM 6.5/6.8, 2.7/5.2, 5.0/5.0 ->
+    # 1.9/2.3, 1.4/2.1, 2.3/2.3 cm; but on the default seed's inspection run the velocity median rose
+    # 3.46 -> 3.94 mm/s, the W position 1.66 -> 2.05 cm and the Target rate 0.19 -> 0.29 deg/s: off by default.
+    geometry_t_GT_early_s: float = field(default=0.0, metadata=nonneg("s"))
+    geometry_t_GT_early_every: int = field(default=5, metadata=within(1, None, "keyframes"))
+    geometry_t_GT_early_min_samples: int = field(default=10, metadata=within(10, None, ""))
     isam_relinearize_threshold: float = field(default=0.01, metadata=pos(""))
     robust_tof: bool = True  # Huber on ToF odometry and loop closures
 

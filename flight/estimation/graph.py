@@ -64,6 +64,34 @@ def com_error(X: gtsam.Pose3, Gp: gtsam.Pose3, t_GT: np.ndarray, p_WT: np.ndarra
     return e
 
 
+def gm_com_error(
+    Xi: gtsam.Pose3, Gi: gtsam.Pose3, Xj: gtsam.Pose3, Gj: gtsam.Pose3, t_GT: np.ndarray, p_WT: np.ndarray,
+    a: float, H=None,
+):
+    """Whitened first-order Gauss-Markov tie error: com_error(j) - a com_error(i). With independent
+    increments of sigma_s sqrt(1 - a^2) this is the exact information of an AR(1) tie error of
+    stationary sigma sigma_s (the joint precision of AR(1) is tridiagonal: these factors plus one
+    absolute tie), without a state per keyframe."""
+    Hi = [None] * 4 if H is not None else None
+    Hj = [None] * 4 if H is not None else None
+    ei = com_error(Xi, Gi, t_GT, p_WT, Hi)
+    ej = com_error(Xj, Gj, t_GT, p_WT, Hj)
+    if H is not None:
+        H[0], H[1] = -a * Hi[0], -a * Hi[1]
+        H[2], H[3] = Hj[0], Hj[1]
+        H[4] = Hj[2] - a * Hi[2]
+        H[5] = (a - 1.0) * np.eye(3)
+    return ej - a * ei
+
+
+def _gm_com_cb(a: float, this: gtsam.CustomFactor, values: gtsam.Values, jac):
+    k = this.keys()
+    P = values.atPose3
+    return gm_com_error(
+        P(k[0]), P(k[1]), P(k[2]), P(k[3]), values.atPoint3(k[4]), values.atPoint3(k[5]), a, jac
+    )
+
+
 def _com_cb(this: gtsam.CustomFactor, values: gtsam.Values, jac):
     k = this.keys()
     return com_error(values.atPose3(k[0]), values.atPose3(k[1]), values.atPoint3(k[2]), values.atPoint3(k[3]), jac)
@@ -275,7 +303,22 @@ class TargetChaserGraph:
             if cfg.kinematic_form == "relative":
                 graph.add(kin)
             self.tof_keys.append(k)
-            self._add_com_factor(graph, k)
+            if cfg.kinematic_form == "gauss_markov":
+                # the view turns by the relative rotation of the Chaser in G; the map-relative
+                # registration error decorrelates over `tie_correlation_angle_deg` of view change
+                R_rel = self.estimate.atPose3(G(prev)).rotation().between(vals.atPose3(G(k)).rotation())
+                th = float(np.linalg.norm(gtsam.Rot3.Logmap(R_rel)))
+                a = float(np.exp(-th / np.radians(cfg.tie_correlation_angle_deg)))
+                sw = cfg.kinematic_sigma_m * np.sqrt(max(1.0 - a * a, 1e-6))
+                graph.add(
+                    gtsam.CustomFactor(
+                        gtsam.noiseModel.Isotropic.Sigma(3, sw),
+                        [X(prev), G(prev), X(k), G(k), K_TGT, K_PWT],
+                        partial(_gm_com_cb, a),
+                    )
+                )
+            else:
+                self._add_com_factor(graph, k)
             for ref_l, T_l, cov_l in loops or []:
                 if ref_l in self.tof_keys and self.estimate.exists(G(ref_l)):
                     Tl_C, covl_C = self.odom_in_C(T_l, cov_l)
@@ -357,7 +400,7 @@ class TargetChaserGraph:
         return out
 
     def _add_com_factor(self, graph: gtsam.NonlinearFactorGraph, k: int) -> None:
-        if self.cfg.kinematic_form != "absolute":
+        if self.cfg.kinematic_form not in ("absolute", "gauss_markov"):
             return
         graph.add(
             gtsam.CustomFactor(

@@ -10,8 +10,9 @@ rate comes from the graph's poses over a few keyframes (Eq. 20), the Chaser rate
 bias-corrected gyro (Eq. 19 from poses when that is off), and after `min_observation_s` of Target
 chain the polhode analysis gives R_GP: the estimate then "snaps" from G to T (Eq. 21a-b), an event.
 Declared departure from the paper: the known Target geometry (geometry_check.py) picks the sign
-convention of R_GP, rejects polhode answers it cannot confirm, gives a prior on t_GT and (by
-default) refines R_GP's turn about the minor axis; the factor graph and the polhode remain the
+convention of R_GP, rejects polhode answers it cannot confirm, gives a prior on t_GT (optionally
+already before the axes, on a provisional polhode answer it confirms) and (by default) refines R_GP's
+turn about the minor axis; the factor graph and the polhode remain the
 estimator of everything else. The Target rate of the window's midpoint is carried to the
 keyframe time by Euler's equations when the inertia is known. Output dataclasses; health valid / degraded / lost.
 State: IMU buffer, latest cloud, front end, graph, counters. No I/O, no clock; never raises.
@@ -137,6 +138,7 @@ class Slam:
                     f"known Target geometry not loaded ({type(exc).__name__}: {exc}); signs by convention"
                 )
         self._last_polhode_k = -(10**9)
+        self._last_early_k = -(10**9)
         self._pending = None  # (keyframe to apply at, future) of a polhode analysis in the worker
         self._executor = None
         self.counters = dict(
@@ -476,6 +478,7 @@ class Slam:
         self.axes = None
         self._first_tof_ns = None
         self._last_polhode_k = -(10**9)
+        self._last_early_k = -(10**9)
         self._pending = None  # a running analysis of the old G frame is dropped
         self._init = None
         last = self.last_output
@@ -537,7 +540,11 @@ class Slam:
             _, fut = self._pending
             self._pending = None
             self._apply_polhode(fut.result())
-        if self._first_tof_ns is None or (est.t_ns - self._first_tof_ns) * 1e-9 < pc.min_observation_s:
+        if self._first_tof_ns is None:
+            return
+        obs_s = (est.t_ns - self._first_tof_ns) * 1e-9
+        if obs_s < pc.min_observation_s:
+            self._maybe_early_t_GT(est, obs_s)
             return
         if est.k - self._last_polhode_k < 10 or self._pending is not None:
             return
@@ -553,6 +560,29 @@ class Slam:
             self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="polhode")
         self._pending = (est.k + n, self._executor.submit(self._polhode_compute, job))
 
+    def _maybe_early_t_GT(self, est: GraphEstimate, obs_s: float) -> None:
+        """Before the principal axes: a t_GT prior from the known geometry on a provisional polhode
+        answer (GraphConfig.geometry_t_GT_early_s). Only the prior is used, never the axes; an answer
+        the geometry does not confirm (surface cost above geometry_accept_cost_m) gives none."""
+        gc = self.cfg.graph
+        early_s, every = gc.geometry_t_GT_early_s, max(1, int(gc.geometry_t_GT_early_every))
+        if early_s <= 0 or obs_s < early_s or self.axes is not None or self.geom is None or self.J_T is None:
+            return
+        if not self.cfg.geometry_t_GT_prior or est.k - self._last_early_k < every:
+            return
+        self._last_early_k = est.k
+        job = self._polhode_inputs()
+        if job["pts"] is None:
+            return
+        out = self._polhode_compute(job, min_samples=gc.geometry_t_GT_early_min_samples)
+        fit = out["fit"]
+        if out["accept"] and fit is not None:
+            self.graph.set_t_GT_prior(fit.t_GT, fit.cov_t_GT)
+            self._events.append(
+                f"t_GT prior from the known geometry before the principal axes ({obs_s:.0f} s): "
+                f"{np.round(fit.t_GT, 3).tolist()} m, cost {fit.costs[fit.variant]:.4f} m"
+            )
+
     def _polhode_inputs(self) -> dict:
         from flight.estimation.graph import K_TGT
 
@@ -567,7 +597,7 @@ class Slam:
             job["t0"] = np.asarray(self.graph.estimate.atPoint3(K_TGT)).copy()
         return job
 
-    def _polhode_compute(self, job: dict) -> dict:
+    def _polhode_compute(self, job: dict, min_samples: int | None = None) -> dict:
         """Pure: principal axes from the snapshot (no graph or front-end access; thread-safe)."""
         pc, events = self.cfg.polhode, []
         out = dict(res=None, events=events, accept=False, fit=None)
@@ -577,7 +607,7 @@ class Slam:
                 job["t_s"],
                 w_G,
                 self.J_T,
-                min_samples=pc.min_samples,
+                min_samples=pc.min_samples if min_samples is None else int(min_samples),
                 max_residual=pc.max_residual,
                 sigma_w=job["sigma"],
             )

@@ -222,3 +222,36 @@ def test_a_loop_closure_far_from_the_graphs_relative_pose_is_dropped():
     assert [k for k, _, _ in loops] == [0]
     assert s.counters["loop_closures_rejected"] == 1
     assert any("loop closure dropped" in e for e in s._events)
+
+
+def test_early_t_GT_prior_takes_only_geometry_confirmed_answers_and_never_the_axes():
+    """Before the principal axes (GraphConfig.geometry_t_GT_early_s): a provisional polhode answer gives
+    the graph a t_GT prior only when the known geometry confirms it, every `geometry_t_GT_early_every`
+    keyframes, and the estimate stays in G. The analysis and the graph are faked (this tests the gate)."""
+    from flight.estimation.config import GraphConfig
+    from flight.estimation.geometry_check import GeometryFit
+    from flight.estimation.graph import GraphEstimate
+
+    cfg = SlamConfig(J_T=(3.0, 0, 0, 0, 2.0, 0, 0, 0, 1.0), graph=GraphConfig(geometry_t_GT_early_s=30.0,
+                     geometry_t_GT_early_every=5))  # fmt: skip
+    s = Slam(cfg)
+    s.geom = object()  # known geometry "loaded"
+    priors, answers = [], []
+    s.graph.set_t_GT_prior = lambda t, c: priors.append((np.asarray(t), np.asarray(c)))
+    s._polhode_inputs = lambda: dict(pts=np.zeros((60, 3)))
+    fit = GeometryFit(True, t_GT=np.array([0.01, -0.02, 0.1]), cov_t_GT=np.eye(3) * 1e-4, costs=np.full(4, 0.008))
+
+    def compute(job, min_samples=None):
+        answers.append(min_samples)
+        ok = len(answers) >= 2  # the first answer is one the geometry rejects
+        return dict(res=None, events=[], accept=ok, fit=fit if ok else None)
+
+    s._polhode_compute = compute
+    s._first_tof_ns = 0
+    for k in range(60):
+        s._maybe_polhode(GraphEstimate(k=k, t_ns=int(k * 1e9), T_WC=np.eye(4), v_WC=np.zeros(3), bias=np.zeros(6),
+                                       cov_WC=np.eye(6), cov_v=np.eye(3)))  # fmt: skip
+    assert answers == [cfg.graph.geometry_t_GT_early_min_samples] * 6  # at 30, 35, ..., 55 s; none from 60 s
+    assert len(priors) == 5 and np.allclose(priors[0][0], fit.t_GT) and np.allclose(priors[0][1], fit.cov_t_GT)
+    assert s.axes is None  # only the prior: the estimate stays in G
+    assert sum("t_GT prior from the known geometry" in e for e in s._events) == 5

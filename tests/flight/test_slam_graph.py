@@ -118,3 +118,38 @@ def test_graph_recovers_chaser_pose_and_target_rotation(arc_m):
     assert med[2] < 2.0, f"Target attitude (G) median error {med[2]:.2f} deg"
     assert med[3] < 0.5, f"Target rate (G) median error {med[3]:.2f} deg/s"
     # t_GT: the CoM in G is observable as the Target turns (first centroid was ~5 cm off the CoM)
+
+
+def test_gauss_markov_tie_jacobians_match_numerical_derivatives():
+    from flight.estimation.graph import com_error, gm_com_error
+
+    rng = np.random.default_rng(2)
+    args = [_pose(rng), _pose(rng), _pose(rng), _pose(rng), rng.normal(0, 0.3, 3), rng.normal(0, 0.5, 3)]
+    a = 0.9
+    e0 = gm_com_error(*args, a)
+    # the whitened increment of the two absolute ties
+    assert np.allclose(e0, com_error(args[2], args[3], *args[4:]) - a * com_error(args[0], args[1], *args[4:]))
+    H = [None] * 6
+    gm_com_error(*args, a, H=H)
+    h = 1e-6
+    for i in range(6):
+        dim = 3 if i >= 4 else 6
+        num = np.zeros((3, dim))
+        for d in range(dim):
+            dx = np.zeros(dim)
+            dx[d] = h
+            b = list(args)
+            b[i] = args[i] + dx if i >= 4 else args[i].retract(dx)
+            num[:, d] = (gm_com_error(*b, a) - e0) / h
+        assert np.allclose(H[i], num, atol=1e-5), f"Jacobian {i}"
+
+
+def test_graph_with_gauss_markov_ties_recovers_chaser_and_target():
+    sc = Scenario(duration_s=30.0, arc_m=0.3, arc_period_s=30.0)
+    errs, g = _run_graph(sc, cfg=GraphConfig(kinematic_form="gauss_markov"))
+    med = np.median(errs, axis=0)
+    # the same bounds as with absolute ties (test_graph_recovers_chaser_pose_and_target_rotation)
+    assert med[0] < 0.05, f"Chaser position median error {med[0]:.3f} m"
+    assert med[1] < 0.010, f"Chaser velocity median error {med[1]:.4f} m/s"
+    assert med[2] < 2.0, f"Target attitude (G) median error {med[2]:.2f} deg"
+    assert med[3] < 0.5, f"Target rate (G) median error {med[3]:.2f} deg/s"
