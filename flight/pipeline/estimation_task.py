@@ -26,6 +26,9 @@ N_FIT_POINTS = 400  # points per cloud used for it
 FIT_CLIP_M = 0.3  # [m] point-to-surface distances clipped here (a point far off counts, not unboundedly)
 FIT_HYSTERESIS = 0.3  # the other x sign must fit this much better (relative) to switch
 RATE_FIT_KEYFRAMES = 11  # refined attitudes spanning the rate fit (10 s at 1 Hz keyframes)
+# [deg] SLAM's pose this far from the tumble filter's prediction is a relabelling (a 180 deg turn),
+# not drift (measured drift: up to ~60 deg, campaign case 18)
+RELABEL_MIN_DEG = 120.0
 # The 180 deg turns about principal axes that no angular-velocity history can tell apart.
 AXIS_FLIPS = (np.diag([1.0, 1.0, 1.0]), np.diag([1.0, -1.0, -1.0]), np.diag([-1.0, 1.0, -1.0]),
               np.diag([-1.0, -1.0, 1.0]))  # fmt: skip
@@ -89,6 +92,7 @@ class EstimationTask:
         self._track_restarted = False
         self.turn_log: list[tuple[int, np.ndarray]] = []  # (t_ns, F): relabellings q -> q F, w -> F w
         self._new_fit_sample = False
+        self._flip_changed = False  # the x-sign choice changed at this keyframe
 
     def add_imu(self, t_ns: int, a_C, w_C) -> None:
         self.slam.add_imu(t_ns, a_C, w_C)
@@ -109,7 +113,9 @@ class EstimationTask:
         if out.target is not None and out.target.frame == "T" and out.target.R_GP is not None:
             self._new_fit_sample = False
             self._fit_sample(out.target, out.chaser, chaser_pose)
-            events += self._choose_flip()
+            flip_events = self._choose_flip()
+            self._flip_changed = bool(flip_events)
+            events += flip_events
             tgt = self._flipped(out.target)
             if self.model_refinement:
                 tgt, ev = self._refined(tgt)
@@ -200,10 +206,16 @@ class EstimationTask:
             return est, []
         F = self.R_TP @ AXIS_FLIPS[self.flip] @ self.R_TP.T
         p = (np.vstack(self._fit_pts_G) @ self._fit_R_GT) @ F  # points in the chosen T
-        # From the last accepted correction first: SLAM's T drifts from the body as the principal
-        # axes are re-fitted (for a near-symmetric tumble by 20-40 deg, measured), step by step.
+        # From the tumble filter's prediction first, then the last accepted correction, then from
+        # scratch. SLAM's T drifts from the body: as the principal axes are re-fitted (for a
+        # near-symmetric tumble by 20-40 deg, measured), and in a near-flat spin its Target chain
+        # lost 60 deg in 10 s (campaign case 18), while the filter's torque-free prediction stayed
+        # within 2-5 deg over 25 s without updates. The prediction is the seed that tracks the body.
         fit = None
-        if self._last_fit is not None:
+        seed = self._predicted_correction(est)
+        if seed is not None:
+            fit = refine_to_geometry(self.geom, p, R0=seed[0], t0=seed[1], max_total_deg=None)
+        if fit is None and self._last_fit is not None:
             fit = refine_to_geometry(self.geom, p, R0=self._last_fit[0], t0=self._last_fit[1])
         if fit is None:
             fit = refine_to_geometry(self.geom, p)
@@ -236,6 +248,24 @@ class EstimationTask:
                 w_T, Sigma_w = rf
         out = replace(est, q_WT=q_WT, p_WT=p_WT, w_T=w_T, Sigma_q=4.0 * cov_th, Sigma_w=Sigma_w)
         return out, events
+
+    def _predicted_correction(self, est: TargetEstimate) -> tuple[np.ndarray, np.ndarray] | None:
+        """(R_c, t_c) that moves SLAM's pose `est` (in the chosen T) onto the tumble filter's prediction
+        at its time; None without a tracking filter, or when the two differ by a relabelling (more than
+        RELABEL_MIN_DEG: a 180 deg turn of SLAM's or of the x-sign choice, which the filter takes as a
+        measurement first, `_filtered`) rather than by SLAM's drift."""
+        f = self.filter
+        if f is None or not f.initialised or f.lost or self._flip_changed:
+            return None
+        t = int(est.t_ns)
+        if t < f.t_ns:
+            return None
+        q_pred, _, _ = f.predict(t)
+        R_pred = Rotation.from_quat(q_pred).as_matrix()
+        R_c = R_pred.T @ Rotation.from_quat(est.q_WT).as_matrix()
+        if np.degrees(Rotation.from_matrix(R_c).magnitude()) > RELABEL_MIN_DEG:
+            return None
+        return R_c, R_pred.T @ (np.asarray(est.p_WT, float) - f.p)
 
     def _filtered(self, est, q_WT, p_WT, w_T, Sigma_w, Sigma_q, measured: bool) -> tuple[TargetEstimate, list[str]]:
         """The refined pose through the tumble filter: a measurement when this keyframe's own cloud was
@@ -361,11 +391,12 @@ class EstimationTask:
 def refine_to_geometry(geom: TargetGeometry, p_T: np.ndarray, iters: int = 10, trim_m: tuple = (0.15, 0.05, 0.03),
                        max_angle_deg: float = 20.0, max_shift_m: float = 0.15, min_inliers: float = 0.5,
                        R0: np.ndarray | None = None, t0: np.ndarray | None = None,
-                       max_total_deg: float = 60.0):  # fmt: skip
+                       max_total_deg: float | None = 60.0):  # fmt: skip
     """Rigid (R, t) with R p + t on the geometry's surface (Gauss-Newton, trimmed); None if poor.
 
     Starts from (R0, t0) (default: none); poor = the rotation moved more than `max_angle_deg`
-    from the start, or the whole rotation exceeds `max_total_deg`, or |t| > `max_shift_m`, or
+    from the start, or the whole rotation exceeds `max_total_deg` (None: no bound; for a start
+    that already holds SLAM's drift), or |t| > `max_shift_m`, or
     fewer than `min_inliers` of the points fit. Returns (R, t, cov_theta (3, 3) [rad^2], rms [m])."""
     n = len(p_T)
     if n < 50:
@@ -396,6 +427,7 @@ def refine_to_geometry(geom: TargetGeometry, p_T: np.ndarray, iters: int = 10, t
         cov = rms**2 * np.linalg.inv(H)[:3, :3]
     step = np.degrees(np.linalg.norm(Rotation.from_matrix(R @ R_start.T).as_rotvec()))
     total = np.degrees(np.linalg.norm(Rotation.from_matrix(R).as_rotvec()))
-    if step > max_angle_deg or total > max_total_deg or np.linalg.norm(t) > max_shift_m or frac < min_inliers:
+    too_far = max_total_deg is not None and total > max_total_deg
+    if step > max_angle_deg or too_far or np.linalg.norm(t) > max_shift_m or frac < min_inliers:
         return None
     return R, t, cov, rms

@@ -159,3 +159,39 @@ def test_tumble_filter_relabels_on_an_axis_convention_switch_and_restarts_the_st
     R_old = Rotation.from_matrix(Rotation.from_quat(last.q_WT).as_matrix() @ F)
     assert np.degrees((Rotation.from_quat(qs[-1]).inv() * R_old).magnitude()) < 0.2
     assert task.filter.n_updates == len(t) - 21  # the count restarts with the new labelling
+
+
+def test_model_refinement_tracks_the_body_from_the_filter_prediction_when_slam_drifts():
+    """SLAM's Target frame drifts 4 deg per keyframe about T x to 100 deg (a near-flat spin's Target
+    chain, campaign case 18): seeded by the tumble filter's prediction the refinement follows the body
+    to the end; from the last correction alone it is refused beyond the 60 deg bound on SLAM's pose and
+    then settles on the square bus turned 90 deg about x, as case 18 mated 78 cm off."""
+    w0 = np.radians([5.1, -0.25, 0.30])  # [rad/s] the case's near-flat spin
+    t = np.arange(0.0, 36.0, 1.0)
+    rng = np.random.default_rng(8)
+
+    def run(with_prediction: bool):
+        task = EstimationTask(SlamConfig(), np.reshape(J_ENVISAT_T, (3, 3)), (0.0, 0.75, 0.0),
+                              (0.0, 0.0, -0.7071067811865476, 0.7071067811865476), model_refinement=True,
+                              tumble_filter={"meas_scale": 1.0})  # fmt: skip
+        if not with_prediction:
+            task._predicted_correction = lambda est: None
+        qs, ws = propagate(np.array([0.0, 0.0, 0.0, 1.0]), w0, task.J_T, t)
+        p_true = _surface_points(task, n=150, seed=11)
+        errs, refused = [], 0
+        for k in range(len(t)):
+            E = Rotation.from_rotvec(np.radians([4.0 * max(0, k - 10), 0.0, 0.0])).as_matrix()  # drift
+            R_slam = Rotation.from_quat(qs[k]).as_matrix() @ E
+            task._fit_pts_G = [(p_true + rng.normal(0, 0.004, p_true.shape)) @ E]  # E^T p, rows
+            task._fit_R_GT = np.eye(3)
+            task._new_fit_sample = True
+            est = _est(int(t[k] * 1e9), Rotation.from_matrix(R_slam).as_quat(), E.T @ ws[k])
+            out, ev = task._refined(est)
+            refused += any("refused" in e for e in ev)
+            errs.append(np.degrees((Rotation.from_quat(qs[k]).inv() * Rotation.from_quat(out.q_WT)).magnitude()))
+        return np.array(errs), refused
+
+    errs, refused = run(with_prediction=True)
+    assert refused == 0 and np.max(errs[-10:]) < 1.0, (refused, errs.round(2))
+    errs_old, _ = run(with_prediction=False)
+    assert np.max(errs_old[-4:]) > 45.0  # from the last correction alone it ends 90 deg off (case 18's mate)
