@@ -184,9 +184,9 @@ def main(argv: list[str]) -> int:
     with _quiet_stdout():
         from flight.control.mpc_casadi import CasadiMpc
 
-        cas = CasadiMpc(r.design, cfg.mpc.horizon, cfg.mpc.terminal, "qpoases")
+        cas = CasadiMpc(r.design, cfg.mpc.horizon, cfg.mpc.terminal, "qpoases", cfg.mpc.z0_weight)
         cas.solve(*_warm_inputs(cfg))
-        cas_osqp = CasadiMpc(r.design, cfg.mpc.horizon, cfg.mpc.terminal, "osqp")
+        cas_osqp = CasadiMpc(r.design, cfg.mpc.horizon, cfg.mpc.terminal, "osqp", cfg.mpc.z0_weight)
         cas_osqp.solve(*_warm_inputs(cfg))
     cas_every = max(1, (trials * n_steps) // (60 if args.quick else 200))
     t0 = time.perf_counter()

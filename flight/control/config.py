@@ -74,6 +74,19 @@ class MpcConfig:
     # estimate whose attitude or rate jumps more than this from the last applied one, propagated, is
     # rejected (campaign case 4: a 156 deg jump at 0.6 m from the Target; measured jumps are <= 0.5 deg).
     update_gate_deg: float = field(default=10.0, metadata=pos("deg"))
+    # Cost |z_0 - x|^2 weighted z0_weight Q on the nominal's start. With z_0 free in x minus S (Mayne's
+    # tube MPC) the optimum puts z_0 on the reference as far as S reaches, so only the ancillary gain K
+    # (~0.18 N/m) pulls the Chaser back and it wanders inside S: campaign case 4 lagged the reference
+    # by 11-16 cm (|x - z_0|) late in the approach and by 2.2-2.8 cm in the hold. The weight keeps z_0
+    # near x, so the nominal MPC's own tracking (to the terminal equality within the horizon) acts; the
+    # constraints, and so the tube's guarantee, are unchanged. Measured on a 60 s hold at the mating
+    # point (case 4's tube, R = 30, a 4-5 mN force bias, navigation noise 5 mm / 2 mm/s): median
+    # tracking error 4.1 cm at 0, 2.7 at 100, 1.7 at 300, 1.0 at 1000; max |u| 0.043 -> 0.062 N; no
+    # tube exits. In the full case 4 at 1000, |x - z_0| fell to 0.4-1.3 cm through the approach, but the
+    # hold's error to the reference stayed 1-3 cm (the Target estimate's error dominated: 4.5-5 cm) and the
+    # mating-point velocity error rose from 5.6 to 7.9 mm/s (bar 10): so off (0, the plain formulation)
+    # until a campaign shows it helps.
+    z0_weight: float = field(default=0.0, metadata=nonneg(""))
     update_gate_w_deg_s: float = field(default=1.0, metadata=pos("deg/s"))
 
 

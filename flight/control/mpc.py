@@ -4,6 +4,7 @@ QP (decision y = [z_0 .. z_N, v_0 .. v_{N-1}], x = [p_W, v_W]):
     min  sum_{i<N} |z_i - xr_i|_Q^2 + |v_i - ur_i|_R^2 + |z_N - xr_N|_P^2     (P: LQR Riccati)
     s.t. z_{i+1} = A z_i + B v_i                   (Eq. 4-7)
          x - z_0 in S                             (initial nominal state free within x minus S)
+    (+ |z_0 - x|^2 weighted z0_weight Q: the nominal starts near the Chaser, `MpcConfig.z0_weight`)
          v_i in U minus K S,  z_i in X minus S    (tightened boxes; X optional)
          z_i in B                                  (nominal box: walls less sphere less margin, |v| <= v_max)
          z_N = xr_N                               (terminal constraint, when terminal="equality")
@@ -64,13 +65,15 @@ class ControlOutput:
     tube_hash: str = ""  # the tube design in use (stamp into TubeStatus)
 
 
-def build_qp(design: TubeDesign, N: int, terminal: str, box: tuple[np.ndarray, np.ndarray] | None = None):
+def build_qp(design: TubeDesign, N: int, terminal: str, box: tuple[np.ndarray, np.ndarray] | None = None,
+             z0_weight: float = 0.0):
     """Sparse QP matrices for horizon N (vectors depending on x and the reference are separate).
-    `box` (lo, hi) (6,): the nominal state box, intersected with the design's (tightened) X."""
+    `box` (lo, hi) (6,): the nominal state box, intersected with the design's (tightened) X.
+    `z0_weight` w: the cost also holds |z_0 - x|^2 weighted w Q (`MpcConfig.z0_weight`)."""
     A, B, Q, R, P = design.A, design.B, design.Q, design.R, design.P
     nx, nu = 6, 3
     nz, nv = nx * (N + 1), nu * N
-    H = sp.block_diag([Q] * N + [P] + [R] * N, format="csc")
+    H = sp.block_diag([(1.0 + z0_weight) * Q] + [Q] * (N - 1) + [P] + [R] * N, format="csc")
     rows = []
     for i in range(N):
         r = sp.lil_matrix((nx, nz + nv))
@@ -111,9 +114,11 @@ def predicted_state_rows(design: TubeDesign, N: int) -> tuple[sp.csc_matrix, np.
     return Gb.tocsc(), Pb
 
 
-def qp_vectors(design: TubeDesign, N: int, terminal: str, x, x_ref, u_ref, GS, gS):
+def qp_vectors(design: TubeDesign, N: int, terminal: str, x, x_ref, u_ref, GS, gS, z0_weight: float = 0.0):
     """c, b, h_l for the current state and reference (cost halved: 1/2 y'Hy + c'y)."""
     c = -np.r_[(x_ref[:N] @ design.Q).ravel(), x_ref[N] @ design.P, (u_ref @ design.R).ravel()]
+    if z0_weight:
+        c[:6] -= z0_weight * (np.asarray(x, float) @ design.Q)
     b = np.zeros(6 * N)
     if terminal == "equality":
         b = np.r_[b, x_ref[N]]
@@ -165,7 +170,7 @@ class TubeMpc:
         self.design = tightening.design
         self.tube_hash = tightening.tube_hash
         N, term = self.N, self.cfg.mpc.terminal
-        H, Aeq, G, gS, x_l, x_u = build_qp(self.design, N, term, self.box)
+        H, Aeq, G, gS, x_l, x_u = build_qp(self.design, N, term, self.box, self.cfg.mpc.z0_weight)
         self._GS = G[:, :6].toarray()
         self._gS = gS
         self._pred = None
@@ -177,7 +182,8 @@ class TubeMpc:
         self._x_l, self._x_u = x_l, x_u
         s = self._new_solver()
         z0 = np.zeros((N + 1, 6))
-        c, b, h_l = qp_vectors(self.design, N, term, np.zeros(6), z0, np.zeros((N, 3)), self._GS, gS)
+        c, b, h_l = qp_vectors(self.design, N, term, np.zeros(6), z0, np.zeros((N, 3)), self._GS, gS,
+                               self.cfg.mpc.z0_weight)
         h_l, h_u = self._h_bounds(h_l, np.zeros(6))
         s.setup(H, c, Aeq, b, G, h_l, h_u, x_l, x_u)
         self._solver = s
@@ -212,12 +218,12 @@ class TubeMpc:
         `rows` False also without the predicted-position rows (the nominal box bounds kept), the last
         recovery, feasible whenever the tube rows are."""
         N = self.N
-        H, Aeq, G, gS, x_l, x_u = build_qp(self.design, N, "none", self.box)
+        H, Aeq, G, gS, x_l, x_u = build_qp(self.design, N, "none", self.box, self.cfg.mpc.z0_weight)
         if rows and self._pred is not None:
             G = sp.vstack([G, predicted_state_rows(self.design, N)[0]], format="csc")
         s = self._new_solver()
         c, b, h_l = qp_vectors(self.design, N, "none", np.zeros(6), np.zeros((N + 1, 6)), np.zeros((N, 3)),
-                               self._GS, gS)  # fmt: skip
+                               self._GS, gS, self.cfg.mpc.z0_weight)  # fmt: skip
         h_l, h_u = self._h_bounds(h_l, np.zeros(6)) if rows else (h_l, np.full(len(h_l), np.inf))
         s.setup(H, c, Aeq, b, G, h_l, h_u, x_l, x_u)
         return s
@@ -267,7 +273,8 @@ class TubeMpc:
             if not np.array_equal(xc, xr):
                 self.counters["ref_clipped"] += 1
             xr = xc
-        c, b, h_l = qp_vectors(self.design, N, self.cfg.mpc.terminal, x, xr, ur, self._GS, self._gS)
+        w0 = self.cfg.mpc.z0_weight
+        c, b, h_l = qp_vectors(self.design, N, self.cfg.mpc.terminal, x, xr, ur, self._GS, self._gS, w0)
         s = self._solver
         h_l, h_u = self._h_bounds(h_l, x)
         s.update(c=c, b=b, h_l=h_l, h_u=h_u)
@@ -280,7 +287,7 @@ class TubeMpc:
             # With the nominal box the predicted-position rows stay; if that fails too, they are dropped
             # (the nominal box bounds kept): x already beyond the box and moving out (event box_relaxed).
             first = status
-            c2, b2, h2 = qp_vectors(self.design, N, "none", x, xr, ur, self._GS, self._gS)
+            c2, b2, h2 = qp_vectors(self.design, N, "none", x, xr, ur, self._GS, self._gS, w0)
             h2l, h2u = self._h_bounds(h2, x)
             self._relaxed.update(c=c2, b=b2, h_l=h2l, h_u=h2u)
             status = self._relaxed.solve()

@@ -18,7 +18,8 @@ from flight.control.tube import TubeDesign
 class CasadiMpc:
     """solve(x, x_ref (N+1,6), u_ref (N,3)) -> (z_plan (N+1,6), v_plan (N,3), ok)."""
 
-    def __init__(self, design: TubeDesign, N: int, terminal: str = "equality", solver: str = "qpoases"):
+    def __init__(self, design: TubeDesign, N: int, terminal: str = "equality", solver: str = "qpoases",
+                 z0_weight: float = 0.0):
         self.N = N
         opti = ca.Opti("conic")
         Z = opti.variable(6, N + 1)
@@ -36,6 +37,9 @@ class CasadiMpc:
             opti.subject_to(opti.bounded(-design.u_hi, V[:, i], design.u_hi))
         eN = Z[:, N] - Xr[:, N]
         J += ca.bilin(P, eN, eN)
+        if z0_weight:  # MpcConfig.z0_weight: the nominal's start near the Chaser
+            e0 = Z[:, 0] - x
+            J += z0_weight * ca.bilin(Q, e0, e0)
         opti.minimize(0.5 * J)
         GS, gS = design.S.rows()
         opti.subject_to(ca.DM(GS) @ (x - Z[:, 0]) <= gS)

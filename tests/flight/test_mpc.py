@@ -38,12 +38,13 @@ def saturating_case(d):
 
 def test_kkt_conditions_at_piqp_solution(tres):
     d = tres.design
-    mpc = TubeMpc(_cfg(), tres)
+    w0 = 10.0  # MpcConfig.z0_weight: the KKT check covers the z_0 term
+    mpc = TubeMpc(_cfg(z0_weight=w0), tres)
     x, xr, ur = saturating_case(d)
     out = mpc.step(0, x, xr, ur)
     assert out.status == STATUS_OK
-    H, Aeq, G, gS, x_l, x_u = build_qp(d, N, "equality")
-    c, b, h_l = qp_vectors(d, N, "equality", x, xr, ur, G[:, :6].toarray(), gS)
+    H, Aeq, G, gS, x_l, x_u = build_qp(d, N, "equality", z0_weight=w0)
+    c, b, h_l = qp_vectors(d, N, "equality", x, xr, ur, G[:, :6].toarray(), gS, w0)
     r = mpc._solver.result
     y, lam = np.asarray(r.x), np.asarray(r.y)
     zl, zu, zbl, zbu = (np.asarray(a) for a in (r.z_l, r.z_u, r.z_bl, r.z_bu))
@@ -71,8 +72,8 @@ def test_piqp_and_casadi_agree(tres):
     from flight.control.mpc_casadi import CasadiMpc
 
     d = tres.design
-    mpc = TubeMpc(_cfg(), tres)
-    cas = CasadiMpc(d, N)
+    mpc = TubeMpc(_cfg(z0_weight=10.0), tres)
+    cas = CasadiMpc(d, N, z0_weight=mpc.cfg.mpc.z0_weight)
     rng = np.random.default_rng(3)
     cases = [saturating_case(d)]
     for _ in range(2):
@@ -267,3 +268,32 @@ def test_state_beyond_the_box_moving_out_is_recovered_without_the_predicted_rows
     assert out.status == STATUS_OK and [e.code for e in out.events] == ["box_relaxed"]
     assert mpc.counters["box_relaxed"] == 1 and out.u_W[2] > 0
     assert np.all(out.z_plan[:, 2] >= -0.47 - 1e-7)
+
+
+def test_z0_weight_tracks_a_force_bias_closer_and_keeps_the_tube():
+    """A constant 5 mN force bias per axis (the plant's thrust-model mismatch is mN-level): with z_0 free
+    in x minus S only the ancillary gain pulls back and the Chaser settles centimetres off the reference;
+    with z0_weight the nominal starts at the Chaser and its terminal equality brings it back."""
+    from dataclasses import replace
+
+    tube = replace(TubeMpcConfig().tube, R_diag=(30.0, 30.0, 30.0))  # the case study's ancillary design
+    tres_w = tighten(tube, np.array([0.0037, 0.0019, 0.0082, 3e-4, 1e-4, 2e-4]))  # campaign case 4's bound
+    d = tres_w.design
+    n = 150  # 30 s
+    ur = np.zeros((n + N, 3))
+    xr = consistent_reference(d, ur, np.r_[0.0, 1.5, 0.0, 0.0, 0.0, 0.0], n + N)
+    bias = np.array([0.005, -0.005, 0.005])  # [N]
+    settled = {}
+    for w in (0.0, 1000.0):
+        mpc = TubeMpc(replace(_cfg(z0_weight=w), tube=tube), tres_w)
+        x = xr[0].copy()
+        errs = []
+        for k in range(n):
+            out = mpc.step(k * 200_000_000, x, xr[k : k + N + 1], ur[k : k + N])
+            assert out.status == STATUS_OK and np.all(np.abs(out.u_W) <= 0.4 + 1e-12)
+            x = d.A @ x + d.B @ (out.u_W + bias)
+            assert d.S.contains(x - out.z_plan[1])
+            errs.append(np.linalg.norm(x[:3] - xr[k + 1, :3]))
+        settled[w] = float(np.median(errs[n // 2 :]))
+    assert settled[0.0] > 0.02  # [m] the plain formulation: bias / K, K ~ 0.2 N/m per axis
+    assert settled[1000.0] < 0.3 * settled[0.0]
