@@ -82,11 +82,11 @@ class MpcConfig:
     # constraints, and so the tube's guarantee, are unchanged. Measured on a 60 s hold at the mating
     # point (case 4's tube, R = 30, a 4-5 mN force bias, navigation noise 5 mm / 2 mm/s): median
     # tracking error 4.1 cm at 0, 2.7 at 100, 1.7 at 300, 1.0 at 1000; max |u| 0.043 -> 0.062 N; no
-    # tube exits. In the full case 4 at 1000, |x - z_0| fell to 0.4-1.3 cm through the approach, but the
-    # hold's error to the reference stayed 1-3 cm (the Target estimate's error dominated: 4.5-5 cm) and the
-    # mating-point velocity error rose from 5.6 to 7.9 mm/s (bar 10): so off (0, the plain formulation)
-    # until a campaign shows it helps.
-    z0_weight: float = field(default=0.0, metadata=nonneg(""))
+    # tube exits. In the full case 4 at 1000, |x - z_0| fell from 11-16 cm to 0.4-1.3 cm through the
+    # approach (the hold's error stayed dominated by the Target estimate, 4.5-5 cm; the mating-point
+    # velocity error 5.6 -> 7.9 mm/s, bar 10). At 0, campaign case 3 lagged its nominal by up to 21 cm
+    # (|z_0 - x_ref| 27 cm as well) and touched the bus (clearance -1.1 cm). 0 = the plain formulation.
+    z0_weight: float = field(default=1000.0, metadata=nonneg(""))
     update_gate_w_deg_s: float = field(default=1.0, metadata=pos("deg/s"))
 
 
