@@ -26,6 +26,11 @@ N_FIT_POINTS = 400  # points per cloud used for it
 FIT_CLIP_M = 0.3  # [m] point-to-surface distances clipped here (a point far off counts, not unboundedly)
 FIT_HYSTERESIS = 0.3  # the other x sign must fit this much better (relative) to switch
 RATE_FIT_KEYFRAMES = 11  # refined attitudes spanning the rate fit (10 s at 1 Hz keyframes)
+# A lost tumble track (refused poses in a row) is re-initialised on the newest pose only if it agrees
+# within REINIT_AGREE_DEG with the last refused one carried to its time (refined poses scatter ~1-2 deg);
+# after REINIT_MAX_DEFERRALS disagreeing runs it is re-initialised anyway (the filter's rate may be wrong).
+REINIT_AGREE_DEG = 5.0
+REINIT_MAX_DEFERRALS = 3
 # [deg] SLAM's pose this far from the tumble filter's prediction is a relabelling (a 180 deg turn),
 # not drift (measured drift: up to ~60 deg, campaign case 18)
 RELABEL_MIN_DEG = 120.0
@@ -93,6 +98,7 @@ class EstimationTask:
         self.turn_log: list[tuple[int, np.ndarray]] = []  # (t_ns, F): relabellings q -> q F, w -> F w
         self._new_fit_sample = False
         self._flip_changed = False  # the x-sign choice changed at this keyframe
+        self._reinit_deferred = 0  # lost-track re-initialisations deferred in a row (REINIT_MAX_DEFERRALS)
 
     def add_imu(self, t_ns: int, a_C, w_C) -> None:
         self.slam.add_imu(t_ns, a_C, w_C)
@@ -272,21 +278,35 @@ class EstimationTask:
         fitted (`measured` and a new cloud), else the filter's prediction to the keyframe's time.
         Initialised on the first refined pose with SLAM's rate; a switch between the 180 deg axis
         conventions (SLAM's or the x sign here) relabels the filter state; a lost track (attitudes
-        refused in a row) re-initialises the attitude on the newest pose and keeps the filter's rate.
+        refused in a row) re-initialises the attitude on the newest measured pose, keeping the filter's
+        rate, if that pose agrees with the last refused one (else the prediction is kept, at most
+        REINIT_MAX_DEFERRALS times in a row).
         After a relabelling or re-initialisation the innovation statistics restart (one track)."""
         f, t, events = self.filter, int(est.t_ns), []
         Sq = Sigma_q * self.meas_scale
         Sp = np.eye(3) * self.sigma_p_m**2
         if not f.initialised:
             f.reset(t, q_WT, w_T, Sq, Sigma_w, p_WT, Sp)
-        elif f.lost:
-            f.n_resets += 1
-            _, _, w_f, _, Sw_f, _, _ = f.state()
-            f.reset(t, q_WT, w_f, Sq, Sw_f + Sigma_w, p_WT, Sp)
-            self.innovations, self._track_restarted = [], True
-            events.append(f"tumble filter re-initialised on the newest pose ({f.max_refused} refused in a row)")
+        elif f.lost and measured and self._new_fit_sample:
+            apart = f.disagreement_with_last_refused_deg(t, q_WT)
+            if apart > REINIT_AGREE_DEG and self._reinit_deferred < REINIT_MAX_DEFERRALS:
+                # The refused poses disagree with each other: the measurements, not the track, are lost
+                # (campaign cases 15 and 18: re-initialised on a pose 15-22 deg off while the prediction
+                # was within 2 deg). Keep predicting; the refusal run starts over.
+                f.defer_reinit()
+                self._reinit_deferred += 1
+                events.append(f"tumble filter kept: the newest pose is {apart:.1f} deg from the last refused "
+                              f"one ({f.max_refused} refused in a row)")  # fmt: skip
+            else:
+                f.n_resets += 1
+                self._reinit_deferred = 0
+                _, _, w_f, _, Sw_f, _, _ = f.state()
+                f.reset(t, q_WT, w_f, Sq, Sw_f + Sigma_w, p_WT, Sp)
+                self.innovations, self._track_restarted = [], True
+                events.append(f"tumble filter re-initialised on the newest pose ({f.max_refused} refused in a row)")
         elif measured and self._new_fit_sample:
-            f.update(t, q_WT, Sq, p_WT, Sp, turns=self._turns)
+            if f.update(t, q_WT, Sq, p_WT, Sp, turns=self._turns):
+                self._reinit_deferred = 0
             if f.turned is not None:
                 self.innovations, self._track_restarted = [], True
                 self.turn_log.append((t, self._turns[f.turned]))

@@ -14,7 +14,7 @@ d_theta' = -w x d_theta + d_w, J d_w' = (Jw)x d_w - w x (J d_w); the mean is pro
 `max_step_s`, plus a rate random walk `q_w` [(rad/s)^2/s] for unmodelled torque. Centre of mass:
 at rest in W with a random walk `q_p` [m^2/s]. An attitude measurement whose innovation is
 beyond the chi-square gate is refused (counted); after `max_refused` in a row `lost` is set (the
-caller re-initialises). A switch of the estimator between the 180 deg axis conventions is a
+caller re-initialises, on a pose that agrees with the newest refused one: `disagreement_with_last_refused_deg`). A switch of the estimator between the 180 deg axis conventions is a
 relabelling of the state, not a measurement error (`update(..., turns=...)`).
 """
 
@@ -50,6 +50,7 @@ class TumbleFilter:
         self.n_updates = 0  # accepted attitude updates since the (re-)initialisation
         self.n_refused = 0  # refused in total
         self._refused_run = 0
+        self._last_refused: tuple[int, np.ndarray] | None = None  # (t_ns, q_WT) of the newest refused attitude
         self.n_resets = 0
         self.turned: int | None = None  # index of the relabelling `turns` applied by the last update
 
@@ -68,6 +69,7 @@ class TumbleFilter:
         self.P_p = np.asarray(Sigma_p, float).copy()
         self.n_updates = 0
         self._refused_run = 0
+        self._last_refused = None
 
     def _A(self, w: np.ndarray) -> np.ndarray:
         A = np.zeros((6, 6))
@@ -142,7 +144,23 @@ class TumbleFilter:
         else:
             self.n_refused += 1
             self._refused_run += 1
+            self._last_refused = (int(t_ns), np.asarray(q_WT, float).copy())
         return accepted
+
+    def disagreement_with_last_refused_deg(self, t_ns: int, q_WT) -> float:
+        """[deg] between the attitude `q_WT` at `t_ns` and the newest refused one carried to that time with
+        the state's rate (inf without one): a lost track is re-acquired only on poses that agree."""
+        if self._last_refused is None:
+            return float("inf")
+        t0, q0 = self._last_refused
+        qs, _ = propagate(q0, self.w, self.J, np.array([0.0, max(0, int(t_ns) - t0) * 1e-9]),
+                          max_step_s=self.max_step_s)  # fmt: skip
+        return float(np.degrees((Rotation.from_quat(qs[-1]).inv() * Rotation.from_quat(q_WT)).magnitude()))
+
+    def defer_reinit(self) -> None:
+        """Keep the state (the refused poses disagree with each other): the refusal run starts over."""
+        self._refused_run = 0
+        self._last_refused = None
 
     def state(self):
         """(t_ns, q_WT, w_T, Sigma_q, Sigma_w, p_WT, Sigma_p) at the newest update."""

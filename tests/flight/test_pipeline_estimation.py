@@ -195,3 +195,52 @@ def test_model_refinement_tracks_the_body_from_the_filter_prediction_when_slam_d
     assert refused == 0 and np.max(errs[-10:]) < 1.0, (refused, errs.round(2))
     errs_old, _ = run(with_prediction=False)
     assert np.max(errs_old[-4:]) > 45.0  # from the last correction alone it ends 90 deg off (case 18's mate)
+
+
+def _filter_task():
+    return EstimationTask(SlamConfig(), np.reshape(J_ENVISAT_T, (3, 3)), (0.0, 0.75, 0.0),
+                          (0.0, 0.0, -0.7071067811865476, 0.7071067811865476), model_refinement=True,
+                          tumble_filter={"meas_scale": 1.0})  # fmt: skip
+
+
+def _feed(task, t, q_meas, w0):
+    outs, events = [], []
+    S = np.eye(3) * np.radians(0.5) ** 2
+    for k in range(len(t)):
+        est = _est(int(t[k] * 1e9), q_meas[k], w0)
+        task._new_fit_sample = True
+        out, ev = task._filtered(est, q_meas[k], np.array([0.0, -0.75, 0.0]), w0, np.eye(3) * 1e-6, S, measured=True)
+        outs.append(out)
+        events += ev
+    return outs, events
+
+
+def test_lost_track_is_kept_when_the_refused_poses_disagree_and_reacquired_when_they_agree():
+    """Campaign cases 15 and 18: after 5 refused refinements the filter re-initialised on a pose 15-22 deg
+    off while its prediction was within 2 deg. Scattered outliers (15-30 deg, each a different way) now
+    leave the track; a consistent jump of the poses (the track really lost) re-initialises it."""
+    w0 = np.radians([0.0, 3.53, 3.53])
+    t = np.arange(0.0, 40.0, 1.0)
+    task = _filter_task()
+    qs, _ = propagate(np.array([0.0, 0.0, 0.0, 1.0]), w0, task.J_T, t)
+    rng = np.random.default_rng(2)
+    scattered = [Rotation.from_quat(q) if k < 20 or k >= 32 else
+                 Rotation.from_quat(q) * Rotation.from_rotvec(np.radians(rng.uniform(15, 30)) * _unit(rng))
+                 for k, q in enumerate(qs)]  # fmt: skip
+    outs, events = _feed(task, t, [r.as_quat() for r in scattered], w0)
+    assert task.filter.n_resets == 0 and any("tumble filter kept" in e for e in events)
+    err = [np.degrees((Rotation.from_quat(qs[k]).inv() * Rotation.from_quat(outs[k].q_WT)).magnitude()) for k in range(len(t))]
+    assert max(err) < 1.0, np.round(err, 2)
+
+    task = _filter_task()
+    jump = Rotation.from_rotvec(np.radians([0.0, 0.0, 20.0]))  # the poses agree among themselves after 20 s
+    moved = [Rotation.from_quat(q) * (jump if k >= 20 else Rotation.identity()) for k, q in enumerate(qs)]
+    outs, events = _feed(task, t, [r.as_quat() for r in moved], w0)
+    assert task.filter.n_resets >= 1 and not any("tumble filter kept" in e for e in events)
+    last = Rotation.from_quat(outs[-1].q_WT)
+    assert np.degrees((moved[-1].inv() * last).magnitude()) < 1.0
+
+
+def _unit(rng):
+    v = rng.normal(size=3)
+    return v / np.linalg.norm(v)
