@@ -85,8 +85,12 @@ class MpcConfig:
     # tube exits. In the full case 4 at 1000, |x - z_0| fell from 11-16 cm to 0.4-1.3 cm through the
     # approach (the hold's error stayed dominated by the Target estimate, 4.5-5 cm; the mating-point
     # velocity error 5.6 -> 7.9 mm/s, bar 10). At 0, campaign case 3 lagged its nominal by up to 21 cm
-    # (|z_0 - x_ref| 27 cm as well) and touched the bus (clearance -1.1 cm). 0 = the plain formulation.
-    z0_weight: float = field(default=1000.0, metadata=nonneg(""))
+    # (|z_0 - x_ref| 27 cm as well) and touched the bus (clearance -1.1 cm). But the 20-case campaign at
+    # 1000 (59f6621) touched the bus in case 3 as well (the re-rotated reference left the room by 30 cm and
+    # the nominal box clipped it: not a tracking lag), and its successes held worse than at 0: mating-point
+    # velocity error median 5.7 mm/s (max 8.8, bar 10) against 3.7 (max 6.6) at 0c49dc0, position median
+    # 3.1 cm against 2.6. So off: 0, the plain formulation.
+    z0_weight: float = field(default=0.0, metadata=nonneg(""))
     update_gate_w_deg_s: float = field(default=1.0, metadata=pos("deg/s"))
 
 
