@@ -14,7 +14,8 @@ d_theta' = -w x d_theta + d_w, J d_w' = (Jw)x d_w - w x (J d_w); the mean is pro
 `max_step_s`, plus a rate random walk `q_w` [(rad/s)^2/s] for unmodelled torque. Centre of mass:
 at rest in W with a random walk `q_p` [m^2/s]. An attitude measurement whose innovation is
 beyond the chi-square gate is refused (counted); after `max_refused` in a row `lost` is set (the
-caller re-initialises, on a pose that agrees with the newest refused one: `disagreement_with_last_refused_deg`). A switch of the estimator between the 180 deg axis conventions is a
+caller re-initialises, on a pose that agrees with the newest refused one:
+`disagreement_with_last_refused_deg`). A switch of the estimator between the 180 deg axis conventions is a
 relabelling of the state, not a measurement error (`update(..., turns=...)`).
 """
 
