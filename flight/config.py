@@ -225,6 +225,14 @@ class PipelineConfig:
     # time on the loaded MLP plus the ground bound round trip (the start delays are offset by it).
     plan_lead_s: float = field(default=75.0, metadata=nonneg("s"))
     bound: BoundConfig = field(default_factory=BoundConfig)
+    # Start check (flight/pipeline/mission.py): this long before the plan's start, the plan re-rotated under
+    # the newest Target estimate is checked against the MPC's nominal box (the room); if it leaves the box by
+    # more than replan_box_excess_m, the plan is made again from the newest estimate (event PLAN_STALE), at
+    # most max_replans times per characterisation. Campaign case 3 at 59f6621: the plan, made 93 s before its
+    # start, left the room by 30 cm under the newer estimate; the clipped nominal cut towards the bus.
+    replan_check_lead_s: float = field(default=10.0, metadata=nonneg("s"))
+    replan_box_excess_m: float = field(default=0.05, metadata=nonneg("m"))  # 0 = no check
+    max_replans: int = field(default=2, metadata=within(0, 100, "1"))
     # Online reference updates (flight/pipeline/approach_task.py): 1 = each SLAM estimate as is
     # (the paper); a < 1 = constant-gain filter, each reference jump shrunk to about a.
     reference_update_gain: float = field(default=1.0, metadata=within(0.01, 1.0, ""))

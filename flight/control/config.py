@@ -92,6 +92,14 @@ class MpcConfig:
     # 3.1 cm against 2.6. So off: 0, the plain formulation.
     z0_weight: float = field(default=0.0, metadata=nonneg(""))
     update_gate_w_deg_s: float = field(default=1.0, metadata=pos("deg/s"))
+    # Re-acquisition after rejections: when this many rejected estimates in a row agree with each other
+    # (each within update_reacquire_agree_deg / _w_deg_s of the one before, propagated), the estimator has
+    # moved and the applied estimate is the stale one: the newest is applied and, with a start fade, the
+    # reference is faded from the Chaser's state onto it as at the plan's start. 0: never (the gate latches;
+    # campaign case 15 at 59f6621 rejected every estimate for the rest of its approach and held 17.7 cm off).
+    update_reacquire_after: int = field(default=3, metadata={"range": (0, 1000)})
+    update_reacquire_agree_deg: float = field(default=5.0, metadata=pos("deg"))
+    update_reacquire_agree_w_deg_s: float = field(default=0.5, metadata=pos("deg/s"))
 
 
 @dataclass

@@ -49,6 +49,7 @@ class Ev(StrEnum):
     PLAN_FAILED = "PLAN_FAILED"
     BOUND_READY = "BOUND_READY"
     BOUND_INFEASIBLE = "BOUND_INFEASIBLE"
+    PLAN_STALE = "PLAN_STALE"  # the plan under the newest estimate leaves the room: plan again
     START_TIME_REACHED = "START_TIME_REACHED"
     MATE_REACHED = "MATE_REACHED"
     # safety
@@ -69,6 +70,7 @@ TRANSITIONS: tuple[tuple[State, Ev, State], ...] = (
     (S.BOUND, E.BOUND_READY, S.WAIT_FOR_START),
     (S.BOUND, E.BOUND_INFEASIBLE, S.OBSERVE),  # paper 4.4.4: re-observe for better statistics
     (S.WAIT_FOR_START, E.START_TIME_REACHED, S.APPROACH),
+    (S.WAIT_FOR_START, E.PLAN_STALE, S.PLAN),
     (S.APPROACH, E.MATE_REACHED, S.MATED),
     # ground asks for a new observation while holding at the standoff point
     (S.CHARACTERIZE, E.CMD_REOBSERVE, S.OBSERVE),

@@ -14,7 +14,11 @@ co-rotating with the Target: that is the MATED hold.
 Update gate: after the first update of a plan (the re-anchoring on the newest estimate), an estimate
 whose attitude or rate is more than `mpc.update_gate_deg` / `mpc.update_gate_w_deg_s` from the last
 applied one (propagated to its time) is rejected, counted and reported (campaign case 4: a 156 deg
-jump of the estimate at 0.6 m from the Target moved the reference 1.1 m).
+jump of the estimate at 0.6 m from the Target moved the reference 1.1 m). The gate does not latch:
+when `mpc.update_reacquire_after` rejected estimates in a row agree with each other, the applied one
+is the stale one (campaign case 15: the gate rejected every later estimate after the one it applied
+went 15 deg off); the newest is applied and the reference is faded onto it from the Chaser's state
+as at the start (event `reference_reacquired`).
 Start fade (`start_fade_s` > 0): the plan was made from an estimate a plan lead earlier, so under
 the newest estimate its first point is centimetres (up to tens of centimetres) from where the Chaser
 holds, and it moves: a point fixed in T 1.5 m from the centre moves at 0.1 m/s in W when the
@@ -46,6 +50,14 @@ from flight.models.tumble import propagate
 from flight.planning.config import F_MAX_C
 
 F_C_FRACTION = 0.97  # of F_MAX_C: the LLP applies the 5 Hz force at its own, later attitude
+
+
+def _jump(est: tuple[int, np.ndarray, np.ndarray], t_ns: int, q, w, J_T) -> tuple[float, float]:
+    """[deg], [deg/s] from the estimate `est` (t_ns, q_WT, w_T), propagated to t_ns, to (q, w)."""
+    t0, q0, w0 = est
+    qs, ws = propagate(q0, w0, J_T, np.array([0.0, max(t_ns - t0, 0) * 1e-9]))
+    jump_deg = float(np.degrees((Rotation.from_quat(qs[-1]).inv() * Rotation.from_quat(q)).magnitude()))
+    return jump_deg, float(np.degrees(np.linalg.norm(np.asarray(w, float) - ws[-1])))
 
 
 @dataclass
@@ -84,7 +96,9 @@ class ApproachTask:
         self._anchor: tuple[int, np.ndarray, np.ndarray] | None = None  # (t_ns, d0 [m], e0 [m/s]) faded out
         self._gate_armed = False  # the first update after set_plan re-anchors without the gate
         self._pending: list[tuple[str, str]] = []
-        self.counters = {"updates": 0, "updates_rejected": 0, "force_scaled": 0}
+        self.counters = {"updates": 0, "updates_rejected": 0, "reacquired": 0, "force_scaled": 0}
+        self._rejected: tuple[int, np.ndarray, np.ndarray] | None = None  # the last rejected estimate
+        self._rejected_run = 0  # rejected estimates in a row that agree with each other
         self._scaling = False
         self._rejecting = False
 
@@ -119,20 +133,33 @@ class ApproachTask:
         if not (q.shape == (4,) and w.shape == (3,) and np.all(np.isfinite(q)) and np.all(np.isfinite(w))):
             return False
         a = self.update_gain
+        mc = self.cfg.mpc
         if self._est is not None and self._gate_armed and self.ref is not None:
-            t0, q0, w0 = self._est
-            qs, ws = propagate(q0, w0, self.J_T, np.array([0.0, max(t_ns - t0, 0) * 1e-9]))
-            jump_deg = float(np.degrees((Rotation.from_quat(qs[-1]).inv() * Rotation.from_quat(q)).magnitude()))
-            jump_w = float(np.degrees(np.linalg.norm(w - ws[-1])))
-            if jump_deg > self.cfg.mpc.update_gate_deg or jump_w > self.cfg.mpc.update_gate_w_deg_s:
-                self.counters["updates_rejected"] += 1
-                if not self._rejecting:
-                    self._pending.append(("reference_update_rejected", f"estimate jumps {jump_deg:.1f} deg, "
-                                      f"{jump_w:.2f} deg/s from the applied one (gate {self.cfg.mpc.update_gate_deg} "
-                                      f"deg, {self.cfg.mpc.update_gate_w_deg_s} deg/s; first of a run)"))
-                self._rejecting = True
-                return False
+            jump_deg, jump_w = _jump(self._est, t_ns, q, w, self.J_T)
+            if jump_deg > mc.update_gate_deg or jump_w > mc.update_gate_w_deg_s:
+                agree = False
+                if self._rejected is not None:
+                    d_deg, d_w = _jump(self._rejected, t_ns, q, w, self.J_T)
+                    agree = d_deg <= mc.update_reacquire_agree_deg and d_w <= mc.update_reacquire_agree_w_deg_s
+                self._rejected_run = self._rejected_run + 1 if agree else 1
+                self._rejected = (int(t_ns), q.copy(), w.copy())
+                if not (mc.update_reacquire_after and self._rejected_run >= mc.update_reacquire_after):
+                    self.counters["updates_rejected"] += 1
+                    if not self._rejecting:
+                        self._pending.append(("reference_update_rejected", f"estimate jumps {jump_deg:.1f} deg, "
+                                              f"{jump_w:.2f} deg/s from the applied one (gate {mc.update_gate_deg} "
+                                              f"deg, {mc.update_gate_w_deg_s} deg/s; first of a run)"))
+                    self._rejecting = True
+                    return False
+                self.counters["reacquired"] += 1
+                self._pending.append(("reference_reacquired", f"{self._rejected_run} rejected estimates in a row "
+                                      f"agree: the newest ({jump_deg:.1f} deg, {jump_w:.2f} deg/s from the applied "
+                                      f"one) is applied" + (f", faded in over {self.start_fade_s} s"
+                                                            if self.start_fade_s > 0 else "")))
+                self._anchor = None  # the fade restarts from the Chaser's state at the next step
+                a = 1.0
         self._rejecting = False
+        self._rejected, self._rejected_run = None, 0
         if p_WT is not None and self.ref is not None:
             p = np.asarray(p_WT, float)
             if p.shape == (3,) and np.all(np.isfinite(p)):

@@ -26,6 +26,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from flight.control.reference import ReferenceUpdater
 from flight.control.tube import tighten_with_response
 from flight.executive.coordinator import Ev, Mode, State
 from flight.pipeline.approach_task import ApproachTask
@@ -144,6 +145,8 @@ class MissionPipeline:
         self._reply: BoundReply | None = None
         self._request_id = getattr(self, "_request_id", 0)
         self._state_seen = None
+        self._plan_checked = False
+        self._replans = 0  # PLAN_STALE re-plans since the characterisation
 
     # ------------------------------------------------------------------ inputs
     def add_imu(self, t_ns: int, a_C, w_C) -> None:
@@ -261,6 +264,8 @@ class MissionPipeline:
             self._coordinate_plan(t_ns, healthy)
         elif c.state == State.BOUND:
             self._coordinate_bound(t_ns, healthy)
+        elif c.state == State.WAIT_FOR_START:
+            self._check_plan_before_start(t_ns, healthy)
         elif c.state == State.APPROACH:
             end = self.approach.end_ns()
             if end is not None and t_ns > end + s_to_ns(self.pcfg.mate_wait_s):
@@ -333,6 +338,63 @@ class MissionPipeline:
         self._query_sent = False
         self._reply = None
         c.handle(t_ns, Ev.PLAN_READY, f"plan {self._request_id} feasible", healthy)
+
+    def _check_plan_before_start(self, t_ns: int, healthy: bool) -> None:
+        """Once per plan, `replan_check_lead_s` before its start: re-plan (PLAN_STALE) when the plan under
+        the newest estimate leaves the MPC's nominal box by more than `replan_box_excess_m`."""
+        pc, plan = self.pcfg, self.plan
+        if self._plan_checked or plan is None or pc.replan_box_excess_m <= 0:
+            return
+        if t_ns < int(plan.t_start_ns) - s_to_ns(pc.replan_check_lead_s):
+            return
+        est = self._effective_estimate()
+        if est is None:
+            return
+        self._plan_checked = True
+        excess = self.plan_box_excess_m(est)
+        if excess is None or excess <= pc.replan_box_excess_m:
+            return
+        ex, c = self.ex, self.ex.coord
+        why = (f"the plan under the estimate of {est.t_ns / 1e9:.2f} s leaves the nominal box by {excess:.3f} m "
+               f"(limit {pc.replan_box_excess_m} m)")
+        if self._replans >= pc.max_replans:
+            ex._event("warning", "pipeline", "PLAN_STALE_KEPT", f"{why}; {self._replans} re-plans done: kept")
+            return
+        self._replans += 1
+        ex._event("warning", "pipeline", "PLAN_STALE", f"{why}: plan again ({self._replans}/{pc.max_replans})",
+                  {"excess_m": repr(excess)})  # fmt: skip
+        if c.handle(t_ns, Ev.PLAN_STALE, why, healthy):
+            self.plan, self._plan_req_ns, self._plan_checked = None, None, False
+            self._query, self._query_sent, self._reply = None, False, None
+
+    def plan_box_excess_m(self, est) -> float | None:
+        """[m] how far the plan, re-rotated under `est` (sampled every 1 s), leaves the MPC's nominal box
+        (0 inside it; None without a plan or a box)."""
+        plan, box = self.plan, self.approach.mpc.box
+        if plan is None or box is None:
+            return None
+        q, w = self._in_plan_labelling(est.q_WT, est.w_T)
+        every = max(1, int(round(1.0 / float(plan.dt_s))))
+        p_WT = est.p_WT if self._has_filter else plan.p_WT
+        # 1 s RK4 steps: at the campaign's rates (<= 6 deg/s) the step's error is below 1e-7 rad
+        ref = ReferenceUpdater(self.J_T, 1.0, p_WT, max_step_s=1.0)
+        x_T = plan.x_ref_T[::every]
+        if not (ref.set_plan(int(plan.t_start_ns), every * float(plan.dt_s), x_T[:, :3], x_T[:, 3:])
+                and ref.update_estimate(int(est.t_ns), q, w)):
+            return None
+        x_W, _ = ref.window(int(plan.t_start_ns), len(x_T) - 1)
+        p = x_W[:, :3]
+        return float(max(0.0, np.max(p - box[1][:3]), np.max(box[0][:3] - p)))
+
+    def _in_plan_labelling(self, q_WT, w_T):
+        """The estimate (q_WT, w_T) in the axis labelling of the plan's estimate (SLAM may relabel since)."""
+        q, w = np.asarray(q_WT, float), np.asarray(w_T, float)
+        if self.plan is None:
+            return q, w
+        F = self.est_view.turn_since(int(self.plan.t_estimate_ns))
+        if np.allclose(F, np.eye(3)):
+            return q, w
+        return Rotation.from_matrix(Rotation.from_quat(q).as_matrix() @ F).as_quat(), F @ w
 
     def _update_cov(self):
         """Error covariance of each applied update: SLAM's (from its innovations), scaled for the
@@ -412,12 +474,7 @@ class MissionPipeline:
             self._applied_est_t = est.t_ns
             # with the tumble filter the CoM estimate is the mean of many keyframes: it moves the reference too
             p_WT = est.p_WT if self._has_filter else None
-            q, w = est.q_WT, est.w_T
-            if self.plan is not None:  # the plan is in the labelling of its estimate: keep the estimates in it
-                F = self.est_view.turn_since(int(self.plan.t_estimate_ns))
-                if not np.allclose(F, np.eye(3)):
-                    q = Rotation.from_matrix(Rotation.from_quat(q).as_matrix() @ F).as_quat()
-                    w = F @ np.asarray(w, float)
+            q, w = self._in_plan_labelling(est.q_WT, est.w_T)  # the plan is in the labelling of its estimate
             self.approach.update_estimate(int(est.t_ns), q, w, p_WT)
         F, sample, events = self.approach.step(t_ns, nav.p_WC, nav.v_WC, nav.q_WC)
         for code, detail in events:

@@ -114,3 +114,75 @@ def test_force_outside_the_thrust_box_in_C_is_scaled_with_its_direction():
     small = np.array([0.05, 0.05, 0.05])
     np.testing.assert_array_equal(a._force_in_c_box(small, [0.0, 0.0, 0.0, 1.0]), small)
     assert a.counters["force_scaled"] == 1
+
+
+def test_the_gate_reacquires_after_consistent_rejections_and_keeps_rejecting_scattered_ones():
+    """Campaign case 15: the applied estimate went 15 deg off and the gate rejected every later (right)
+    one. Three rejected estimates in a row that agree with each other are applied; scattered ones are not."""
+    from scipy.spatial.transform import Rotation
+
+    from flight.models.tumble import propagate
+
+    a, w0 = _ready_task()
+    q0 = np.array([0.0, 0.0, 0.0, 1.0])
+    assert a.update_estimate(0, q0, w0)
+    qs, ws = propagate(q0, w0, a.J_T, np.arange(12.0))
+
+    def off(k, deg):
+        return (Rotation.from_quat(qs[k]) * Rotation.from_rotvec(np.radians([deg, 0.0, 0.0]))).as_quat()
+
+    # scattered outliers: 15, -20, 15, -20 deg off the prediction (each 35 deg from the one before): never applied
+    for k, deg in zip(range(1, 5), (15.0, -20.0, 15.0, -20.0), strict=True):
+        assert not a.update_estimate(int(k * 1e9), off(k, deg), ws[k])
+    assert a.counters["reacquired"] == 0 and a._est[0] == 0
+    # a consistent 18 deg offset (case 18's jump): rejected twice, applied at the third
+    assert not a.update_estimate(int(5e9), off(5, 18.0), ws[5])
+    assert not a.update_estimate(int(6e9), off(6, 18.0), ws[6])
+    assert a.update_estimate(int(7e9), off(7, 18.0), ws[7])
+    assert a.counters["reacquired"] == 1 and a._est[0] == int(7e9)
+    _, _, events = a.step(int(7.1e9), [0.0, 0.25, 0.0], [0.0, 0.0, 0.0])
+    assert "reference_reacquired" in [c for c, _ in events]
+    # then the gate works about the newly applied estimate
+    assert a.update_estimate(int(8e9), off(8, 18.3), ws[8])
+    assert not a.update_estimate(int(9e9), off(9, 0.0), ws[9])
+
+
+def test_reacquisition_off_keeps_the_gate_latched():
+    from dataclasses import replace
+
+    from scipy.spatial.transform import Rotation
+
+    from flight.models.tumble import propagate
+
+    a, w0 = _ready_task()
+    a.cfg = replace(a.cfg, mpc=replace(a.cfg.mpc, update_reacquire_after=0))
+    q0 = np.array([0.0, 0.0, 0.0, 1.0])
+    assert a.update_estimate(0, q0, w0)
+    qs, ws = propagate(q0, w0, a.J_T, np.arange(10.0))
+    for k in range(1, 10):
+        q = (Rotation.from_quat(qs[k]) * Rotation.from_rotvec(np.radians([18.0, 0.0, 0.0]))).as_quat()
+        assert not a.update_estimate(int(k * 1e9), q, ws[k])
+    assert a.counters["updates_rejected"] == 9 and a.counters["reacquired"] == 0
+
+
+def test_a_reacquisition_fades_the_reference_from_the_chasers_state():
+    from scipy.spatial.transform import Rotation
+
+    from flight.models.tumble import propagate
+
+    cfg = FlightConfig()
+    a = ApproachTask(cfg.mpc, np.reshape(J_ENVISAT_T, (3, 3)), 9.58, 1.0, 20.0)
+    b, w0 = _ready_task()
+    a.set_plan(b.plan, [0.0, -0.75, 0.0], (0, [0.0, 0.0, 0.0, 1.0], w0))
+    a.set_tube(b.tightening, "h")
+    q0 = np.array([0.0, 0.0, 0.0, 1.0])
+    assert a.update_estimate(0, q0, w0)
+    x = np.array([0.01, 0.2, 0.0]), np.zeros(3)
+    a.step(0, *x)
+    qs, ws = propagate(q0, w0, a.J_T, np.arange(5.0))
+    for k in (1, 2, 3):
+        a.update_estimate(int(k * 1e9), (Rotation.from_quat(qs[k]) * Rotation.from_rotvec([0.0, 0.0, 0.3])).as_quat(),
+                          ws[k])
+    assert a.counters["reacquired"] == 1
+    _, sample, _ = a.step(int(3e9), *x)
+    np.testing.assert_allclose(sample.x_ref_W[:3], x[0], atol=1e-12)  # the reference starts on the Chaser again

@@ -121,3 +121,66 @@ def test_deterministic_timing_bounds_the_planner_by_iterations_not_host_time():
     cfg = flight_config_from_scenario({"timing": {"mode": "deterministic"}})
     assert PlanningTask(cfg.planner, np.eye(3), host_time_limit=False).cfg.max_time_s == UNLIMITED_S
     assert PlanningTask(cfg.planner, np.eye(3)).cfg.max_time_s == cfg.planner.max_time_s < UNLIMITED_S
+
+
+class _HoldPlan:
+    """60 s holding 1 m along T y (the nominal box's half-widths are 1.17, 1.47, 0.47 m)."""
+
+    t_estimate_ns = 150_000_000_000
+    t_start_ns = 200_000_000_000
+    dt_s = 0.2
+    t_s = np.arange(301) * 0.2
+    x_ref_T = np.tile([0.0, 1.0, 0.0, 0.0, 0.0, 0.0], (301, 1))
+    p_WT = np.zeros(3)
+
+
+def _estimate(q_WT, t_ns=190_000_000_000):
+    return type("E", (), {"t_ns": t_ns, "q_WT": np.asarray(q_WT, float), "w_T": np.zeros(3), "p_WT": np.zeros(3)})
+
+
+def _waiting(monkeypatch, est):
+    ex, p = _in_bound()
+    c = ex.coord
+    c.state, c.t_start_ns = State.WAIT_FOR_START, _HoldPlan.t_start_ns
+    p._state_seen = State.WAIT_FOR_START
+    p.plan = _HoldPlan()
+    monkeypatch.setattr(p, "_effective_estimate", lambda: est)
+    return ex, p
+
+
+def test_plan_box_excess_is_the_re_rotated_plans_distance_outside_the_nominal_box(monkeypatch):
+    from scipy.spatial.transform import Rotation
+
+    _, p = _waiting(monkeypatch, None)
+    hi_z = 0.5 - p.ex.cfg.mpc.mpc.nominal_wall_margin_m
+    assert p.plan_box_excess_m(_estimate([0.0, 0.0, 0.0, 1.0])) == 0.0  # 1 m along W y: inside
+    tilt = Rotation.from_rotvec(np.radians([40.0, 0.0, 0.0])).as_quat()  # T y tilted 40 deg up: z = 0.643 m
+    assert abs(p.plan_box_excess_m(_estimate(tilt)) - (np.sin(np.radians(40.0)) - hi_z)) < 1e-9
+
+
+def test_a_plan_that_leaves_the_room_under_the_newest_estimate_is_made_again(monkeypatch):
+    from scipy.spatial.transform import Rotation
+
+    tilt = Rotation.from_rotvec(np.radians([40.0, 0.0, 0.0])).as_quat()
+    ex, p = _waiting(monkeypatch, _estimate(tilt))
+    p.coordinate(180_000_000_000, True)  # before the check time (start - 10 s)
+    assert ex.coord.state == State.WAIT_FOR_START and "PLAN_STALE" not in _codes(ex)
+    p.coordinate(190_000_000_000, True)
+    assert ex.coord.state == State.PLAN and "PLAN_STALE" in _codes(ex)
+    assert p.plan is None and p._plan_req_ns is None and p._replans == 1
+    p.coordinate(190_100_000_000, True)  # the PLAN phase asks the planner again
+    assert "PLAN_REQUESTED" in _codes(ex)
+
+
+def test_a_plan_inside_the_room_or_past_its_re_plans_starts(monkeypatch):
+    from scipy.spatial.transform import Rotation
+
+    ex, p = _waiting(monkeypatch, _estimate([0.0, 0.0, 0.0, 1.0]))
+    p.coordinate(190_000_000_000, True)
+    p.coordinate(200_000_000_000, True)
+    assert ex.coord.state == State.WAIT_FOR_START and "PLAN_STALE" not in _codes(ex)
+    tilt = Rotation.from_rotvec(np.radians([40.0, 0.0, 0.0])).as_quat()
+    ex, p = _waiting(monkeypatch, _estimate(tilt))
+    p._replans = ex.cfg.pipeline.max_replans
+    p.coordinate(190_000_000_000, True)
+    assert ex.coord.state == State.WAIT_FOR_START and "PLAN_STALE_KEPT" in _codes(ex)
