@@ -228,8 +228,10 @@ class PipelineConfig:
     # Start check (flight/pipeline/mission.py): this long before the plan's start, the plan re-rotated under
     # the newest Target estimate is checked against the MPC's nominal box (the room); if it leaves the box by
     # more than replan_box_excess_m, the plan is made again from the newest estimate (event PLAN_STALE), at
-    # most max_replans times per characterisation. Campaign case 3 at 59f6621: the plan, made 93 s before its
-    # start, left the room by 30 cm under the newer estimate; the clipped nominal cut towards the bus.
+    # most max_replans times per characterisation, then the pipeline re-observes instead of starting.
+    # Campaign case 3 (a tumble about T y, the intermediate axis, whose prediction errors grow e-fold in
+    # ~27 s): the plan, made 93 s before its start, left the room by 0.42 m under the estimate 10 s before
+    # the start (0.63 m under the truth); the nominal box clipped it and the Chaser touched the bus.
     replan_check_lead_s: float = field(default=10.0, metadata=nonneg("s"))
     replan_box_excess_m: float = field(default=0.05, metadata=nonneg("m"))  # 0 = no check
     max_replans: int = field(default=2, metadata=within(0, 100, "1"))

@@ -71,6 +71,7 @@ TRANSITIONS: tuple[tuple[State, Ev, State], ...] = (
     (S.BOUND, E.BOUND_INFEASIBLE, S.OBSERVE),  # paper 4.4.4: re-observe for better statistics
     (S.WAIT_FOR_START, E.START_TIME_REACHED, S.APPROACH),
     (S.WAIT_FOR_START, E.PLAN_STALE, S.PLAN),
+    (S.WAIT_FOR_START, E.PLAN_FAILED, S.OBSERVE),  # still stale after the re-plans: do not start
     (S.APPROACH, E.MATE_REACHED, S.MATED),
     # ground asks for a new observation while holding at the standoff point
     (S.CHARACTERIZE, E.CMD_REOBSERVE, S.OBSERVE),

@@ -341,7 +341,8 @@ class MissionPipeline:
 
     def _check_plan_before_start(self, t_ns: int, healthy: bool) -> None:
         """Once per plan, `replan_check_lead_s` before its start: re-plan (PLAN_STALE) when the plan under
-        the newest estimate leaves the MPC's nominal box by more than `replan_box_excess_m`."""
+        the newest estimate leaves the MPC's nominal box by more than `replan_box_excess_m`; after
+        `max_replans`, re-observe (PLAN_FAILED) rather than start an approach that leaves the room."""
         pc, plan = self.pcfg, self.plan
         if self._plan_checked or plan is None or pc.replan_box_excess_m <= 0:
             return
@@ -358,7 +359,9 @@ class MissionPipeline:
         why = (f"the plan under the estimate of {est.t_ns / 1e9:.2f} s leaves the nominal box by {excess:.3f} m "
                f"(limit {pc.replan_box_excess_m} m)")
         if self._replans >= pc.max_replans:
-            ex._event("warning", "pipeline", "PLAN_STALE_KEPT", f"{why}; {self._replans} re-plans done: kept")
+            ex._event("warning", "pipeline", "PLAN_FAILED", f"{why} after {self._replans} re-plans: re-observe",
+                      {"excess_m": repr(excess)})  # fmt: skip
+            c.handle(t_ns, Ev.PLAN_FAILED, f"plan stale after {self._replans} re-plans: re-observe", healthy)
             return
         self._replans += 1
         ex._event("warning", "pipeline", "PLAN_STALE", f"{why}: plan again ({self._replans}/{pc.max_replans})",

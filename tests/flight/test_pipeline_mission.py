@@ -172,7 +172,7 @@ def test_a_plan_that_leaves_the_room_under_the_newest_estimate_is_made_again(mon
     assert "PLAN_REQUESTED" in _codes(ex)
 
 
-def test_a_plan_inside_the_room_or_past_its_re_plans_starts(monkeypatch):
+def test_a_plan_inside_the_room_starts_and_one_stale_after_its_re_plans_reobserves(monkeypatch):
     from scipy.spatial.transform import Rotation
 
     ex, p = _waiting(monkeypatch, _estimate([0.0, 0.0, 0.0, 1.0]))
@@ -182,5 +182,5 @@ def test_a_plan_inside_the_room_or_past_its_re_plans_starts(monkeypatch):
     tilt = Rotation.from_rotvec(np.radians([40.0, 0.0, 0.0])).as_quat()
     ex, p = _waiting(monkeypatch, _estimate(tilt))
     p._replans = ex.cfg.pipeline.max_replans
-    p.coordinate(190_000_000_000, True)
-    assert ex.coord.state == State.WAIT_FOR_START and "PLAN_STALE_KEPT" in _codes(ex)
+    p.coordinate(190_000_000_000, True)  # still stale after the re-plans: re-observe rather than start
+    assert ex.coord.state == State.OBSERVE and "PLAN_FAILED" in _codes(ex)
