@@ -228,6 +228,11 @@ class SlamConfig:
     # geometry an estimator of that one angle (declared; the minor axis itself and the other two
     # angles stay the polhode's). 0 = off (the paper's path).
     geometry_refine_minor_turn_deg: float = field(default=20.0, metadata=nonneg("deg"))
+    # When no sign variant of a polhode answer fits the geometry (geometry_accept_cost_m), search the whole
+    # turn about its minor axis (and that axis's sign) before rejecting it: for a Target nearly symmetric about
+    # the minor axis the polhode may swap the intermediate and major axes (campaign case 16: every answer in two
+    # observation windows 88 deg off about T x, cost 0.025-0.028 m, so no principal axes and no approach).
+    geometry_turn_search: bool = True
 
     def validate(self) -> None:
         if self.J_T is not None:

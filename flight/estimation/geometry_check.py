@@ -122,6 +122,36 @@ def resolve_with_geometry(
     return GeometryFit(True, "", v, R_GT, t, cov, costs, rmse)
 
 
+def search_minor_axis_turn(
+    geom: TargetGeometry,
+    p_G: np.ndarray,
+    R_GP: np.ndarray,
+    R_TP: np.ndarray,
+    t0_GT: np.ndarray,
+    clip_m: float = 0.05,
+    step_deg: float = 15.0,
+    max_points: int = 1000,
+) -> tuple[np.ndarray, float, GeometryFit]:
+    """The whole turn about R_GP's minor axis and both signs of that axis, searched by the surface cost:
+    for a Target nearly symmetric about its minor axis (Envisat: J_yy, J_zz 3 % apart) the polhode's
+    intermediate and major axes may be swapped or turned anywhere about it, while its minor axis holds.
+    Coarse grid of `step_deg`, then `refine_minor_axis_turn` about the best; returns
+    (R_GP' (the best, a proper rotation), its turn from R_GP K [rad], the fit there)."""
+    p_G = np.asarray(p_G, float)
+    if len(p_G) > max_points:
+        p_G = p_G[np.random.default_rng(0).choice(len(p_G), max_points, replace=False)]
+    best = None
+    for K in (KLEIN[0], KLEIN[2]):  # x sign +, - (the turn covers the other two members)
+        for th in np.radians(np.arange(-180.0, 180.0, step_deg)):
+            c, s = np.cos(th), np.sin(th)
+            R = R_GP @ K @ np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+            cost = fit_translation(geom, p_G, R @ R_TP.T, t0_GT, clip_m, iters=8)[1]
+            if best is None or cost < best[0]:
+                best = (cost, R, th)
+    R, th_fine, fit = refine_minor_axis_turn(geom, p_G, best[1], R_TP, t0_GT, step_deg, clip_m, max_points)
+    return R, best[2] + th_fine, fit
+
+
 def nearest_variant(R_GP: np.ndarray, R_ref: np.ndarray) -> int:
     """The KLEIN index K for which R_GP K is the nearest rotation to R_ref (largest trace of R_ref^T R_GP K)."""
     M = np.asarray(R_ref, float).T @ np.asarray(R_GP, float)

@@ -662,11 +662,14 @@ class Slam:
             events.append(f"known geometry check failed: {fit.reason}")
             return True, None
         if fit.costs[fit.variant] > self.cfg.geometry_accept_cost_m:
-            events.append(
-                f"polhode result rejected by the known geometry: no sign variant puts the map on the surface "
-                f"(best cost {fit.costs[fit.variant]:.4f} m > {self.cfg.geometry_accept_cost_m} m)"
-            )
-            return False, None
+            turned = self._turn_from_geometry(res, pts, fit, events) if self.cfg.geometry_turn_search else None
+            if turned is None:
+                events.append(
+                    f"polhode result rejected by the known geometry: no sign variant puts the map on the surface "
+                    f"(best cost {fit.costs[fit.variant]:.4f} m > {self.cfg.geometry_accept_cost_m} m)"
+                )
+                return False, None
+            fit = turned
         if job["R_axes"] is not None:
             cur = resolve_with_geometry(self.geom, pts, job["R_axes"], self.R_TP, t0, clip_m=clip)
             if cur.ok and fit.costs[fit.variant] > self.cfg.geometry_reject_ratio * cur.costs[cur.variant]:
@@ -688,6 +691,25 @@ class Slam:
             f"{np.round(fit.costs, 4).tolist()}, t_GT {np.round(fit.t_GT, 3).tolist()} m, rmse {fit.rmse_m:.4f} m"
         )
         return True, fit
+
+    def _turn_from_geometry(self, res: PolhodeResult, pts, fit, events: list):
+        """When no sign variant fits: the turn about the polhode's minor axis searched whole by the
+        geometry (`geometry_check.search_minor_axis_turn`). On a fit within `geometry_accept_cost_m`,
+        `res.R_GP` becomes that rotation (variant 0) and the fit is returned; else None."""
+        from flight.estimation.geometry_check import search_minor_axis_turn
+
+        clip, lim = self.cfg.geometry_clip_m, self.cfg.geometry_accept_cost_m
+        R, th, tfit = search_minor_axis_turn(self.geom, pts, res.R_GP, self.R_TP, fit.t_GT, clip)
+        cost = float(tfit.costs[0])
+        if cost > lim:
+            events.append(f"minor-axis turn searched by the known geometry: best {np.degrees(th):.1f} deg, "
+                          f"cost {cost:.4f} m > {lim} m")  # fmt: skip
+            return None
+        events.append(f"polhode's intermediate and major axes turned {np.degrees(th):.1f} deg about its minor axis "
+                      f"by the known geometry: cost {fit.costs[fit.variant]:.4f} -> {cost:.4f} m")  # fmt: skip
+        res.R_GP = R
+        tfit.variant = 0
+        return tfit
 
     def _rate_lag_s(self, est: GraphEstimate) -> float:
         """[s] from the midpoint of the graph's Target-rate window (GraphEstimate.w_G) to the keyframe."""

@@ -109,3 +109,25 @@ def test_a_preferred_variant_is_kept_unless_another_fits_clearly_better():
     assert kept.variant == worst and kept.ok
     over = resolve_with_geometry(geom, p_G, R_GP, R_TP, np.zeros(3), prefer=worst, prefer_margin=1.0 - ratio - 0.01)
     assert over.variant == 0
+
+
+def test_a_swap_of_the_intermediate_and_major_axes_is_undone_by_the_turn_search():
+    """Campaign case 16: for Envisat (J_yy, J_zz 3 % apart) the polhode answered 88 deg off about the
+    minor axis in every re-fit; no sign variant fits, the whole-turn search finds the axes again."""
+    from flight.estimation.geometry_check import search_minor_axis_turn
+
+    geom = load_geometry()
+    R_TP = _R_TP()
+    R_TG = Rotation.from_rotvec([0.3, 0.8, -0.5]).as_matrix()
+    t_GT = np.array([0.03, -0.05, 0.06])  # [m]
+    p_G = _map_points(R_TG, t_GT, n=8)
+    R_GP_true = R_TG.T @ R_TP
+    for turn_deg, K in ((88.0, KLEIN[0]), (-95.0, KLEIN[2])):
+        R_GP = R_GP_true @ K @ Rotation.from_rotvec([np.radians(turn_deg), 0.0, 0.0]).as_matrix()
+        plain = resolve_with_geometry(geom, p_G, R_GP, R_TP, np.zeros(3))
+        R, th, fit = search_minor_axis_turn(geom, p_G, R_GP, R_TP, np.zeros(3))
+        err = np.degrees(Rotation.from_matrix(R_GP_true.T @ R).magnitude())
+        assert err < 2.0, (turn_deg, err)
+        assert fit.costs[0] < 0.5 * plain.costs[plain.variant], (fit.costs[0], plain.costs)
+        assert np.linalg.norm(fit.t_GT - t_GT) < 0.03
+        assert abs(np.linalg.det(R) - 1.0) < 1e-9
