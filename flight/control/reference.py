@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from flight.models.tumble import quat_to_matrix, rk4_step
+from flight.models.tumble import advance_one, quat_to_matrix
 
 PAPER_LOOP_PERIOD_S = 120.0  # [s] the paper's long looping reference (section 4.3)
 
@@ -135,10 +135,4 @@ class ReferenceUpdater:
 
 def _advance(q, w, J, J_inv, span_s: float, max_step_s: float):
     """Propagate by span_s [s] (negative: backwards; the torque-free ODE is reversible)."""
-    if span_s == 0:
-        return q.copy(), w.copy()
-    n = max(1, int(np.ceil(abs(span_s) / max_step_s - 1e-9)))
-    h = span_s / n
-    for _ in range(n):
-        q, w = rk4_step(q, w, J, h, J_inv)
-    return q, w
+    return advance_one(q, w, J, J_inv, span_s, max_step_s)

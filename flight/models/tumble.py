@@ -127,6 +127,21 @@ def _propagate_one(q, w, J_T, J_inv, t_s, max_step_s):
     return out_q, out_w
 
 
+def advance_one(q_WT, w_T, J_T, J_inv, span_s: float, max_step_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """One state (4,), (3,) carried by span_s [s] in equal RK4 sub-steps of at most max_step_s, in plain
+    floats; span_s may be negative (the torque-free ODE is reversible)."""
+    if span_s == 0:
+        return np.array(q_WT, dtype=float), np.array(w_T, dtype=float)
+    n = max(1, int(np.ceil(abs(span_s) / max_step_s - 1e-9)))
+    h = span_s / n
+    J = [[float(v) for v in row] for row in J_T]
+    Ji = [[float(v) for v in row] for row in J_inv]
+    st = [float(v) for v in q_WT] + [float(v) for v in w_T]
+    for _ in range(n):
+        st = _rk4_one(st, J, Ji, h)
+    return np.array(st[:4]), np.array(st[4:])
+
+
 def _deriv_one(s, J, Ji):
     """(q_dot, w_dot) components of the state (qx, qy, qz, qw, wx, wy, wz): floats or arrays."""
     qx, qy, qz, qw, wx, wy, wz = s

@@ -26,9 +26,10 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from flight.control.reference import ReferenceUpdater
+from flight.control.reference import rerotate
 from flight.control.tube import tighten_with_response
 from flight.executive.coordinator import Ev, Mode, State
+from flight.models.tumble import propagate
 from flight.pipeline.approach_task import ApproachTask
 from flight.pipeline.bound_client import BoundQuery, BoundReply, make_query
 from flight.pipeline.estimation_task import EstimationTask
@@ -372,21 +373,20 @@ class MissionPipeline:
 
     def plan_box_excess_m(self, est) -> float | None:
         """[m] how far the plan, re-rotated under `est` (sampled every 1 s), leaves the MPC's nominal box
-        (0 inside it; None without a plan or a box)."""
+        (0 inside it; None without a plan or a box, or for an estimate newer than the plan's start)."""
         plan, box = self.plan, self.approach.mpc.box
         if plan is None or box is None:
             return None
         q, w = self._in_plan_labelling(est.q_WT, est.w_T)
         every = max(1, int(round(1.0 / float(plan.dt_s))))
-        p_WT = est.p_WT if self._has_filter else plan.p_WT
-        # 1 s RK4 steps: at the campaign's rates (<= 6 deg/s) the step's error is below 1e-7 rad
-        ref = ReferenceUpdater(self.J_T, 1.0, p_WT, max_step_s=1.0)
-        x_T = plan.x_ref_T[::every]
-        if not (ref.set_plan(int(plan.t_start_ns), every * float(plan.dt_s), x_T[:, :3], x_T[:, 3:])
-                and ref.update_estimate(int(est.t_ns), q, w)):
+        x_T = np.asarray(plan.x_ref_T, float)[::every]
+        t_s = (int(plan.t_start_ns) - int(est.t_ns)) * 1e-9 + np.asarray(plan.t_s, float)[::every]
+        if t_s[0] < 0:
             return None
-        x_W, _ = ref.window(int(plan.t_start_ns), len(x_T) - 1)
-        p = x_W[:, :3]
+        # 1 s RK4 steps: at the campaign's rates (<= 6 deg/s) a step's error is below 1e-7 rad
+        qs, ws = propagate(q, w, self.J_T, t_s, max_step_s=1.0)
+        p_WT = est.p_WT if self._has_filter else plan.p_WT
+        p = rerotate(x_T[:, :3], x_T[:, 3:], qs, ws, p_WT)[:, :3]
         return float(max(0.0, np.max(p - box[1][:3]), np.max(box[0][:3] - p)))
 
     def _in_plan_labelling(self, q_WT, w_T):

@@ -60,3 +60,20 @@ def test_one_quaternion_and_a_batch_give_the_same_rotation_matrix():
         R = quat_to_matrix(q[k])
         assert np.array_equal(R, batch[k])
         assert np.allclose(R @ R.T, np.eye(3), atol=1e-14) and np.linalg.det(R) == pytest.approx(1.0)
+
+
+def test_advance_one_matches_the_batch_step_forwards_and_back():
+    from flight.models.tumble import advance_one, rk4_step
+
+    q0 = np.array([0.1, -0.3, 0.2, 0.9])
+    q0 /= np.linalg.norm(q0)
+    w0 = np.radians([0.3, 4.6, 0.5])
+    J = np.asarray(J_ENVISAT, float)
+    Ji = np.linalg.inv(J)
+    q1, w1 = advance_one(q0, w0, J, Ji, 7.3, 0.05)
+    qb, wb = q0[None], w0[None]
+    for _ in range(146):  # 7.3 s in 0.05 s steps
+        qb, wb = rk4_step(qb, wb, J, 0.05, Ji)
+    assert np.max(np.abs(q1 - qb[0])) < 1e-12 and np.max(np.abs(w1 - wb[0])) < 1e-14
+    q2, w2 = advance_one(q1, w1, J, Ji, -7.3, 0.05)  # and back
+    assert np.max(np.abs(q2 - q0)) < 1e-9 and np.max(np.abs(w2 - w0)) < 1e-11
