@@ -1,7 +1,8 @@
 """Mission coordinator: the explicit state machine of the rendezvous pipeline (paper 3.1, 4.4).
 
 IDLE -> OBSERVE -> CHARACTERIZE -> PLAN -> BOUND -> WAIT_FOR_START -> APPROACH -> MATED, and
-SAFE_HOLD / ABORT from any state. The transitions are a table (`TRANSITIONS`, data): each
+SAFE_HOLD / ABORT from any state; WAIT_FOR_START goes back to PLAN when the plan under the newest
+estimate leaves the room (PLAN_STALE), and to OBSERVE when re-planning did not help (PLAN_FAILED). The transitions are a table (`TRANSITIONS`, data): each
 row is (from-state, event, to-state). An event that has no row for the current state is
 rejected with a reason and counted; nothing raises. Every transition is recorded with its
 time, event and reason.

@@ -9,7 +9,8 @@ data handed to the process) and is called from the executive's tasks:
                             realtime they compute on the MLP host thread, off the LLP loop;
   coordinator task (10 Hz)  `coordinate`: raises the phase events from the task outputs that
                             have taken effect (CHARACTERIZED, PLAN_READY/FAILED, BOUND_READY/
-                            INFEASIBLE), designs the tube from the ground reply, ends MATED;
+                            INFEASIBLE; PLAN_STALE/FAILED from the start check), designs the
+                            tube from the ground reply, ends MATED;
   tracker task (LLP 5 Hz)   `track`: tube MPC on the re-rotated plan (APPROACH and MATED).
 I/O stays in the process: `take_bound_query()` hands it the ground query, `bound_reply()`
 gives the executive the answer (in lockstep the process blocks the tick while ground
