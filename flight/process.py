@@ -101,13 +101,18 @@ class _Inbox:
         self.plant_done: str | None = None  # the plant's RUN_COMPLETE / RUN_STOPPED reason
         self.rpm: list[float] | None = None
         self.hazcam: list[msgs.HazCamFrame] = []  # decoded by the loop (SLAM uses one per keyframe)
+        # The loop is waiting for a tick's sensor data (lockstep `_step`): only then do sensor
+        # messages wake it. The plant sends them before its clock, so while the loop waits for
+        # the clock each would be a wake and a GIL hand-off for nothing.
+        self.want_data = False
 
     def on_hazcam(self, m: msgs.HazCamFrame) -> None:
         with self.cv:
             self.hazcam.append(m)
             del self.hazcam[:-8]
             self.hazcam_seq = max(self.hazcam_seq, int(m.header.seq))
-            self.cv.notify_all()
+            if self.want_data:
+                self.cv.notify_all()
 
     def on_tick(self, m: msgs.ClockTick) -> None:
         with self.cv:
@@ -118,13 +123,15 @@ class _Inbox:
         with self.cv:
             self.imu.append(m)
             self.newest_imu_ns = max(self.newest_imu_ns, int(m.header.t_sample_ns))
-            self.cv.notify_all()
+            if self.want_data:
+                self.cv.notify_all()
 
     def on_pose(self, m: msgs.LocalizationPose) -> None:
         with self.cv:
             self.poses.append(m)
             self.loc_seq = max(self.loc_seq, int(m.header.seq))
-            self.cv.notify_all()
+            if self.want_data:
+                self.cv.notify_all()
 
     def on_command(self, m: msgs.MissionCommand) -> None:
         with self.cv:
@@ -286,8 +293,12 @@ class FlightProcess:
                 # The IMU of this tick, and the HazCam frame and localization pose the clock names
                 # (other QoS classes: Zenoh orders nothing across keys), so the data used is the
                 # same whatever the transport's timing: deterministic runs stay reproducible.
-                ok = ib.cv.wait_for(lambda: ib.newest_imu_ns >= t and ib.hazcam_seq >= want_cam
-                                    and ib.loc_seq >= want_loc, timeout=self.imu_wait_s)  # fmt: skip
+                ib.want_data = True
+                try:
+                    ok = ib.cv.wait_for(lambda: ib.newest_imu_ns >= t and ib.hazcam_seq >= want_cam
+                                        and ib.loc_seq >= want_loc, timeout=self.imu_wait_s)  # fmt: skip
+                finally:
+                    ib.want_data = False
             if not ok:
                 self.stats.imu_wait_timeouts += 1
         w0, c0, g0 = time.perf_counter(), time.thread_time(), _gc_collections()

@@ -50,12 +50,16 @@ class _Latest:
         self.acked = -1
         self.acked_cmd_seq = 0  # PmcCommand seq the latest TickAck vouches for (0 = none)
         self.commands_received = 0
+        self._cmd_waiters = 0  # threads in `take_cmd`'s wait (a command wakes only those)
 
     def on_cmd(self, m: msgs.PmcCommand) -> None:
         with self._cv:
             self._cmd = m
             self.commands_received += 1
-            self._cv.notify_all()
+            # Flight sends its command just before the ack: waking the loop (waiting for the ack)
+            # for it would be a wake and a GIL hand-off per tick for nothing.
+            if self._cmd_waiters:
+                self._cv.notify_all()
 
     def on_ack(self, m: msgs.TickAck) -> None:
         with self._cv:
@@ -72,12 +76,17 @@ class _Latest:
         with self._cv:
             if t_ns is not None and grace_s > 0:
                 want = self.acked_cmd_seq
-                if want:
-                    self._cv.wait_for(lambda: self._cmd is not None and self._cmd.header.seq >= want, timeout=grace_s)
-                else:
-                    self._cv.wait_for(
-                        lambda: self._cmd is not None and self._cmd.header.t_sample_ns >= t_ns, timeout=grace_s
-                    )
+                self._cmd_waiters += 1
+                try:
+                    if want:
+                        self._cv.wait_for(lambda: self._cmd is not None and self._cmd.header.seq >= want,
+                                          timeout=grace_s)  # fmt: skip
+                    else:
+                        self._cv.wait_for(
+                            lambda: self._cmd is not None and self._cmd.header.t_sample_ns >= t_ns, timeout=grace_s
+                        )
+                finally:
+                    self._cmd_waiters -= 1
             m, self._cmd = self._cmd, None
             return m
 

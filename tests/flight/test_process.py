@@ -359,3 +359,40 @@ def test_lockstep_plant_silence_counts_from_flights_ack_not_from_the_tick():
     ex.released_plant(100 * S + int(0.35 * S))  # acknowledged 0.35 s later
     assert not any("plant_lost" in e.reason for e in ex.check_alive(100 * S + int(0.45 * S)))
     assert any("plant_lost" in e.reason for e in ex.check_alive(100 * S + int(0.80 * S)))
+
+
+def test_inbox_sensor_messages_wake_the_loop_only_while_it_waits_for_them():
+    """Sensor data before the clock must not wake the loop waiting for the clock; during the lockstep
+    data wait (`want_data`) it must, or the tick would sit out the IMU wait."""
+    import threading
+    import time
+
+    from flight.process import _Inbox
+    from interfaces import msgs
+
+    class Counting(threading.Condition):
+        notifies = 0
+
+        def notify_all(self):
+            Counting.notifies += 1
+            super().notify_all()
+
+    ib = _Inbox()
+    ib.cv = Counting()
+    imu = msgs.ImuSample(valid=True)
+    imu.header.t_sample_ns = 16
+    ib.on_imu(imu)
+    ib.on_pose(msgs.LocalizationPose())
+    assert Counting.notifies == 0 and ib.newest_imu_ns == 16
+    ib.on_tick(msgs.ClockTick(tick=1, t_ns=16))
+    assert Counting.notifies == 1
+
+    later = msgs.ImuSample(valid=True)
+    later.header.t_sample_ns = 32
+    threading.Timer(0.2, ib.on_imu, (later,)).start()
+    t0 = time.monotonic()
+    with ib.cv:
+        ib.want_data = True
+        ok = ib.cv.wait_for(lambda: ib.newest_imu_ns >= 32, timeout=5.0)
+        ib.want_data = False
+    assert ok and time.monotonic() - t0 < 2.0

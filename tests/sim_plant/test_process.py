@@ -129,3 +129,39 @@ def test_rdv_plant_standalone_as_an_os_process():
         if proc is not None and proc.poll() is None:
             proc.kill()
         flight.close()
+
+
+def test_a_command_wakes_only_a_waiter_for_it_and_is_never_lost():
+    """`_Latest`: a command that arrives while the loop waits for the ack wakes nobody (flight sends
+    it just before the ack) and is taken after; one that arrives during take_cmd's grace ends the wait."""
+    import threading
+    import time
+
+    from interfaces import msgs
+    from sim_plant.process import _Latest
+
+    class Counting(threading.Condition):
+        notifies = 0
+
+        def notify_all(self):
+            Counting.notifies += 1
+            super().notify_all()
+
+    lat = _Latest()
+    lat._cv = Counting()
+    cmd = msgs.PmcCommand(impeller_speed_rpm=2500.0)
+    cmd.header.seq, cmd.header.t_sample_ns = 1, 16
+    lat.on_cmd(cmd)
+    assert Counting.notifies == 0
+    ack = msgs.TickAck(tick=1, t_ns=16, pmc_cmd_seq=1)
+    lat.on_ack(ack)
+    assert Counting.notifies == 1
+    assert lat.take_cmd(16, grace_s=5.0) is cmd  # already here: no wait
+
+    late = msgs.PmcCommand(impeller_speed_rpm=2600.0)
+    late.header.seq, late.header.t_sample_ns = 2, 32
+    lat.on_ack(msgs.TickAck(tick=2, t_ns=32, pmc_cmd_seq=2))
+    threading.Timer(0.2, lat.on_cmd, (late,)).start()
+    t0 = time.monotonic()
+    assert lat.take_cmd(32, grace_s=5.0) is late
+    assert time.monotonic() - t0 < 2.0  # woken by the command, not by the grace timeout
