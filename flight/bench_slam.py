@@ -46,7 +46,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from flight.estimation.config import GraphConfig, PolhodeConfig, SlamConfig
+from flight.estimation.config import GraphConfig, PolhodeConfig, RegistrationConfig, SlamConfig
 from flight.estimation.polhode import KLEIN
 from flight.estimation.slam import Slam
 from interfaces import msgs
@@ -97,12 +97,14 @@ class Run:
 
 
 GEOMETRY_REFINE_DEG = SlamConfig().geometry_refine_minor_turn_deg  # [deg] --geometry-refine overrides it
+SUBFRAME_CLOUDS = RegistrationConfig().subframe_clouds  # --subframe-clouds overrides it
 
 
 def slam_config(quick: bool) -> SlamConfig:
     return SlamConfig(
         J_T=J_ENVISAT_T,
         geometry_refine_minor_turn_deg=GEOMETRY_REFINE_DEG,
+        registration=RegistrationConfig(subframe_clouds=SUBFRAME_CLOUDS),
         graph=GraphConfig(prior_p_WT_m=P_WT_PLACED),
         # quick: 40 s of tumble (25 s were enough for a polhode answer, but not for one that the
         # known-geometry check confirms)
@@ -409,9 +411,17 @@ def main(argv: list[str]) -> int:
         metavar="DEG",
         help="refine R_GP's turn about the minor axis by the known geometry within +-DEG (0 = off, the paper's path)",
     )
+    ap.add_argument(
+        "--subframe-clouds",
+        type=int,
+        default=RegistrationConfig().subframe_clouds,
+        metavar="N",
+        help="also register up to N clouds between keyframes and average their Eq. 18 ties (0 = off)",
+    )
     args = ap.parse_args(argv)
-    global GEOMETRY_REFINE_DEG
+    global GEOMETRY_REFINE_DEG, SUBFRAME_CLOUDS
     GEOMETRY_REFINE_DEG = float(args.geometry_refine)
+    SUBFRAME_CLOUDS = int(args.subframe_clouds)
 
     def log(s: str) -> None:
         print(s, file=sys.stderr)

@@ -86,6 +86,19 @@ class RegistrationConfig:
     odom_sigma_rot_floor_rad: float = field(default=0.003, metadata=nonneg("rad"))
     odom_sigma_trans_floor_m: float = field(default=0.003, metadata=nonneg("m"))
     seed: int = 0
+    # > 0: the HazCam's clouds between keyframes (5 Hz against 1 Hz keyframes) are also registered to the
+    # map (local ICP seeded by interpolating the keyframe's odometry), at most this many per keyframe,
+    # and the keyframe's Eq. 18 tie becomes the mean of all these clouds' ties (slam.py, graph.py): the
+    # part of the tie error that is independent between clouds averages down; the graph's tie model
+    # (kinematic_sigma_m) is unchanged. 0 = off (one cloud per keyframe, the paper's).
+    # Measured (bench slam records at 5894ef7, seeds 0/1/2, case study / inspection): the scan-to-map error of
+    # the implied Target CoM in H (seed 0) is mostly slow: 7.8 / 16.3 mm rms, consecutive clouds differ by
+    # 2.6 / 3.3 mm, keyframe to keyframe 3.55 / 5.44 mm, group means of 5 clouds 2.48 / 4.07 (x0.70 / 0.75,
+    # not the x0.45 of independent errors). With 4: Chaser velocity 3.64/4.09, 5.19/5.23, 4.83/4.62 ->
+    # 3.44/3.75, 4.41/4.76, 4.48/4.35 mm/s (smoothed 2.05/2.10, 2.74/2.56, 2.65/2.76 -> 1.50/1.70, 1.77/1.91,
+    # 1.72/1.68), but position 1.68/2.61, 2.47/2.89, 2.73/2.39 -> 2.39/3.10, 2.70/3.59, 2.86/3.31 cm and the
+    # keyframe's thread CPU ~3x (95 -> 280-300 ms at load 7-13): off by default.
+    subframe_clouds: int = field(default=0, metadata=within(0, 10, ""))
 
     def validate(self) -> None:
         if self.gate_max_m <= self.gate_min_m:

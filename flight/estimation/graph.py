@@ -97,6 +97,41 @@ def _com_cb(this: gtsam.CustomFactor, values: gtsam.Values, jac):
     return com_error(values.atPose3(k[0]), values.atPose3(k[1]), values.atPoint3(k[2]), values.atPoint3(k[3]), jac)
 
 
+def mean_com_error(
+    X: gtsam.Pose3, V: np.ndarray, Gp: gtsam.Pose3, t_GT: np.ndarray, p_WT: np.ndarray, subs: list, H=None
+):
+    """Eq. 18 tie averaged over the keyframe's cloud and `subs`, the clouds registered between
+    keyframes: each (dt_s before the keyframe, A, b) implies the Target CoM
+    p_WC - v_WC dt + R_WC (b + A t_GT) (its Chaser pose carried back from the keyframe by the IMU:
+    A = R_CkCi R_GCi^T, b = delta_i - A p_GCi, delta_i the accelerometer's displacement term in C_k).
+    Residual: the mean implied CoM minus p_WT. Jacobians in the order X, V, G, T_GT, P_WT."""
+    n = len(subs) + 1
+    Hk = [None] * 4 if H is not None else None
+    e = com_error(X, Gp, t_GT, p_WT, Hk)
+    R, p = X.rotation().matrix(), X.translation()
+    JX = np.zeros((3, 6)) if H is None else Hk[0].copy()
+    JV = np.zeros((3, 3))
+    JT = np.zeros((3, 3)) if H is None else Hk[2].copy()
+    for dt, A, b in subs:
+        w = b + A @ t_GT
+        e = e + p - V * dt + R @ w - p_WT
+        if H is not None:
+            JX += np.hstack([-R @ skew(w), R])
+            JV -= dt * np.eye(3)
+            JT += R @ A
+    if H is not None:
+        H[0], H[1], H[2], H[3], H[4] = JX / n, JV / n, Hk[1] / n, JT / n, -np.eye(3)
+    return e / n
+
+
+def _mean_com_cb(subs: list, this: gtsam.CustomFactor, values: gtsam.Values, jac):
+    k = this.keys()
+    return mean_com_error(
+        values.atPose3(k[0]), values.atVector(k[1]), values.atPose3(k[2]), values.atPoint3(k[3]),
+        values.atPoint3(k[4]), subs, jac,
+    )
+
+
 def _kinematic_cb(this: gtsam.CustomFactor, values: gtsam.Values, jac):
     k = this.keys()
     e = kinematic_error(
@@ -222,6 +257,7 @@ class TargetChaserGraph:
         tof_odom: tuple[int, np.ndarray, np.ndarray] | None = None,
         range_bearing_H: tuple[float, np.ndarray] | None = None,
         loops: list[tuple[int, np.ndarray, np.ndarray]] | None = None,
+        sub_ties: list[tuple[float, np.ndarray, np.ndarray]] | None = None,
     ) -> GraphEstimate:
         """Add keyframe k = previous + 1.
 
@@ -229,7 +265,9 @@ class TargetChaserGraph:
         (IMU preintegrated since the previous keyframe). ToF: `tof_first_centroid_H` starts the
         Target chain (first accepted cloud), `tof_odom` = (ref keyframe, T_HrefHk, cov in H)
         continues it; `loops` are more (ref, T, cov) constraints. `range_bearing_H` = (range [m],
-        unit bearing in H) to the cloud centroid.
+        unit bearing in H) to the cloud centroid. `sub_ties`: (dt_s, A, b) of the clouds registered
+        between keyframes (see mean_com_error); with kinematic_form "absolute" the keyframe's tie is
+        then their mean with its own.
         """
         cfg = self.cfg
         k = self.k + 1
@@ -318,7 +356,7 @@ class TargetChaserGraph:
                     )
                 )
             else:
-                self._add_com_factor(graph, k)
+                self._add_com_factor(graph, k, sub_ties)
             for ref_l, T_l, cov_l in loops or []:
                 if ref_l in self.tof_keys and self.estimate.exists(G(ref_l)):
                     Tl_C, covl_C = self.odom_in_C(T_l, cov_l)
@@ -399,8 +437,18 @@ class TargetChaserGraph:
                 out.w_G, out.cov_w_G = rate_from_rotations(self.R_WG(i), R_WG, dt, cov_rel)
         return out
 
-    def _add_com_factor(self, graph: gtsam.NonlinearFactorGraph, k: int) -> None:
+    def _add_com_factor(self, graph: gtsam.NonlinearFactorGraph, k: int, sub_ties: list | None = None) -> None:
         if self.cfg.kinematic_form not in ("absolute", "gauss_markov"):
+            return
+        if sub_ties:
+            self.n_sub_ties = getattr(self, "n_sub_ties", 0) + len(sub_ties)
+            graph.add(
+                gtsam.CustomFactor(
+                    gtsam.noiseModel.Isotropic.Sigma(3, self.cfg.kinematic_sigma_m),
+                    [X(k), V(k), G(k), K_TGT, K_PWT],
+                    partial(_mean_com_cb, list(sub_ties)),
+                )
+            )
             return
         graph.add(
             gtsam.CustomFactor(

@@ -94,6 +94,21 @@ def euler_propagate(w_T: np.ndarray, J_T: np.ndarray, dt_s: float, max_step_s: f
     return w
 
 
+def imu_back(segs: list, t_i: int, b_a: np.ndarray, b_g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The Chaser's motion from t_i back to the end of the held IMU intervals `segs` [(t0_ns, t1_ns,
+    a_C, w_C)] (ascending, ending at the keyframe k): R_CkCi and delta = int (s - t_i) R_CkCs (a - b_a) ds
+    in C_k, so that p_WC(t_i) = p_WC(k) - v_WC(k) (t_k - t_i) + R_WC(k) delta (free fall, no gravity)."""
+    R, delta = np.eye(3), np.zeros(3)
+    for s0, s1, a, w in reversed(segs):
+        if s1 <= t_i:
+            break
+        s0 = max(s0, t_i)
+        dt = (s1 - s0) * 1e-9
+        delta += R @ (np.asarray(a) - b_a) * (0.5 * (s0 + s1) - t_i) * 1e-9 * dt
+        R = R @ Rotation.from_rotvec((np.asarray(b_g) - w) * dt).as_matrix()
+    return R, delta
+
+
 class Slam:
     """Factor-graph SLAM of Chaser and Target with principal-axes estimation (paper Sec. 3.2)."""
 
@@ -110,6 +125,8 @@ class Slam:
         self._imu_last_added_ns: int | None = None
         self._cursor_ns: int | None = None
         self._cloud: tuple[int, np.ndarray] | None = None
+        self._mid: list[tuple[int, np.ndarray]] = []  # clouds between keyframes (registration.subframe_clouds)
+        self._imu_seg: list[tuple[int, int, np.ndarray, np.ndarray]] = []  # ZOH intervals since the last keyframe
         self._last_kf_ns: int | None = None
         self._last_tof_ns: int | None = None
         self._first_tof_ns: int | None = None
@@ -180,6 +197,9 @@ class Slam:
         """Keep the newest cloud; it is processed at the next keyframe (older ones are dropped)."""
         if self._cloud is not None:
             self.counters["clouds_unused"] += 1
+            n = int(self.cfg.registration.subframe_clouds)
+            if n > 0:
+                self._mid = (self._mid + [self._cloud])[-(n + 1) :]
         if self._last_kf_ns is not None and t_ns <= self._last_kf_ns:
             self.counters["clouds_rejected"] += 1
             return False
@@ -301,6 +321,8 @@ class Slam:
                     f"imu gap {(t_to - self._imu_last[0]) * 1e-9:.3f} s bridged by holding the last sample"
                 )
         self._pim.integrateMeasurement(a, w, dt_ns * 1e-9)
+        if self.cfg.registration.subframe_clouds > 0:
+            self._imu_seg.append((self._cursor_ns, t_to, a, w))
         self._cursor_ns = t_to
 
     def _keyframe(self, t_ns: int) -> SlamOutput:
@@ -314,6 +336,7 @@ class Slam:
         self._cloud = None
         t_kf = cloud[0] if cloud is not None else int(t_ns)
         first = self.graph.k < 0
+        self._imu_seg = []
         if not first:
             self._integrate_to(t_kf)
         tof = None
@@ -337,6 +360,8 @@ class Slam:
                 loops = self._consistent_loops(ref_k, tof)
                 kwargs = dict(tof_odom=(ref_k, tof.odom.T, tof.odom.cov), range_bearing_H=rb, loops=loops)
                 self.counters["loop_closures"] += len(loops)
+                if self.cfg.registration.subframe_clouds > 0 and tof.odom.method == "map" and T_GH_ref is not None:
+                    kwargs["sub_ties"] = self._sub_ties(t_kf, tof, T_GH_ref)
         if first:
             init, self._init = self._init, None
             est = self.graph.add_keyframe(t_kf, T_WC0=self.T_WC0, init=init, bias_prior=self._bias_prior, **kwargs)
@@ -352,11 +377,51 @@ class Slam:
                 self._first_tof_ns = t_kf
         self._pim = self.graph.new_pim(est.bias)
         self._last_kf_ns = t_kf
+        self._mid = [c for c in self._mid if c[0] > t_kf]
         self.counters["keyframes"] += 1
         self._maybe_polhode(est)
         out = SlamOutput(self._chaser(est), self._target(est), self._events, dict(self.counters))
         self._events = []
         self.last_output = out
+        return out
+
+    def _sub_ties(self, t_kf: int, tof, T_GH_ref: np.ndarray) -> list:
+        """Eq. 18 ties of the clouds between the previous keyframe and this one
+        (registration.subframe_clouds): each is registered to the map (local ICP seeded by this
+        keyframe's odometry interpolated to its time) and its Chaser pose is carried back from the
+        keyframe by the IMU samples in between (bias-corrected gyro and accelerometer, the last bias
+        estimate). Returns [(dt_s, A, b)] for graph.mean_com_error; clouds that fail are counted."""
+        import gtsam
+
+        from flight.estimation.registration import crop_cloud, prepare, register_to_map
+
+        rc, hz = self.cfg.registration, self.cfg.hazcam
+        lo_ns = self._last_kf_ns if self._last_kf_ns is not None else -1
+        mids = [c for c in self._mid if lo_ns < c[0] < t_kf][-int(rc.subframe_clouds) :]
+        ref = self.front.keyframes.get(tof.ref_index)
+        if not mids or ref is None or t_kf <= ref.t_ns or self.front.map is None:
+            return []
+        xi = gtsam.Pose3.Logmap(gtsam.Pose3(tof.odom.T))
+        bias = self.graph.current_bias()
+        b_a, b_g = bias[:3], bias[3:]
+        T_HC = self.graph.T_CH.inverse().matrix()
+        segs = sorted(self._imu_seg, key=lambda x: x[0])
+        out = []
+        for t_i, cloud in mids:
+            pts, _ = crop_cloud(cloud, rc, hz)
+            frame = prepare(t_i, pts, rc)[0] if pts is not None else None
+            f = (t_i - ref.t_ns) / (t_kf - ref.t_ns)
+            r = None
+            if frame is not None:
+                r = register_to_map(frame, self.front.map, T_GH_ref @ gtsam.Pose3.Expmap(f * xi).matrix(), rc, hz)
+            if r is None or not r.ok:
+                self.counters["subframe_failed"] = self.counters.get("subframe_failed", 0) + 1
+                continue
+            T_GC = r.T @ T_HC
+            R, delta = imu_back(segs, t_i, b_a, b_g)
+            A = R @ T_GC[:3, :3].T
+            out.append(((t_kf - t_i) * 1e-9, A, delta - A @ T_GC[:3, 3]))
+        self.counters["subframe_ties"] = self.counters.get("subframe_ties", 0) + len(out)
         return out
 
     def _consistent_loops(self, ref_k: int, tof) -> list:

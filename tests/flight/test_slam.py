@@ -9,7 +9,7 @@ from flight.estimation.slam import LOST, VALID, Slam
 from tests.flight.slam_fixtures import IMU_RATE_HZ, Scenario, TargetCamera
 
 
-def _run(sc: Scenario, cfg: SlamConfig, clouds=True, drop_clouds_after_s=None, bad=False):
+def _run(sc: Scenario, cfg: SlamConfig, clouds=True, drop_clouds_after_s=None, bad=False, cloud_every=62):
     a_C, w_C = sc.imu(seed=1)
     cam = TargetCamera(range_sigma_m=0.01, seed=2)
     slam = Slam(cfg, T_WC0=sc.T_WC(0), t0_ns=0)
@@ -22,7 +22,7 @@ def _run(sc: Scenario, cfg: SlamConfig, clouds=True, drop_clouds_after_s=None, b
             assert not slam.add_imu(t_ns - 5_000_000, a_C[i], w_C[i])  # out of order
             assert not slam.add_imu(t_ns + 1, [np.nan, 0, 0], w_C[i])
             assert not slam.add_imu(t_ns + 2, [1.0, 2.0], w_C[i])
-        if clouds and i % 62 == 0 and (drop_clouds_after_s is None or sc.t_s[i] < drop_clouds_after_s):
+        if clouds and i % cloud_every == 0 and (drop_clouds_after_s is None or sc.t_s[i] < drop_clouds_after_s):
             R_TH, p_TH = sc.T_TH(i)
             slam.add_cloud(t_ns, cam.cloud(R_TH, p_TH))
         if bad and i == 310:
@@ -60,6 +60,23 @@ def test_slam_tracks_chaser_and_target_for_20_s():
     # Target attitude in G: ICP 0.25-0.4 deg rms per axis per pair (test_registration) random-walks.
     assert med[0] < 0.05, f"Chaser position {med[0]:.3f} m"
     assert med[1] < 1.5, f"Chaser attitude {med[1]:.2f} deg"
+    assert med[2] < 4.0, f"Target attitude (G) {med[2]:.2f} deg"
+
+
+def test_subframe_clouds_average_their_ties_into_the_keyframe():
+    """registration.subframe_clouds: clouds at ~5 Hz, those between keyframes registered to the map and
+    their Eq. 18 ties averaged with the keyframe's; the estimate stays as good as the 1 Hz one's bound."""
+    from flight.estimation.config import RegistrationConfig
+
+    sc = Scenario(duration_s=12.0)
+    slam, outs, R_TG = _run(sc, SlamConfig(registration=RegistrationConfig(subframe_clouds=4)), cloud_every=12)
+    n_kf = slam.counters["tof_accepted"]
+    assert n_kf == len(outs) >= 7
+    # every keyframe after the first two (map, odometry) has 4 clouds (0.19 s apart) before it
+    assert slam.counters.get("subframe_ties", 0) >= 4 * (n_kf - 2) - 2, slam.counters
+    assert slam.counters.get("subframe_failed", 0) <= 2, slam.counters
+    med = np.median(_errors(sc, outs, R_TG), axis=0)
+    assert med[0] < 0.05, f"Chaser position {med[0]:.3f} m"
     assert med[2] < 4.0, f"Target attitude (G) {med[2]:.2f} deg"
 
 

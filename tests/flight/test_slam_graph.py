@@ -153,3 +153,76 @@ def test_graph_with_gauss_markov_ties_recovers_chaser_and_target():
     assert med[1] < 0.010, f"Chaser velocity median error {med[1]:.4f} m/s"
     assert med[2] < 2.0, f"Target attitude (G) median error {med[2]:.2f} deg"
     assert med[3] < 0.5, f"Target rate (G) median error {med[3]:.2f} deg/s"
+
+
+def test_mean_tie_jacobians_match_numerical_derivatives():
+    from flight.estimation.graph import com_error, mean_com_error
+
+    rng = np.random.default_rng(3)
+    X, Gp = _pose(rng), _pose(rng)
+    V, t_GT, p_WT = rng.normal(0, 0.01, 3), rng.normal(0, 0.3, 3), rng.normal(0, 0.5, 3)
+    subs = [(0.2 * (i + 1), Rotation.random(random_state=rng).as_matrix(), rng.normal(0, 1.0, 3)) for i in range(3)]
+    assert np.allclose(mean_com_error(X, V, Gp, t_GT, p_WT, []), com_error(X, Gp, t_GT, p_WT))
+    args = [X, V, Gp, t_GT, p_WT]
+    e0 = mean_com_error(*args, subs)
+    H = [None] * 5
+    mean_com_error(*args, subs, H=H)
+    h = 1e-6
+    for i in range(5):
+        dim = 6 if i in (0, 2) else 3
+        num = np.zeros((3, dim))
+        for d in range(dim):
+            dx = np.zeros(dim)
+            dx[d] = h
+            b = list(args)
+            b[i] = args[i].retract(dx) if i in (0, 2) else args[i] + dx
+            num[:, d] = (mean_com_error(*b, subs) - e0) / h
+        assert np.allclose(H[i], num, atol=1e-5), f"Jacobian {i}"
+
+
+def test_mean_tie_is_zero_for_clouds_carried_back_by_the_imu():
+    """A Chaser turning and accelerating at constant rates: ties of clouds 0.2-0.8 s before the keyframe,
+    carried back by imu_back from 62.5 Hz held samples, imply the same Target CoM as the keyframe."""
+    from flight.estimation.graph import mean_com_error
+    from flight.estimation.slam import imu_back
+
+    rng = np.random.default_rng(4)
+    w_C, a_W = np.radians([0.5, -1.0, 2.0]), np.array([2e-3, -1e-3, 5e-4])  # [rad/s], [m/s^2]
+    b_a, b_g = np.array([1e-4, -2e-4, 3e-4]), np.radians([0.01, 0.02, -0.01])
+    p_WT, t_GT = np.array([0.0, -0.75, 0.0]), rng.normal(0, 0.1, 3)
+    R_W0, p0, v0 = Rotation.random(random_state=rng).as_matrix(), np.array([0.0, 0.75, 0.0]), np.array([0.01, 0, 0])
+    tk = 1.0
+
+    def chaser(t):
+        return R_W0 @ Rotation.from_rotvec(w_C * t).as_matrix(), p0 + v0 * t + 0.5 * a_W * t * t
+
+    def target_R_WG(t):  # the Target turns at 5 deg/s about some axis; its CoM stays at p_WT
+        return Rotation.from_rotvec(np.radians([3.0, 4.0, 0.0]) * t).as_matrix()
+
+    def pose_GC(t):
+        R_WC, p_WC = chaser(t)
+        R_WG = target_R_WG(t)
+        return gtsam.Pose3(gtsam.Rot3(R_WG.T @ R_WC), t_GT + R_WG.T @ (p_WC - p_WT))
+
+    dt_imu = int(1e9 / IMU_RATE_HZ)
+    t_ns = np.arange(0, int(tk * 1e9) + 1, dt_imu)
+    tk = t_ns[-1] * 1e-9  # the keyframe at the last sample (0.992 s)
+    segs = []
+    for t0, t1 in zip(t_ns[:-1], t_ns[1:], strict=True):
+        tm = 0.5 * (t0 + t1) * 1e-9  # the sample held over the interval: its midpoint's (exact to O(dt^2))
+        R_WC, _ = chaser(tm)
+        segs.append((int(t0), int(t1), R_WC.T @ a_W + b_a, w_C + b_g))
+    R_Wk, p_k = chaser(tk)
+    X = gtsam.Pose3(gtsam.Rot3(R_Wk), p_k)
+    v_k = v0 + a_W * tk
+    subs = []
+    for t_i in (0.2, 0.4, 0.6, 0.8):
+        R, delta = imu_back(segs, int(round(t_i * 1e9)), b_a, b_g)
+        T_GC = pose_GC(t_i)
+        A = R @ T_GC.rotation().matrix().T
+        subs.append((tk - t_i, A, delta - A @ T_GC.translation()))
+    e = mean_com_error(X, v_k, pose_GC(tk), t_GT, p_WT, subs)
+    assert np.linalg.norm(e) < 2e-5  # [m]
+    # a wrong velocity shows: 1 cm/s off moves the mean tie by 1 cm/s x mean(dt) / (n + 1) = 4 mm
+    e_bad = mean_com_error(X, v_k + np.array([0.01, 0, 0]), pose_GC(tk), t_GT, p_WT, subs)
+    assert np.linalg.norm(e_bad) > 3e-3
