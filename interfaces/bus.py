@@ -214,6 +214,7 @@ class Publisher:
         self._lock = threading.Lock()
         self._pub = bus.session.declare_publisher(t.key, **_QOS[t.qos])
         self.signer: Callable[[bytes], bytes] | None = None  # payload -> Zenoh attachment (security.py)
+        self._envelope = msgs.envelope(msgs.spec_of(t.msg))  # the topic's one type: `msgs.encode` without the look-ups
 
     def put(self, msg: Message, t_pub_ns: int | None = None) -> int:
         """Publish `msg` (its header is filled in place); returns the sequence number used."""
@@ -226,7 +227,7 @@ class Publisher:
         h.seq = seq
         h.source = self._bus.process
         h.t_pub_ns = self._bus.sim_time_ns() if t_pub_ns is None else int(t_pub_ns)
-        payload = msgs.encode(msg)
+        payload = self._envelope + msg.SerializeToString()
         self._pub.put(payload, attachment=None if self.signer is None else self.signer(payload))
         return seq
 

@@ -12,8 +12,16 @@ def vec3(a) -> Vec3:
     return Vec3(x=x, y=y, z=z)
 
 
+def _floats(a) -> list[float] | tuple[float, ...]:
+    """The elements of a 1-D float array as Python floats (`tolist`: the same values as float()
+    of each, about 3x faster, and these run ~30 times per lockstep tick), else float() of each."""
+    if type(a) is np.ndarray and a.ndim == 1 and a.dtype.char in "fd":
+        return a.tolist()
+    return tuple(float(v) for v in a)
+
+
 def set_vec3(field: Vec3, a) -> None:
-    field.x, field.y, field.z = (float(v) for v in a)
+    field.x, field.y, field.z = _floats(a)
 
 
 def np3(v: Vec3) -> np.ndarray:
@@ -27,7 +35,7 @@ def quat(q) -> Quat:
 
 
 def set_quat(field: Quat, q) -> None:
-    field.x, field.y, field.z, field.w = (float(v) for v in q)
+    field.x, field.y, field.z, field.w = _floats(q)
 
 
 def npq(q: Quat) -> np.ndarray:

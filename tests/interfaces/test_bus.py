@@ -210,3 +210,29 @@ def test_rt_priority_out_of_range_is_a_config_error():
         build(BusConfig, {"rt_priority": 100}, "bus")
     with pytest.raises(ConfigError, match="rt_cpus"):
         build(BusConfig, {"rt_cpus": [10_000]}, "bus")
+
+
+def test_publisher_payload_is_msgs_encode_of_the_stamped_message():
+    """The publisher's cached envelope: the bytes on the wire are `msgs.encode` of the message it stamped."""
+    bus = open_bus(BusConfig(listen=[free_local_endpoint()]), "plant")
+    try:
+        got: list[bytes] = []
+        done = threading.Event()
+
+        def on_raw(key: str, payload: bytes) -> None:
+            got.append(payload)
+            if len(got) == 2:
+                done.set()
+
+        bus.subscribe_raw(key_of("plant/**"), on_raw)
+        sent = []
+        for pub, m in ((bus.publisher("plant/imu"), msgs.ImuSample(valid=True)),
+                       (bus.publisher("plant/clock"), msgs.ClockTick(tick=7, t_ns=112, dt_ns=16))):  # fmt: skip
+            m.header.t_sample_ns = 5
+            pub.put(m, t_pub_ns=9)
+            sent.append(msgs.encode(m))
+        assert done.wait(5.0)
+        assert sorted(got) == sorted(sent)
+        assert {type(msgs.decode(p)) for p in got} == {msgs.ImuSample, msgs.ClockTick}
+    finally:
+        bus.close()
