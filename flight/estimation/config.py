@@ -97,7 +97,9 @@ class RegistrationConfig:
     # not the x0.45 of independent errors). With 4: Chaser velocity 3.64/4.09, 5.19/5.23, 4.83/4.62 ->
     # 3.44/3.75, 4.41/4.76, 4.48/4.35 mm/s (smoothed 2.05/2.10, 2.74/2.56, 2.65/2.76 -> 1.50/1.70, 1.77/1.91,
     # 1.72/1.68), but position 1.68/2.61, 2.47/2.89, 2.73/2.39 -> 2.39/3.10, 2.70/3.59, 2.86/3.31 cm and the
-    # keyframe's thread CPU ~3x (95 -> 280-300 ms at load 7-13): off by default.
+    # keyframe thread CPU ~2.5x (95-126 -> 279-296 ms, replays at load 7-13): off by default. A variant that kept the
+    # keyframe's own tie at full weight through G(k) and added the other clouds only as a mean shift lost the
+    # velocity gain (seed 0: 3.87 / 4.04 mm/s, position 1.55 / 2.45 cm): G(k) absorbed the shift.
     subframe_clouds: int = field(default=0, metadata=within(0, 10, ""))
 
     def validate(self) -> None:
