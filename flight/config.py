@@ -226,14 +226,16 @@ class PipelineConfig:
     plan_lead_s: float = field(default=75.0, metadata=nonneg("s"))
     bound: BoundConfig = field(default_factory=BoundConfig)
     # Start check (flight/pipeline/mission.py): this long before the plan's start, the plan re-rotated under
-    # the newest Target estimate is checked against the MPC's nominal box (the room); if it leaves the box by
-    # more than replan_box_excess_m, the plan is made again from the newest estimate (event PLAN_STALE), at
-    # most max_replans times per characterisation, then the pipeline re-observes instead of starting.
-    # Campaign case 3 (a tumble about T y, the intermediate axis, whose prediction errors grow e-fold in
-    # ~27 s): the plan, made 93 s before its start, left the room by 0.42 m under the estimate 10 s before
-    # the start (0.63 m under the truth); the nominal box clipped it and the Chaser touched the bus.
+    # the newest Target estimate is clipped into the MPC's nominal box (as the MPC clips its reference); if,
+    # where it is clipped, the Chaser sphere would come closer to the Target than replan_min_clearance_m, the
+    # plan is made again from the newest estimate (event PLAN_STALE), at most max_replans times per
+    # characterisation, then the pipeline re-observes instead of starting. Campaign case 3 (a tumble about
+    # T y, the intermediate axis, whose prediction errors grow e-fold in ~27 s): the plan made 93 s before its
+    # start, under the estimate 10 s before the start, was clipped by up to 7 cm where it passes 3 cm from the
+    # Target: the clipped path went 2 cm into it and the Chaser touched the bus. Leaving the box alone is not
+    # the test: case 4's plans were clipped by 0.25-0.35 m but 0.38 m from the Target, and it mated.
     replan_check_lead_s: float = field(default=10.0, metadata=nonneg("s"))
-    replan_box_excess_m: float = field(default=0.05, metadata=nonneg("m"))  # 0 = no check
+    replan_min_clearance_m: float = field(default=0.05, metadata=nonneg("m"))  # 0 = no check
     max_replans: int = field(default=2, metadata=within(0, 100, "1"))
     # Online reference updates (flight/pipeline/approach_task.py): 1 = each SLAM estimate as is
     # (the paper); a < 1 = constant-gain filter, each reference jump shrunk to about a.

@@ -100,6 +100,9 @@ class MpcConfig:
     update_reacquire_after: int = field(default=3, metadata={"range": (0, 1000)})
     update_reacquire_agree_deg: float = field(default=5.0, metadata=pos("deg"))
     update_reacquire_agree_w_deg_s: float = field(default=0.5, metadata=pos("deg/s"))
+    # Only jumps up to this are re-acquired: a larger one (a 90-180 deg relabelling of the axes, campaign case 4
+    # at 59f6621: 166 deg at 0.3 m from the Target) would put the plan on the other side of the Target.
+    update_reacquire_max_deg: float = field(default=60.0, metadata=pos("deg"))
 
 
 @dataclass

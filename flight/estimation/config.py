@@ -247,7 +247,12 @@ class SlamConfig:
     # turn about its minor axis (and that axis's sign) before rejecting it: for a Target nearly symmetric about
     # the minor axis the polhode may swap the intermediate and major axes (campaign case 16: every answer in two
     # observation windows 88 deg off about T x, cost 0.025-0.028 m, so no principal axes and no approach).
-    geometry_turn_search: bool = True
+    # Only while no axes are in use: a rejected re-fit keeps the confirmed axes. Off by default: replayed on
+    # case 16's session it found the axes at 61.8 s (principal axes 6.3 deg, Target attitude 5.3 deg median),
+    # but in the campaign at 63c30b6 (then on, for re-fits too) it also turned answers by 110-170 deg in 6 of
+    # the 7 cases that succeeded and in case 9, where the re-fits turned by 9-19 deg preceded a re-initialised
+    # tumble filter and a 9.4 cm hold; not yet measured on a campaign with first answers only.
+    geometry_turn_search: bool = False
 
     def validate(self) -> None:
         if self.J_T is not None:

@@ -131,21 +131,24 @@ def search_minor_axis_turn(
     clip_m: float = 0.05,
     step_deg: float = 15.0,
     max_points: int = 1000,
+    coarse_points: int = 300,
 ) -> tuple[np.ndarray, float, GeometryFit]:
     """The whole turn about R_GP's minor axis and both signs of that axis, searched by the surface cost:
     for a Target nearly symmetric about its minor axis (Envisat: J_yy, J_zz 3 % apart) the polhode's
     intermediate and major axes may be swapped or turned anywhere about it, while its minor axis holds.
-    Coarse grid of `step_deg`, then `refine_minor_axis_turn` about the best; returns
-    (R_GP' (the best, a proper rotation), its turn from R_GP K [rad], the fit there)."""
+    Coarse grid of `step_deg` on `coarse_points` of the map, then `refine_minor_axis_turn` about the best
+    on `max_points`; returns (R_GP' (the best, a proper rotation), its turn from R_GP K [rad], the fit there)."""
     p_G = np.asarray(p_G, float)
     if len(p_G) > max_points:
         p_G = p_G[np.random.default_rng(0).choice(len(p_G), max_points, replace=False)]
+    p_coarse = p_G[np.random.default_rng(1).choice(len(p_G), coarse_points, replace=False)] \
+        if len(p_G) > coarse_points else p_G
     best = None
     for K in (KLEIN[0], KLEIN[2]):  # x sign +, - (the turn covers the other two members)
         for th in np.radians(np.arange(-180.0, 180.0, step_deg)):
             c, s = np.cos(th), np.sin(th)
             R = R_GP @ K @ np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
-            cost = fit_translation(geom, p_G, R @ R_TP.T, t0_GT, clip_m, iters=8)[1]
+            cost = fit_translation(geom, p_coarse, R @ R_TP.T, t0_GT, clip_m, iters=5)[1]
             if best is None or cost < best[0]:
                 best = (cost, R, th)
     R, th_fine, fit = refine_minor_axis_turn(geom, p_G, best[1], R_TP, t0_GT, step_deg, clip_m, max_points)

@@ -727,7 +727,10 @@ class Slam:
             events.append(f"known geometry check failed: {fit.reason}")
             return True, None
         if fit.costs[fit.variant] > self.cfg.geometry_accept_cost_m:
-            turned = self._turn_from_geometry(res, pts, fit, events) if self.cfg.geometry_turn_search else None
+            # only for a first answer: on a re-fit the rejection keeps the confirmed axes in use (campaign
+            # case 4: re-fits turned by 157-159 deg relabelled the Target and lost the filter's track)
+            search = self.cfg.geometry_turn_search and job["R_axes"] is None
+            turned = self._turn_from_geometry(res, pts, fit, events) if search else None
             if turned is None:
                 events.append(
                     f"polhode result rejected by the known geometry: no sign variant puts the map on the surface "

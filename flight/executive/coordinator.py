@@ -2,7 +2,8 @@
 
 IDLE -> OBSERVE -> CHARACTERIZE -> PLAN -> BOUND -> WAIT_FOR_START -> APPROACH -> MATED, and
 SAFE_HOLD / ABORT from any state; WAIT_FOR_START goes back to PLAN when the plan under the newest
-estimate leaves the room (PLAN_STALE), and to OBSERVE when re-planning did not help (PLAN_FAILED). The transitions are a table (`TRANSITIONS`, data): each
+estimate, clipped into the room, would cut towards the Target (PLAN_STALE), and to OBSERVE when
+re-planning did not help (PLAN_FAILED). The transitions are a table (`TRANSITIONS`, data): each
 row is (from-state, event, to-state). An event that has no row for the current state is
 rejected with a reason and counted; nothing raises. Every transition is recorded with its
 time, event and reason.
@@ -50,7 +51,7 @@ class Ev(StrEnum):
     PLAN_FAILED = "PLAN_FAILED"
     BOUND_READY = "BOUND_READY"
     BOUND_INFEASIBLE = "BOUND_INFEASIBLE"
-    PLAN_STALE = "PLAN_STALE"  # the plan under the newest estimate leaves the room: plan again
+    PLAN_STALE = "PLAN_STALE"  # the plan under the newest estimate, clipped into the room, nears the Target
     START_TIME_REACHED = "START_TIME_REACHED"
     MATE_REACHED = "MATE_REACHED"
     # safety

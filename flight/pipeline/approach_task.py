@@ -143,7 +143,8 @@ class ApproachTask:
                     agree = d_deg <= mc.update_reacquire_agree_deg and d_w <= mc.update_reacquire_agree_w_deg_s
                 self._rejected_run = self._rejected_run + 1 if agree else 1
                 self._rejected = (int(t_ns), q.copy(), w.copy())
-                if not (mc.update_reacquire_after and self._rejected_run >= mc.update_reacquire_after):
+                reacquire = mc.update_reacquire_after and self._rejected_run >= mc.update_reacquire_after
+                if not (reacquire and jump_deg <= mc.update_reacquire_max_deg):
                     self.counters["updates_rejected"] += 1
                     if not self._rejecting:
                         self._pending.append(("reference_update_rejected", f"estimate jumps {jump_deg:.1f} deg, "

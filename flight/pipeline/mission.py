@@ -30,15 +30,19 @@ from scipy.spatial.transform import Rotation
 from flight.control.reference import rerotate
 from flight.control.tube import tighten_with_response
 from flight.executive.coordinator import Ev, Mode, State
-from flight.models.tumble import propagate
+from flight.models.tumble import propagate, quat_to_matrix
 from flight.pipeline.approach_task import ApproachTask
 from flight.pipeline.bound_client import BoundQuery, BoundReply, make_query
 from flight.pipeline.estimation_task import EstimationTask
 from flight.pipeline.planning_task import PlanningTask
+from flight.planning.geometry import sphere_sdf
 from interfaces.timebase import LLP_TICK_NS, s_to_ns
 
 if TYPE_CHECKING:
     from flight.executive.executive import FlightExecutive
+
+
+CLIP_COUNTS_M = 0.01  # [m] a reference sample moved this much by the nominal box counts as clipped
 
 
 def _fmt(v) -> str:
@@ -343,10 +347,11 @@ class MissionPipeline:
 
     def _check_plan_before_start(self, t_ns: int, healthy: bool) -> None:
         """Once per plan, `replan_check_lead_s` before its start: re-plan (PLAN_STALE) when the plan under
-        the newest estimate leaves the MPC's nominal box by more than `replan_box_excess_m`; after
-        `max_replans`, re-observe (PLAN_FAILED) rather than start an approach that leaves the room."""
+        the newest estimate, clipped into the MPC's nominal box as the MPC clips it, comes closer to the
+        Target than `replan_min_clearance_m` where it is clipped; after `max_replans`, re-observe
+        (PLAN_FAILED) rather than start an approach that would cut towards the Target."""
         pc, plan = self.pcfg, self.plan
-        if self._plan_checked or plan is None or pc.replan_box_excess_m <= 0:
+        if self._plan_checked or plan is None or pc.replan_min_clearance_m <= 0:
             return
         if t_ns < int(plan.t_start_ns) - s_to_ns(pc.replan_check_lead_s):
             return
@@ -354,27 +359,37 @@ class MissionPipeline:
         if est is None:
             return
         self._plan_checked = True
-        excess = self.plan_box_excess_m(est)
-        if excess is None or excess <= pc.replan_box_excess_m:
+        check = self.plan_clip_check(est)
+        if check is None:
+            return
+        excess, clearance = check
+        data = {"excess_m": repr(excess), "clipped_clearance_m": repr(clearance)}
+        if clearance >= pc.replan_min_clearance_m:
+            if excess > 0:
+                kept = (f"the plan under the estimate of {est.t_ns / 1e9:.2f} s leaves the nominal box by "
+                        f"{excess:.3f} m; clipped, it keeps {clearance:.3f} m from the Target: kept")
+                self.ex._event("info", "pipeline", "PLAN_CHECKED", kept, data)
             return
         ex, c = self.ex, self.ex.coord
-        why = (f"the plan under the estimate of {est.t_ns / 1e9:.2f} s leaves the nominal box by {excess:.3f} m "
-               f"(limit {pc.replan_box_excess_m} m)")
+        why = (f"the plan under the estimate of {est.t_ns / 1e9:.2f} s, clipped into the nominal box (by up to "
+               f"{excess:.3f} m), comes {clearance:.3f} m from the Target (limit {pc.replan_min_clearance_m} m)")
         if self._replans >= pc.max_replans:
-            ex._event("warning", "pipeline", "PLAN_FAILED", f"{why} after {self._replans} re-plans: re-observe",
-                      {"excess_m": repr(excess)})  # fmt: skip
+            ex._event("warning", "pipeline", "PLAN_FAILED", f"{why} after {self._replans} re-plans: re-observe", data)
             c.handle(t_ns, Ev.PLAN_FAILED, f"plan stale after {self._replans} re-plans: re-observe", healthy)
             return
         self._replans += 1
-        ex._event("warning", "pipeline", "PLAN_STALE", f"{why}: plan again ({self._replans}/{pc.max_replans})",
-                  {"excess_m": repr(excess)})  # fmt: skip
+        ex._event("warning", "pipeline", "PLAN_STALE", f"{why}: plan again ({self._replans}/{pc.max_replans})", data)
         if c.handle(t_ns, Ev.PLAN_STALE, why, healthy):
             self.plan, self._plan_req_ns, self._plan_checked = None, None, False
             self._query, self._query_sent, self._reply = None, False, None
 
-    def plan_box_excess_m(self, est) -> float | None:
-        """[m] how far the plan, re-rotated under `est` (sampled every 1 s), leaves the MPC's nominal box
-        (0 inside it; None without a plan or a box, or for an estimate newer than the plan's start)."""
+    def plan_clip_check(self, est) -> tuple[float, float] | None:
+        """The plan re-rotated under `est` (every 1 s) and clipped into the MPC's nominal box: (how far [m]
+        it leaves the box, the Chaser sphere's least clearance [m] from the Target over the clipped samples,
+        inf when none is clipped by more than CLIP_COUNTS_M). None without a plan or a box, or for an
+        estimate newer than the plan's start. Campaign case 3: clipped by up to 7 cm where the plan passes
+        3 cm from the Target, the clipped path went 2 cm into it (the Chaser touched the bus); case 4: clipped
+        by up to 0.35 m, but 0.38 m or more from the Target there (it mated)."""
         plan, box = self.plan, self.approach.mpc.box
         if plan is None or box is None:
             return None
@@ -386,9 +401,17 @@ class MissionPipeline:
             return None
         # 1 s RK4 steps: at the campaign's rates (<= 6 deg/s) a step's error is below 1e-7 rad
         qs, ws = propagate(q, w, self.J_T, t_s, max_step_s=1.0)
-        p_WT = est.p_WT if self._has_filter else plan.p_WT
+        p_WT = np.asarray(est.p_WT if self._has_filter else plan.p_WT, float)
         p = rerotate(x_T[:, :3], x_T[:, 3:], qs, ws, p_WT)[:, :3]
-        return float(max(0.0, np.max(p - box[1][:3]), np.max(box[0][:3] - p)))
+        p_clip = np.clip(p, box[0][:3], box[1][:3])
+        excess = float(np.max(np.linalg.norm(p_clip - p, axis=1)))
+        clipped = np.linalg.norm(p_clip - p, axis=1) > CLIP_COUNTS_M
+        if not clipped.any():
+            return excess, float("inf")
+        n = int(clipped.sum())
+        sd, _ = sphere_sdf(self.planning.planner.geom, p_clip[clipped], quat_to_matrix(qs[clipped]),
+                           np.broadcast_to(p_WT, (n, 3)))  # fmt: skip
+        return excess, float(sd.min())
 
     def _in_plan_labelling(self, q_WT, w_T):
         """The estimate (q_WT, w_T) in the axis labelling of the plan's estimate (SLAM may relabel since)."""

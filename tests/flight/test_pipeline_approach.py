@@ -186,3 +186,19 @@ def test_a_reacquisition_fades_the_reference_from_the_chasers_state():
     assert a.counters["reacquired"] == 1
     _, sample, _ = a.step(int(3e9), *x)
     np.testing.assert_allclose(sample.x_ref_W[:3], x[0], atol=1e-12)  # the reference starts on the Chaser again
+
+
+def test_a_consistent_relabelling_jump_is_never_reacquired():
+    """A 166 deg jump (the axes relabelled; campaign case 4) stays rejected however consistent."""
+    from scipy.spatial.transform import Rotation
+
+    from flight.models.tumble import propagate
+
+    a, w0 = _ready_task()
+    q0 = np.array([0.0, 0.0, 0.0, 1.0])
+    assert a.update_estimate(0, q0, w0)
+    qs, ws = propagate(q0, w0, a.J_T, np.arange(8.0))
+    for k in range(1, 8):
+        q = (Rotation.from_quat(qs[k]) * Rotation.from_rotvec(np.radians([166.0, 0.0, 0.0]))).as_quat()
+        assert not a.update_estimate(int(k * 1e9), q, ws[k])
+    assert a.counters["reacquired"] == 0 and a._est[0] == 0

@@ -229,7 +229,8 @@ def test_lost_track_is_kept_when_the_refused_poses_disagree_and_reacquired_when_
                  for k, q in enumerate(qs)]  # fmt: skip
     outs, events = _feed(task, t, [r.as_quat() for r in scattered], w0)
     assert task.filter.n_resets == 0 and any("tumble filter kept" in e for e in events)
-    err = [np.degrees((Rotation.from_quat(qs[k]).inv() * Rotation.from_quat(outs[k].q_WT)).magnitude()) for k in range(len(t))]
+    err = [np.degrees((Rotation.from_quat(qs[k]).inv() * Rotation.from_quat(outs[k].q_WT)).magnitude())
+           for k in range(len(t))]
     assert max(err) < 1.0, np.round(err, 2)
 
     task = _filter_task()

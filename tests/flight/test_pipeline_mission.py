@@ -134,35 +134,46 @@ class _HoldPlan:
     p_WT = np.zeros(3)
 
 
+class _OverPlan(_HoldPlan):
+    """Holding 0.45 m above a Target whose centre is 0.2 m up: 0.65 m is beyond the box's 0.47 m, and
+    clipped there the Chaser sphere (0.2 m) would be 9 cm into the antenna (its top 0.16 m above the CoM)."""
+
+    x_ref_T = np.tile([0.0, 0.0, 0.45, 0.0, 0.0, 0.0], (301, 1))
+    p_WT = np.array([0.0, 0.0, 0.2])
+
+
 def _estimate(q_WT, t_ns=190_000_000_000):
     return type("E", (), {"t_ns": t_ns, "q_WT": np.asarray(q_WT, float), "w_T": np.zeros(3), "p_WT": np.zeros(3)})
 
 
-def _waiting(monkeypatch, est):
+def _waiting(monkeypatch, est, plan=_HoldPlan):
     ex, p = _in_bound()
     c = ex.coord
-    c.state, c.t_start_ns = State.WAIT_FOR_START, _HoldPlan.t_start_ns
+    c.state, c.t_start_ns = State.WAIT_FOR_START, plan.t_start_ns
     p._state_seen = State.WAIT_FOR_START
-    p.plan = _HoldPlan()
+    p.plan = plan()
     monkeypatch.setattr(p, "_effective_estimate", lambda: est)
     return ex, p
 
 
-def test_plan_box_excess_is_the_re_rotated_plans_distance_outside_the_nominal_box(monkeypatch):
+def test_the_clip_check_measures_the_box_excess_and_the_clipped_paths_clearance(monkeypatch):
     from scipy.spatial.transform import Rotation
 
     _, p = _waiting(monkeypatch, None)
     hi_z = 0.5 - p.ex.cfg.mpc.mpc.nominal_wall_margin_m
-    assert p.plan_box_excess_m(_estimate([0.0, 0.0, 0.0, 1.0])) == 0.0  # 1 m along W y: inside
+    assert p.plan_clip_check(_estimate([0.0, 0.0, 0.0, 1.0])) == (0.0, float("inf"))  # 1 m along W y: inside
     tilt = Rotation.from_rotvec(np.radians([40.0, 0.0, 0.0])).as_quat()  # T y tilted 40 deg up: z = 0.643 m
-    assert abs(p.plan_box_excess_m(_estimate(tilt)) - (np.sin(np.radians(40.0)) - hi_z)) < 1e-9
+    excess, clearance = p.plan_clip_check(_estimate(tilt))
+    assert abs(excess - (np.sin(np.radians(40.0)) - hi_z)) < 1e-9
+    assert 0.3 < clearance < 1.0  # clipped 0.17 m down, still far from the Target
+    _, p = _waiting(monkeypatch, None, _OverPlan)
+    excess, clearance = p.plan_clip_check(_estimate([0.0, 0.0, 0.0, 1.0]))
+    assert abs(excess - (0.65 - hi_z)) < 1e-9
+    assert abs(clearance - ((hi_z - 0.2) - 0.16 - 0.2)) < 1e-9  # into the antenna's top face
 
 
-def test_a_plan_that_leaves_the_room_under_the_newest_estimate_is_made_again(monkeypatch):
-    from scipy.spatial.transform import Rotation
-
-    tilt = Rotation.from_rotvec(np.radians([40.0, 0.0, 0.0])).as_quat()
-    ex, p = _waiting(monkeypatch, _estimate(tilt))
+def test_a_plan_that_would_be_clipped_into_the_target_is_made_again(monkeypatch):
+    ex, p = _waiting(monkeypatch, _estimate([0.0, 0.0, 0.0, 1.0]), _OverPlan)
     p.coordinate(180_000_000_000, True)  # before the check time (start - 10 s)
     assert ex.coord.state == State.WAIT_FOR_START and "PLAN_STALE" not in _codes(ex)
     p.coordinate(190_000_000_000, True)
@@ -172,15 +183,15 @@ def test_a_plan_that_leaves_the_room_under_the_newest_estimate_is_made_again(mon
     assert "PLAN_REQUESTED" in _codes(ex)
 
 
-def test_a_plan_inside_the_room_starts_and_one_stale_after_its_re_plans_reobserves(monkeypatch):
+def test_a_plan_clipped_far_from_the_target_starts_and_one_stale_after_its_re_plans_reobserves(monkeypatch):
     from scipy.spatial.transform import Rotation
 
-    ex, p = _waiting(monkeypatch, _estimate([0.0, 0.0, 0.0, 1.0]))
-    p.coordinate(190_000_000_000, True)
-    p.coordinate(200_000_000_000, True)
-    assert ex.coord.state == State.WAIT_FOR_START and "PLAN_STALE" not in _codes(ex)
     tilt = Rotation.from_rotvec(np.radians([40.0, 0.0, 0.0])).as_quat()
     ex, p = _waiting(monkeypatch, _estimate(tilt))
+    p.coordinate(190_000_000_000, True)
+    p.coordinate(200_000_000_000, True)
+    assert ex.coord.state == State.WAIT_FOR_START and "PLAN_STALE" not in _codes(ex) and "PLAN_CHECKED" in _codes(ex)
+    ex, p = _waiting(monkeypatch, _estimate([0.0, 0.0, 0.0, 1.0]), _OverPlan)
     p._replans = ex.cfg.pipeline.max_replans
     p.coordinate(190_000_000_000, True)  # still stale after the re-plans: re-observe rather than start
     assert ex.coord.state == State.OBSERVE and "PLAN_FAILED" in _codes(ex)
