@@ -147,21 +147,26 @@ def test_the_gate_reacquires_after_consistent_rejections_and_keeps_rejecting_sca
     assert not a.update_estimate(int(9e9), off(9, 0.0), ws[9])
 
 
-def test_reacquisition_off_keeps_the_gate_latched():
-    from dataclasses import replace
-
+def _offset_run(a, w0, deg: float, n: int) -> list[bool]:
+    """The applied estimate at t = 0, then n estimates 1 s apart, each `deg` about T x off the prediction."""
     from scipy.spatial.transform import Rotation
 
     from flight.models.tumble import propagate
 
-    a, w0 = _ready_task()
-    a.cfg = replace(a.cfg, mpc=replace(a.cfg.mpc, update_reacquire_after=0))
     q0 = np.array([0.0, 0.0, 0.0, 1.0])
     assert a.update_estimate(0, q0, w0)
-    qs, ws = propagate(q0, w0, a.J_T, np.arange(10.0))
-    for k in range(1, 10):
-        q = (Rotation.from_quat(qs[k]) * Rotation.from_rotvec(np.radians([18.0, 0.0, 0.0]))).as_quat()
-        assert not a.update_estimate(int(k * 1e9), q, ws[k])
+    qs, ws = propagate(q0, w0, a.J_T, np.arange(n + 1.0))
+    off = Rotation.from_rotvec(np.radians([deg, 0.0, 0.0]))
+    return [a.update_estimate(int(k * 1e9), (Rotation.from_quat(qs[k]) * off).as_quat(), ws[k])
+            for k in range(1, n + 1)]
+
+
+def test_reacquisition_off_keeps_the_gate_latched():
+    from dataclasses import replace
+
+    a, w0 = _ready_task()
+    a.cfg = replace(a.cfg, mpc=replace(a.cfg.mpc, update_reacquire_after=0))
+    assert not any(_offset_run(a, w0, 18.0, 9))
     assert a.counters["updates_rejected"] == 9 and a.counters["reacquired"] == 0
 
 
@@ -190,15 +195,6 @@ def test_a_reacquisition_fades_the_reference_from_the_chasers_state():
 
 def test_a_consistent_relabelling_jump_is_never_reacquired():
     """A 166 deg jump (the axes relabelled; campaign case 4) stays rejected however consistent."""
-    from scipy.spatial.transform import Rotation
-
-    from flight.models.tumble import propagate
-
     a, w0 = _ready_task()
-    q0 = np.array([0.0, 0.0, 0.0, 1.0])
-    assert a.update_estimate(0, q0, w0)
-    qs, ws = propagate(q0, w0, a.J_T, np.arange(8.0))
-    for k in range(1, 8):
-        q = (Rotation.from_quat(qs[k]) * Rotation.from_rotvec(np.radians([166.0, 0.0, 0.0]))).as_quat()
-        assert not a.update_estimate(int(k * 1e9), q, ws[k])
+    assert not any(_offset_run(a, w0, 166.0, 7))
     assert a.counters["reacquired"] == 0 and a._est[0] == 0
