@@ -17,8 +17,9 @@ applied one (propagated to its time) is rejected, counted and reported (campaign
 jump of the estimate at 0.6 m from the Target moved the reference 1.1 m). The gate does not latch:
 when `mpc.update_reacquire_after` rejected estimates in a row agree with each other, the applied one
 is the stale one (campaign case 15: the gate rejected every later estimate after the one it applied
-went 15 deg off); the newest is applied and the reference is faded onto it from the Chaser's state
-as at the start (event `reference_reacquired`).
+went 15 deg off); the newest is applied, if it jumps at most `mpc.update_reacquire_max_deg` (never a
+relabelling), and the reference is faded onto it from the Chaser's state as at the start (event
+`reference_reacquired`).
 Start fade (`start_fade_s` > 0): the plan was made from an estimate a plan lead earlier, so under
 the newest estimate its first point is centimetres (up to tens of centimetres) from where the Chaser
 holds, and it moves: a point fixed in T 1.5 m from the centre moves at 0.1 m/s in W when the
