@@ -251,7 +251,8 @@ class SlamConfig:
     # case 16's session it found the axes at 61.8 s (principal axes 6.3 deg, Target attitude 5.3 deg median),
     # but in the campaign at 63c30b6 (then on, for re-fits too) it also turned answers by 110-170 deg in 6 of
     # the 7 cases that succeeded and in case 9, where the re-fits turned by 9-19 deg preceded a re-initialised
-    # tumble filter and a 9.4 cm hold; not yet measured on a campaign with first answers only.
+    # tumble filter and a 9.4 cm hold. With first answers only (bf9580e) case 16 mates at 1.61 cm, but cases 3
+    # and 9 fail (5.23 cm / 11.8 mm/s, 13.4 cm; both pass with it off).
     geometry_turn_search: bool = False
 
     def validate(self) -> None:
