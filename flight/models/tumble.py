@@ -111,12 +111,17 @@ def _sub_steps(t_s, max_step_s: float):
         t = float(tk)
 
 
+def _as_floats(J_T, J_inv, q, w) -> tuple[list, list, list]:
+    """J, J^-1 as nested float lists and the state (q, w) as one float list, for `_rk4_one`."""
+    J = [[float(v) for v in row] for row in J_T]
+    Ji = [[float(v) for v in row] for row in J_inv]
+    return J, Ji, [float(v) for v in q] + [float(v) for v in w]
+
+
 def _propagate_one(q, w, J_T, J_inv, t_s, max_step_s):
     """`propagate` of a single state in plain floats: the same RK4 sub-steps as the batch path,
     an order of magnitude faster than numpy on 3-vectors (flight's per-keyframe fits call it)."""
-    J = [[float(v) for v in row] for row in J_T]
-    Ji = [[float(v) for v in row] for row in J_inv]
-    st = [float(v) for v in q] + [float(v) for v in w]
+    J, Ji, st = _as_floats(J_T, J_inv, q, w)
     out_q = np.empty((len(t_s), 4))
     out_w = np.empty((len(t_s), 3))
     for k, (n, h) in enumerate(_sub_steps(t_s, max_step_s)):
@@ -134,9 +139,7 @@ def advance_one(q_WT, w_T, J_T, J_inv, span_s: float, max_step_s: float) -> tupl
         return np.array(q_WT, dtype=float), np.array(w_T, dtype=float)
     n = max(1, int(np.ceil(abs(span_s) / max_step_s - 1e-9)))
     h = span_s / n
-    J = [[float(v) for v in row] for row in J_T]
-    Ji = [[float(v) for v in row] for row in J_inv]
-    st = [float(v) for v in q_WT] + [float(v) for v in w_T]
+    J, Ji, st = _as_floats(J_T, J_inv, q_WT, w_T)
     for _ in range(n):
         st = _rk4_one(st, J, Ji, h)
     return np.array(st[:4]), np.array(st[4:])
