@@ -25,6 +25,10 @@ N_FIT_CLOUDS = 5  # keyframe clouds kept (in G) for the principal-axis sign choi
 N_FIT_POINTS = 400  # points per cloud used for it
 FIT_CLIP_M = 0.3  # [m] point-to-surface distances clipped here (a point far off counts, not unboundedly)
 FIT_HYSTERESIS = 0.3  # the other x sign must fit this much better (relative) to switch
+# [m] ... and fit at all: at most this mean distance. Every switch seen in the campaigns (cases 1 and 4 at
+# 63c30b6 and a348a66) came in the last metres of the approach, from close partial views that fit neither
+# sign (0.042-0.047 m against 0.061-0.070 m); each turned the mating point to the far end of the bus.
+FIT_SWITCH_MAX_M = 0.03
 RATE_FIT_KEYFRAMES = 11  # refined attitudes spanning the rate fit (10 s at 1 Hz keyframes)
 # A lost tumble track (refused poses in a row) is re-initialised on the newest pose only if it agrees
 # within REINIT_AGREE_DEG with the last refused one carried to its time (refined poses scatter ~1-2 deg);
@@ -179,7 +183,8 @@ class EstimationTask:
         point-to-surface distance clipped at FIT_CLIP_M over the last clouds. Only the x sign is
         chosen (variants 0 / 2); the 180 deg turn about x (variants 0 / 1, which the geometry
         hardly tells apart) keeps SLAM's convention. A switch needs the other sign to fit better
-        by FIT_HYSTERESIS (the plan and the tube are built in one frame choice); an event."""
+        by FIT_HYSTERESIS (the plan and the tube are built in one frame choice) and to fit within
+        FIT_SWITCH_MAX_M (a view that fits neither sign decides nothing); an event."""
         if not self._fit_pts_G:
             return []
         p_T = np.vstack(self._fit_pts_G) @ self._fit_R_GT  # G -> SLAM's T
@@ -194,7 +199,7 @@ class EstimationTask:
         self.flip_scores = np.asarray(scores)
         keep = min(scores[0], scores[1]) if self.flip == 0 else min(scores[2], scores[3])
         other = min(scores[2], scores[3]) if self.flip == 0 else min(scores[0], scores[1])
-        if not other < (1.0 - FIT_HYSTERESIS) * keep:
+        if not (other < (1.0 - FIT_HYSTERESIS) * keep and other <= FIT_SWITCH_MAX_M):
             return []
         best = 2 if self.flip == 0 else 0
         old, self.flip = self.flip, best

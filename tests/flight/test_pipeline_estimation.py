@@ -73,6 +73,25 @@ def test_geometry_flips_a_wrong_x_sign_and_keeps_a_right_one():
         assert task.flip == expect, task.flip_scores
 
 
+def test_a_view_that_fits_neither_x_sign_switches_nothing():
+    """Close partial views at the end of an approach (campaign case 4): the other sign fits 30 % better
+    but still 4 cm off the surface: no switch (the mating point would jump to the far end of the bus)."""
+    task = _task()
+    p_T = _surface_points(task)
+    F = task.R_TP @ AXIS_FLIPS[2] @ task.R_TP.T
+    rng = np.random.default_rng(5)
+    task.flip = 0
+    task._fit_R_GT = np.eye(3)
+    task._fit_pts_G = [p_T @ F]
+    assert task._choose_flip() and task.flip == 2  # a clean view of the other sign switches
+    task.flip = 0
+    task._fit_pts_G = [p_T @ F + rng.normal(0.0, 0.06, p_T.shape)]  # [m] fits neither sign
+    events = task._choose_flip()
+    sc = task.flip_scores
+    assert min(sc[2:]) < 0.7 * min(sc[:2]) and min(sc) > 0.03, sc  # better by the hysteresis, but no fit
+    assert not events and task.flip == 0, task.flip_scores
+
+
 def test_model_refinement_recovers_a_pose_error():
     task = _task()
     p = _surface_points(task, seed=3)
