@@ -243,17 +243,20 @@ class SlamConfig:
     # geometry an estimator of that one angle (declared; the minor axis itself and the other two
     # angles stay the polhode's). 0 = off (the paper's path).
     geometry_refine_minor_turn_deg: float = field(default=20.0, metadata=nonneg("deg"))
-    # When no sign variant of a polhode answer fits the geometry (geometry_accept_cost_m), search the whole
-    # turn about its minor axis (and that axis's sign) before rejecting it: for a Target nearly symmetric about
-    # the minor axis the polhode may swap the intermediate and major axes (campaign case 16: every answer in two
-    # observation windows 88 deg off about T x, cost 0.025-0.028 m, so no principal axes and no approach).
-    # Only while no axes are in use: a rejected re-fit keeps the confirmed axes. Off by default: replayed on
-    # case 16's session it found the axes at 61.8 s (principal axes 6.3 deg, Target attitude 5.3 deg median),
-    # but in the campaign at 63c30b6 (then on, for re-fits too) it also turned answers by 110-170 deg in 6 of
-    # the 7 cases that succeeded and in case 9, where the re-fits turned by 9-19 deg preceded a re-initialised
-    # tumble filter and a 9.4 cm hold. With first answers only (bf9580e) case 16 mates at 1.61 cm, but cases 3
-    # and 9 fail (5.23 cm / 11.8 mm/s, 13.4 cm; both pass with it off).
-    geometry_turn_search: bool = False
+    # The whole turn about a first answer's minor axis (and that axis's sign), searched by the known geometry
+    # (geometry_check.search_minor_axis_turn). For a Target nearly symmetric about its minor axis (Envisat: J_yy,
+    # J_zz 3 % apart) the polhode holds the minor axis but may leave the other two anywhere about it. Replayed
+    # on the campaign sessions of cases 0-3 (a348a66) and 16 (bf9580e), 40 fits in the first 130 s: the polhode's
+    # axes were more than 5 deg off in 33 (up to 88). In the 35 fits where the searched turn fitted below 0.014 m,
+    # its axes were 2.7 deg off (median; at most 6.2), the polhode's 10.6 (median; at most 88). Case 16's first
+    # answer, accepted at 0.0184 m, was 88 deg off; the searched turn fitted at 0.0097 m, 2.2 deg off.
+    # "off": the polhode's answer (and its sign variants) as it is; "rejected": searched only when no sign
+    # variant fits (geometry_accept_cost_m); "first": every answer while no axes are in use takes the searched
+    # turn when it fits. Re-fits never turn: they are checked against the axes in use. Off by default: with
+    # "rejected" at bf9580e case 16 mated (1.61 cm) but cases 3 and 9 failed (5.23 cm / 11.8 mm/s, 13.4 cm;
+    # case 3 on a hold that drifted blind, its axes within 3 deg); at 63c30b6, on for re-fits too, case 9's
+    # re-fits turned by 9-19 deg before a 9.4 cm hold.
+    geometry_turn_search: str = field(default="off", metadata={"choices": ("off", "rejected", "first")})
 
     def validate(self) -> None:
         if self.J_T is not None:

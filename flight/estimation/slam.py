@@ -726,10 +726,13 @@ class Slam:
         if not fit.ok:
             events.append(f"known geometry check failed: {fit.reason}")
             return True, None
+        # only for a first answer: on a re-fit the rejection keeps the confirmed axes in use (campaign
+        # case 4: re-fits turned by 157-159 deg relabelled the Target and lost the filter's track)
+        mode, first = self.cfg.geometry_turn_search, job["R_axes"] is None
+        if first and mode == "first":
+            fit = self._turn_from_geometry(res, pts, fit, events) or fit
         if fit.costs[fit.variant] > self.cfg.geometry_accept_cost_m:
-            # only for a first answer: on a re-fit the rejection keeps the confirmed axes in use (campaign
-            # case 4: re-fits turned by 157-159 deg relabelled the Target and lost the filter's track)
-            search = self.cfg.geometry_turn_search and job["R_axes"] is None
+            search = first and mode == "rejected"
             turned = self._turn_from_geometry(res, pts, fit, events) if search else None
             if turned is None:
                 events.append(
@@ -761,8 +764,9 @@ class Slam:
         return True, fit
 
     def _turn_from_geometry(self, res: PolhodeResult, pts, fit, events: list):
-        """When no sign variant fits: the turn about the polhode's minor axis searched whole by the
-        geometry (`geometry_check.search_minor_axis_turn`). On a fit within `geometry_accept_cost_m`,
+        """The turn about the polhode's minor axis searched whole by the geometry
+        (`geometry_check.search_minor_axis_turn`; SlamConfig.geometry_turn_search says for which answers).
+        On a fit within `geometry_accept_cost_m`,
         `res.R_GP` becomes that rotation (variant 0) and the fit is returned; else None."""
         from flight.estimation.geometry_check import search_minor_axis_turn
 

@@ -131,3 +131,32 @@ def test_a_swap_of_the_intermediate_and_major_axes_is_undone_by_the_turn_search(
         assert fit.costs[0] < 0.5 * plain.costs[plain.variant], (fit.costs[0], plain.costs)
         assert np.linalg.norm(fit.t_GT - t_GT) < 0.03
         assert abs(np.linalg.det(R) - 1.0) < 1e-9
+
+
+def test_first_answers_take_the_searched_turn_in_first_mode_only():
+    """SlamConfig.geometry_turn_search: a first polhode answer 88 deg off about the minor axis (case 16) is
+    corrected in mode "first", rejected or kept wrong in "off"; a re-fit is never turned."""
+    from flight.estimation.config import SlamConfig
+    from flight.estimation.polhode import PolhodeResult
+    from flight.estimation.slam import Slam
+
+    R_TP = _R_TP()
+    R_TG = Rotation.from_rotvec([0.3, 0.8, -0.5]).as_matrix()
+    t_GT = np.array([0.03, -0.05, 0.06])  # [m]
+    p_G = _map_points(R_TG, t_GT, n=8)
+    R_GP_true = R_TG.T @ R_TP
+    R_off = R_GP_true @ Rotation.from_rotvec([np.radians(88.0), 0.0, 0.0]).as_matrix()
+
+    def check(mode, R_axes=None):
+        slam = Slam(SlamConfig(J_T=tuple(J_ENVISAT.ravel()), geometry_turn_search=mode))
+        res = PolhodeResult(True, R_GP=R_off.copy())
+        job = dict(pts=p_G, t0=np.zeros(3), R_axes=R_axes)
+        ok, _ = slam._check_geometry(res, job, [])
+        return ok, np.degrees(Rotation.from_matrix(R_GP_true.T @ res.R_GP).magnitude())
+
+    ok, err = check("first")
+    assert ok and err < 2.0, err
+    ok, err = check("off")
+    assert not ok or err > 45.0, err
+    ok, err = check("first", R_axes=R_off.copy())  # a re-fit: checked against the axes in use, not turned
+    assert err > 45.0, err
