@@ -249,6 +249,13 @@ class PipelineConfig:
     filter_meas_scale: float = field(default=100.0, metadata=pos(""))
     filter_q_w: float = field(default=1e-10, metadata=nonneg("rad^2/s^3"))  # rate random walk
     filter_sigma_p_m: float = field(default=0.01, metadata=pos("m"))  # one refined CoM, 1-sigma
+    # The labelling test about T x (flight/pipeline/estimation_task.py, RX_T): the known geometry cannot tell
+    # the Target from itself turned 180 deg about T x, its dynamics can. A second tumble filter runs on the
+    # measurements so turned; its labelling is taken when the log-likelihood ratio of the two filters'
+    # innovations reaches this, the one in use kept at minus this. The characterisation waits for it. 0 = off.
+    # Replayed on campaign sessions (cases 3, 4, 8, 11 at a348a66) it decided right in all four (three kept, one
+    # turned), 45-73 keyframes after the filter's start (|ratio| 15); the wrong one's ratio then runs to hundreds.
+    filter_x_turn_llr: float = field(default=15.0, metadata=nonneg(""))
     # CHARACTERIZED waits for this many filter updates on the current track (its start-up
     # corrections are not the characterised state's error); the characterize timeout still applies.
     characterize_min_updates: int = field(default=20, metadata=within(0, 1000, "1"))

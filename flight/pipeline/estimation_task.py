@@ -38,6 +38,15 @@ REINIT_MAX_DEFERRALS = 3
 # [deg] SLAM's pose this far from the tumble filter's prediction is a relabelling (a 180 deg turn),
 # not drift (measured drift: up to ~60 deg, campaign case 18)
 RELABEL_MIN_DEG = 120.0
+# The labelling test about T x (`EstimationTask._x_turn_test`). The known geometry is symmetric under a 180 deg
+# turn about T x, the bus's long axis (all but the small antenna: refits of either labelling are equally good,
+# measured), the dynamics are not (Envisat's products of inertia put P x 1.1 deg from T x). In the labelling
+# turned about T x the config's J_T is wrong: the torque-free prediction leaves the true attitude by 1.6-2 deg
+# in 20 s and 3.5-4.8 deg in 30 s (campaign cases 4 and 8 at a348a66, which held 5.6 cm off in that labelling).
+# A second filter runs on the measurements turned about T x, and the labelling whose filter predicts better
+# wins once the log-likelihood ratio of their innovations passes the pipeline's `filter_x_turn_llr`.
+RX_T = np.diag([1.0, -1.0, -1.0])  # the 180 deg turn about T x
+X_TURN_MAX_UPDATES = 120  # undecided after this many joint updates: the labelling in use stays
 # The 180 deg turns about principal axes that no angular-velocity history can tell apart.
 AXIS_FLIPS = (np.diag([1.0, 1.0, 1.0]), np.diag([1.0, -1.0, -1.0]), np.diag([-1.0, 1.0, -1.0]),
               np.diag([-1.0, -1.0, 1.0]))  # fmt: skip
@@ -94,7 +103,13 @@ class EstimationTask:
         tf = dict(tumble_filter) if tumble_filter is not None else None
         self.meas_scale = float(tf.pop("meas_scale", 1.0)) if tf is not None else 1.0
         self.sigma_p_m = float(tf.pop("sigma_p_m", 0.01)) if tf is not None else 0.01
+        self.x_turn_llr = float(tf.pop("x_turn_llr", 0.0)) if tf is not None else 0.0  # 0: no labelling test
         self.filter: TumbleFilter | None = TumbleFilter(self.J_T, **tf) if tf is not None else None
+        # The labelling test about T x (RX_T): the filter of the other labelling, the evidence, the decision.
+        self._x_shadow = TumbleFilter(self.J_T, **tf) if tf is not None and self.x_turn_llr > 0 else None
+        self._x_turn = False  # the estimates are SLAM's chosen T turned by RX_T
+        self.x_llr, self.x_updates = 0.0, 0
+        self.x_turn_decided = self._x_shadow is None
         # The 180 deg turns about the principal axes, in T (a relabelling for the tumble filter).
         self._turns = [self.R_TP @ D @ self.R_TP.T for D in AXIS_FLIPS[1:]]
         self.innovation_min_updates = 10  # accepted filter updates before innovations count
@@ -273,6 +288,8 @@ class EstimationTask:
             return None
         q_pred, _, _ = f.predict(t)
         R_pred = Rotation.from_quat(q_pred).as_matrix()
+        if self._x_turn:
+            R_pred = R_pred @ RX_T  # the prediction in SLAM's chosen T
         R_c = R_pred.T @ Rotation.from_quat(est.q_WT).as_matrix()
         if np.degrees(Rotation.from_matrix(R_c).magnitude()) > RELABEL_MIN_DEG:
             return None
@@ -287,11 +304,15 @@ class EstimationTask:
         rate, if that pose agrees with the last refused one (else the prediction is kept, at most
         REINIT_MAX_DEFERRALS times in a row).
         After a relabelling or re-initialisation the innovation statistics restart (one track)."""
+        if self._x_turn:
+            q_WT, w_T, Sigma_q, Sigma_w = _turned(RX_T, q_WT, w_T, Sigma_q, Sigma_w)
         f, t, events = self.filter, int(est.t_ns), []
         Sq = Sigma_q * self.meas_scale
         Sp = np.eye(3) * self.sigma_p_m**2
+        x_meas = (t, q_WT, w_T, Sq, Sigma_w, p_WT, Sp)
         if not f.initialised:
             f.reset(t, q_WT, w_T, Sq, Sigma_w, p_WT, Sp)
+            self._x_turn_restart(x_meas)
         elif f.lost and measured and self._new_fit_sample:
             apart = f.disagreement_with_last_refused_deg(t, q_WT)
             if apart > REINIT_AGREE_DEG and self._reinit_deferred < REINIT_MAX_DEFERRALS:
@@ -309,18 +330,63 @@ class EstimationTask:
                 f.reset(t, q_WT, w_f, Sq, Sw_f + Sigma_w, p_WT, Sp)
                 self.innovations, self._track_restarted = [], True
                 events.append(f"tumble filter re-initialised on the newest pose ({f.max_refused} refused in a row)")
+                self._x_turn_restart((t, q_WT, w_f, Sq, Sw_f + Sigma_w, p_WT, Sp))
         elif measured and self._new_fit_sample:
-            if f.update(t, q_WT, Sq, p_WT, Sp, turns=self._turns):
+            accepted = f.update(t, q_WT, Sq, p_WT, Sp, turns=self._turns)
+            if accepted:
                 self._reinit_deferred = 0
             if f.turned is not None:
                 self.innovations, self._track_restarted = [], True
                 self.turn_log.append((t, self._turns[f.turned]))
                 f.n_updates = 0  # characterise only on a labelling that has held for a while
                 events.append("tumble filter relabelled: the Target axes switched by a 180 deg turn")
+                _, q_f, w_f, Sq_f, Sw_f, _, _ = f.state()
+                self._x_turn_restart((t, q_f, w_f, Sq_f, Sw_f, p_WT, Sp))
+            elif not self.x_turn_decided:
+                events += self._x_turn_test(x_meas, f.last_nis, accepted)
+            f = self.filter
         if t >= f.t_ns:
             q, w, P = f.predict(t)
             return replace(est, q_WT=q, w_T=w, p_WT=f.p.copy(), Sigma_q=P[:3, :3], Sigma_w=P[3:, 3:]), events
         return est, events  # an estimate older than the filter's state (not expected): unchanged
+
+    def _x_turn_restart(self, meas) -> None:
+        """(Re)start the labelling test from a state (t, q, w, Sigma_q, Sigma_w, p, Sigma_p) of the filter in use."""
+        if self.x_turn_decided:
+            return
+        t, q, w, Sq, Sw, p, Sp = meas
+        qx, wx, Sqx, Swx = _turned(RX_T, q, w, Sq, Sw)
+        self._x_shadow.reset(t, qx, wx, Sqx, Swx, p, Sp)
+        self.x_llr, self.x_updates = 0.0, 0
+
+    def _x_turn_test(self, meas, nis_in_use: float, accepted: bool) -> list[str]:
+        """One measurement for the labelling test about T x: the shadow filter takes it turned by RX_T, and
+        the log-likelihood ratio of the shadow's labelling against the one in use grows by half the
+        difference of their innovations' NIS (each clipped at the filter's gate). At +x_turn_llr the shadow's labelling is taken (a relabelling in
+        `turn_log`, as the filter's own), at -x_turn_llr or after X_TURN_MAX_UPDATES the one in use stays.
+        Decided once: the characterisation waits for it (`converged`), and the plan follows."""
+        t, q, w, Sq, Sw, p, Sp = meas
+        sh, f = self._x_shadow, self.filter
+        qx, _, Sqx, _ = _turned(RX_T, q, w, Sq, Sw)
+        sh.update(t, qx, Sqx, p, Sp)
+        nis_other = sh.last_nis
+        if not accepted:
+            return []
+        self.x_llr += 0.5 * (min(nis_in_use, f.gate) - min(nis_other, sh.gate))  # evidence for the shadow
+        self.x_updates += 1
+        if self.x_llr >= self.x_turn_llr:
+            self.filter, self._x_shadow = sh, f
+            self._x_turn = not self._x_turn
+            self.turn_log.append((t, RX_T))
+            self.innovations, self._track_restarted = [], True
+            self.x_turn_decided = True
+            return [f"Target labelling turned 180 deg about T x by the dynamics: the turned labelling's filter "
+                    f"predicts better (log-likelihood ratio {self.x_llr:.1f} over {self.x_updates} keyframes)"]  # fmt: skip
+        if self.x_llr <= -self.x_turn_llr or self.x_updates >= X_TURN_MAX_UPDATES:
+            self.x_turn_decided = True
+            return [f"Target labelling about T x kept: log-likelihood ratio {self.x_llr:.1f} over "
+                    f"{self.x_updates} keyframes"]  # fmt: skip
+        return []
 
     def turn_since(self, t_ns: int) -> np.ndarray:
         """The relabelling F (3, 3) of the estimates after `t_ns` relative to those at `t_ns`: an estimate
@@ -333,8 +399,9 @@ class EstimationTask:
 
     def converged(self, min_updates: int) -> bool:
         """True when the Target estimate is fit to characterise on: without the tumble filter always;
-        with it, after `min_updates` accepted keyframe attitudes on the current track and labelling."""
-        return self.filter is None or self.filter.n_updates >= min_updates
+        with it, after `min_updates` accepted keyframe attitudes on the current track and labelling, and
+        once the labelling test about T x has decided."""
+        return self.filter is None or (self.filter.n_updates >= min_updates and self.x_turn_decided)
 
     def _rate_fit(self, w_guess: np.ndarray):
         """Rate from the refined attitudes: the torque-free motion from the oldest kept attitude
@@ -411,6 +478,12 @@ class EstimationTask:
     @staticmethod
     def chaser_valid(c: ChaserNav | None) -> bool:
         return c is not None and c.health == VALID
+
+
+def _turned(F: np.ndarray, q_WT, w_T, Sigma_q, Sigma_w):
+    """An estimate in the labelling turned by F (a 180 deg turn in T): q F, F w, F S F^T."""
+    q = Rotation.from_matrix(Rotation.from_quat(q_WT).as_matrix() @ F).as_quat()
+    return q, F @ np.asarray(w_T, float), F @ np.asarray(Sigma_q, float) @ F.T, F @ np.asarray(Sigma_w, float) @ F.T
 
 
 def refine_to_geometry(geom: TargetGeometry, p_T: np.ndarray, iters: int = 10, trim_m: tuple = (0.15, 0.05, 0.03),

@@ -67,10 +67,11 @@ class _EstView:
     filter_updates: int | None  # accepted tumble-filter updates (None: no filter)
     update_cov: tuple[np.ndarray, np.ndarray] | None  # `EstimationTask.update_covariance()`
     turn_log: list[tuple[int, np.ndarray]] = field(default_factory=list)  # `EstimationTask.turn_log`
+    labelling_decided: bool = True  # `EstimationTask.x_turn_decided`
 
     def converged(self, min_updates: int) -> bool:
         """`EstimationTask.converged` on the copy."""
-        return self.filter_updates is None or self.filter_updates >= min_updates
+        return self.filter_updates is None or (self.filter_updates >= min_updates and self.labelling_decided)
 
     def turn_since(self, t_ns: int) -> np.ndarray:
         """`EstimationTask.turn_since` on the copy."""
@@ -93,7 +94,8 @@ class MlpCompute:
         J_T = np.asarray(pc.J_T, float).reshape(3, 3)
         tf = None
         if pc.tumble_filter:
-            tf = {"q_w": pc.filter_q_w, "meas_scale": pc.filter_meas_scale, "sigma_p_m": pc.filter_sigma_p_m}
+            tf = {"q_w": pc.filter_q_w, "meas_scale": pc.filter_meas_scale, "sigma_p_m": pc.filter_sigma_p_m,
+                  "x_turn_llr": pc.filter_x_turn_llr}
         self.est = EstimationTask(cfg.slam, J_T, pc.p_WC0, pc.q_WC0, model_refinement=pc.model_refinement,
                                   tumble_filter=tf)  # fmt: skip
         self.planning = PlanningTask(cfg.planner, J_T, pc.lut_path, pc.lut_sha256, pc.plan_lead_s, clock=host_clock_s,
@@ -108,7 +110,8 @@ class MlpCompute:
             est.add_cloud(*cloud)
         out = est.step(t_ns, lambda t: _nav_pose_at(nav, t))
         f = est.filter
-        return out, _EstView(None if f is None else f.n_updates, est.update_covariance(), list(est.turn_log))
+        return out, _EstView(None if f is None else f.n_updates, est.update_covariance(), list(est.turn_log),
+                             est.x_turn_decided)  # fmt: skip
 
     def plan(self, t_estimate_ns: int, q_WT, w_T, p_WT, p_WC0):
         return self.planning.plan(t_estimate_ns, q_WT, w_T, p_WT, p_WC0)

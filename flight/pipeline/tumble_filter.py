@@ -54,6 +54,7 @@ class TumbleFilter:
         self._last_refused: tuple[int, np.ndarray] | None = None  # (t_ns, q_WT) of the newest refused attitude
         self.n_resets = 0
         self.turned: int | None = None  # index of the relabelling `turns` applied by the last update
+        self.last_nis = 0.0  # normalised innovation squared of the last update's attitude (before it)
 
     @property
     def initialised(self) -> bool:
@@ -126,6 +127,7 @@ class TumbleFilter:
                 self.turned = i
         S = P[:3, :3] + R
         d2 = float(r @ np.linalg.solve(S, r))
+        self.last_nis = d2
         accepted = d2 <= self.gate
         if accepted:
             K = np.linalg.solve(S, P[:3, :]).T  # P H^T S^-1, H = [I 0]

@@ -264,3 +264,40 @@ def test_lost_track_is_kept_when_the_refused_poses_disagree_and_reacquired_when_
 def _unit(rng):
     v = rng.normal(size=3)
     return v / np.linalg.norm(v)
+
+
+def test_labelling_test_about_T_x_takes_the_labelling_whose_dynamics_fit():
+    """The geometry cannot tell the Target from itself turned 180 deg about T x, the products of inertia can
+    (campaign cases 4 and 8 held 5.6 cm off in the turned labelling). Measured in the true labelling, the
+    test keeps it; measured turned, it turns the estimates back (a relabelling in turn_log), and the
+    characterisation waits for the decision."""
+    from flight.pipeline.estimation_task import RX_T
+
+    J = np.reshape(J_ENVISAT_T, (3, 3))
+    w0 = np.radians([1.97, 2.58, 3.26])  # [rad/s] campaign case 4
+    t = np.arange(0.0, 90.0, 1.0)
+    qs, ws = propagate(np.array([0.0, 0.0, 0.0, 1.0]), w0, J, t)
+    rng = np.random.default_rng(12)
+    noise = [Rotation.from_rotvec(rng.normal(0, np.radians(0.5), 3)) for _ in t]
+    S = np.eye(3) * np.radians(0.5) ** 2
+    for turned in (False, True):
+        task = EstimationTask(SlamConfig(), J, (0.0, 0.75, 0.0), (0.0, 0.0, -0.7071067811865476, 0.7071067811865476),
+                              model_refinement=True, tumble_filter={"meas_scale": 1.0, "x_turn_llr": 15.0})  # fmt: skip
+        F = RX_T if turned else np.eye(3)
+        events, decided_at = [], None
+        for k in range(len(t)):
+            q = (Rotation.from_quat(qs[k]) * noise[k] * Rotation.from_matrix(F)).as_quat()
+            est = _est(int(t[k] * 1e9), q, F @ ws[k])
+            task._new_fit_sample = True
+            out, ev = task._filtered(est, q, np.zeros(3), F @ ws[k], np.eye(3) * 1e-6, S, measured=True)
+            events += ev
+            if decided_at is None and task.x_turn_decided:
+                decided_at = k
+            if not task.x_turn_decided:
+                assert not task.converged(0)
+        assert decided_at is not None and decided_at < 60, (turned, task.x_llr, task.x_updates)
+        err = np.degrees((Rotation.from_quat(qs[-1]).inv() * Rotation.from_quat(out.q_WT)).magnitude())
+        assert err < 1.0, (turned, err, events)  # the true labelling in both runs
+        assert any(("turned 180 deg about T x" in e) == turned for e in events)
+        assert any("about T x kept" in e for e in events) != turned
+        np.testing.assert_allclose(task.turn_since(0), RX_T if turned else np.eye(3), atol=1e-12)
