@@ -103,6 +103,12 @@ class MpcConfig:
     # Only jumps up to this are re-acquired: a larger one (a 90-180 deg relabelling of the axes, campaign case 4
     # at 59f6621: 166 deg at 0.3 m from the Target) would put the plan on the other side of the Target.
     update_reacquire_max_deg: float = field(default=60.0, metadata=pos("deg"))
+    # [s] No re-acquisition from this long before the plan's end on (and in the hold): there the HazCam sees
+    # close partial views, and estimates that agree are more likely one bad pose carried on than a better
+    # track (campaign case 9 at 7bb678e: 16 s before the end the tumble filter re-initialised on a pose 10 deg
+    # off, its next estimates agreed with it, the gate re-acquired it and the hold ended 10.8 cm off; cases 3
+    # and 4 lost their views 12-16 s before the end).
+    update_reacquire_end_s: float = field(default=20.0, metadata=nonneg("s"))
 
 
 @dataclass

@@ -144,7 +144,9 @@ class ApproachTask:
                     agree = d_deg <= mc.update_reacquire_agree_deg and d_w <= mc.update_reacquire_agree_w_deg_s
                 self._rejected_run = self._rejected_run + 1 if agree else 1
                 self._rejected = (int(t_ns), q.copy(), w.copy())
-                reacquire = mc.update_reacquire_after and self._rejected_run >= mc.update_reacquire_after
+                end = self.end_ns()
+                near_end = end is not None and t_ns >= end - int(mc.update_reacquire_end_s * 1e9)
+                reacquire = mc.update_reacquire_after and self._rejected_run >= mc.update_reacquire_after and not near_end
                 if not (reacquire and jump_deg <= mc.update_reacquire_max_deg):
                     self.counters["updates_rejected"] += 1
                     if not self._rejecting:

@@ -70,8 +70,8 @@ def _ready_task():
     class P:
         t_start_ns = 0
         dt_s = 0.2
-        t_s = np.arange(51) * 0.2
-        x_ref_T = np.tile([0.0, 1.0, 0.0, 0.0, 0.0, 0.0], (51, 1))
+        t_s = np.arange(301) * 0.2  # the case study's 60 s approach
+        x_ref_T = np.tile([0.0, 1.0, 0.0, 0.0, 0.0, 0.0], (301, 1))
 
     w0 = np.radians([0.0, 3.53, 3.53])
     assert a.set_plan(P(), [0.0, -0.75, 0.0], (0, [0.0, 0.0, 0.0, 1.0], w0))
@@ -168,6 +168,21 @@ def test_reacquisition_off_keeps_the_gate_latched():
     a.cfg = replace(a.cfg, mpc=replace(a.cfg.mpc, update_reacquire_after=0))
     assert not any(_offset_run(a, w0, 18.0, 9))
     assert a.counters["updates_rejected"] == 9 and a.counters["reacquired"] == 0
+
+
+def test_no_reacquisition_near_the_plans_end():
+    """Campaign case 9 at 7bb678e: 16 s before the plan's end a pose 10 deg off, carried on by a re-initialised
+    filter, was re-acquired. From update_reacquire_end_s before the end on, the gate stays latched."""
+    from dataclasses import replace
+
+    a, w0 = _ready_task()
+    end_s = (a.end_ns() or 0) * 1e-9
+    a.cfg = replace(a.cfg, mpc=replace(a.cfg.mpc, update_reacquire_end_s=end_s + 100.0))  # every t is near the end
+    assert not any(_offset_run(a, w0, 18.0, 6))
+    assert a.counters["reacquired"] == 0
+    b, w0 = _ready_task()
+    assert any(_offset_run(b, w0, 18.0, 6))  # the same run far from the end is re-acquired
+    assert b.counters["reacquired"] == 1
 
 
 def test_a_reacquisition_fades_the_reference_from_the_chasers_state():
