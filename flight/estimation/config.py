@@ -254,8 +254,10 @@ class SlamConfig:
     # variant fits (geometry_accept_cost_m); "first": every answer while no axes are in use takes the searched
     # turn when it fits. Re-fits never turn: they are checked against the axes in use. Off by default: with
     # "rejected" at bf9580e case 16 mated (1.61 cm) but cases 3 and 9 failed (5.23 cm / 11.8 mm/s, 13.4 cm;
-    # case 3 on a hold that drifted blind, its axes within 3 deg); at 63c30b6, on for re-fits too, case 9's
-    # re-fits turned by 9-19 deg before a 9.4 cm hold.
+    # both in the labelling turned about T x that the estimation task's labelling test now undoes); with
+    # "first" at 7bb678e case 16 mated (1.50 cm) but case 9 failed (10.8 cm, a close pose re-acquired near the
+    # plan's end) and case 18 touched the Target (26 cm); at 63c30b6, on for re-fits too, case 9's re-fits
+    # turned by 9-19 deg before a 9.4 cm hold.
     geometry_turn_search: str = field(default="off", metadata={"choices": ("off", "rejected", "first")})
 
     def validate(self) -> None:
