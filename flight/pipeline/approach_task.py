@@ -146,7 +146,8 @@ class ApproachTask:
                 self._rejected = (int(t_ns), q.copy(), w.copy())
                 end = self.end_ns()
                 near_end = end is not None and t_ns >= end - int(mc.update_reacquire_end_s * 1e9)
-                reacquire = mc.update_reacquire_after and self._rejected_run >= mc.update_reacquire_after and not near_end
+                n_re = mc.update_reacquire_after
+                reacquire = n_re and self._rejected_run >= n_re and not near_end
                 if not (reacquire and jump_deg <= mc.update_reacquire_max_deg):
                     self.counters["updates_rejected"] += 1
                     if not self._rejecting:

@@ -362,9 +362,10 @@ class EstimationTask:
     def _x_turn_test(self, meas, nis_in_use: float, accepted: bool) -> list[str]:
         """One measurement for the labelling test about T x: the shadow filter takes it turned by RX_T, and
         the log-likelihood ratio of the shadow's labelling against the one in use grows by half the
-        difference of their innovations' NIS (each clipped at the filter's gate). At +x_turn_llr the shadow's labelling is taken (a relabelling in
-        `turn_log`, as the filter's own), at -x_turn_llr or after X_TURN_MAX_UPDATES the one in use stays.
-        Decided once: the characterisation waits for it (`converged`), and the plan follows."""
+        difference of their innovations' NIS (each clipped at the filter's gate). At +x_turn_llr the
+        shadow's labelling is taken (a relabelling in `turn_log`, as the filter's own), at -x_turn_llr or
+        after X_TURN_MAX_UPDATES the one in use stays. Decided once: the characterisation waits for it
+        (`converged`), and the plan follows."""
         t, q, w, Sq, Sw, p, Sp = meas
         sh, f = self._x_shadow, self.filter
         qx, _, Sqx, _ = _turned(RX_T, q, w, Sq, Sw)
@@ -381,7 +382,8 @@ class EstimationTask:
             self.innovations, self._track_restarted = [], True
             self.x_turn_decided = True
             return [f"Target labelling turned 180 deg about T x by the dynamics: the turned labelling's filter "
-                    f"predicts better (log-likelihood ratio {self.x_llr:.1f} over {self.x_updates} keyframes)"]  # fmt: skip
+                    f"predicts better (log-likelihood ratio {self.x_llr:.1f} "
+                    f"over {self.x_updates} keyframes)"]  # fmt: skip
         if self.x_llr <= -self.x_turn_llr or self.x_updates >= X_TURN_MAX_UPDATES:
             self.x_turn_decided = True
             return [f"Target labelling about T x kept: log-likelihood ratio {self.x_llr:.1f} over "
