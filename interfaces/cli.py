@@ -7,10 +7,15 @@ interfaces/ imports none of them.
 
 from __future__ import annotations
 
+import os
 import sys
 from importlib.metadata import entry_points
 
 from interfaces.config import ConfigError
+
+# Before any subcommand loads numpy: one OpenBLAS thread unless the caller set a number (see
+# interfaces.launch.process_env, which does the same for the processes `rdv run` starts).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 
 def _group(name: str) -> dict:

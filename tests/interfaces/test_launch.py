@@ -93,3 +93,13 @@ def test_sigterm_to_rdv_run_stops_every_process_it_started(tmp_path, repo_root):
             rdv.kill()
     assert "stopped by a signal" in out, out[-2000:]
     assert not [k for k in kids if _alive(k)], "processes left running after SIGTERM"
+
+
+def test_run_processes_get_one_openblas_thread_unless_the_caller_set_it(monkeypatch):
+    from interfaces.launch import process_env
+
+    monkeypatch.delenv("OPENBLAS_NUM_THREADS", raising=False)
+    env = process_env()
+    assert env["OPENBLAS_NUM_THREADS"] == "1" and env["PYTHONUNBUFFERED"] == "1"
+    monkeypatch.setenv("OPENBLAS_NUM_THREADS", "2")
+    assert process_env()["OPENBLAS_NUM_THREADS"] == "2"
