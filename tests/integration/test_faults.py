@@ -612,6 +612,7 @@ bus.subscribe("plant/clock", lambda tk: sim.__setitem__(0, tk.t_ns))
 deadline = time.monotonic() + 120
 while sim[0] < 2 * 10**9 and time.monotonic() < deadline:  # the plant dialled us and is running with flight
     time.sleep(0.05)
+peers = len(list(bus.session.info.peers_zid()))  # now: a fast lockstep run may have ended when the sends have
 pub = bus.session.declare_publisher(topic("flight/pmc_cmd").key)
 sent = {"untagged": 0, "bad_tag": 0}
 for i in range(a["n"]):
@@ -626,8 +627,7 @@ for i in range(a["n"]):
         sent["untagged"] += 1
     time.sleep(0.02)
 time.sleep(1.0)
-print("RESULT " + json.dumps({"sent": sent, "peers": len(list(bus.session.info.peers_zid())), "sim_ns": sim[0]}),
-      flush=True)
+print("RESULT " + json.dumps({"sent": sent, "peers": peers, "sim_ns": sim[0]}), flush=True)
 bus.close()
 """
 
