@@ -430,10 +430,8 @@ class EstimationTask:
         if self.flip == 0:
             return est
         D = AXIS_FLIPS[self.flip]
-        F = self.R_TP @ D @ self.R_TP.T
-        R_WT = Rotation.from_quat(est.q_WT).as_matrix() @ F
-        return replace(est, q_WT=Rotation.from_matrix(R_WT).as_quat(), w_T=F @ est.w_T,
-                       Sigma_q=F @ est.Sigma_q @ F, Sigma_w=F @ est.Sigma_w @ F, R_GP=est.R_GP @ D)  # fmt: skip
+        q, w, Sq, Sw = _turned(self.R_TP @ D @ self.R_TP.T, est.q_WT, est.w_T, est.Sigma_q, est.Sigma_w)
+        return replace(est, q_WT=q, w_T=w, Sigma_q=Sq, Sigma_w=Sw, R_GP=est.R_GP @ D)
 
     def _innovation(self, prev: TargetEstimate | None, new: TargetEstimate) -> None:
         """New T-frame estimate minus the previous one propagated to its time (rotation vector in T)."""
