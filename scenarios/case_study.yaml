@@ -48,6 +48,9 @@ flight:
       # the MP under mN-level force biases (measured); R = 30 gives ~0.18 N/m with a feasible
       # tightening for the case study's 3-sigma bound (margin ~0.12).
       R_diag: [30.0, 30.0, 30.0]
+      # Faster gain when the bound leaves room (margin >= 0.5): R = 5, ~0.43 N/m. A slow navigation
+      # velocity error b holds the Chaser |K_v / K_p| b off the reference: 10.8 s x b at R = 30, 7.4 s at 5.
+      fast_R_levels: [5.0]
   coordinator:
     observe_s: 120.0       # [s] paper 4.4.2
     auto_start: false      # ground sends START (ground.mission.start_at_s)

@@ -41,6 +41,15 @@ class TubeConfig:
     min_u_margin_N: float = field(default=0.0, metadata=nonneg("N"))
     # Declared response when infeasible: lower sigma levels to retry, in this order.
     fallback_sigmas: tuple[float, ...] = (2.0, 1.0)
+    # Faster ancillary gains [1/N^2], each an R on all three axes, tried before R_diag at every sigma level:
+    # the first whose tightening keeps at least fast_gain_min_margin of U is used. With z_0 free in x minus S
+    # the ancillary law alone pulls the Chaser onto the reference, and a slow navigation velocity error b holds
+    # it |K_v / K_p| b off (10.8 s x b at R = 30, 7.4 s at R = 5). Re-simulated on seven recorded approaches
+    # (campaign cases 0, 3, 4, 8, 9, 11, 15 with their own navigation errors, nominal and plant disturbance):
+    # median |truth - z_0| 1.9-3.8 cm at R = 30 -> 1.5-2.6 at R = 5. A larger bound keeps R_diag (case 16's
+    # w_max: margin 0.07 at R = 30, infeasible at 5). () : R_diag only.
+    fast_R_levels: tuple[float, ...] = ()
+    fast_gain_min_margin: float = field(default=0.5, metadata=within(0.0, 1.0, ""))
 
     def validate(self) -> None:
         if sum(self.Q_diag[3:]) + sum(self.Q_diag[:3]) <= 0:
@@ -48,6 +57,9 @@ class TubeConfig:
         for s in self.fallback_sigmas:
             if not s > 0:
                 raise ConfigError("fallback_sigmas", f"sigma levels must be > 0, got {s}")
+        for r in self.fast_R_levels:
+            if not r > 0:
+                raise ConfigError("fast_R_levels", f"R levels must be > 0, got {r}")
 
 
 @dataclass

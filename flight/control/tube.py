@@ -235,6 +235,7 @@ class TighteningResult:
     design: TubeDesign | None = field(default=None, repr=False)
     tried: tuple = ()  # ((sigma, feasible, margin), ...) in the order tried
     tube_hash: str = ""  # sha256 of (config, w_max, K, S rows, tightened boxes); "" when rejected
+    R_diag: tuple = ()  # [1/N^2] the ancillary LQR's input weights used (R_diag or a fast_R_levels entry)
 
 
 def _nan6():
@@ -247,8 +248,9 @@ def _reject(w, reason, sigma):
                             np.nan, _nan6(), _nan6(), np.full(3, np.nan))
 
 
-def tighten(cfg: TubeConfig, w_max, sigma: float | None = None) -> TighteningResult:
-    """Compute K, Z, S and the tightened constraints for the box W of half-widths w_max."""
+def tighten(cfg: TubeConfig, w_max, sigma: float | None = None, R_level: float | None = None) -> TighteningResult:
+    """Compute K, Z, S and the tightened constraints for the box W of half-widths w_max
+    (LQR input weight R_level on every axis when given, else cfg.R_diag)."""
     try:
         w = np.asarray(w_max, dtype=float)
     except (TypeError, ValueError):
@@ -260,7 +262,8 @@ def tighten(cfg: TubeConfig, w_max, sigma: float | None = None) -> TighteningRes
     if np.any(w < 0):
         return _reject(w, f"w_max has negative entries at {np.flatnonzero(w < 0).tolist()}", sigma)
     A, B = double_integrator(cfg.dt_s, cfg.mass_kg)
-    Q, R = np.diag(cfg.Q_diag), np.diag(cfg.R_diag)
+    Q = np.diag(cfg.Q_diag)
+    R = np.diag(cfg.R_diag) if R_level is None else float(R_level) * np.eye(3)
     K, P = lqr_gain(A, B, Q, R)
     A_K = A + B @ K
     rpi = mrpi_outer(A_K, w, cfg.rpi_eps_rel, cfg.rpi_s_max)
@@ -296,7 +299,7 @@ def tighten(cfg: TubeConfig, w_max, sigma: float | None = None) -> TighteningRes
     th = _hash(repr(sorted(dataclasses.asdict(cfg).items())), w, K, G, g, u_hi, x_lo, x_hi)
     return TighteningResult(feasible, action, reason, sigma, w, margin, margin_u, u_hi, u_hi_z, x_hw,
                             rpi.s, rpi.alpha, rpi.eps_rel, rpi.eps_abs, rpi.extent, S.growth, design,
-                            ((sigma, feasible, margin),), th)
+                            ((sigma, feasible, margin),), th, tuple(float(r) for r in np.diag(R)))
 
 
 def _hash(text: str, *arrays) -> str:
@@ -310,24 +313,42 @@ def tighten_with_response(
     cfg: TubeConfig, w_by_sigma: Mapping[float, np.ndarray], sigma: float
 ) -> TighteningResult:
     """The declared response: tighten at `sigma`; if infeasible, retry each lower level of
-    cfg.fallback_sigmas present in `w_by_sigma` ("shrink_sigma"); if none works, "reobserve"."""
+    cfg.fallback_sigmas present in `w_by_sigma` ("shrink_sigma"); if none works, "reobserve".
+    At each level the faster gains of cfg.fast_R_levels come first, each taken only when its margin
+    is at least cfg.fast_gain_min_margin; then R_diag. A lower sigma is never traded for a faster gain."""
     if sigma not in w_by_sigma:
         return _reject(np.full(6, np.nan), f"no bound for sigma {sigma} in table {sorted(w_by_sigma)}", sigma)
-    first = tighten(cfg, w_by_sigma[sigma], sigma)
-    tried = list(first.tried)
-    if first.feasible or first.action == "reject_input":
-        return first
-    for s in cfg.fallback_sigmas:
-        if s >= sigma or s not in w_by_sigma:
-            continue
+    levels = [sigma] + [s for s in cfg.fallback_sigmas if s < sigma and s in w_by_sigma]
+    tried: list = []
+    first = None
+    for s in levels:
+        for R in cfg.fast_R_levels:
+            r = tighten(cfg, w_by_sigma[s], s, R)
+            if r.action == "reject_input":
+                break  # the same w_max at R_diag reports it
+            tried += [(s, r.feasible and r.margin >= cfg.fast_gain_min_margin, r.margin)]
+            if r.feasible and r.margin >= cfg.fast_gain_min_margin:
+                return _response(r, s, sigma, first, tried, f"fast ancillary gain R = {R:g}")
         r = tighten(cfg, w_by_sigma[s], s)
         tried += list(r.tried)
+        if r.action == "reject_input" and s == sigma:
+            return r
+        first = r if first is None else first
         if r.feasible:
-            return _replace(r, action="shrink_sigma", tried=tuple(tried),
-                            reason=f"infeasible at sigma {sigma} (margin {first.margin:.3g}); "
-                            f"feasible at sigma {s}")
+            return _response(r, s, sigma, first, tried, "")
     return _replace(first, action="reobserve", tried=tuple(tried),
                     reason=first.reason + "; no lower sigma level feasible: re-observe the Target")
+
+
+def _response(r: TighteningResult, s: float, sigma: float, first: TighteningResult | None, tried: list,
+              gain: str) -> TighteningResult:
+    """An accepted tightening, as "accept" at the requested level or "shrink_sigma" below it."""
+    note = f" with the {gain}" if gain else ""
+    if s == sigma:
+        return _replace(r, tried=tuple(tried), reason=r.reason + note)
+    at = f" (margin {first.margin:.3g})" if first is not None else ""
+    return _replace(r, action="shrink_sigma", tried=tuple(tried),
+                    reason=f"infeasible at sigma {sigma}{at}; feasible at sigma {s}{note}")
 
 
 def _replace(r: TighteningResult, **kw) -> TighteningResult:

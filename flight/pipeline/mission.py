@@ -463,7 +463,7 @@ class MissionPipeline:
         sigma = float(bc.sigma) if float(bc.sigma) in table else max(s for s in table if np.isfinite(s))
         r = tighten_with_response(ex.cfg.mpc.tube, table, sigma)
         data = {"ucbound_hash": h, "bound_source": source, "tube_hash": r.tube_hash, "sigma": repr(r.sigma),
-                "action": r.action, "w_max": _fmt(r.w_max), "margin": repr(r.margin),
+                "action": r.action, "w_max": _fmt(r.w_max), "margin": repr(r.margin), "R_diag": _fmt(r.R_diag),
                 "n_trials": str(rep.n_trials), "compute_s": repr(rep.compute_s)}  # fmt: skip
         if not r.feasible or not self.approach.set_tube(r, h):
             ex._event("error", "pipeline", "TUBE_INFEASIBLE", r.reason, data)
@@ -478,7 +478,8 @@ class MissionPipeline:
             "info",
             "pipeline",
             "BOUND_READY",
-            f"tube at sigma {r.sigma} ({r.action}), margin {r.margin:.3g}; bound from {source}",
+            f"tube at sigma {r.sigma} ({r.action}), margin {r.margin:.3g}, ancillary R {r.R_diag[0]:g}; "
+            f"bound from {source}",
             data,
         )
         c.handle(t_ns, Ev.BOUND_READY, f"tube designed at sigma {r.sigma}", healthy)

@@ -128,6 +128,46 @@ def test_raw_bound_is_infeasible_and_response_declared():
     assert not none.feasible and none.action == "reobserve"
 
 
+# Campaign bounds measured at R = 30 (f866068): case 9's (margin 0.70) and case 16's (0.07).
+W_CASE9 = np.array([7.19e-3, 2.73e-3, 11.75e-3, 0.98e-3, 0.28e-3, 0.59e-3])
+W_CASE16 = np.array([28.7e-3, 10.84e-3, 30.63e-3, 2.56e-3, 0.57e-3, 1.94e-3])
+
+
+def test_fast_gain_is_used_when_its_margin_allows_and_is_faster():
+    cfg = TubeConfig(R_diag=(30.0,) * 3, fast_R_levels=(5.0,), fast_gain_min_margin=0.5)
+    r = tighten_with_response(cfg, {3.0: W_CASE9}, 3.0)
+    base = tighten(TubeConfig(R_diag=(30.0,) * 3), W_CASE9, 3.0)
+    assert r.feasible and r.action == "accept" and r.sigma == 3.0 and r.R_diag == (5.0,) * 3
+    assert "R = 5" in r.reason and r.tube_hash != base.tube_hash
+    assert np.array_equal(r.design.R, 5.0 * np.eye(3))
+    # Faster: the closed loop's slowest decay rate, and a smaller steady offset per navigation velocity bias.
+    def decay(d):
+        return -np.log(np.max(np.abs(np.linalg.eigvals(d.A + d.B @ d.K)))) / 0.2
+    assert decay(r.design) > 1.3 * decay(base.design)
+    assert abs(r.design.K[0, 3] / r.design.K[0, 0]) < 0.75 * abs(base.design.K[0, 3] / base.design.K[0, 0])
+    assert 0.5 <= r.margin < base.margin  # the faster gain costs input authority
+
+
+def test_fast_gain_below_its_margin_keeps_r_diag_and_never_trades_sigma():
+    cfg = TubeConfig(R_diag=(30.0,) * 3, fast_R_levels=(5.0,), fast_gain_min_margin=0.5)
+    r = tighten_with_response(cfg, {3.0: W_CASE16, 2.0: W_CASE16 / 1.5}, 3.0)
+    assert r.feasible and r.action == "accept" and r.sigma == 3.0 and r.R_diag == (30.0,) * 3
+    assert [(t[0], t[1]) for t in r.tried] == [(3.0, False), (3.0, True)]
+    # Infeasible at 3 sigma with either gain: 2 sigma, where the fast gain fits.
+    big = tighten_with_response(cfg, {3.0: W_CASE16 * 4, 2.0: W_CASE9}, 3.0)
+    assert big.action == "shrink_sigma" and big.sigma == 2.0 and big.R_diag == (5.0,) * 3
+    assert [t[0] for t in big.tried] == [3.0, 3.0, 2.0]
+    bad = tighten_with_response(cfg, {3.0: -W_CASE9}, 3.0)
+    assert not bad.feasible and bad.action == "reject_input"
+
+
+def test_fast_gain_levels_are_validated():
+    from interfaces.config import ConfigError, build
+
+    with pytest.raises(ConfigError, match="fast_R_levels"):
+        build(TubeConfig, {"fast_R_levels": [5.0, 0.0]}, "flight.mpc.tube")
+
+
 def test_state_tightening_reports_velocity_infeasible():
     cfg = TubeConfig(state_constraints=True)
     r = tighten(cfg, W43)
