@@ -94,13 +94,17 @@ def main(argv: list[str]) -> int:
         from replay.export_rerun import main as export_main
 
         return export_main(argv[1:])
+    if argv[:1] == ["gains"]:
+        from replay.gains import main as gains_main
+
+        return gains_main(argv[1:])
     if argv[:1] == ["report"]:
         from replay.report import main as report_main
 
         return report_main(argv[1:])
     parser = argparse.ArgumentParser(prog="rdv replay", description=__doc__,
                                      epilog="also: rdv replay export SESSION --rerun OUT.rrd; "
-                                            "rdv replay report SESSION")
+                                            "rdv replay report SESSION; rdv replay gains SESSION [--R ...]")
     parser.add_argument("session", help="MCAP session file")
     parser.add_argument("--speed", type=float, default=1.0,
                         help="N times faster than recorded; 0 = as fast as possible")
