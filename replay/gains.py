@@ -14,7 +14,7 @@ first-order effect, the ancillary law against the same reference, is what it mea
 
 Outputs per R level (on all three axes) over the 5 Hz approach-and-hold block: K_p, K_v, the
 median / p90 / max of |x_true - z_0| [cm] (the tracking error against truth), its median in the
-last 10 s (the hold), and the largest |u| per axis [N].
+last 10 s (the hold) with the largest velocity error there [mm/s], and the largest |u| per axis [N].
 """
 
 from __future__ import annotations
@@ -46,6 +46,7 @@ class GainReplay:
     err_p90_cm: float
     err_max_cm: float
     hold_median_cm: float
+    hold_vel_max_mm_s: float  # max |v_true - v_z0| over the hold (the success measure's velocity, against z)
     u_max_N: float
 
 
@@ -75,15 +76,17 @@ def resimulate(t_s, z_W, v_W, u_W, x_true_W, x_nav_W, R_levels, cfg: TubeConfig)
     for R in R_levels:
         K, _ = lqr_gain(A, B, Q, float(R) * np.eye(3))
         x = x_true_W[0].copy()
-        err, u_max = np.empty(len(t_s) - 1), 0.0
+        err, verr, u_max = np.empty(len(t_s) - 1), np.empty(len(t_s) - 1), 0.0
         for k in range(len(t_s) - 1):
             u = v_W[k] + K @ (x + n_err[k] - z_W[k])
             u_max = max(u_max, float(np.abs(u).max()))
             x = A @ x + B @ u + w[k]
             err[k] = np.linalg.norm(x[:3] - z_W[k + 1, :3])
+            verr[k] = np.linalg.norm(x[3:] - z_W[k + 1, 3:])
         err *= 100.0
         out.append(GainReplay(float(R), float(-K[0, 0]), float(-K[0, 3]), float(np.median(err)),
-                              float(np.percentile(err, 90)), float(err.max()), float(np.median(err[hold])), u_max))
+                              float(np.percentile(err, 90)), float(err.max()), float(np.median(err[hold])),
+                              float(verr[hold].max() * 1000.0), u_max))
     return out
 
 
@@ -144,7 +147,8 @@ def main(argv: list[str]) -> int:
     for g in results:
         tag = " (recorded gain, re-simulated)" if g.R == r_rec else ""
         print(f"  R {g.R:6.2f}  K_p {g.K_p_N_m:.3f} N/m  K_v {g.K_v_N_s_m:.3f} N s/m  |x_true - z_0| median "
-              f"{g.err_median_cm:.2f} cm, p90 {g.err_p90_cm:.2f}, max {g.err_max_cm:.2f}, hold {g.hold_median_cm:.2f}; "
+              f"{g.err_median_cm:.2f} cm, p90 {g.err_p90_cm:.2f}, max {g.err_max_cm:.2f}, "
+              f"hold {g.hold_median_cm:.2f} cm and at most {g.hold_vel_max_mm_s:.1f} mm/s; "
               f"max |u| {g.u_max_N:.3f} N{tag}")
     if args.json:
         print(json.dumps({"recorded_R": r_rec, "recorded_err_median_cm": float(np.median(rec)),
