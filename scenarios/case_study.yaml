@@ -55,5 +55,9 @@ flight:
     observe_s: 120.0       # [s] paper 4.4.2
     auto_start: false      # ground sends START (ground.mission.start_at_s)
   slam:
+    # A first polhode answer that no sign variant fits takes the whole turn about its minor axis that the
+    # known geometry finds, when that fits (flight/estimation/config.py). Campaign case 16 (29 first answers
+    # rejected at 0.024-0.028 m) never mated without it; with it (2d0fd87) it mated at 2.0 cm.
+    geometry_turn_search: rejected
     graph:
       prior_p_WT_m: [0.0, -0.75, 0.0]   # [m] where the Target was placed

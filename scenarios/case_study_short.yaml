@@ -48,10 +48,12 @@ flight:
       # the MP under mN-level force biases (measured); R = 30 gives ~0.18 N/m with a feasible
       # tightening for the case study's 3-sigma bound (margin ~0.12).
       R_diag: [30.0, 30.0, 30.0]
+      fast_R_levels: [5.0]   # R = 5 when the tightening keeps half of U (scenarios/case_study.yaml)
   coordinator:
     observe_s: 60.0        # [s] shortened (paper: 120 s)
     auto_start: false      # ground sends START (ground.mission.start_at_s)
   slam:
+    geometry_turn_search: rejected   # as scenarios/case_study.yaml
     graph:
       prior_p_WT_m: [0.0, -0.75, 0.0]   # [m] where the Target was placed
     polhode:

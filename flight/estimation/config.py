@@ -257,7 +257,11 @@ class SlamConfig:
     # both in the labelling turned about T x that the estimation task's labelling test now undoes); with
     # "first" at 7bb678e case 16 mated (1.50 cm) but case 9 failed (10.8 cm, a close pose re-acquired near the
     # plan's end) and case 18 touched the Target (26 cm); at 63c30b6, on for re-fits too, case 9's re-fits
-    # turned by 9-19 deg before a 9.4 cm hold.
+    # turned by 9-19 deg before a 9.4 cm hold. The case study sets "rejected" (scenarios/case_study.yaml): at
+    # 2d0fd87, re-run on the 9 campaign cases with a rejected first answer, case 16 mated (2.0 cm, off: never),
+    # cases 1, 7, 10, 11 ran identically (no fitting turn), 3, 9, 15 moved 2.12 -> 2.38, 3.58 -> 2.06,
+    # 1.97 -> 3.70 cm, all mated, and 18 failed as before (26.95 cm, identically); the labelling test about
+    # T x now undoes the bf9580e failures.
     geometry_turn_search: str = field(default="off", metadata={"choices": ("off", "rejected", "first")})
 
     def validate(self) -> None:
