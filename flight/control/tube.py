@@ -233,7 +233,8 @@ class TighteningResult:
     z_extent: np.ndarray  # (6,) h_Z(e_j)
     template_growth: np.ndarray  # (3,) h_S / h_Z (>= 1)
     design: TubeDesign | None = field(default=None, repr=False)
-    tried: tuple = ()  # ((sigma, feasible, margin), ...) in the order tried
+    # ((sigma, feasible, margin), ...) in the order tried; for a fast gain, feasible with the margin it needs
+    tried: tuple = ()
     tube_hash: str = ""  # sha256 of (config, w_max, K, S rows, tightened boxes); "" when rejected
     R_diag: tuple = ()  # [1/N^2] the ancillary LQR's input weights used (R_diag or a fast_R_levels entry)
 
