@@ -300,9 +300,9 @@ class EstimationTask:
         fitted (`measured` and a new cloud), else the filter's prediction to the keyframe's time.
         Initialised on the first refined pose with SLAM's rate; a switch between the 180 deg axis
         conventions (SLAM's or the x sign here) relabels the filter state; a lost track (attitudes
-        refused in a row) re-initialises the attitude on the newest measured pose, keeping the filter's
-        rate, if that pose agrees with the last refused one (else the prediction is kept, at most
-        REINIT_MAX_DEFERRALS times in a row).
+        refused in a row) re-initialises the attitude on the newest measured pose (`TumbleFilter.reacquire`:
+        the rate predicted to its time, unless the refused poses need another), if that pose agrees with
+        the last refused one (else the prediction is kept, at most REINIT_MAX_DEFERRALS times in a row).
         After a relabelling or re-initialisation the innovation statistics restart (one track)."""
         if self._x_turn:
             q_WT, w_T, Sigma_q, Sigma_w = _turned(RX_T, q_WT, w_T, Sigma_q, Sigma_w)
@@ -324,13 +324,13 @@ class EstimationTask:
                 events.append(f"tumble filter kept: the newest pose is {apart:.1f} deg from the last refused "
                               f"one ({f.max_refused} refused in a row)")  # fmt: skip
             else:
-                f.n_resets += 1
                 self._reinit_deferred = 0
-                _, _, w_f, _, Sw_f, _, _ = f.state()
-                f.reset(t, q_WT, w_f, Sq, Sw_f + Sigma_w, p_WT, Sp)
+                refit = f.reacquire(t, q_WT, Sq, p_WT, Sp)
                 self.innovations, self._track_restarted = [], True
-                events.append(f"tumble filter re-initialised on the newest pose ({f.max_refused} refused in a row)")
-                self._x_turn_restart((t, q_WT, w_f, Sq, Sw_f + Sigma_w, p_WT, Sp))
+                rate = "rate re-fitted from the refused poses" if refit else "rate kept"
+                events.append(f"tumble filter re-initialised on the newest pose ({f.max_refused} refused in a row; {rate})")
+                _, q_f, w_f, Sq_f, Sw_f, p_f, Sp_f = f.state()
+                self._x_turn_restart((t, q_f, w_f, Sq_f, Sw_f, p_f, Sp_f))
         elif measured and self._new_fit_sample:
             accepted = f.update(t, q_WT, Sq, p_WT, Sp, turns=self._turns)
             if accepted:

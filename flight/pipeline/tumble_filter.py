@@ -14,7 +14,7 @@ d_theta' = -w x d_theta + d_w, J d_w' = (Jw)x d_w - w x (J d_w); the mean is pro
 `max_step_s`, plus a rate random walk `q_w` [(rad/s)^2/s] for unmodelled torque. Centre of mass:
 at rest in W with a random walk `q_p` [m^2/s]. An attitude measurement whose innovation is
 beyond the chi-square gate is refused (counted); after `max_refused` in a row `lost` is set (the
-caller re-initialises, on a pose that agrees with the newest refused one:
+caller re-initialises, `reacquire`, on a pose that agrees with the newest refused one:
 `disagreement_with_last_refused_deg`). A switch of the estimator between the 180 deg axis conventions is a
 relabelling of the state, not a measurement error (`update(..., turns=...)`).
 """
@@ -35,6 +35,11 @@ def _skew(v) -> np.ndarray:
     return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
 
 
+def _sigma(Sigma) -> float:
+    """[rad] the largest 1-sigma of an attitude covariance."""
+    return float(np.sqrt(np.max(np.linalg.eigvalsh(np.asarray(Sigma, float)))))
+
+
 class TumbleFilter:
     def __init__(self, J_T, q_w: float = 0.0, q_p: float = 0.0, gate: float = CHI2_3_999, max_refused: int = 5,
                  max_step_s: float = 0.5):  # fmt: skip
@@ -51,7 +56,7 @@ class TumbleFilter:
         self.n_updates = 0  # accepted attitude updates since the (re-)initialisation
         self.n_refused = 0  # refused in total
         self._refused_run = 0
-        self._last_refused: tuple[int, np.ndarray] | None = None  # (t_ns, q_WT) of the newest refused attitude
+        self._refused_poses: list[tuple[int, np.ndarray, float]] = []  # this run's (t_ns, q_WT, sigma [rad])
         self.n_resets = 0
         self.turned: int | None = None  # index of the relabelling `turns` applied by the last update
         self.last_nis = 0.0  # normalised innovation squared of the last update's attitude (before it)
@@ -71,7 +76,7 @@ class TumbleFilter:
         self.P_p = np.asarray(Sigma_p, float).copy()
         self.n_updates = 0
         self._refused_run = 0
-        self._last_refused = None
+        self._refused_poses = []
 
     def _A(self, w: np.ndarray) -> np.ndarray:
         A = np.zeros((6, 6))
@@ -139,6 +144,7 @@ class TumbleFilter:
             self.P = IKH @ P @ IKH.T + K @ R @ K.T
             self.n_updates += 1
             self._refused_run = 0
+            self._refused_poses = []
             if p_WT is not None and Sigma_p is not None:
                 Sp = P_p + np.asarray(Sigma_p, float)
                 Kp = np.linalg.solve(Sp, P_p).T
@@ -147,15 +153,15 @@ class TumbleFilter:
         else:
             self.n_refused += 1
             self._refused_run += 1
-            self._last_refused = (int(t_ns), np.asarray(q_WT, float).copy())
+            self._refused_poses.append((int(t_ns), np.asarray(q_WT, float).copy(), _sigma(R)))
         return accepted
 
     def disagreement_with_last_refused_deg(self, t_ns: int, q_WT) -> float:
         """[deg] between the attitude `q_WT` at `t_ns` and the newest refused one carried to that time with
         the state's rate (inf without one): a lost track is re-acquired only on poses that agree."""
-        if self._last_refused is None:
+        if not self._refused_poses:
             return float("inf")
-        t0, q0 = self._last_refused
+        t0, q0, _ = self._refused_poses[-1]
         qs, _ = propagate(q0, self.w, self.J, np.array([0.0, max(0, int(t_ns) - t0) * 1e-9]),
                           max_step_s=self.max_step_s)  # fmt: skip
         return float(np.degrees((Rotation.from_quat(qs[-1]).inv() * Rotation.from_quat(q_WT)).magnitude()))
@@ -163,7 +169,49 @@ class TumbleFilter:
     def defer_reinit(self) -> None:
         """Keep the state (the refused poses disagree with each other): the refusal run starts over."""
         self._refused_run = 0
-        self._last_refused = None
+        self._refused_poses = []
+
+    def reacquire(self, t_ns: int, q_WT, Sigma_q, p_WT, Sigma_p) -> bool:
+        """Re-initialise a lost track on the pose (t_ns, q_WT). The attitude is the pose's. The rate is the
+        state's, predicted to t_ns (a body rate turns in T: a near-flat spin's transverse rate turns ~4
+        deg/s), fused with the rate that carries the run's oldest refused pose onto this one; that fitted
+        rate alone when the two disagree beyond the gate (the track lost its rate too). True when the
+        fitted rate replaced the prediction. Why not the fit alone: over a run of 5-6 s, poses 3-8 deg
+        off give a rate good to ~1 deg/s, and a tracked one is good to ~0.05 deg/s."""
+        _, w, P = self.predict(t_ns)
+        S_w = P[3:, 3:]
+        fit = self._rate_through_run(t_ns, q_WT, Sigma_q, w)
+        refit = False
+        if fit is not None:
+            w_fit, S_fit = fit
+            d = w_fit - w
+            if float(d @ np.linalg.solve(S_w + S_fit, d)) <= self.gate:
+                K = np.linalg.solve(S_w + S_fit, S_w).T  # S_w (S_w + S_fit)^-1
+                w, S_w = w + K @ d, (np.eye(3) - K) @ S_w
+            else:
+                w, S_w, refit = w_fit, S_fit, True
+        self.n_resets += 1
+        self.reset(t_ns, q_WT, w, Sigma_q, 0.5 * (S_w + S_w.T), p_WT, Sigma_p)
+        return refit
+
+    def _rate_through_run(self, t_ns: int, q_WT, Sigma_q, w_guess) -> tuple[np.ndarray, np.ndarray] | None:
+        """(w at t_ns, its covariance): the torque-free motion from the run's oldest refused pose that
+        reaches q_WT at t_ns (shooting, 3 Newton-like steps); sigma: both poses' sigmas over the baseline."""
+        if not self._refused_poses:
+            return None
+        t0, q0, s0 = self._refused_poses[0]
+        dt = (int(t_ns) - t0) * 1e-9
+        if dt <= 0:
+            return None
+        R1 = Rotation.from_quat(q_WT)
+        # The guess carried back to t0: Euler's equations are unchanged under t -> -t with w -> -w.
+        w0 = -propagate(q0, -np.asarray(w_guess, float), self.J, np.array([0.0, dt]), max_step_s=self.max_step_s)[1][-1]
+        for _ in range(3):
+            qs, _ = propagate(q0, w0, self.J, np.array([0.0, dt]), max_step_s=self.max_step_s)
+            w0 = w0 + (Rotation.from_quat(qs[-1]).inv() * R1).as_rotvec() / dt
+        _, ws = propagate(q0, w0, self.J, np.array([0.0, dt]), max_step_s=self.max_step_s)
+        s = np.hypot(s0, _sigma(Sigma_q)) / dt
+        return ws[-1], np.eye(3) * s * s
 
     def state(self):
         """(t_ns, q_WT, w_T, Sigma_q, Sigma_w, p_WT, Sigma_p) at the newest update."""

@@ -257,6 +257,8 @@ def test_lost_track_is_kept_when_the_refused_poses_disagree_and_reacquired_when_
     moved = [Rotation.from_quat(q) * (jump if k >= 20 else Rotation.identity()) for k, q in enumerate(qs)]
     outs, events = _feed(task, t, [r.as_quat() for r in moved], w0)
     assert task.filter.n_resets >= 1 and not any("tumble filter kept" in e for e in events)
+    # turned in the body, the poses' rate is the turned one: the prediction's rate is refused for theirs
+    assert any("rate re-fitted from the refused poses" in e for e in events)
     last = Rotation.from_quat(outs[-1].q_WT)
     assert np.degrees((moved[-1].inv() * last).magnitude()) < 1.0
 
@@ -301,3 +303,30 @@ def test_labelling_test_about_T_x_takes_the_labelling_whose_dynamics_fit():
         assert any(("turned 180 deg about T x" in e) == turned for e in events)
         assert any("about T x kept" in e for e in events) != turned
         np.testing.assert_allclose(task.turn_since(0), RX_T if turned else np.eye(3), atol=1e-12)
+
+
+def test_a_reinitialised_track_keeps_the_rate_predicted_to_the_new_pose():
+    """Campaign case 18 (a near-flat spin about the minor axis): its transverse body rate turns ~4 deg/s in
+    T, so the rate of the last accepted update is ~0.1 deg/s off 6 s later, when the lost track is
+    re-initialised. The re-initialised filter takes the rate predicted to the new pose's time."""
+    w0 = np.radians([5.1, -0.25, 0.30])  # [rad/s]
+    t = np.arange(0.0, 40.0, 1.0)
+    task = _filter_task()
+    qs, ws = propagate(np.array([0.0, 0.0, 0.0, 1.0]), w0, task.J_T, t)
+    jump_W = Rotation.from_rotvec(np.radians([0.0, 0.0, 20.0]))  # the track lost: the poses turned in W
+    moved = [(jump_W if k >= 20 else Rotation.identity()) * Rotation.from_quat(q) for k, q in enumerate(qs)]
+    outs, events = [], []
+    S = np.eye(3) * np.radians(0.5) ** 2
+    for k in range(len(t)):
+        task._new_fit_sample = True
+        q_m = moved[k].as_quat()
+        out, ev = task._filtered(_est(int(t[k] * 1e9), q_m, w0), q_m, np.array([0.0, -0.75, 0.0]), w0,
+                                 np.eye(3) * 1e-6, S, measured=True)  # fmt: skip
+        outs.append(out)
+        events.append(ev)
+    k_re = next(k for k, ev in enumerate(events) if any("re-initialised" in e for e in ev))
+    rate_err = np.degrees(np.linalg.norm(outs[k_re].w_T - ws[k_re]))
+    stale_err = np.degrees(np.linalg.norm(ws[k_re - 6] - ws[k_re]))  # the last accepted update's rate
+    assert task.filter.n_resets == 1 and k_re > 20 and any("rate kept" in e for e in events[k_re])
+    assert stale_err > 0.05 and rate_err < 0.2 * stale_err, (rate_err, stale_err)
+    assert np.degrees((moved[-1].inv() * Rotation.from_quat(outs[-1].q_WT)).magnitude()) < 1.0

@@ -87,3 +87,39 @@ def test_a_flipped_attitude_is_refused_and_repeated_refusals_mean_lost():
         assert not f.update(int(t[k] * 1e9), (Rotation.from_quat(qs[k]) * flip).as_quat(), np.eye(3) * 1e-4)
     assert f.lost and f.n_refused == 3
     assert f.update(int(t[4] * 1e9), qs[4], np.eye(3) * 1e-4) and not f.lost
+
+
+def test_reacquire_fuses_the_predicted_rate_with_the_refused_runs_or_takes_the_runs_own():
+    """A lost track re-initialised: poses turned in W (the body's rate unchanged) keep the prediction's
+    rate, fused with the run's and so no worse than it; turned poses of a faster tumble (the rate lost too,
+    1 deg/s more about T y) give the rate that carries the run's oldest refused pose onto the newest."""
+    t = np.arange(0.0, 30.0, 1.0)
+    qs, ws = propagate(Q0, W0, J, t)
+    S = np.eye(3) * np.radians(0.5) ** 2
+
+    def tracked():
+        f = TumbleFilter(J)
+        f.reset(0, qs[0], W0, S, np.eye(3) * 1e-6, np.zeros(3), np.eye(3))
+        for k in range(1, 20):
+            assert f.update(int(t[k] * 1e9), qs[k], S)
+        return f
+
+    f = tracked()
+    turned = Rotation.from_rotvec(np.radians([0.0, 0.0, 15.0]))
+    for k in range(20, 25):
+        assert not f.update(int(t[k] * 1e9), (turned * Rotation.from_quat(qs[k])).as_quat(), S)
+    assert f.lost
+    _, w_pred, P_pred = f.predict(int(t[25] * 1e9))
+    assert not f.reacquire(int(t[25] * 1e9), (turned * Rotation.from_quat(qs[25])).as_quat(), S, np.zeros(3), S)
+    assert f.n_resets == 1 and not f.lost and f.n_updates == 0
+    assert np.linalg.norm(f.w - ws[25]) <= np.linalg.norm(w_pred - ws[25]) + np.radians(0.002)
+    assert np.all(np.linalg.eigvalsh(P_pred[3:, 3:] - f.P[3:, 3:]) > -1e-15)  # fused: no less certain
+
+    f = tracked()
+    w_fast = ws[20] + np.radians([0.0, 1.0, 0.0])
+    q_fast, w_fast_t = propagate((turned * Rotation.from_quat(qs[20])).as_quat(), w_fast, J, t[20:26] - t[20])
+    for k in range(5):
+        assert not f.update(int(t[20 + k] * 1e9), q_fast[k], S)
+    assert f.reacquire(int(t[25] * 1e9), q_fast[5], S, np.zeros(3), S)
+    assert np.degrees(np.linalg.norm(f.w - w_fast_t[5])) < 0.02
+    assert np.degrees(np.linalg.norm(f.w - ws[25])) > 0.8
