@@ -328,7 +328,8 @@ class EstimationTask:
                 refit = f.reacquire(t, q_WT, Sq, p_WT, Sp)
                 self.innovations, self._track_restarted = [], True
                 rate = "rate re-fitted from the refused poses" if refit else "rate kept"
-                events.append(f"tumble filter re-initialised on the newest pose ({f.max_refused} refused in a row; {rate})")
+                events.append(f"tumble filter re-initialised on the newest pose ({f.max_refused} refused in a row; "
+                              f"{rate})")  # fmt: skip
                 _, q_f, w_f, Sq_f, Sw_f, p_f, Sp_f = f.state()
                 self._x_turn_restart((t, q_f, w_f, Sq_f, Sw_f, p_f, Sp_f))
         elif measured and self._new_fit_sample:
