@@ -93,6 +93,7 @@ class EstimationTask:
         self.flip = 0  # index into AXIS_FLIPS applied to SLAM's T frame
         self.flip_scores: np.ndarray | None = None
         self._fit_pts_G: list[np.ndarray] = []
+        self._fit_pts_W: list[tuple[int, np.ndarray]] = []  # the same points in W at their cloud's time
         self._last_cloud: tuple[int, np.ndarray] | None = None
         self.events: list[str] = []
         self._rng = np.random.default_rng(0)
@@ -148,7 +149,7 @@ class EstimationTask:
         else:
             tgt = out.target
             if out.target is not None and out.target.frame == "G":
-                self._fit_pts_G = []
+                self._fit_pts_G, self._fit_pts_W = [], []
         if tgt is not None and tgt is not self.target:
             self._innovation(self.target, tgt)
             self.target = tgt
@@ -186,8 +187,10 @@ class EstimationTask:
         R_WT = Rotation.from_quat(est.q_WT).as_matrix()  # SLAM's (unflipped) T
         p_T = (p_W - p_WT) @ R_WT
         self._fit_pts_G.append(p_T @ self._R_GT(est).T)
+        self._fit_pts_W.append((lc[0], p_W))
         self._new_fit_sample = True
         del self._fit_pts_G[:-N_FIT_CLOUDS]
+        del self._fit_pts_W[:-N_FIT_CLOUDS]
         self._fit_R_GT = self._R_GT(est)
 
     def _choose_flip(self) -> list[str]:
@@ -230,8 +233,10 @@ class EstimationTask:
         correlated points). Refused (estimate unchanged, an event) if the fit is poor."""
         if not self._fit_pts_G:
             return est, []
-        F = self.R_TP @ AXIS_FLIPS[self.flip] @ self.R_TP.T
-        p = (np.vstack(self._fit_pts_G) @ self._fit_R_GT) @ F  # points in the chosen T
+        p = self._carried_points(est)
+        if p is None:
+            F = self.R_TP @ AXIS_FLIPS[self.flip] @ self.R_TP.T
+            p = (np.vstack(self._fit_pts_G) @ self._fit_R_GT) @ F  # points in the chosen T, by SLAM's poses
         # From the tumble filter's prediction first, then the last accepted correction, then from
         # scratch. SLAM's T drifts from the body: as the principal axes are re-fitted (for a
         # near-symmetric tumble by 20-40 deg, measured), and in a near-flat spin its Target chain
@@ -274,6 +279,24 @@ class EstimationTask:
                 w_T, Sigma_w = rf
         out = replace(est, q_WT=q_WT, p_WT=p_WT, w_T=w_T, Sigma_q=4.0 * cov_th, Sigma_w=Sigma_w)
         return out, events
+
+    def _carried_points(self, est: TargetEstimate) -> np.ndarray | None:
+        """The kept clouds' points in the chosen T at `est`'s time, each carried from its cloud's time by the
+        tumble filter's torque-free motion (about the filter's centre of mass) and placed by SLAM's pose
+        of `est`; None without a tracking filter. Why: SLAM's Target chain turns 3-5 deg wrong over the 4 s
+        the clouds span (campaign case 18, median, against truth), which smears the clouds placed by it
+        and biases the fit; the filter's motion is good to ~0.05 deg/s."""
+        f = self.filter
+        if f is None or not f.initialised or f.lost or self._flip_changed or not self._fit_pts_W:
+            return None
+        t_new = int(est.t_ns)
+        R_new = Rotation.from_quat(f.attitude_at(t_new)).as_matrix()
+        rows = []
+        for t_k, p_W in self._fit_pts_W:
+            R_k = R_new if t_k == t_new else Rotation.from_quat(f.attitude_at(t_k)).as_matrix()
+            rows.append((p_W - f.p) @ R_k @ R_new.T + f.p)  # b = R_k^T (p - p_f), carried: R_new b + p_f
+        R_est = Rotation.from_quat(est.q_WT).as_matrix()
+        return (np.vstack(rows) - np.asarray(est.p_WT, float)) @ R_est
 
     def _predicted_correction(self, est: TargetEstimate) -> tuple[np.ndarray, np.ndarray] | None:
         """(R_c, t_c) that moves SLAM's pose `est` (in the chosen T) onto the tumble filter's prediction

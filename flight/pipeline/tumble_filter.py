@@ -101,6 +101,16 @@ class TumbleFilter:
             P[3:, 3:] += np.eye(3) * self.q_w * h
         return qs[-1], ws[-1], 0.5 * (P + P.T)
 
+    def attitude_at(self, t_ns: int) -> np.ndarray:
+        """q_WT of the state's torque-free motion at t_ns, before or after the state's time (backwards:
+        Euler's equations and the attitude kinematics are unchanged under t -> -t with w -> -w)."""
+        dt = (int(t_ns) - self.t_ns) * 1e-9
+        if dt == 0:
+            return self.q.copy()
+        qs, _ = propagate(self.q, self.w if dt > 0 else -self.w, self.J, np.array([0.0, abs(dt)]),
+                          max_step_s=self.max_step_s)  # fmt: skip
+        return qs[-1]
+
     def update(self, t_ns: int, q_WT, Sigma_q, p_WT=None, Sigma_p=None, turns=()) -> bool:
         """One refined keyframe pose; False if the attitude was refused by the gate.
 

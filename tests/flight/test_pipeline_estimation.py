@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -330,3 +332,28 @@ def test_a_reinitialised_track_keeps_the_rate_predicted_to_the_new_pose():
     assert task.filter.n_resets == 1 and k_re > 20 and any("rate kept" in e for e in events[k_re])
     assert stale_err > 0.05 and rate_err < 0.2 * stale_err, (rate_err, stale_err)
     assert np.degrees((moved[-1].inv() * Rotation.from_quat(outs[-1].q_WT)).magnitude()) < 1.0
+
+
+def test_kept_clouds_are_carried_to_the_newest_keyframe_by_the_filters_motion():
+    """Five clouds of a near-flat spin (campaign case 18), 1 s apart, seen in W: carried by the tracking
+    filter's torque-free motion they land on the Target's body points in the newest keyframe's frame, to
+    a tenth of a millimetre, whatever SLAM's Target chain did between them; SLAM's pose of the newest
+    keyframe (3 deg and 2 cm off here) only places the whole set, which the fit then corrects."""
+    w0 = np.radians([5.1, -0.25, 0.30])
+    t = np.arange(0.0, 25.0, 1.0)
+    task = _filter_task()
+    qs, ws = propagate(np.array([0.0, 0.0, 0.0, 1.0]), w0, task.J_T, t)
+    p_WT = np.array([0.0, -0.75, 0.0])
+    S = np.eye(3) * np.radians(0.5) ** 2
+    # the filter's state is its last update's, the keyframe before the newest: clouds on both sides of it
+    task.filter.reset(int(t[23] * 1e9), qs[23], ws[23], S, np.eye(3) * 1e-8, p_WT, np.eye(3) * 1e-6)
+    b = _surface_points(task, n=40, seed=3)  # body points, in T
+    task._fit_pts_W = [(int(t[k] * 1e9), p_WT + b @ Rotation.from_quat(qs[k]).as_matrix().T) for k in range(20, 25)]
+    R_slam = Rotation.from_quat(qs[24]) * Rotation.from_rotvec(np.radians([3.0, 0.0, 0.0]))
+    est = replace(_est(int(t[24] * 1e9), R_slam.as_quat(), ws[24]), p_WT=p_WT + np.array([0.02, 0.0, 0.0]))
+    p = task._carried_points(est)
+    R24 = Rotation.from_quat(qs[24]).as_matrix()
+    expected = (p_WT + np.vstack([b] * 5) @ R24.T - est.p_WT) @ R_slam.as_matrix()
+    assert np.max(np.linalg.norm(p - expected, axis=1)) < 1e-4
+    task.filter._refused_run = task.filter.max_refused  # a lost track carries nothing
+    assert task._carried_points(est) is None

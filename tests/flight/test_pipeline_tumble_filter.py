@@ -123,3 +123,22 @@ def test_reacquire_fuses_the_predicted_rate_with_the_refused_runs_or_takes_the_r
     assert f.reacquire(int(t[25] * 1e9), q_fast[5], S, np.zeros(3), S)
     assert np.degrees(np.linalg.norm(f.w - w_fast_t[5])) < 0.02
     assert np.degrees(np.linalg.norm(f.w - ws[25])) > 0.8
+
+
+def test_attitude_at_runs_the_torque_free_motion_both_ways():
+    """About a principal axis the motion is a constant spin, q(t) = q0 exp(w t), before the state's time too."""
+    _, R_TP = np.linalg.eigh(J)
+    w = R_TP[:, 0] * np.radians(5.0)  # [rad/s] about the minor axis
+    f = TumbleFilter(J)
+    f.reset(int(10e9), Q0, w, np.eye(3) * 1e-4, np.eye(3) * 1e-6, np.zeros(3), np.eye(3))
+    for dt in (-6.0, -0.5, 0.0, 3.0):
+        expected = Rotation.from_quat(Q0) * Rotation.from_rotvec(w * dt)
+        got = Rotation.from_quat(f.attitude_at(int((10.0 + dt) * 1e9)))
+        assert np.degrees((expected.inv() * got).magnitude()) < 1e-6
+    # a general tumble: back 6 s, then forward from there with the rate of then, arrives where it began
+    f.reset(int(10e9), Q0, W0, np.eye(3) * 1e-4, np.eye(3) * 1e-6, np.zeros(3), np.eye(3))
+    q_back = f.attitude_at(int(4e9))
+    w_back = -propagate(Q0, -W0, J, np.array([0.0, 6.0]))[1][-1]
+    f2 = TumbleFilter(J)
+    f2.reset(int(4e9), q_back, w_back, np.eye(3) * 1e-4, np.eye(3) * 1e-6, np.zeros(3), np.eye(3))
+    assert np.degrees((Rotation.from_quat(Q0).inv() * Rotation.from_quat(f2.attitude_at(int(10e9)))).magnitude()) < 1e-4
