@@ -285,9 +285,14 @@ class EstimationTask:
         tumble filter's torque-free motion (about the filter's centre of mass) and placed by SLAM's pose
         of `est`; None without a tracking filter. Why: SLAM's Target chain turns 3-5 deg wrong over the 4 s
         the clouds span (campaign case 18, median, against truth), which smears the clouds placed by it
-        and biases the fit; the filter's motion is good to ~0.05 deg/s."""
+        and biases the fit; the filter's motion is good to ~0.05 deg/s. Not before the labelling test about
+        T x has decided: points carried by the motion of the labelling in use would fit that labelling's
+        dynamics better and bias the test (replayed on campaign case 8, the test that had turned the
+        labelling at 140 s no longer decided in 120 keyframes)."""
         f = self.filter
         if f is None or not f.initialised or f.lost or self._flip_changed or not self._fit_pts_W:
+            return None
+        if not self.x_turn_decided:
             return None
         t_new = int(est.t_ns)
         R_new = Rotation.from_quat(f.attitude_at(t_new)).as_matrix()
