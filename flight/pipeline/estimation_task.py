@@ -17,7 +17,7 @@ from scipy.spatial.transform import Rotation
 from flight.estimation.config import SlamConfig
 from flight.estimation.slam import LOST, VALID, ChaserNav, Slam, TargetEstimate
 from flight.models.tumble import propagate
-from flight.pipeline.tumble_filter import TumbleFilter
+from flight.pipeline.tumble_filter import TumbleFilter, rate_between
 from flight.planning.geometry import TargetGeometry, load_geometry, sphere_sdf
 
 N_INNOVATIONS = 30  # consecutive-update innovations kept for the update-error statistics
@@ -445,15 +445,8 @@ class EstimationTask:
         dt = (t1 - t0) * 1e-9
         if dt <= 0:
             return None
-        R1 = Rotation.from_quat(q1)
-        w = np.asarray(w_guess, float).copy()
-        for _ in range(3):
-            qs, ws = propagate(q0, w, self.J_T, np.array([0.0, dt]))
-            err = (Rotation.from_quat(qs[-1]).inv() * R1).as_rotvec()  # in T at t1
-            w = w + err / dt  # body rates near constant over the baseline (small correction)
-        qs, ws = propagate(q0, w, self.J_T, np.array([0.0, dt]))
         s = np.hypot(s0, s1) / dt
-        return ws[-1], np.eye(3) * s * s
+        return rate_between(q0, q1, dt, self.J_T, w_guess), np.eye(3) * s * s
 
     def _flipped(self, est: TargetEstimate) -> TargetEstimate:
         if self.flip == 0:

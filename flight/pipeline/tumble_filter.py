@@ -40,6 +40,17 @@ def _sigma(Sigma) -> float:
     return float(np.sqrt(np.max(np.linalg.eigvalsh(np.asarray(Sigma, float)))))
 
 
+def rate_between(q0, q1, dt_s: float, J, w0_guess, max_step_s: float = 0.05) -> np.ndarray:
+    """w_T at the end of the torque-free motion from q0 (with a rate near `w0_guess`) that reaches q1 dt_s
+    later: shooting, 3 Newton-like steps (body rates near constant over the baseline, small corrections)."""
+    R1 = Rotation.from_quat(q1)
+    w0 = np.asarray(w0_guess, float).copy()
+    for _ in range(3):
+        qs, _ = propagate(q0, w0, J, np.array([0.0, dt_s]), max_step_s=max_step_s)
+        w0 = w0 + (Rotation.from_quat(qs[-1]).inv() * R1).as_rotvec() / dt_s  # in T at t1
+    return propagate(q0, w0, J, np.array([0.0, dt_s]), max_step_s=max_step_s)[1][-1]
+
+
 class TumbleFilter:
     def __init__(self, J_T, q_w: float = 0.0, q_p: float = 0.0, gate: float = CHI2_3_999, max_refused: int = 5,
                  max_step_s: float = 0.5):  # fmt: skip
@@ -213,15 +224,11 @@ class TumbleFilter:
         dt = (int(t_ns) - t0) * 1e-9
         if dt <= 0:
             return None
-        R1 = Rotation.from_quat(q_WT)
         # The guess carried back to t0: Euler's equations are unchanged under t -> -t with w -> -w.
         w0 = -propagate(q0, -np.asarray(w_guess, float), self.J, np.array([0.0, dt]), max_step_s=self.max_step_s)[1][-1]
-        for _ in range(3):
-            qs, _ = propagate(q0, w0, self.J, np.array([0.0, dt]), max_step_s=self.max_step_s)
-            w0 = w0 + (Rotation.from_quat(qs[-1]).inv() * R1).as_rotvec() / dt
-        _, ws = propagate(q0, w0, self.J, np.array([0.0, dt]), max_step_s=self.max_step_s)
+        w1 = rate_between(q0, q_WT, dt, self.J, w0, max_step_s=self.max_step_s)
         s = np.hypot(s0, _sigma(Sigma_q)) / dt
-        return ws[-1], np.eye(3) * s * s
+        return w1, np.eye(3) * s * s
 
     def state(self):
         """(t_ns, q_WT, w_T, Sigma_q, Sigma_w, p_WT, Sigma_p) at the newest update."""
