@@ -194,7 +194,7 @@ class TumbleFilter:
 
     def reacquire(self, t_ns: int, q_WT, Sigma_q, p_WT, Sigma_p) -> bool:
         """Re-initialise a lost track on the pose (t_ns, q_WT). The attitude is the pose's. The rate is the
-        state's, predicted to t_ns (a body rate turns in T: a near-flat spin's transverse rate turns ~4
+        state's, predicted to t_ns (a body rate turns in T: a near-flat spin's transverse rate turns ~3.6
         deg/s), fused with the rate that carries the run's oldest refused pose onto this one; that fitted
         rate alone when the two disagree beyond the gate (the track lost its rate too). True when the
         fitted rate replaced the prediction. Why not the fit alone: over a run of 5-6 s, poses 3-8 deg

@@ -308,8 +308,8 @@ def test_labelling_test_about_T_x_takes_the_labelling_whose_dynamics_fit():
 
 
 def test_a_reinitialised_track_keeps_the_rate_predicted_to_the_new_pose():
-    """Campaign case 18 (a near-flat spin about the minor axis): its transverse body rate turns ~4 deg/s in
-    T, so the rate of the last accepted update is ~0.1 deg/s off 6 s later, when the lost track is
+    """Campaign case 18 (a near-flat spin about the minor axis): its transverse body rate turns ~3.6 deg/s in
+    T, so the rate of the last accepted update is 0.14 deg/s off 6 s later, when the lost track is
     re-initialised. The re-initialised filter takes the rate predicted to the new pose's time."""
     w0 = np.radians([5.1, -0.25, 0.30])  # [rad/s]
     t = np.arange(0.0, 40.0, 1.0)
