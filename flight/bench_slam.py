@@ -25,6 +25,8 @@ the causal estimate at each newest keyframe).
 the W position is that plus the P_WT error, fixed by the initial placement prior).
 Keyframe time is host wall time of `Slam.step` calls that made a keyframe (registration + graph
 update + read-out, and the polhode analysis when it runs);
+`map_update_ms_median`: the first `Slam.step` after each keyframe, which inserts that keyframe's cloud
+into the Target map and rebuilds the map's k-d tree (deferred there: the keyframe's output does not need it);
 `keyframe_cpu_ms_median` is the process CPU time of the same calls (host load inflates wall time);
 in a live run it includes the bus's own threads (Zenoh) while the call runs.
 `keyframe_thread_cpu_ms_median`: the CPU time of the calling thread only, the estimator's own (it runs
@@ -89,6 +91,7 @@ class Run:
     kf_ms: list = field(default_factory=list)
     kf_cpu_ms: list = field(default_factory=list)
     kf_thread_ms: list = field(default_factory=list)
+    map_ms: list = field(default_factory=list)  # the first step after each keyframe (the deferred map update)
     first_tof_ns: int | None = None
     events: list = field(default_factory=list)
     counters: dict = field(default_factory=dict)
@@ -126,6 +129,7 @@ class _Feeder:
         self.run = run
         self.slam = Slam(cfg, T_WC0=_T_WC0(), t0_ns=0)
         self.rec = record  # when a list: every decoded input is appended (see `replay_record`)
+        self._after_kf = False
 
     def imu(self, m: msgs.ImuSample) -> None:
         if m.valid:
@@ -166,6 +170,9 @@ class _Feeder:
             self.run.kf_thread_ms.append((time.thread_time() - h0) * 1e3)
             self.run.outputs.append(out)
             self.run.events += [(out.chaser.t_ns, e) for e in out.events]
+        elif self._after_kf:
+            self.run.map_ms.append((time.perf_counter() - t0) * 1e3)
+        self._after_kf = out is not None
 
     def finish(self) -> None:
         s = self.slam
@@ -483,6 +490,8 @@ def main(argv: list[str]) -> int:
     result["keyframe_cpu_ms_median"] = float(np.median(cpu)) if cpu.size else None
     thr = np.concatenate([np.asarray(r.kf_thread_ms, float) for r in runs]) if runs else np.zeros(0)
     result["keyframe_thread_cpu_ms_median"] = float(np.median(thr)) if thr.size else None
+    mp = np.concatenate([np.asarray(r.map_ms, float) for r in runs]) if runs else np.zeros(0)
+    result["map_update_ms_median"] = float(np.median(mp)) if mp.size else None
     result["targets"] = dict(TABLE1_HALF, keyframe_ms_median=50.0)
     result["scenarios"] = scores
     result["quick"] = bool(args.quick)

@@ -705,6 +705,10 @@ class TargetMap:
             self._target = (pts, self.n[keep] / ln[keep, None], tree)
         return self._target
 
+    def prepare_target(self) -> None:
+        """Build the ICP target (points, normals, k-d tree) now rather than at the next registration."""
+        self._icp_target()
+
     @property
     def points(self) -> np.ndarray:
         """(M, 3) [m] the cells with consistent normals (the ICP target), in G."""

@@ -154,6 +154,7 @@ class Slam:
                 self._geom_error = (
                     f"known Target geometry not loaded ({type(exc).__name__}: {exc}); signs by convention"
                 )
+        self._map_pending: tuple[int, np.ndarray] | None = None  # (front-end keyframe, T_GH) for the map
         self._last_polhode_k = -(10**9)
         self._last_early_k = -(10**9)
         self._pending = None  # (keyframe to apply at, future) of a polhode analysis in the worker
@@ -210,6 +211,7 @@ class Slam:
     def step(self, t_ns: int) -> SlamOutput | None:
         """Make a keyframe if one is due at `t_ns`; returns its output (None when none is due)."""
         if t_ns < self.next_kf_ns:
+            self._flush_map()  # between keyframes: the map maintenance the last keyframe left
             return None
         if self.graph.k < 0 and self._init is None and not self._rest_done:
             rest_ns = s_to_ns(self.cfg.imu.rest_init_s)
@@ -326,6 +328,7 @@ class Slam:
         self._cursor_ns = t_to
 
     def _keyframe(self, t_ns: int) -> SlamOutput:
+        self._flush_map()  # no step between the keyframes: the map must hold the last one first
         cloud = None
         if (
             self._cloud is not None
@@ -370,7 +373,7 @@ class Slam:
             est = self.graph.add_keyframe(t_kf, pim=self._pim, **kwargs)
         if kwargs:
             self._kf_of_tof[tof.index] = est.k
-            self._insert_map(tof.index, est.k)
+            self._defer_map_insert(tof.index, est.k)
             self.counters["tof_accepted"] += 1
             self._last_tof_ns = t_kf
             if self._first_tof_ns is None:
@@ -502,12 +505,29 @@ class Slam:
         except RuntimeError:
             return None
 
-    def _insert_map(self, index: int, k: int) -> None:
-        if self.cfg.registration.scan_to_map:
-            try:
-                self.front.insert_map(index, self._T_GH(k))
-            except RuntimeError:
-                pass
+    def _defer_map_insert(self, index: int, k: int) -> None:
+        """Queue keyframe `index` for the Target map at the graph's pose of it now. The insertion and
+        the rebuild of the map's ICP target (k-d tree) run at the next `step` between keyframes: the
+        next keyframe needs them, this one's output does not (~6 ms off each keyframe)."""
+        if not self.cfg.registration.scan_to_map:
+            return
+        try:
+            self._map_pending = (index, self._T_GH(k))
+        except RuntimeError:
+            self._map_pending = None
+
+    def _flush_map(self) -> None:
+        """Insert the queued keyframe into the Target map and prepare the map's ICP target."""
+        pending, self._map_pending = self._map_pending, None
+        if pending is None:
+            return
+        try:
+            self.front.insert_map(*pending)
+            if self.front.map is not None:
+                self.front.map.prepare_target()
+        except Exception as exc:  # noqa: BLE001 - the estimator never raises into the executive
+            self.counters["errors"] += 1
+            self._events.append(f"map update error: {type(exc).__name__}: {exc}".splitlines()[0])
 
     def _loop_priors(self) -> dict:
         """Older keyframes whose view the current estimate says is within a few tens of degrees of
@@ -545,6 +565,7 @@ class Slam:
         self._last_polhode_k = -(10**9)
         self._last_early_k = -(10**9)
         self._pending = None  # a running analysis of the old G frame is dropped
+        self._map_pending = None  # a keyframe of the old front end
         self._init = None
         last = self.last_output
         if last is not None:
@@ -651,6 +672,7 @@ class Slam:
     def _polhode_inputs(self) -> dict:
         from flight.estimation.graph import K_TGT
 
+        self._flush_map()  # the map with this keyframe's cloud
         pc = self.cfg.polhode
         t_s, w_G, sigma = self.graph.target_rate_history(pc.rate_baseline)
         job = dict(t_s=t_s, w_G=w_G, sigma=sigma, R_WG=None, pts=None, t0=None)

@@ -9,7 +9,9 @@ from flight.estimation.slam import LOST, VALID, Slam
 from tests.flight.slam_fixtures import IMU_RATE_HZ, Scenario, TargetCamera
 
 
-def _run(sc: Scenario, cfg: SlamConfig, clouds=True, drop_clouds_after_s=None, bad=False, cloud_every=62):
+def _run(
+    sc: Scenario, cfg: SlamConfig, clouds=True, drop_clouds_after_s=None, bad=False, cloud_every=62, every_tick=True
+):
     a_C, w_C = sc.imu(seed=1)
     cam = TargetCamera(range_sigma_m=0.01, seed=2)
     slam = Slam(cfg, T_WC0=sc.T_WC(0), t0_ns=0)
@@ -27,7 +29,7 @@ def _run(sc: Scenario, cfg: SlamConfig, clouds=True, drop_clouds_after_s=None, b
             slam.add_cloud(t_ns, cam.cloud(R_TH, p_TH))
         if bad and i == 310:
             slam.add_cloud(t_ns, np.full((171, 224, 3), np.nan, np.float32))
-        out = slam.step(t_ns)
+        out = slam.step(t_ns) if every_tick or t_ns >= slam.next_kf_ns else None
         if out is not None:
             if R_TG is None:  # G axes = H axes at the first keyframe's cloud
                 R_TG = sc.T_TH(int(round(out.chaser.t_ns * 1e-9 * IMU_RATE_HZ)))[0]
@@ -158,6 +160,37 @@ def _digest(outs) -> bytes:
             b += o.target.q_WT.tobytes() + o.target.w_T.tobytes() + o.target.frame.encode()
         b += repr(o.events).encode()
     return b
+
+
+def test_map_update_waits_for_the_step_after_the_keyframe_and_changes_nothing():
+    """The keyframe's cloud goes into the Target map at the next step between keyframes (off the
+    keyframe's path), or first thing in the next keyframe when no step came between: the same
+    estimates either way."""
+    sc = Scenario(duration_s=12.0)
+    cfg = SlamConfig(imu=ImuConfig(rest_init_s=2.0))
+    a_C, w_C = sc.imu(seed=1)
+    cam = TargetCamera(range_sigma_m=0.01, seed=2)
+    slam = Slam(cfg, T_WC0=sc.T_WC(0), t0_ns=0)
+    seen = []  # (map cells right after a keyframe, after the next step)
+    after_kf = None
+    for i in range(len(sc.t_s)):
+        t_ns = int(round(sc.t_s[i] * 1e9))
+        slam.add_imu(t_ns, a_C[i], w_C[i])
+        if i % 62 == 0:
+            slam.add_cloud(t_ns, cam.cloud(*sc.T_TH(i)))
+        out = slam.step(t_ns)
+        if after_kf is not None:
+            seen.append((after_kf, len(slam.front.map.keys)))
+            after_kf = None
+        if out is not None and slam.counters["tof_accepted"] >= 2:
+            after_kf = len(slam.front.map.keys)
+    assert len(seen) >= 5
+    assert all(n1 > n0 for n0, n1 in seen), seen  # each step after a keyframe added its cloud
+    assert slam.counters["errors"] == 0
+    _, every, _ = _run(sc, cfg)
+    _, due_only, _ = _run(sc, cfg, every_tick=False)
+    assert len(every) == len(due_only) >= 9
+    assert _digest(every) == _digest(due_only)
 
 
 def test_threaded_polhode_replays_bit_for_bit():
