@@ -272,6 +272,7 @@ def run_live(
                     break
             if int(batch[-1].t_ns) >= end_ns:
                 break
+        _drain_last_truth(run, feeder, inbox, lock)
     finally:
         try:
             plant.wait(timeout=20)
@@ -283,6 +284,22 @@ def run_live(
         bus.close()
     feeder.finish()
     return run
+
+
+def _drain_last_truth(run: Run, feeder: _Feeder, inbox: list, lock, timeout_s: float = 2.0) -> None:
+    """The truth of the last ticks may still be on the bus when the run ends (no tick names it, so it
+    is not waited for): wait for it, so that the last keyframes are scored too (without this, two
+    live runs of identical estimates scored a keyframe more or less)."""
+    last = max((o.chaser.t_ns for o in run.outputs), default=None)
+    deadline = time.monotonic() + timeout_s
+    while last is not None and last not in run.truth and time.monotonic() < deadline:
+        with lock:
+            late = [m for kind, m in inbox if kind == 2 and m.header.t_sample_ns <= last]
+            inbox[:] = [x for x in inbox if not (x[0] == 2 and x[1].header.t_sample_ns <= last)]
+        for m in late:
+            feeder.truth(m)
+        if last not in run.truth:
+            time.sleep(0.01)
 
 
 def replay_record(name: str, record: list, quick: bool) -> Run:
