@@ -701,7 +701,9 @@ class TargetMap:
             ln = np.linalg.norm(self.n, axis=1)
             keep = ln > 0.5
             pts = self.p[keep]
-            tree = cKDTree(pts, balanced_tree=False, compact_nodes=False) if len(pts) else None
+            # built between keyframes (Slam defers the map update): compact nodes cost ~0.8 ms more to
+            # build and save ~6 % per query (measured on the map of a recorded case study)
+            tree = cKDTree(pts, balanced_tree=False, compact_nodes=True) if len(pts) else None
             self._target = (pts, self.n[keep] / ln[keep, None], tree)
         return self._target
 
