@@ -63,7 +63,8 @@ class BusConfig:
     multicast_scouting: bool = False                       # off: no discovery traffic off this host
     heartbeat_period_s: float = field(default=0.1, metadata=pos("s"))
     query_timeout_s: float = field(default=5.0, metadata=pos("s"))
-    connect_timeout_s: float = field(default=60.0, metadata=nonneg("s"))  # processes start in parallel; imports are heavy
+    # processes start in parallel and their imports are heavy
+    connect_timeout_s: float = field(default=60.0, metadata=nonneg("s"))
     # Authentication and access control (interfaces/security.py writes these files; docs/security.md).
     user: str = ""                      # Zenoh usrpwd user name; "" = no authentication
     password_file: str = ""             # file holding this user's password (mode 0600); never the password itself

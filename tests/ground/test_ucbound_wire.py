@@ -7,12 +7,11 @@ import time
 import numpy as np
 import pytest
 
+from ground.ucbound import UcBoundService
+from ground.ucbound_wire import UcBoundServer, request_from_wire
 from interfaces import msgs
 from interfaces.bus import BusConfig, free_local_endpoint, open_bus
 from interfaces.convert import set_quat, set_vec3
-from flight.models.tumble import quat_to_matrix  # noqa: F401  (ground may link flight)
-from ground.ucbound import UcBoundService
-from ground.ucbound_wire import UcBoundServer, request_from_wire
 
 J_ENVISAT = [17023.3, 397.1, -2171.4, 397.1, 124825.7, 344.2, -2171.4, 344.2, 129112.2]
 

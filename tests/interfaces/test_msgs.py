@@ -83,7 +83,8 @@ def test_newer_minor_version_decodes_and_ignores_unknown_fields():
     spec = msgs.spec_of(msgs.TickAck)
     m = msgs.TickAck(tick=5)
     unknown_field = bytes([0x98, 0x06, 0x01])  # tag of field 99 as varint (99 << 3 = 0x318), value 1
-    data = struct.pack("<3sBBI", b"RDV", spec.major, spec.minor + 3, spec.type_id) + m.SerializeToString() + unknown_field
+    envelope = struct.pack("<3sBBI", b"RDV", spec.major, spec.minor + 3, spec.type_id)
+    data = envelope + m.SerializeToString() + unknown_field
     assert msgs.decode(data, msgs.TickAck).tick == 5
 
 

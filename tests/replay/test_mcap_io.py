@@ -70,7 +70,8 @@ def test_file_cut_at_a_random_byte_is_salvaged_up_to_its_last_complete_chunk(tmp
     _write(p)
     data = p.read_bytes()
     with open(p, "rb") as f:
-        chunk_ends = sorted(ci.chunk_start_offset + ci.chunk_length for ci in make_reader(f).get_summary().chunk_indexes)
+        chunks = make_reader(f).get_summary().chunk_indexes
+        chunk_ends = sorted(ci.chunk_start_offset + ci.chunk_length for ci in chunks)
     cut = random.Random(seed).randrange(len(data))
     cut_path = tmp_path / "cut.mcap"
     cut_path.write_bytes(data[:cut])
