@@ -29,8 +29,7 @@ import numpy as np
 from flight.control.config import TubeConfig, TubeMpcConfig
 from flight.control.tube import double_integrator, lqr_gain
 from interfaces.config import ConfigError, build
-from replay.report import scenario_config
-from replay.session_data import SessionData, interp_rows, load_session
+from replay.session_data import SessionData, interp_rows, load_session, scenario_config
 
 HOLD_S = 10.0  # [s] the success measure's hold
 

@@ -16,7 +16,6 @@ measure of `replay.evaluate`, minimum clearance, deadline misses, events).
 from __future__ import annotations
 
 import argparse
-import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -33,7 +32,13 @@ from flight.estimation.polhode import KLEIN, principal_axes  # noqa: E402
 from flight.models.tumble import propagate, quat_to_matrix  # noqa: E402
 from flight.planning.geometry import DEFAULT_GEOMETRY, TargetGeometry, load_geometry  # noqa: E402
 from replay import evaluate  # noqa: E402
-from replay.session_data import SessionData, interp_rows, load_session, nearest_rows  # noqa: E402
+from replay.session_data import (  # noqa: E402
+    SessionData,
+    interp_rows,
+    load_session,
+    nearest_rows,
+    scenario_config,
+)
 
 # The plant's default Target inertia (paper Eq. 8), used when the session's config names none.
 ENVISAT_J_T = ((17023.3, 397.1, -2171.4), (397.1, 124825.7, 344.2), (-2171.4, 344.2, 129112.2))  # [kg m^2]
@@ -61,13 +66,6 @@ class Report:
 
 
 # ----------------------------------------------------------------------------- helpers
-
-
-def scenario_config(data: SessionData) -> dict:
-    try:
-        return json.loads(data.metadata.get("rdv.session", {}).get("config", "{}")) or {}
-    except (ValueError, TypeError):
-        return {}
 
 
 def target_inertia(data: SessionData) -> np.ndarray:

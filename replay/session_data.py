@@ -15,6 +15,7 @@ one pass over its chunks (`interfaces.session_scan`) that copies out only those 
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -157,6 +158,14 @@ class SessionData:
         if not ts:
             return (0.0, 0.0)
         return (float(min(t[0] for t in ts)), float(max(t[-1] for t in ts)))
+
+
+def scenario_config(data: SessionData) -> dict:
+    """The scenario configuration the session was recorded with (its `rdv.session` metadata), or {}."""
+    try:
+        return json.loads(data.metadata.get("rdv.session", {}).get("config", "{}")) or {}
+    except (ValueError, TypeError):
+        return {}
 
 
 def _v3(m, name: str):
