@@ -11,6 +11,10 @@
     ground: {...}        # ground.config.GroundConfig
     recorder: {...}      # replay.record.RecorderConfig
 
+`base: other.yaml` (a path relative to this file) starts from that scenario: this file's
+mappings are merged into the base's key by key, its other values (lists included) replace the
+base's. A shortened variant then states only what it changes.
+
 `--set a.b=value` overrides apply to the whole tree before any section is built, so a typo
 in a key is reported with its dotted path.
 """
@@ -57,9 +61,31 @@ class Scenario:
         return value
 
 
+def merge_tree(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    """`over` merged into a copy of `base`: mappings key by key, anything else replaced."""
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = merge_tree(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def load_scenario_tree(path: str | Path, _chain: tuple[Path, ...] = ()) -> dict[str, Any]:
+    """The scenario file's tree with its `base:` chain resolved (see the module docstring)."""
+    path = Path(path).resolve()
+    if path in _chain:
+        raise ConfigError("base", f"{path.name} is its own base (chain: {[p.name for p in _chain + (path,)]})")
+    raw = load_yaml(path)
+    base = raw.pop("base", None)
+    if base is None:
+        return raw
+    if not isinstance(base, str) or not base:
+        raise ConfigError("base", f"must be a scenario file name, got {base!r} in {path.name}")
+    return merge_tree(load_scenario_tree(path.parent / base, _chain + (path,)), raw)
+
+
 def load_scenario(path: str | Path | None = None, overrides: list[str] | None = None) -> Scenario:
     path = Path(path) if path else DEFAULT_SCENARIO
-    raw = apply_overrides(load_yaml(path), overrides)
+    raw = apply_overrides(load_scenario_tree(path), overrides)
     unknown = sorted(set(raw) - set(SECTIONS))
     if unknown:
         raise ConfigError(unknown[0], f"unknown top-level section in {path.name}; allowed: {list(SECTIONS)}")
