@@ -60,6 +60,13 @@ class RegistrationConfig:
     # but raised the Chaser velocity median in 4 of 4 runs (+0.2-0.5 mm/s); running ICP to full
     # convergence (80 iterations) did not lower the ToF tie error either.
     icp_step_tol: float = field(default=5e-4, metadata=pos(""))
+    # > 0: an ICP pair counts only if its source and target normals agree within this angle (0 = off):
+    # the far side of a thin part (the 2 cm solar array, the dish) is otherwise matched to the near side's
+    # map cells. Measured (bench slam records, 3 seeds x case study / inspection, at bad7a1b): 60 deg
+    # against off, Chaser position 2.28 -> 1.98 cm (mean; better in 5 of 6), Target attitude 1.69 -> 1.44
+    # deg, rate 0.19 -> 0.17 deg/s, principal axes 1.86 -> 1.69 deg, Chaser velocity 4.49 -> 4.44 mm/s;
+    # scan-to-map odometry error (default seed, case study) rms 0.56 -> 0.48 deg, 11.6 -> 9.8 mm.
+    icp_normal_max_angle_deg: float = field(default=60.0, metadata=within(0.0, 180.0, "deg"))
     icp_fitness_min: float = field(default=0.5, metadata=within(0.0, 1.0, ""))
     icp_rmse_max_m: float = field(default=0.02, metadata=pos("m"))
     prior_max_jump_deg: float = field(default=10.0, metadata=pos("deg"))  # ICP result this far from prior: distrust

@@ -521,6 +521,8 @@ def icp_point_to_plane(
     max_iters: int,
     tol: float = 1e-6,
     step_tol: float = 5e-4,
+    src_nrm: np.ndarray | None = None,
+    normal_min_cos: float = -1.0,
 ) -> tuple[np.ndarray, float, float, np.ndarray, np.ndarray]:
     """Point-to-plane ICP (Gauss-Newton on n . (T p - q), nearest neighbours within max_dist).
 
@@ -528,14 +530,26 @@ def icp_point_to_plane(
     reduction is not). Stops when fitness and rmse change by less than `tol` (relative) or the
     step is below `step_tol` (0.03 deg, 0.5 mm: below the registration noise; nearest-neighbour
     switching makes later steps jitter at about that size instead of converging).
+    With `src_nrm` (unit source normals) a pair counts only if the normals, turned by T, agree within
+    arccos(`normal_min_cos`): a point on the far side of a thin part (the solar array, 2 cm) is not
+    matched to the near side's cells.
     Returns (T, fitness, inlier rmse [m], transformed inliers, their target normals)."""
     T = np.asarray(T0, float).copy()
     prev = None
     n_src = max(len(src), 1)
-    for it in range(max_iters + 1):
-        p = src @ T[:3, :3].T + T[:3, 3]
+    gate = src_nrm is not None and normal_min_cos > -1.0
+
+    def pairs(p, T):
         d, j = tree.query(p, k=1, distance_upper_bound=max_dist)
         m = np.isfinite(d)
+        if gate and m.any():
+            ok = np.sum((src_nrm[m] @ T[:3, :3].T) * dst_nrm[j[m]], axis=1) >= normal_min_cos
+            m[np.flatnonzero(m)[~ok]] = False
+        return d, j, m
+
+    for it in range(max_iters + 1):
+        p = src @ T[:3, :3].T + T[:3, 3]
+        d, j, m = pairs(p, T)
         pm, q, nq = p[m], dst[j[m]], dst_nrm[j[m]]
         fit = m.sum() / n_src
         rmse = float(np.sqrt(np.mean(d[m] ** 2))) if m.any() else float("inf")
@@ -553,8 +567,7 @@ def icp_point_to_plane(
         T = _exp_se3(x) @ T
         if np.linalg.norm(x) < step_tol:
             p = src @ T[:3, :3].T + T[:3, 3]
-            d, j = tree.query(p, k=1, distance_upper_bound=max_dist)
-            m = np.isfinite(d)
+            d, j, m = pairs(p, T)
             pm, nq = p[m], dst_nrm[j[m]]
             fit = m.sum() / n_src
             rmse = float(np.sqrt(np.mean(d[m] ** 2))) if m.any() else float("inf")
@@ -571,6 +584,7 @@ def icp_refine(
     max_iters: int | None = None,
 ) -> RegResult:
     """Point-to-plane ICP from T0 with the fitness test; covariance from the ICP information."""
+    gate = cfg.icp_normal_max_angle_deg > 0
     T, fit, rmse, p, n = icp_point_to_plane(
         src.pts,
         dst.pts,
@@ -580,6 +594,8 @@ def icp_refine(
         cfg.icp_max_dist_m,
         max_iters or cfg.icp_max_iters,
         step_tol=cfg.icp_step_tol,
+        src_nrm=src.nrm if gate else None,
+        normal_min_cos=float(np.cos(np.radians(cfg.icp_normal_max_angle_deg))) if gate else -1.0,
     )
     out = RegResult(False, "", T=T, method="icp", fitness=fit, rmse_m=rmse, n_inliers=len(p))
     if fit < cfg.icp_fitness_min:
@@ -740,8 +756,9 @@ def register_to_map(
     The source is thinned to `map_icp_voxel_m` (the dense map carries the surface detail)."""
     src = frame
     if cfg.map_icp_voxel_m > cfg.icp_voxel_m:
-        p = voxel_down(frame.pts, cfg.map_icp_voxel_m)[0]
-        src = Frame(frame.t_ns, p, np.zeros_like(p), frame.centroid_H, frame.n_raw)
+        p, ns, _, _ = voxel_down(frame.pts, cfg.map_icp_voxel_m, frame.nrm)
+        ln = np.linalg.norm(ns, axis=1, keepdims=True)
+        src = Frame(frame.t_ns, p, ns / np.maximum(ln, 1e-12), frame.centroid_H, frame.n_raw)
     if len(tmap) < cfg.min_points:
         return RegResult(False, f"only {len(tmap)} map points")
     r = icp_refine(src, tmap.as_frame(), T0_GH, cfg, hazcam)

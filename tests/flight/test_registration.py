@@ -294,3 +294,29 @@ def test_target_map_merges_new_cells_in_key_order():
     ref, _, cnt, keys = rg.voxel_down(np.vstack(views), 0.02)
     assert np.all(np.diff(tmap.keys) > 0) and np.array_equal(tmap.keys, keys)
     assert np.allclose(tmap.p, ref, atol=1e-12) and np.array_equal(tmap.w, cnt.astype(float))
+
+
+def _plane(origin, u, v, n, size=0.2, step=0.01):
+    a = np.arange(0.0, size, step)
+    A, B = np.meshgrid(a, a)
+    pts = np.asarray(origin) + A.reshape(-1, 1) * np.asarray(u) + B.reshape(-1, 1) * np.asarray(v)
+    return pts, np.tile(np.asarray(n, float), (len(pts), 1))
+
+
+def test_icp_normal_gate_keeps_the_far_side_of_a_thin_plate_off_its_near_side():
+    """A map holding only a plate's near face (z = 0, normal +z) and two walls; the cloud also sees the
+    plate's far face 2 cm behind (normal -z). Ungated, those points pull the pose onto the near face;
+    with the normals compared (60 deg) the pose stays where the walls and the near face put it."""
+    x, y, z = np.eye(3)
+    faces = [_plane([0, 0, 0], x, y, z), _plane([0, 0, 0], y, z, x), _plane([0, 0, 0], x, z, y)]
+    dst = np.vstack([f[0] for f in faces])
+    dst_n = np.vstack([f[1] for f in faces])
+    far, far_n = _plane([0, 0, -0.02], x, y, -z)
+    src = np.vstack([dst, far])
+    src_n = np.vstack([dst_n, far_n])
+    tree = rg.cKDTree(dst)
+    T0 = np.eye(4)
+    T_free = rg.icp_point_to_plane(src, dst, dst_n, tree, T0, 0.04, 30)[0]
+    T_gate = rg.icp_point_to_plane(src, dst, dst_n, tree, T0, 0.04, 30, src_nrm=src_n, normal_min_cos=0.5)[0]
+    assert abs(T_free[2, 3]) > 0.003, T_free[:3, 3]  # pulled towards the near face
+    assert np.linalg.norm(T_gate[:3, 3]) < 1e-4 and np.allclose(T_gate[:3, :3], np.eye(3), atol=1e-4)
