@@ -508,7 +508,7 @@ class Slam:
     def _defer_map_insert(self, index: int, k: int) -> None:
         """Queue keyframe `index` for the Target map at the graph's pose of it now. The insertion and
         the rebuild of the map's ICP target (k-d tree) run at the next `step` between keyframes: the
-        next keyframe needs them, this one's output does not (~6 ms off each keyframe)."""
+        next keyframe needs them, this one's output does not (7-8 ms off each keyframe, bench slam)."""
         if not self.cfg.registration.scan_to_map:
             return
         try:
