@@ -194,8 +194,13 @@ class GraphConfig:
     # geometry-confirmed answers from 37-45 s): velocity before the axes 6.8/6.9, 5.2/5.4, 6.2/5.5 ->
     # 4.0/4.1, 4.4/4.8, 5.8/4.7 mm/s; Chaser position relative to the Target CoM 6.5/6.8, 2.7/5.2, 5.0/5.0 ->
     # 1.9/2.3, 1.4/2.1, 2.3/2.3 cm; but on the default seed's inspection run the velocity median rose
-    # 3.46 -> 3.94 mm/s, the W position 1.66 -> 2.05 cm and the Target rate 0.19 -> 0.29 deg/s: off by default.
-    geometry_t_GT_early_s: float = field(default=0.0, metadata=nonneg("s"))
+    # 3.46 -> 3.94 mm/s, the W position 1.66 -> 2.05 cm and the Target rate 0.19 -> 0.29 deg/s: it was off.
+    # With the model ties (SlamConfig.geometry_model_tie) an early answer also seeds them, and 30 s is the
+    # default: on the same six records (seeds 0/1/2 x case study/inspection) the Chaser velocity went
+    # 3.69/3.31, 5.10/5.17, 4.85/4.52 (neither) -> 2.78/2.84, 3.82/3.99, 3.41/3.52 (model ties from the axes
+    # at 65 s) -> 2.47/2.56, 3.34/3.24, 3.09/3.06 mm/s (from the first confirmed early answer, 31-50 s), the
+    # position 1.06/1.32, 1.99/2.44, 2.59/2.50 -> 0.69/0.81, 0.60/0.84, 1.05/0.71 cm.
+    geometry_t_GT_early_s: float = field(default=30.0, metadata=nonneg("s"))
     geometry_t_GT_early_every: int = field(default=5, metadata=within(1, None, "keyframes"))
     geometry_t_GT_early_min_samples: int = field(default=10, metadata=within(10, None, ""))
     isam_relinearize_threshold: float = field(default=0.01, metadata=pos(""))
@@ -270,6 +275,22 @@ class SlamConfig:
     # 1.97 -> 3.70 cm, all mated, and 18 failed as before (26.95 cm, identically); the labelling test about
     # T x now undoes the bf9580e failures.
     geometry_turn_search: str = field(default="off", metadata={"choices": ("off", "rejected", "first")})
+    # Once the principal axes and the geometry's fit are in use, each keyframe's cloud is registered to the
+    # known geometry itself (geometry_check.register_to_model, seeded by the keyframe's G pose and the Target's
+    # pose in G) and the Target CoM it places in C ties the Chaser to P_WT directly: a tie that does not drift
+    # with the G chain (docs/results/slam_bench.md: the G chain's drift against the body is what limits the
+    # Chaser velocity). A declared departure, like the rest of the known-geometry use. The fit's covariance is
+    # inflated by registration.icp_cov_inflation and the model's own accuracy `geometry_model_sigma_m` (1 sigma
+    # per axis, an assumption about the geometry file, not measured against the plant) is added. The plant
+    # renders the same geometry file, so on the bench the model is exact: there the fit places the CoM in H
+    # to ~1 mm (plant records, from seeds 1 deg / 1 cm off); a real Target's model would be worse.
+    geometry_model_tie: bool = True
+    geometry_model_sigma_m: float = field(default=0.005, metadata=pos("m"))
+    geometry_model_points: int = field(default=400, metadata=within(20, None, ""))  # of the keyframe's ICP points
+    geometry_model_iters: int = field(default=5, metadata=within(1, None, ""))
+    # a fit farther than this from its seed is not used (a wrong convergence or a changed labelling), counted
+    geometry_model_gate_m: float = field(default=0.05, metadata=pos("m"))
+    geometry_model_gate_deg: float = field(default=10.0, metadata=pos("deg"))
 
     def validate(self) -> None:
         if self.J_T is not None:

@@ -196,3 +196,82 @@ def refine_minor_axis_turn(
     t, c, info, rmse = fit_translation(geom, np.asarray(p_G), R_GT, t0_GT, clip_m)
     cov = 50.0 * rmse**2 * np.linalg.inv(info + 1e-12 * np.eye(3)) + np.eye(3) * 0.01**2
     return R, best, GeometryFit(True, "", 0, R_GT, t, 0.5 * (cov + cov.T), np.array([c, np.nan, np.nan, np.nan]), rmse)
+
+
+@dataclass
+class ModelFit:
+    """One cloud registered to the known geometry: the Target's pose in the camera frame H."""
+
+    ok: bool
+    reason: str = ""
+    T_HT: np.ndarray = field(default_factory=lambda: np.eye(4))
+    p_HT: np.ndarray = field(default_factory=lambda: np.zeros(3))  # [m] the Target CoM in H
+    cov_p_HT: np.ndarray = field(default_factory=lambda: np.eye(3))  # [m^2] Gauss-Newton, residual-scaled
+    inlier_fraction: float = 0.0
+    rmse_m: float = float("nan")  # of the inliers
+    iterations: int = 0
+
+
+def register_to_model(
+    geom: TargetGeometry,
+    pts_H: np.ndarray,
+    T_HT0: np.ndarray,
+    clip_m: float = 0.05,
+    iters: int = 6,
+    min_inlier_fraction: float = 0.6,
+) -> ModelFit:
+    """The pose T_HT that places the cloud `pts_H` on the known surface, by Gauss-Newton on the
+    point-to-surface distance truncated at `clip_m`, from `T_HT0`.
+
+    The perturbation is T_TH exp(xi) with xi = (w, v) in H, so a point's distance moves by
+    n_H . (w x p_H + v); the CoM in H, p_HT, then moves by skew(p_HT) w - v. Its covariance is the
+    Gauss-Newton one scaled by the inlier residual variance (the caller inflates it and adds the
+    model's own accuracy). Pure computation."""
+    pts_H = np.asarray(pts_H, float)
+    T_TH = np.linalg.inv(np.asarray(T_HT0, float))
+    H_info = np.zeros((6, 6))
+    n_it, inl, d = 0, np.zeros(len(pts_H), bool), np.zeros(len(pts_H))
+    for n_it in range(1, iters + 1):
+        p_T = pts_H @ T_TH[:3, :3].T + T_TH[:3, 3]
+        d, n_T = surface_distance(geom, p_T)
+        inl = np.abs(d) < clip_m
+        if inl.sum() < 10:
+            return ModelFit(False, f"{int(inl.sum())} points within {clip_m} m of the surface", iterations=n_it)
+        n_H = n_T[inl] @ T_TH[:3, :3]
+        J = np.hstack([np.cross(pts_H[inl], n_H), n_H])
+        H_info = J.T @ J
+        try:
+            xi = -np.linalg.solve(H_info + 1e-12 * np.eye(6), J.T @ d[inl])
+        except np.linalg.LinAlgError:
+            return ModelFit(False, "pose not determined by the cloud", iterations=n_it)
+        dT = np.eye(4)
+        dT[:3, :3] = _expm_so3(xi[:3])
+        dT[:3, 3] = xi[3:]
+        T_TH = T_TH @ dT
+        if np.linalg.norm(xi[:3]) < 1e-5 and np.linalg.norm(xi[3:]) < 1e-5:
+            break
+    T_HT = np.linalg.inv(T_TH)
+    frac = float(inl.mean())
+    rmse = float(np.sqrt(np.mean(d[inl] ** 2)))
+    if frac < min_inlier_fraction:
+        return ModelFit(False, f"{frac:.2f} of the points on the surface", T_HT=T_HT, inlier_fraction=frac, rmse_m=rmse)
+    p = T_HT[:3, 3]
+    J_c = np.hstack([_skew(p), -np.eye(3)])
+    try:
+        cov_xi = rmse**2 * np.linalg.inv(H_info)
+    except np.linalg.LinAlgError:
+        return ModelFit(False, "pose not determined by the cloud", T_HT=T_HT, inlier_fraction=frac, rmse_m=rmse)
+    cov = J_c @ cov_xi @ J_c.T
+    return ModelFit(True, "", T_HT, p.copy(), 0.5 * (cov + cov.T), frac, rmse, n_it)
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def _expm_so3(w: np.ndarray) -> np.ndarray:
+    th = float(np.linalg.norm(w))
+    K = _skew(w)
+    if th < 1e-9:
+        return np.eye(3) + K
+    return np.eye(3) + np.sin(th) / th * K + (1.0 - np.cos(th)) / th**2 * K @ K

@@ -92,6 +92,22 @@ def _gm_com_cb(a: float, this: gtsam.CustomFactor, values: gtsam.Values, jac):
     )
 
 
+def model_com_error(X: gtsam.Pose3, c_C: np.ndarray, p_WT: np.ndarray, H=None):
+    """The Target CoM measured in C (a cloud registered to the known geometry) against P_WT:
+    p_WC + R_WC c_C - p_WT. Jacobians in the order X, P_WT."""
+    R = X.rotation().matrix()
+    e = X.translation() + R @ c_C - p_WT
+    if H is not None:
+        H[0] = np.hstack([-R @ skew(c_C), R])
+        H[1] = -np.eye(3)
+    return e
+
+
+def _model_com_cb(c_C: np.ndarray, this: gtsam.CustomFactor, values: gtsam.Values, jac):
+    k = this.keys()
+    return model_com_error(values.atPose3(k[0]), c_C, values.atPoint3(k[1]), jac)
+
+
 def _com_cb(this: gtsam.CustomFactor, values: gtsam.Values, jac):
     k = this.keys()
     return com_error(values.atPose3(k[0]), values.atPose3(k[1]), values.atPoint3(k[2]), values.atPoint3(k[3]), jac)
@@ -258,6 +274,7 @@ class TargetChaserGraph:
         range_bearing_H: tuple[float, np.ndarray] | None = None,
         loops: list[tuple[int, np.ndarray, np.ndarray]] | None = None,
         sub_ties: list[tuple[float, np.ndarray, np.ndarray]] | None = None,
+        model_com_C: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> GraphEstimate:
         """Add keyframe k = previous + 1.
 
@@ -267,7 +284,9 @@ class TargetChaserGraph:
         continues it; `loops` are more (ref, T, cov) constraints. `range_bearing_H` = (range [m],
         unit bearing in H) to the cloud centroid. `sub_ties`: (dt_s, A, b) of the clouds registered
         between keyframes (see mean_com_error); with kinematic_form "absolute" the keyframe's tie is
-        then their mean with its own.
+        then their mean with its own. `model_com_C` = (the Target CoM in C [m], its covariance [m^2])
+        from the cloud registered to the known geometry: a tie of X(k) to P_WT that does not pass
+        through the G chain (model_com_error).
         """
         cfg = self.cfg
         k = self.k + 1
@@ -375,6 +394,15 @@ class TargetChaserGraph:
                     gtsam.Unit3(c_C / r_C),
                     r_C,
                     gtsam.noiseModel.Diagonal.Sigmas(np.array([sb, sb, sr])),
+                )
+            )
+        if model_com_C is not None:
+            c_C, cov_c = model_com_C
+            graph.add(
+                gtsam.CustomFactor(
+                    self._tof_noise(np.asarray(cov_c, float)),
+                    [X(k), K_PWT],
+                    partial(_model_com_cb, np.asarray(c_C, float).copy()),
                 )
             )
         del x_guess

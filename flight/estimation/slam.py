@@ -154,6 +154,8 @@ class Slam:
                 self._geom_error = (
                     f"known Target geometry not loaded ({type(exc).__name__}: {exc}); signs by convention"
                 )
+        self._model_T_GT: np.ndarray | None = None  # the Target's pose in G from the last model tie
+        self._model_seed_fit = None  # the geometry fit that seeds the model ties
         self._map_pending: tuple[int, np.ndarray] | None = None  # (front-end keyframe, T_GH) for the map
         self._last_polhode_k = -(10**9)
         self._last_early_k = -(10**9)
@@ -365,6 +367,10 @@ class Slam:
                 self.counters["loop_closures"] += len(loops)
                 if self.cfg.registration.subframe_clouds > 0 and tof.odom.method == "map" and T_GH_ref is not None:
                     kwargs["sub_ties"] = self._sub_ties(t_kf, tof, T_GH_ref)
+        if tof is not None and kwargs.get("tof_odom") is not None and T_GH_ref is not None:
+            tie = self._model_tie(tof, T_GH_ref @ tof.odom.T)
+            if tie is not None:
+                kwargs["model_com_C"] = tie
         if first:
             init, self._init = self._init, None
             est = self.graph.add_keyframe(t_kf, T_WC0=self.T_WC0, init=init, bias_prior=self._bias_prior, **kwargs)
@@ -426,6 +432,47 @@ class Slam:
             out.append(((t_kf - t_i) * 1e-9, A, delta - A @ T_GC[:3, 3]))
         self.counters["subframe_ties"] = self.counters.get("subframe_ties", 0) + len(out)
         return out
+
+    def _model_tie(self, tof, T_GH: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """The Target CoM in C from this keyframe's cloud registered to the known geometry
+        (SlamConfig.geometry_model_tie), with its covariance; None before the axes and the geometry's
+        fit, or when the fit fails or leaves its seed by more than the gate (counted, an event)."""
+        from flight.estimation.geometry_check import register_to_model
+        from flight.estimation.registration import rotation_angle
+
+        cfg = self.cfg
+        seed = self._model_seed_fit
+        if not cfg.geometry_model_tie or self.geom is None or seed is None:
+            return None
+        frame = self.front.keyframes.get(tof.index)
+        if frame is None or len(frame.pts) < 20:
+            return None
+        T_GT = self._model_T_GT
+        if T_GT is None:
+            T_GT = np.eye(4)
+            T_GT[:3, :3], T_GT[:3, 3] = seed.R_GT, seed.t_GT
+        T_HT0 = np.linalg.inv(T_GH) @ T_GT
+        pts = frame.pts
+        n = int(cfg.geometry_model_points)
+        if len(pts) > n:
+            pts = pts[np.linspace(0, len(pts) - 1, n).astype(int)]
+        fit = register_to_model(self.geom, pts, T_HT0, cfg.geometry_clip_m, int(cfg.geometry_model_iters))
+        reason = fit.reason
+        if fit.ok:
+            d_m = float(np.linalg.norm(fit.T_HT[:3, 3] - T_HT0[:3, 3]))
+            d_deg = float(np.degrees(rotation_angle(T_HT0[:3, :3].T @ fit.T_HT[:3, :3])))
+            if d_m > cfg.geometry_model_gate_m or d_deg > cfg.geometry_model_gate_deg:
+                reason = f"{d_m * 100:.1f} cm / {d_deg:.1f} deg from its seed"
+        if reason:
+            self.counters["model_ties_rejected"] = self.counters.get("model_ties_rejected", 0) + 1
+            self._events.append(f"model tie rejected: {reason}")
+            self._model_T_GT = None  # re-seed from the geometry's fit
+            return None
+        self._model_T_GT = T_GH @ fit.T_HT
+        self.counters["model_ties"] = self.counters.get("model_ties", 0) + 1
+        R_CH, p_CH = self.graph.T_CH.rotation().matrix(), self.graph.T_CH.translation()
+        cov_H = cfg.registration.icp_cov_inflation * fit.cov_p_HT + np.eye(3) * cfg.geometry_model_sigma_m**2
+        return R_CH @ fit.p_HT + p_CH, R_CH @ cov_H @ R_CH.T
 
     def _consistent_loops(self, ref_k: int, tof) -> list:
         """The frame's loop closures as graph factors (old keyframe, T_old_cur, cov), without those whose
@@ -566,6 +613,8 @@ class Slam:
         self._last_early_k = -(10**9)
         self._pending = None  # a running analysis of the old G frame is dropped
         self._map_pending = None  # a keyframe of the old front end
+        self._model_T_GT = None  # a pose in the old G frame
+        self._model_seed_fit = None
         self._init = None
         last = self.last_output
         if last is not None:
@@ -648,8 +697,9 @@ class Slam:
 
     def _maybe_early_t_GT(self, est: GraphEstimate, obs_s: float) -> None:
         """Before the principal axes: a t_GT prior from the known geometry on a provisional polhode
-        answer (GraphConfig.geometry_t_GT_early_s). Only the prior is used, never the axes; an answer
-        the geometry does not confirm (surface cost above geometry_accept_cost_m) gives none."""
+        answer (GraphConfig.geometry_t_GT_early_s), and the fit's pose of T in G as the seed of the model
+        ties. The axes are never output from it; an answer the geometry does not confirm (surface cost
+        above geometry_accept_cost_m) gives neither."""
         gc = self.cfg.graph
         early_s, every = gc.geometry_t_GT_early_s, max(1, int(gc.geometry_t_GT_early_every))
         if early_s <= 0 or obs_s < early_s or self.axes is not None or self.geom is None or self.J_T is None:
@@ -663,6 +713,7 @@ class Slam:
         out = self._polhode_compute(job, min_samples=gc.geometry_t_GT_early_min_samples)
         fit = out["fit"]
         if out["accept"] and fit is not None:
+            self._seed_model_ties(fit)
             self.graph.set_t_GT_prior(fit.t_GT, fit.cov_t_GT)
             self._events.append(
                 f"t_GT prior from the known geometry before the principal axes ({obs_s:.0f} s): "
@@ -718,6 +769,7 @@ class Slam:
         if out["accept"]:
             if out["fit"] is not None:
                 self.geometry_fit = out["fit"]
+                self._seed_model_ties(out["fit"])
                 if self.cfg.geometry_t_GT_prior:
                     self.graph.set_t_GT_prior(out["fit"].t_GT, out["fit"].cov_t_GT)
             if self.axes is None:
@@ -725,6 +777,16 @@ class Slam:
             self.axes = res
         elif self.axes is None and res is not None and not res.ok:
             self._events.append(f"principal axes not yet found: {res.reason}")
+
+    def _seed_model_ties(self, fit) -> None:
+        """A geometry fit in use seeds the model ties (SlamConfig.geometry_model_tie). One whose R_GT is
+        more than the model gate from the tracked model pose (a changed labelling) re-seeds them."""
+        from flight.estimation.registration import rotation_angle
+
+        self._model_seed_fit = fit
+        T = self._model_T_GT
+        if T is not None and np.degrees(rotation_angle(T[:3, :3].T @ fit.R_GT)) > self.cfg.geometry_model_gate_deg:
+            self._model_T_GT = None
 
     def _check_geometry(self, res: PolhodeResult, job: dict, events: list) -> tuple[bool, object]:
         """Sign convention of R_GP (and the t_GT for a prior) from the known geometry: geometry_check.py.

@@ -7,7 +7,7 @@ from scipy.spatial.transform import Rotation
 
 from flight.estimation import registration as rg
 from flight.estimation.config import HazCamConfig, RegistrationConfig
-from flight.estimation.geometry_check import nearest_variant, resolve_with_geometry
+from flight.estimation.geometry_check import nearest_variant, register_to_model, resolve_with_geometry
 from flight.estimation.polhode import KLEIN
 from flight.planning.geometry import load_geometry
 from tests.flight.slam_fixtures import J_ENVISAT, TargetCamera, look_at
@@ -160,3 +160,58 @@ def test_first_answers_take_the_searched_turn_in_first_mode_only():
     assert not ok or err > 45.0, err
     ok, err = check("first", R_axes=R_off.copy())  # a re-fit: checked against the axes in use, not turned
     assert err > 45.0, err
+
+
+def _cloud_pts_H(R_TH, p_TH, outlier_frac=0.0, seed=5):
+    cam = TargetCamera(range_sigma_m=0.01, outlier_frac=outlier_frac, seed=seed)
+    cfg = RegistrationConfig()
+    f, why = rg.prepare(0, rg.crop_cloud(cam.cloud(R_TH, p_TH), cfg, HZ)[0], cfg)
+    assert f is not None, why
+    return f.pts
+
+
+def _T(R, p):
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, p
+    return T
+
+
+def test_a_cloud_registered_to_the_known_geometry_places_the_target_com():
+    """Four views of the tumble (ray-cast, 1 cm range noise, 2 % outliers), each from five seeds 3 deg / 3 cm
+    off: the CoM in H to ~1 mm (median), the attitude to a fraction of a degree. The truncated cost has
+    kinks where points change primitive or face, and a fit can stop at one (measured: ~1.5 deg / up to
+    6.5 mm), hence the separate bound on the worst case. The covariance is neither zero nor looser than
+    that scale."""
+    geom = load_geometry()
+    P1 = np.array([0.3, -1.5, 0.4])
+    rng = np.random.default_rng(11)
+    e_c, e_r = [], []
+    for k in range(4):
+        dR = Rotation.from_rotvec(np.radians(40.0 * k) * np.array([0.0, 1.0, 1.0]) / np.sqrt(2.0)).as_matrix()
+        R_TH, p_TH = dR.T @ look_at(P1), dR.T @ P1
+        T_HT = np.linalg.inv(_T(R_TH, p_TH))
+        pts = _cloud_pts_H(R_TH, p_TH, 0.02, seed=k)
+        for _ in range(5):
+            u, w = rng.normal(size=3), rng.normal(size=3)
+            seed = _T(Rotation.from_rotvec(np.radians(3.0) * u / np.linalg.norm(u)).as_matrix(), 0.03 * w / np.linalg.norm(w))
+            fit = register_to_model(geom, pts, seed @ T_HT, iters=10)
+            assert fit.ok, fit.reason
+            e_c.append(np.linalg.norm(fit.p_HT - T_HT[:3, 3]))
+            e_r.append(np.degrees(Rotation.from_matrix(fit.T_HT[:3, :3].T @ T_HT[:3, :3]).magnitude()))
+            sig = np.sqrt(np.diag(fit.cov_p_HT))
+            assert np.all(sig > 5e-5) and np.all(sig < 0.004), sig
+            assert fit.inlier_fraction > 0.9 and 0.005 < fit.rmse_m < 0.02
+    assert np.median(e_c) < 0.0015 and max(e_c) < 0.008, np.round(e_c, 4)
+    assert np.median(e_r) < 1.0 and max(e_r) < 2.0, np.round(e_r, 2)
+
+
+def test_a_model_fit_that_leaves_the_cloud_off_the_surface_is_refused():
+    """A seed 1 m off leaves the cloud beyond the truncation: no fit, and the reason says why. (A seed
+    tens of cm off can converge elsewhere on the body; Slam's gate on the distance from the seed
+    refuses that, test_slam.)"""
+    geom = load_geometry()
+    P1 = np.array([0.3, -1.5, 0.4])
+    R_TH, p_TH = look_at(P1), P1
+    T_HT = np.linalg.inv(_T(R_TH, p_TH))
+    fit = register_to_model(geom, _cloud_pts_H(R_TH, p_TH), _T(np.eye(3), [1.0, 0.0, 0.0]) @ T_HT)
+    assert not fit.ok and "surface" in fit.reason, fit.reason

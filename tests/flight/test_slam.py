@@ -10,7 +10,14 @@ from tests.flight.slam_fixtures import IMU_RATE_HZ, Scenario, TargetCamera
 
 
 def _run(
-    sc: Scenario, cfg: SlamConfig, clouds=True, drop_clouds_after_s=None, bad=False, cloud_every=62, every_tick=True
+    sc: Scenario,
+    cfg: SlamConfig,
+    clouds=True,
+    drop_clouds_after_s=None,
+    bad=False,
+    cloud_every=62,
+    every_tick=True,
+    on_output=None,
 ):
     a_C, w_C = sc.imu(seed=1)
     cam = TargetCamera(range_sigma_m=0.01, seed=2)
@@ -34,6 +41,8 @@ def _run(
             if R_TG is None:  # G axes = H axes at the first keyframe's cloud
                 R_TG = sc.T_TH(int(round(out.chaser.t_ns * 1e-9 * IMU_RATE_HZ)))[0]
             outs.append(out)
+            if on_output is not None:
+                on_output(slam, out)
     return slam, outs, R_TG
 
 
@@ -305,3 +314,55 @@ def test_early_t_GT_prior_takes_only_geometry_confirmed_answers_and_never_the_ax
     assert len(priors) == 5 and np.allclose(priors[0][0], fit.t_GT) and np.allclose(priors[0][1], fit.cov_t_GT)
     assert s.axes is None  # only the prior: the estimate stays in G
     assert sum("t_GT prior from the known geometry" in e for e in s._events) == 5
+
+
+def _true_T_GT(sc: Scenario, slam: Slam) -> np.ndarray:
+    """The Target's pose in G: G is H at the first ToF keyframe, its origin at that cloud's centroid."""
+    f0 = slam.front.keyframes[min(slam.front.keyframes)]
+    R_TH, p_TH = sc.T_TH(int(round(f0.t_ns * 1e-9 * IMU_RATE_HZ)))
+    T_GH0, T_TH = np.eye(4), np.eye(4)
+    T_GH0[:3, 3] = -f0.centroid_H
+    T_TH[:3, :3], T_TH[:3, 3] = R_TH, p_TH
+    return T_GH0 @ np.linalg.inv(T_TH)
+
+
+def _with_model_seed(sc: Scenario, turn_deg: float, at_keyframe: int = 6):
+    """Runs 20 s, giving the Slam a geometry fit (as the polhode's check would) at `at_keyframe`: the
+    true pose of T in G, turned by `turn_deg` about T z."""
+    from flight.estimation.geometry_check import GeometryFit
+
+    def hook(slam, out):
+        if slam.counters["keyframes"] == at_keyframe:
+            T = _true_T_GT(sc, slam)
+            R = T[:3, :3] @ Rotation.from_rotvec(np.radians(turn_deg) * np.array([0.0, 0.0, 1.0])).as_matrix()
+            slam._seed_model_ties(GeometryFit(True, R_GT=R, t_GT=T[:3, 3]))
+
+    cfg = SlamConfig(J_T=tuple(sc.J_T.ravel()), polhode=PolhodeConfig(min_observation_s=1000.0))
+    return _run(sc, cfg, on_output=hook)
+
+
+def test_model_ties_follow_a_geometry_seed_and_place_the_chaser_relative_to_the_target():
+    """Seeded with the Target's pose in G, every later keyframe's cloud is registered to the known
+    geometry and ties the Chaser to the Target CoM: the Chaser relative to the CoM is then held to
+    a few mm, without the G chain's drift."""
+    sc = Scenario(duration_s=20.0)
+    slam, outs, _ = _with_model_seed(sc, 0.0)
+    n_after = len(outs) - 6
+    assert slam.counters.get("model_ties", 0) == n_after and not slam.counters.get("model_ties_rejected")
+    e_rel = []
+    for o in outs[8:]:
+        j = int(round(o.chaser.t_ns * 1e-9 * IMU_RATE_HZ))
+        e_rel.append(np.linalg.norm((o.chaser.p_WC - o.target.p_WT) - sc.p_WC[j]))  # true CoM at the W origin
+    assert np.median(e_rel) < 0.006, e_rel
+
+
+def test_a_model_fit_far_from_its_seed_is_refused_and_counted():
+    """A seed turned by 30 deg about T z (a wrong labelling): each fit leaves it by more than the gate,
+    is refused with an event, and adds no tie; the estimator carries on."""
+    sc = Scenario(duration_s=20.0)
+    slam, outs, _ = _with_model_seed(sc, 30.0)
+    n_after = len(outs) - 6
+    assert slam.counters.get("model_ties", 0) == 0
+    assert slam.counters["model_ties_rejected"] == n_after
+    assert any("model tie rejected" in ev for o in outs for ev in o.events)
+    assert all(o.chaser.health == VALID for o in outs[1:])

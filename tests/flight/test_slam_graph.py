@@ -226,3 +226,25 @@ def test_mean_tie_is_zero_for_clouds_carried_back_by_the_imu():
     # a wrong velocity shows: 1 cm/s off moves the mean tie by 1 cm/s x mean(dt) / (n + 1) = 4 mm
     e_bad = mean_com_error(X, v_k + np.array([0.01, 0, 0]), pose_GC(tk), t_GT, p_WT, subs)
     assert np.linalg.norm(e_bad) > 3e-3
+
+
+def test_model_tie_is_zero_at_truth_and_its_jacobians_match_numerical_derivatives():
+    from flight.estimation.graph import model_com_error
+
+    rng = np.random.default_rng(4)
+    X, p_WT = _pose(rng), rng.normal(0, 0.5, 3)
+    c_C = X.rotation().matrix().T @ (p_WT - X.translation())  # the CoM seen from the Chaser
+    assert np.linalg.norm(model_com_error(X, c_C, p_WT)) < 1e-12
+    c_C = c_C + rng.normal(0, 0.05, 3)
+    e0 = model_com_error(X, c_C, p_WT)
+    H = [None] * 2
+    model_com_error(X, c_C, p_WT, H=H)
+    h = 1e-6
+    num = np.zeros((3, 6))
+    for d in range(6):
+        dx = np.zeros(6)
+        dx[d] = h
+        num[:, d] = (model_com_error(X.retract(dx), c_C, p_WT) - e0) / h
+    assert np.allclose(H[0], num, atol=1e-5)
+    num = np.stack([(model_com_error(X, c_C, p_WT + h * np.eye(3)[d]) - e0) / h for d in range(3)], axis=1)
+    assert np.allclose(H[1], num, atol=1e-5)
