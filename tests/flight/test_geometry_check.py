@@ -193,7 +193,8 @@ def test_a_cloud_registered_to_the_known_geometry_places_the_target_com():
         pts = _cloud_pts_H(R_TH, p_TH, 0.02, seed=k)
         for _ in range(5):
             u, w = rng.normal(size=3), rng.normal(size=3)
-            seed = _T(Rotation.from_rotvec(np.radians(3.0) * u / np.linalg.norm(u)).as_matrix(), 0.03 * w / np.linalg.norm(w))
+            R_seed = Rotation.from_rotvec(np.radians(3.0) * u / np.linalg.norm(u)).as_matrix()
+            seed = _T(R_seed, 0.03 * w / np.linalg.norm(w))
             fit = register_to_model(geom, pts, seed @ T_HT, iters=10)
             assert fit.ok, fit.reason
             e_c.append(np.linalg.norm(fit.p_HT - T_HT[:3, 3]))
