@@ -288,6 +288,16 @@ class SlamConfig:
     geometry_model_sigma_m: float = field(default=0.005, metadata=pos("m"))
     geometry_model_points: int = field(default=400, metadata=within(20, None, ""))  # of the keyframe's ICP points
     geometry_model_iters: int = field(default=5, metadata=within(1, None, ""))
+    # From this long after the first ToF keyframe (0 = off), until the model ties have a seed, every
+    # `geometry_acquire_every` keyframes: the Target's pose in G by a search of the map against the known
+    # geometry alone (geometry_check.search_pose), before any principal axes. Taken as the seed (and a t_GT
+    # prior) when its surface cost is under geometry_accept_cost_m and no other pose, turned by more than
+    # 20 deg, fits within `geometry_acquire_ambiguity` (relative cost) with its CoM farther than
+    # geometry_model_gate_m (the tie needs only the CoM: the bus's near symmetry about T x leaves it in place).
+    # Measured on the six bench records at 10 s: rotation 0.2-1.2 deg, CoM 1.6-3.5 mm off, ~1 s per search.
+    geometry_acquire_s: float = field(default=5.0, metadata=nonneg("s"))
+    geometry_acquire_every: int = field(default=5, metadata=within(1, None, "keyframes"))
+    geometry_acquire_ambiguity: float = field(default=0.1, metadata=within(0.0, 1.0, ""))
     # a fit farther than this from its seed is not used (a wrong convergence or a changed labelling), counted
     geometry_model_gate_m: float = field(default=0.05, metadata=pos("m"))
     geometry_model_gate_deg: float = field(default=10.0, metadata=pos("deg"))

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from flight.estimation.polhode import KLEIN
-from flight.planning.geometry import TargetGeometry, sphere_sdf
+from flight.planning.geometry import TargetGeometry, union_sdf
 
 
 @dataclass
@@ -43,12 +43,7 @@ class GeometryFit:
 def surface_distance(geom: TargetGeometry, p_T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Signed distance [m] of points in T to the Target's surface (union of primitives) and its
     gradient in T (unit normal of the nearest primitive)."""
-    n = len(p_T)
-    sd, grad = sphere_sdf(geom, p_T, np.broadcast_to(np.eye(3), (n, 3, 3)), np.zeros((n, 3)))
-    sd = sd + geom.chaser_radius_m  # sphere_sdf subtracts the Chaser radius
-    j = np.argmin(sd, axis=1)
-    idx = np.arange(n)
-    return sd[idx, j], grad[idx, j]
+    return union_sdf(geom, np.asarray(p_T, float))
 
 
 def fit_translation(
@@ -275,3 +270,122 @@ def _expm_so3(w: np.ndarray) -> np.ndarray:
     if th < 1e-9:
         return np.eye(3) + K
     return np.eye(3) + np.sin(th) / th * K + (1.0 - np.cos(th)) / th**2 * K @ K
+
+
+def model_surface_points(geom: TargetGeometry, spacing_m: float = 0.01, seed: int = 0):
+    """Points and outward unit normals on the known geometry's outer surface, in T, about one per
+    `spacing_m`^2 (areas sampled uniformly with a fixed seed; points inside another primitive are
+    dropped). For the correspondence search of `acquire_pose`."""
+    import open3d as o3d
+
+    pts, nrm = [], []
+    for pr in geom.primitives:
+        if pr.kind == "box":
+            sx, sy, sz = 2.0 * pr.half
+            m = o3d.geometry.TriangleMesh.create_box(sx, sy, sz)
+            m.translate((-sx / 2, -sy / 2, -sz / 2))
+        else:
+            m = o3d.geometry.TriangleMesh.create_cylinder(radius=pr.half[0], height=2.0 * pr.half[1], resolution=48)
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = pr.R_TL, pr.p_T
+        m.transform(T)
+        m.compute_triangle_normals()
+        n = max(20, int(m.get_surface_area() / spacing_m**2))
+        o3d.utility.random.seed(seed)
+        pc = m.sample_points_uniformly(number_of_points=n, use_triangle_normal=True)
+        pts.append(np.asarray(pc.points))
+        nrm.append(np.asarray(pc.normals))
+    p, n = np.vstack(pts), np.vstack(nrm)
+    d, _ = surface_distance(geom, p)
+    keep = d > -0.5 * spacing_m
+    return p[keep], n[keep]
+
+
+def acquire_pose(geom: TargetGeometry, p_G: np.ndarray, n_G: np.ndarray, reg_cfg, clip_m: float = 0.05,
+                 max_points: int = 1500) -> GeometryFit:  # fmt: skip
+    """The Target's pose in G from the accumulated map alone: FPFH correspondences between the map
+    (points `p_G`, normals `n_G`) and the known surface, the front end's robust solver
+    (registration.global_register), then Gauss-Newton on the point-to-surface distance
+    (register_to_model, with G in the place of H). No principal axes needed. A fit whose truncated
+    mean distance (GeometryFit.costs[0]) the caller compares with its acceptance bound."""
+    from flight.estimation.registration import Frame, global_register
+
+    p_G, n_G = np.asarray(p_G, float), np.asarray(n_G, float)
+    if len(p_G) < 50:
+        return GeometryFit(False, f"only {len(p_G)} map points")
+    voxel = 0.015
+    p_T, n_T = model_surface_points(geom, spacing_m=0.01)
+    src = Frame(0, p_G, n_G, p_G.mean(axis=0), len(p_G), fpfh_radius_m=6.0 * voxel, voxel_m=voxel)
+    dst = Frame(0, p_T, n_T, p_T.mean(axis=0), len(p_T), fpfh_radius_m=6.0 * voxel, voxel_m=voxel)
+    g = global_register(src, dst, reg_cfg)
+    if not g.ok:
+        return GeometryFit(False, f"no correspondence pose: {g.reason}")
+    sub = p_G
+    if len(sub) > max_points:
+        sub = sub[np.random.default_rng(0).choice(len(sub), max_points, replace=False)]
+    fit = register_to_model(geom, sub, np.linalg.inv(g.T), clip_m=clip_m, iters=20)
+    if not fit.ok:
+        return GeometryFit(False, f"surface fit: {fit.reason}")
+    R_GT, t_GT = fit.T_HT[:3, :3], fit.T_HT[:3, 3]
+    d, _ = surface_distance(geom, (sub - t_GT) @ R_GT)
+    cost = float(np.mean(np.minimum(np.abs(d), clip_m)))
+    cov = fit.cov_p_HT * 50.0 + np.eye(3) * 0.01**2  # as resolve_with_geometry: map points are correlated
+    return GeometryFit(True, "", 0, R_GT, t_GT, cov, np.array([cost, np.nan, np.nan, np.nan]), fit.rmse_m)
+
+
+def search_pose(
+    geom: TargetGeometry,
+    p_G: np.ndarray,
+    n_rotations: int = 1500,
+    coarse_points: int = 60,
+    fine_points: int = 800,
+    n_refine: int = 8,
+    clip_m: float = 0.05,
+    distinct_deg: float = 20.0,
+) -> tuple[GeometryFit, GeometryFit | None]:
+    """The Target's pose in G from the accumulated map alone, by search: for each of `n_rotations`
+    rotations R_GT (a fixed pseudo-random set covering SO(3), ~25 deg apart), the translation by
+    Gauss-Newton with a shrinking truncation; the `n_refine` best refined in 6 degrees of freedom
+    (register_to_model with G in the place of H). Returns (the best fit, the best fit whose
+    rotation differs from it by more than `distinct_deg`, or None): the caller judges ambiguity by
+    their costs and CoMs. Fixed seeds: deterministic. Pure computation."""
+    from scipy.spatial.transform import Rotation
+
+    p_G = np.asarray(p_G, float)
+    if len(p_G) < 50:
+        return GeometryFit(False, f"only {len(p_G)} map points"), None
+    rng = np.random.default_rng(0)
+    pc = p_G[rng.choice(len(p_G), min(coarse_points, len(p_G)), replace=False)]
+    pf = p_G[rng.choice(len(p_G), min(fine_points, len(p_G)), replace=False)]
+    R = Rotation.random(n_rotations, random_state=1).as_matrix()  # R_GT candidates (M, 3, 3)
+    t = np.broadcast_to(pc.mean(axis=0), (len(R), 3)).copy()
+    for clip in (0.3, 0.15, 0.08, clip_m, clip_m):
+        q = np.einsum("mji,mnj->mni", R, pc[None] - t[:, None])  # points in T
+        d, g_T = union_sdf(geom, q)
+        w = (np.abs(d) < clip).astype(float)
+        J = -np.einsum("mij,mnj->mni", R, g_T)  # d d / d t_GT
+        H = np.einsum("mn,mni,mnj->mij", w, J, J) + 1e-9 * np.eye(3)
+        b = np.einsum("mn,mni,mn->mi", w, J, d)
+        t = t - np.linalg.solve(H, b[..., None])[..., 0]
+    q = np.einsum("mji,mnj->mni", R, pc[None] - t[:, None])
+    cost = np.mean(np.minimum(np.abs(union_sdf(geom, q)[0]), clip_m), axis=1)
+    fits = []
+    for m in np.argsort(cost)[:n_refine]:
+        T0 = np.eye(4)
+        T0[:3, :3], T0[:3, 3] = R[m], t[m]
+        f = register_to_model(geom, pf, T0, clip_m=clip_m, iters=15, min_inlier_fraction=0.0)
+        if not f.ok:
+            continue
+        R_GT, t_GT = f.T_HT[:3, :3], f.T_HT[:3, 3]
+        c = float(np.mean(np.minimum(np.abs(surface_distance(geom, (pf - t_GT) @ R_GT)[0]), clip_m)))
+        cov = 50.0 * f.cov_p_HT + np.eye(3) * 0.01**2  # as resolve_with_geometry: map points are correlated
+        fits.append(GeometryFit(True, "", 0, R_GT, t_GT, cov, np.array([c, np.nan, np.nan, np.nan]), f.rmse_m))
+    if not fits:
+        return GeometryFit(False, "no candidate pose fitted"), None
+    fits.sort(key=lambda f: f.costs[0])
+    best = fits[0]
+    lim = np.radians(distinct_deg)
+    other = next(
+        (f for f in fits[1:] if np.arccos(np.clip((np.trace(best.R_GT.T @ f.R_GT) - 1) / 2, -1, 1)) > lim), None
+    )
+    return best, other

@@ -159,6 +159,7 @@ class Slam:
         self._map_pending: tuple[int, np.ndarray] | None = None  # (front-end keyframe, T_GH) for the map
         self._last_polhode_k = -(10**9)
         self._last_early_k = -(10**9)
+        self._last_acquire_k = -(10**9)
         self._pending = None  # (keyframe to apply at, future) of a polhode analysis in the worker
         self._executor = None
         self.counters = dict(
@@ -611,6 +612,7 @@ class Slam:
         self._first_tof_ns = None
         self._last_polhode_k = -(10**9)
         self._last_early_k = -(10**9)
+        self._last_acquire_k = -(10**9)
         self._pending = None  # a running analysis of the old G frame is dropped
         self._map_pending = None  # a keyframe of the old front end
         self._model_T_GT = None  # a pose in the old G frame
@@ -678,6 +680,7 @@ class Slam:
         if self._first_tof_ns is None:
             return
         obs_s = (est.t_ns - self._first_tof_ns) * 1e-9
+        self._maybe_acquire(est, obs_s)
         if obs_s < pc.min_observation_s:
             self._maybe_early_t_GT(est, obs_s)
             return
@@ -694,6 +697,42 @@ class Slam:
 
             self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="polhode")
         self._pending = (est.k + n, self._executor.submit(self._polhode_compute, job))
+
+    def _maybe_acquire(self, est: GraphEstimate, obs_s: float) -> None:
+        """Before the model ties have a seed: the Target's pose in G from the map and the known geometry
+        alone (SlamConfig.geometry_acquire_s), as their seed and a t_GT prior. Never the axes."""
+        from flight.estimation.geometry_check import search_pose
+
+        cfg = self.cfg
+        if not cfg.geometry_model_tie or self.geom is None or self._model_seed_fit is not None:
+            return
+        if cfg.geometry_acquire_s <= 0 or obs_s < cfg.geometry_acquire_s:
+            return
+        if est.k - self._last_acquire_k < max(1, int(cfg.geometry_acquire_every)):
+            return
+        self._last_acquire_k = est.k
+        self._flush_map()
+        if self.front.map is None or len(self.front.map) < 50:
+            return
+        best, other = search_pose(self.geom, self.front.map.points, clip_m=cfg.geometry_clip_m)
+        why = best.reason
+        if best.ok and best.costs[0] > cfg.geometry_accept_cost_m:
+            why = f"surface cost {best.costs[0]:.4f} m > {cfg.geometry_accept_cost_m} m"
+        elif best.ok and other is not None:
+            d_com = float(np.linalg.norm(other.t_GT - best.t_GT))
+            close = other.costs[0] < (1.0 + cfg.geometry_acquire_ambiguity) * best.costs[0]
+            if close and d_com > cfg.geometry_model_gate_m:
+                why = f"ambiguous: another pose fits at {other.costs[0]:.4f} m with its CoM {d_com * 100:.1f} cm away"
+        if why:
+            self._events.append(f"Target pose not acquired from the known geometry ({obs_s:.0f} s): {why}")
+            return
+        self._seed_model_ties(best)
+        if cfg.geometry_t_GT_prior:
+            self.graph.set_t_GT_prior(best.t_GT, best.cov_t_GT)
+        self._events.append(
+            f"Target pose acquired from the known geometry ({obs_s:.0f} s): t_GT {np.round(best.t_GT, 3).tolist()} m, "
+            f"cost {best.costs[0]:.4f} m"
+        )
 
     def _maybe_early_t_GT(self, est: GraphEstimate, obs_s: float) -> None:
         """Before the principal axes: a t_GT prior from the known geometry on a provisional polhode

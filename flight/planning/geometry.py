@@ -107,6 +107,26 @@ def _cyl_sdf(c: np.ndarray, radius: float, half_len: float) -> tuple[np.ndarray,
     return sd, grad
 
 
+def union_sdf(geom: TargetGeometry, p_T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Signed distance [m] of points p_T (..., 3) in T to the union of the primitives (the nearest one)
+    and its gradient in T (..., 3): the known surface, without the Chaser's radius."""
+    best_sd, best_g = None, None
+    for pr in geom.primitives:
+        c_L = (p_T - pr.p_T) @ pr.R_TL
+        if pr.kind == "box":
+            sd, g_L = _box_sdf(c_L, pr.half)
+        else:
+            sd, g_L = _cyl_sdf(c_L, pr.half[0], pr.half[1])
+        g_T = g_L @ pr.R_TL.T
+        if best_sd is None:
+            best_sd, best_g = sd, g_T
+        else:
+            closer = sd < best_sd
+            best_sd = np.where(closer, sd, best_sd)
+            best_g = np.where(closer[..., None], g_T, best_g)
+    return best_sd, best_g
+
+
 def sphere_sdf(
     geom: TargetGeometry, p_W: np.ndarray, R_WT: np.ndarray, p_WT: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:

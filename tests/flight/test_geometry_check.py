@@ -7,7 +7,7 @@ from scipy.spatial.transform import Rotation
 
 from flight.estimation import registration as rg
 from flight.estimation.config import HazCamConfig, RegistrationConfig
-from flight.estimation.geometry_check import nearest_variant, register_to_model, resolve_with_geometry
+from flight.estimation.geometry_check import nearest_variant, register_to_model, resolve_with_geometry, search_pose
 from flight.estimation.polhode import KLEIN
 from flight.planning.geometry import load_geometry
 from tests.flight.slam_fixtures import J_ENVISAT, TargetCamera, look_at
@@ -216,3 +216,21 @@ def test_a_model_fit_that_leaves_the_cloud_off_the_surface_is_refused():
     T_HT = np.linalg.inv(_T(R_TH, p_TH))
     fit = register_to_model(geom, _cloud_pts_H(R_TH, p_TH), _T(np.eye(3), [1.0, 0.0, 0.0]) @ T_HT)
     assert not fit.ok and "surface" in fit.reason, fit.reason
+
+
+def test_the_pose_search_finds_the_target_in_an_arbitrary_g_frame_without_axes():
+    """The accumulated map of a tumble, in a G frame turned and shifted arbitrarily: the search over
+    rotations finds R_GT to a degree or two (or its turn about T x, the bus's near symmetry, which
+    leaves the CoM in place) and t_GT to a few mm; too small a map is refused by name."""
+    geom = load_geometry()
+    R_TG = Rotation.from_rotvec([0.4, -0.9, 0.3]).as_matrix()
+    t_GT = np.array([0.05, -0.12, 0.08])
+    best, _ = search_pose(geom, _map_points(R_TG, t_GT, n=6))
+    assert best.ok, best.reason
+    err = Rotation.from_matrix(R_TG @ best.R_GT)  # R_TG R_GT = identity when right
+    turned_x = Rotation.from_rotvec([np.pi, 0.0, 0.0]) * err
+    assert min(err.magnitude(), turned_x.magnitude()) < np.radians(2.0), err.as_rotvec()
+    assert np.linalg.norm(best.t_GT - t_GT) < 0.005, best.t_GT
+    assert best.costs[0] < 0.012
+    few, _ = search_pose(geom, np.zeros((10, 3)))
+    assert not few.ok and "map points" in few.reason

@@ -337,7 +337,9 @@ def _with_model_seed(sc: Scenario, turn_deg: float, at_keyframe: int = 6):
             R = T[:3, :3] @ Rotation.from_rotvec(np.radians(turn_deg) * np.array([0.0, 0.0, 1.0])).as_matrix()
             slam._seed_model_ties(GeometryFit(True, R_GT=R, t_GT=T[:3, 3]))
 
-    cfg = SlamConfig(J_T=tuple(sc.J_T.ravel()), polhode=PolhodeConfig(min_observation_s=1000.0))
+    cfg = SlamConfig(
+        J_T=tuple(sc.J_T.ravel()), polhode=PolhodeConfig(min_observation_s=1000.0), geometry_acquire_s=0.0
+    )
     return _run(sc, cfg, on_output=hook)
 
 
@@ -366,3 +368,22 @@ def test_a_model_fit_far_from_its_seed_is_refused_and_counted():
     assert slam.counters["model_ties_rejected"] == n_after
     assert any("model tie rejected" in ev for o in outs for ev in o.events)
     assert all(o.chaser.health == VALID for o in outs[1:])
+
+
+def test_the_target_pose_is_acquired_from_the_map_and_the_known_geometry_alone():
+    """No principal axes (polhode never runs here): 5 s after the first ToF keyframe the map is
+    searched against the known geometry, the pose found seeds the model ties, and from then on the
+    Chaser relative to the Target CoM is held to a few mm."""
+    sc = Scenario(duration_s=20.0)
+    cfg = SlamConfig(J_T=tuple(sc.J_T.ravel()), polhode=PolhodeConfig(min_observation_s=1000.0))
+    slam, outs, _ = _run(sc, cfg)
+    events = [ev for o in outs for ev in o.events]
+    assert any("Target pose acquired from the known geometry" in ev for ev in events), events
+    assert slam.axes is None and slam.counters.get("model_ties", 0) >= 8
+    T_true = _true_T_GT(sc, slam)
+    assert np.linalg.norm(slam._model_seed_fit.t_GT - T_true[:3, 3]) < 0.01
+    e_rel = [
+        np.linalg.norm((o.chaser.p_WC - o.target.p_WT) - sc.p_WC[int(round(o.chaser.t_ns * 1e-9 * IMU_RATE_HZ))])
+        for o in outs[-6:]
+    ]
+    assert np.median(e_rel) < 0.006, e_rel
