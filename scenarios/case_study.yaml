@@ -21,8 +21,9 @@ flight:
   pipeline:
     enabled: true
     # Chaser navigation for control: Astrobee's map-based localization with the IMU filter
-    # (1 cm / 0.01 rad); SLAM's Chaser estimate is ~2 cm (bench slam), so it is the Target
-    # that SLAM estimates here. nav_source: slam feeds SLAM's Chaser poses instead.
+    # (1 cm / 0.01 rad). SLAM's Chaser estimate is 0.8-1.2 cm / 2.3-2.5 mm/s since its model ties
+    # (bench slam, three plant seeds; 1.3-2.6 cm before), but the campaigns have run with the
+    # localization only. nav_source: slam feeds SLAM's Chaser poses instead.
     nav_source: localization
     # Built by `rdv ground lut build --config scenarios/lut_case_study.yaml` (200 random tumbles x 12
     # delays, the case-study placement). A plan starts from a row only when the Target state at a

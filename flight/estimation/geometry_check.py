@@ -14,8 +14,14 @@ primitives in T, the planner reads it too), so:
 3. its t_GT, with a covariance from the fit, can be given to the graph as a prior on T_GT;
 4. (SlamConfig.geometry_refine_minor_turn_deg, on by default) the one angle a near-symmetric body
    leaves weakly determined, R_GP's turn about the minor axis, is searched by the same cost
-   (`refine_minor_axis_turn`); the minor axis and the other angles stay the polhode's.
-Inputs: points in G, candidate rotations. Output: `GeometryFit`. Pure computation.
+   (`refine_minor_axis_turn`); the minor axis and the other angles stay the polhode's;
+5. (SlamConfig.geometry_model_tie) each keyframe's cloud is registered to the geometry itself
+   (`register_to_model`), and the Target CoM it places in the camera frame ties the Chaser to the
+   Target around the G chain's drift;
+6. (SlamConfig.geometry_acquire_s) the first pose of T in G for those ties is searched from the map
+   alone (`search_pose`), before any principal axes. The axes output stays the polhode's.
+Inputs: points in G (or H), candidate rotations or a seed pose. Outputs: `GeometryFit`, `ModelFit`.
+Pure computation.
 """
 
 from __future__ import annotations
@@ -270,67 +276,6 @@ def _expm_so3(w: np.ndarray) -> np.ndarray:
     if th < 1e-9:
         return np.eye(3) + K
     return np.eye(3) + np.sin(th) / th * K + (1.0 - np.cos(th)) / th**2 * K @ K
-
-
-def model_surface_points(geom: TargetGeometry, spacing_m: float = 0.01, seed: int = 0):
-    """Points and outward unit normals on the known geometry's outer surface, in T, about one per
-    `spacing_m`^2 (areas sampled uniformly with a fixed seed; points inside another primitive are
-    dropped). For the correspondence search of `acquire_pose`."""
-    import open3d as o3d
-
-    pts, nrm = [], []
-    for pr in geom.primitives:
-        if pr.kind == "box":
-            sx, sy, sz = 2.0 * pr.half
-            m = o3d.geometry.TriangleMesh.create_box(sx, sy, sz)
-            m.translate((-sx / 2, -sy / 2, -sz / 2))
-        else:
-            m = o3d.geometry.TriangleMesh.create_cylinder(radius=pr.half[0], height=2.0 * pr.half[1], resolution=48)
-        T = np.eye(4)
-        T[:3, :3], T[:3, 3] = pr.R_TL, pr.p_T
-        m.transform(T)
-        m.compute_triangle_normals()
-        n = max(20, int(m.get_surface_area() / spacing_m**2))
-        o3d.utility.random.seed(seed)
-        pc = m.sample_points_uniformly(number_of_points=n, use_triangle_normal=True)
-        pts.append(np.asarray(pc.points))
-        nrm.append(np.asarray(pc.normals))
-    p, n = np.vstack(pts), np.vstack(nrm)
-    d, _ = surface_distance(geom, p)
-    keep = d > -0.5 * spacing_m
-    return p[keep], n[keep]
-
-
-def acquire_pose(geom: TargetGeometry, p_G: np.ndarray, n_G: np.ndarray, reg_cfg, clip_m: float = 0.05,
-                 max_points: int = 1500) -> GeometryFit:  # fmt: skip
-    """The Target's pose in G from the accumulated map alone: FPFH correspondences between the map
-    (points `p_G`, normals `n_G`) and the known surface, the front end's robust solver
-    (registration.global_register), then Gauss-Newton on the point-to-surface distance
-    (register_to_model, with G in the place of H). No principal axes needed. A fit whose truncated
-    mean distance (GeometryFit.costs[0]) the caller compares with its acceptance bound."""
-    from flight.estimation.registration import Frame, global_register
-
-    p_G, n_G = np.asarray(p_G, float), np.asarray(n_G, float)
-    if len(p_G) < 50:
-        return GeometryFit(False, f"only {len(p_G)} map points")
-    voxel = 0.015
-    p_T, n_T = model_surface_points(geom, spacing_m=0.01)
-    src = Frame(0, p_G, n_G, p_G.mean(axis=0), len(p_G), fpfh_radius_m=6.0 * voxel, voxel_m=voxel)
-    dst = Frame(0, p_T, n_T, p_T.mean(axis=0), len(p_T), fpfh_radius_m=6.0 * voxel, voxel_m=voxel)
-    g = global_register(src, dst, reg_cfg)
-    if not g.ok:
-        return GeometryFit(False, f"no correspondence pose: {g.reason}")
-    sub = p_G
-    if len(sub) > max_points:
-        sub = sub[np.random.default_rng(0).choice(len(sub), max_points, replace=False)]
-    fit = register_to_model(geom, sub, np.linalg.inv(g.T), clip_m=clip_m, iters=20)
-    if not fit.ok:
-        return GeometryFit(False, f"surface fit: {fit.reason}")
-    R_GT, t_GT = fit.T_HT[:3, :3], fit.T_HT[:3, 3]
-    d, _ = surface_distance(geom, (sub - t_GT) @ R_GT)
-    cost = float(np.mean(np.minimum(np.abs(d), clip_m)))
-    cov = fit.cov_p_HT * 50.0 + np.eye(3) * 0.01**2  # as resolve_with_geometry: map points are correlated
-    return GeometryFit(True, "", 0, R_GT, t_GT, cov, np.array([cost, np.nan, np.nan, np.nan]), fit.rmse_m)
 
 
 def search_pose(
