@@ -301,6 +301,7 @@ class SlamConfig:
     # a fit farther than this from its seed is not used (a wrong convergence or a changed labelling), counted
     geometry_model_gate_m: float = field(default=0.05, metadata=pos("m"))
     geometry_model_gate_deg: float = field(default=10.0, metadata=pos("deg"))
+    geometry_model_max_rejects: int = field(default=3, metadata=within(1, None, "keyframes"))  # in a row: re-seed
 
     def validate(self) -> None:
         if self.J_T is not None:

@@ -156,6 +156,7 @@ class Slam:
                 )
         self._model_T_GT: np.ndarray | None = None  # the Target's pose in G from the last model tie
         self._model_seed_fit = None  # the geometry fit that seeds the model ties
+        self._model_rejects = 0  # model ties rejected in a row
         self._map_pending: tuple[int, np.ndarray] | None = None  # (front-end keyframe, T_GH) for the map
         self._last_polhode_k = -(10**9)
         self._last_early_k = -(10**9)
@@ -436,8 +437,11 @@ class Slam:
 
     def _model_tie(self, tof, T_GH: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
         """The Target CoM in C from this keyframe's cloud registered to the known geometry
-        (SlamConfig.geometry_model_tie), with its covariance; None before the axes and the geometry's
-        fit, or when the fit fails or leaves its seed by more than the gate (counted, an event)."""
+        (SlamConfig.geometry_model_tie), with its covariance. Seeded by the last tie's pose of T in G,
+        or without one by the seed fit (the map search or a geometry fit of the polhode's axes). None
+        without a seed, or when the fit fails or leaves its seed by more than the gate (counted, an
+        event); after `geometry_model_max_rejects` in a row the track and the seed are dropped, and a
+        new seed is sought."""
         from flight.estimation.geometry_check import register_to_model
         from flight.estimation.registration import rotation_angle
 
@@ -466,9 +470,14 @@ class Slam:
                 reason = f"{d_m * 100:.1f} cm / {d_deg:.1f} deg from its seed"
         if reason:
             self.counters["model_ties_rejected"] = self.counters.get("model_ties_rejected", 0) + 1
+            self._model_rejects += 1
             self._events.append(f"model tie rejected: {reason}")
-            self._model_T_GT = None  # re-seed from the geometry's fit
+            if self._model_rejects >= cfg.geometry_model_max_rejects:
+                self._model_T_GT, self._model_seed_fit = None, None
+                self._events.append(f"model ties lost after {self._model_rejects} rejections: a new seed is sought")
+                self._model_rejects = 0
             return None
+        self._model_rejects = 0
         self._model_T_GT = T_GH @ fit.T_HT
         self.counters["model_ties"] = self.counters.get("model_ties", 0) + 1
         R_CH, p_CH = self.graph.T_CH.rotation().matrix(), self.graph.T_CH.translation()
@@ -617,6 +626,7 @@ class Slam:
         self._map_pending = None  # a keyframe of the old front end
         self._model_T_GT = None  # a pose in the old G frame
         self._model_seed_fit = None
+        self._model_rejects = 0
         self._init = None
         last = self.last_output
         if last is not None:
@@ -818,14 +828,10 @@ class Slam:
             self._events.append(f"principal axes not yet found: {res.reason}")
 
     def _seed_model_ties(self, fit) -> None:
-        """A geometry fit in use seeds the model ties (SlamConfig.geometry_model_tie). One whose R_GT is
-        more than the model gate from the tracked model pose (a changed labelling) re-seeds them."""
-        from flight.estimation.registration import rotation_angle
-
+        """A geometry fit in use becomes the model ties' seed (SlamConfig.geometry_model_tie). It is used
+        only while no tie is tracked: a track follows the body, while a fit's pose in G ages with the G
+        chain's drift (and a polhode fit may be turned about T x, which the CoM does not notice)."""
         self._model_seed_fit = fit
-        T = self._model_T_GT
-        if T is not None and np.degrees(rotation_angle(T[:3, :3].T @ fit.R_GT)) > self.cfg.geometry_model_gate_deg:
-            self._model_T_GT = None
 
     def _check_geometry(self, res: PolhodeResult, job: dict, events: list) -> tuple[bool, object]:
         """Sign convention of R_GP (and the t_GT for a prior) from the known geometry: geometry_check.py.

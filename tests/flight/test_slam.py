@@ -359,14 +359,17 @@ def test_model_ties_follow_a_geometry_seed_and_place_the_chaser_relative_to_the_
 
 
 def test_a_model_fit_far_from_its_seed_is_refused_and_counted():
-    """A seed turned by 30 deg about T z (a wrong labelling): each fit leaves it by more than the gate,
-    is refused with an event, and adds no tie; the estimator carries on."""
+    """A seed turned by 30 deg about T z: each fit leaves it by more than the gate, is refused with an
+    event and adds no tie; after three in a row the seed is dropped (here nothing gives a new one:
+    neither the map search nor the polhode runs). The estimator carries on."""
     sc = Scenario(duration_s=20.0)
     slam, outs, _ = _with_model_seed(sc, 30.0)
-    n_after = len(outs) - 6
     assert slam.counters.get("model_ties", 0) == 0
-    assert slam.counters["model_ties_rejected"] == n_after
-    assert any("model tie rejected" in ev for o in outs for ev in o.events)
+    assert slam.counters["model_ties_rejected"] == 3
+    events = [ev for o in outs for ev in o.events]
+    assert sum("model tie rejected" in ev for ev in events) == 3
+    assert any("model ties lost after 3 rejections" in ev for ev in events)
+    assert slam._model_seed_fit is None
     assert all(o.chaser.health == VALID for o in outs[1:])
 
 
