@@ -287,13 +287,18 @@ def search_pose(
     n_refine: int = 8,
     clip_m: float = 0.05,
     distinct_deg: float = 20.0,
+    view: tuple[np.ndarray, np.ndarray] | None = None,
+    max_free_space_violation: float = 0.1,
 ) -> tuple[GeometryFit, GeometryFit | None]:
     """The Target's pose in G from the accumulated map alone, by search: for each of `n_rotations`
     rotations R_GT (a fixed pseudo-random set covering SO(3), ~25 deg apart), the translation by
     Gauss-Newton with a shrinking truncation; the `n_refine` best refined in 6 degrees of freedom
     (register_to_model with G in the place of H). Returns (the best fit, the best fit whose
     rotation differs from it by more than `distinct_deg`, or None): the caller judges ambiguity by
-    their costs and CoMs. Fixed seeds: deterministic. Pure computation."""
+    their costs and CoMs. `view` = (camera position in G, points of one cloud in G): a candidate that
+    puts the body in front of what that camera saw (more than `max_free_space_violation` of the points
+    5 and 10 cm towards the camera inside the model; see `free_space_violation`) is discarded. Fixed
+    seeds: deterministic. Pure computation."""
     from scipy.spatial.transform import Rotation
 
     p_G = np.asarray(p_G, float)
@@ -322,11 +327,13 @@ def search_pose(
         if not f.ok:
             continue
         R_GT, t_GT = f.T_HT[:3, :3], f.T_HT[:3, 3]
+        if view is not None and free_space_violation(geom, R_GT, t_GT, *view) > max_free_space_violation:
+            continue
         c = float(np.mean(np.minimum(np.abs(surface_distance(geom, (pf - t_GT) @ R_GT)[0]), clip_m)))
         cov = 50.0 * f.cov_p_HT + np.eye(3) * 0.01**2  # as resolve_with_geometry: map points are correlated
         fits.append(GeometryFit(True, "", 0, R_GT, t_GT, cov, np.array([c, np.nan, np.nan, np.nan]), f.rmse_m))
     if not fits:
-        return GeometryFit(False, "no candidate pose fitted"), None
+        return GeometryFit(False, "no candidate pose fitted (or all in front of the camera's view)"), None
     fits.sort(key=lambda f: f.costs[0])
     best = fits[0]
     lim = np.radians(distinct_deg)
@@ -334,3 +341,19 @@ def search_pose(
         (f for f in fits[1:] if np.arccos(np.clip((np.trace(best.R_GT.T @ f.R_GT) - 1) / 2, -1, 1)) > lim), None
     )
     return best, other
+
+
+def free_space_violation(
+    geom: TargetGeometry, R_GT: np.ndarray, t_GT: np.ndarray, cam_G: np.ndarray, pts_G: np.ndarray,
+    offsets_m: tuple[float, ...] = (0.05, 0.1), inside_m: float = 0.01,
+) -> float:
+    """Fraction of free-space samples (each seen point moved `offsets_m` towards the camera at `cam_G`,
+    where the ray passed through empty space) that the model at (R_GT, t_GT) puts more than `inside_m`
+    inside itself. Near 0 for the right pose; a pose with the body in front of the seen surface (for
+    instance mirrored through it) fills the free space."""
+    pts_G = np.asarray(pts_G, float)
+    u = pts_G - np.asarray(cam_G, float)
+    u /= np.maximum(np.linalg.norm(u, axis=1, keepdims=True), 1e-9)
+    q = np.vstack([pts_G - d * u for d in offsets_m])
+    sd = surface_distance(geom, (q - t_GT) @ R_GT)[0]
+    return float(np.mean(sd < -inside_m))

@@ -724,7 +724,7 @@ class Slam:
         self._flush_map()
         if self.front.map is None or len(self.front.map) < 50:
             return
-        best, other = search_pose(self.geom, self.front.map.points, clip_m=cfg.geometry_clip_m)
+        best, other = search_pose(self.geom, self.front.map.points, clip_m=cfg.geometry_clip_m, view=self._last_view())
         why = best.reason
         if best.ok and best.costs[0] > cfg.geometry_accept_cost_m:
             why = f"surface cost {best.costs[0]:.4f} m > {cfg.geometry_accept_cost_m} m"
@@ -743,6 +743,19 @@ class Slam:
             f"Target pose acquired from the known geometry ({obs_s:.0f} s): t_GT {np.round(best.t_GT, 3).tolist()} m, "
             f"cost {best.costs[0]:.4f} m"
         )
+
+    def _last_view(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """(camera position, cloud points) in G of the newest ToF keyframe, for the free-space check."""
+        k = self._kf_of_tof.get(self.front.last_index)
+        frame = self.front.keyframes.get(self.front.last_index)
+        if k is None or frame is None:
+            return None
+        try:
+            T_GH = self._T_GH(k)
+        except RuntimeError:
+            return None
+        pts = frame.pts[:: max(1, len(frame.pts) // 300)]
+        return T_GH[:3, 3].copy(), pts @ T_GH[:3, :3].T + T_GH[:3, 3]
 
     def _maybe_early_t_GT(self, est: GraphEstimate, obs_s: float) -> None:
         """Before the principal axes: a t_GT prior from the known geometry on a provisional polhode

@@ -234,3 +234,18 @@ def test_the_pose_search_finds_the_target_in_an_arbitrary_g_frame_without_axes()
     assert best.costs[0] < 0.012
     few, _ = search_pose(geom, np.zeros((10, 3)))
     assert not few.ok and "map points" in few.reason
+
+
+def test_free_space_refuses_a_pose_that_puts_the_body_in_front_of_what_the_camera_saw():
+    """One view: the true pose leaves the free space in front of the seen points empty; the same body
+    moved 25 cm towards the camera (or mirrored through the seen surface, campaign case 3 at 728c22c:
+    0.86 of the samples inside) fills it."""
+    from flight.estimation.geometry_check import free_space_violation
+
+    geom = load_geometry()
+    P1 = np.array([0.3, -1.5, 0.4])
+    R_TH, p_TH = look_at(P1), P1
+    pts_T = _cloud_pts_H(R_TH, p_TH) @ R_TH.T + p_TH  # G = T here
+    assert free_space_violation(geom, np.eye(3), np.zeros(3), p_TH, pts_T) < 0.05
+    towards = 0.25 * P1 / np.linalg.norm(P1)
+    assert free_space_violation(geom, np.eye(3), towards, p_TH, pts_T) > 0.3
