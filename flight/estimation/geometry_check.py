@@ -30,7 +30,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from flight.estimation.graph import skew
 from flight.estimation.polhode import KLEIN
+from flight.estimation.registration import se3_step
 from flight.planning.geometry import TargetGeometry, union_sdf
 
 
@@ -245,10 +247,7 @@ def register_to_model(
             xi = -np.linalg.solve(H_info + 1e-12 * np.eye(6), J.T @ d[inl])
         except np.linalg.LinAlgError:
             return ModelFit(False, "pose not determined by the cloud", iterations=n_it)
-        dT = np.eye(4)
-        dT[:3, :3] = _expm_so3(xi[:3])
-        dT[:3, 3] = xi[3:]
-        T_TH = T_TH @ dT
+        T_TH = T_TH @ se3_step(xi)
         if np.linalg.norm(xi[:3]) < 1e-5 and np.linalg.norm(xi[3:]) < 1e-5:
             break
     T_HT = np.linalg.inv(T_TH)
@@ -257,25 +256,13 @@ def register_to_model(
     if frac < min_inlier_fraction:
         return ModelFit(False, f"{frac:.2f} of the points on the surface", T_HT=T_HT, inlier_fraction=frac, rmse_m=rmse)
     p = T_HT[:3, 3]
-    J_c = np.hstack([_skew(p), -np.eye(3)])
+    J_c = np.hstack([skew(p), -np.eye(3)])
     try:
         cov_xi = rmse**2 * np.linalg.inv(H_info)
     except np.linalg.LinAlgError:
         return ModelFit(False, "pose not determined by the cloud", T_HT=T_HT, inlier_fraction=frac, rmse_m=rmse)
     cov = J_c @ cov_xi @ J_c.T
     return ModelFit(True, "", T_HT, p.copy(), 0.5 * (cov + cov.T), frac, rmse, n_it)
-
-
-def _skew(v: np.ndarray) -> np.ndarray:
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
-
-
-def _expm_so3(w: np.ndarray) -> np.ndarray:
-    th = float(np.linalg.norm(w))
-    K = _skew(w)
-    if th < 1e-9:
-        return np.eye(3) + K
-    return np.eye(3) + np.sin(th) / th * K + (1.0 - np.cos(th)) / th**2 * K @ K
 
 
 def search_pose(

@@ -498,7 +498,7 @@ def point_to_plane_information(p: np.ndarray, n: np.ndarray) -> np.ndarray:
     return J.T @ J
 
 
-def _exp_se3(x: np.ndarray) -> np.ndarray:
+def se3_step(x: np.ndarray) -> np.ndarray:
     """SE(3) of a small [rot, trans] step (rotation by Rodrigues, translation added as is)."""
     T = np.eye(4)
     th = float(np.linalg.norm(x[:3]))
@@ -564,7 +564,7 @@ def icp_point_to_plane(
             x = np.linalg.solve(J.T @ J, -J.T @ r)
         except np.linalg.LinAlgError:
             break
-        T = _exp_se3(x) @ T
+        T = se3_step(x) @ T
         if np.linalg.norm(x) < step_tol:
             p = src @ T[:3, :3].T + T[:3, 3]
             d, j, m = pairs(p, T)
