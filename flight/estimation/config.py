@@ -275,8 +275,8 @@ class SlamConfig:
     # 1.97 -> 3.70 cm, all mated, and 18 failed as before (26.95 cm, identically); the labelling test about
     # T x now undoes the bf9580e failures.
     geometry_turn_search: str = field(default="off", metadata={"choices": ("off", "rejected", "first")})
-    # Once the principal axes and the geometry's fit are in use, each keyframe's cloud is registered to the
-    # known geometry itself (geometry_check.register_to_model, seeded by the keyframe's G pose and the Target's
+    # Once the model ties have a seed (the map search below, or the geometry fit of a polhode answer), each
+    # keyframe's cloud is registered to the known geometry itself (geometry_check.register_to_model, seeded by the keyframe's G pose and the Target's
     # pose in G) and the Target CoM it places in C ties the Chaser to P_WT directly: a tie that does not drift
     # with the G chain (docs/results/slam_bench.md: the G chain's drift against the body is what limits the
     # Chaser velocity). A declared departure, like the rest of the known-geometry use. The fit's covariance is
@@ -294,6 +294,9 @@ class SlamConfig:
     # prior) when its surface cost is under geometry_accept_cost_m and no other pose, turned by more than
     # 20 deg, fits within `geometry_acquire_ambiguity` (relative cost) with its CoM farther than
     # geometry_model_gate_m (the tie needs only the CoM: the bus's near symmetry about T x leaves it in place).
+    # Candidates that put the body in front of the newest keyframe's view are discarded first
+    # (geometry_check.free_space_violation; campaign case 3 at 728c22c took the pose mirrored through the seen
+    # surface without it).
     # Measured on the six bench records at 10 s: rotation 0.2-1.2 deg, CoM 1.6-3.5 mm off, ~1 s per search.
     geometry_acquire_s: float = field(default=5.0, metadata=nonneg("s"))
     geometry_acquire_every: int = field(default=5, metadata=within(1, None, "keyframes"))
