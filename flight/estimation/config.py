@@ -276,8 +276,9 @@ class SlamConfig:
     # T x now undoes the bf9580e failures.
     geometry_turn_search: str = field(default="off", metadata={"choices": ("off", "rejected", "first")})
     # Once the model ties have a seed (the map search below, or the geometry fit of a polhode answer), each
-    # keyframe's cloud is registered to the known geometry itself (geometry_check.register_to_model, seeded by the keyframe's G pose and the Target's
-    # pose in G) and the Target CoM it places in C ties the Chaser to P_WT directly: a tie that does not drift
+    # keyframe's cloud is registered to the known geometry itself (geometry_check.register_to_model, seeded by
+    # the keyframe's G pose and the Target's pose in G) and the Target CoM it places in C ties the Chaser to
+    # P_WT directly: a tie that does not drift
     # with the G chain (docs/results/slam_bench.md: the G chain's drift against the body is what limits the
     # Chaser velocity). A declared departure, like the rest of the known-geometry use. The fit's covariance is
     # inflated by registration.icp_cov_inflation and the model's own accuracy `geometry_model_sigma_m` (1 sigma
