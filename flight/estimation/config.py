@@ -298,7 +298,7 @@ class SlamConfig:
     # Candidates that put the body in front of the newest keyframe's view are discarded first
     # (geometry_check.free_space_violation; campaign case 3 at 728c22c took the pose mirrored through the seen
     # surface without it).
-    # Measured on the six bench records at 10 s: rotation 0.2-1.2 deg, CoM 1.6-3.5 mm off, ~1 s per search.
+    # Measured on the six bench records at 10 s: rotation 0.2-1.2 deg, CoM 1.6-3.5 mm off, 0.6 s per search.
     geometry_acquire_s: float = field(default=5.0, metadata=nonneg("s"))
     geometry_acquire_every: int = field(default=5, metadata=within(1, None, "keyframes"))
     geometry_acquire_ambiguity: float = field(default=0.1, metadata=within(0.0, 1.0, ""))
