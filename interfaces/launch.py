@@ -25,8 +25,26 @@ from interfaces.bus import free_local_endpoint
 from interfaces.scenario import REPO_ROOT, load_scenario, nonneg_seconds, stop_on_signals
 from interfaces.security import RunCredentials, generate_run_credentials
 
+EXIT_CODES_HELP = """exit codes (summary.json: `outcome`, `exit_code`, and `outcome_why`):
+  0  mated     the evaluation against truth succeeded (MATED, 10 s hold within 5 cm and 1 cm/s, ...)
+  1  failed    ran to its end without a successful mate (never mated, MP error over tolerance,
+               collision, constraint violation, ...)
+  2  usage     bad arguments or scenario, refused before anything started (the field is named), or
+               a process refused its configuration at start-up (it exited 2; outcome `config_error`)
+  3  refused   flight declared a refusal (event MISSION_REFUSED) and there was no collision
+  4  crashed   a process exited abnormally or was killed, the run hit --timeout-s or was stopped by a
+               signal, no session was recorded or it is unreadable, or the evaluation errored
+A crash takes precedence over the mission's outcome (its evaluation is then not trusted)."""
+
 START_ORDER = ("recorder", "ground", "flight", "plant")
 POLL_S = 0.05  # [s] how often the launcher checks whether the run has ended (it counts in the run's wall time)
+# `rdv run`'s exit code per outcome (EXIT_CODES_HELP); 2 is argparse's and the processes' usage/config error.
+EXIT_MATED, EXIT_FAILED, EXIT_USAGE, EXIT_REFUSED, EXIT_CRASHED = 0, 1, 2, 3, 4
+EXIT_OF = {"mated": EXIT_MATED, "failed": EXIT_FAILED, "config_error": EXIT_USAGE, "refused": EXIT_REFUSED,
+           "crashed": EXIT_CRASHED}  # fmt: skip
+# A process's own exit codes that are no failure: 0, None (never seen: it was waited for), and rdv run's
+# SIGINT stop (-SIGINT; 130 when it arrived before the process installed its handler, KeyboardInterrupt).
+STOPPED_OK = (0, None, -signal.SIGINT, 128 + signal.SIGINT)
 
 
 @dataclass
@@ -43,6 +61,8 @@ class RunResult:
     session: Path
     returncodes: dict[str, int | None] = field(default_factory=dict)
     wall_s: float = 0.0
+    timed_out: bool = False  # ended by the wall-clock limit, not by itself
+    stopped: bool = False  # ended by a stop signal
 
 
 def _command(name: str, scenario: str, overrides: list[str], listen: str, connect: list[str],
@@ -126,16 +146,20 @@ def run(scenario: str, overrides: list[str], run_dir: Path, timeout_s: float,
         raise
     by_name = {p.name: p for p in procs}
     ender = by_name.get("plant") or by_name.get("flight") or procs[-1]
+    ended = False
     try:
         while ender.popen.poll() is None and time.monotonic() - t0 < timeout_s and not (stop and stop.is_set()):
             if "flight" in by_name and by_name["flight"].popen.poll() is not None:
                 break
             time.sleep(POLL_S)
+        ended = ender.popen.poll() is not None or ("flight" in by_name and by_name["flight"].popen.poll() is not None)
     finally:
+        stopped = bool(stop and stop.is_set())
         codes = stop_processes(procs)
         if creds is not None:
             creds.remove_secrets()
-    return RunResult(run_dir, run_dir / "session.mcap", codes, time.monotonic() - t0)
+    return RunResult(run_dir, run_dir / "session.mcap", codes, time.monotonic() - t0,
+                     timed_out=not ended and not stopped, stopped=stopped)  # fmt: skip
 
 
 def summarise(result: RunResult) -> dict:
@@ -146,6 +170,7 @@ def summarise(result: RunResult) -> dict:
                      "wall_s": round(result.wall_s, 2)}
     if not result.session.exists():
         summary["session"] = None
+        summary.update(classify(summary, result))
         return summary
     from interfaces import msgs  # the reader side only needs the contract
 
@@ -173,7 +198,37 @@ def summarise(result: RunResult) -> dict:
         "events": ev_lines,
     })
     summary.update(evaluation.result())
+    summary.update(classify(summary, result))
     return summary
+
+
+def classify(summary: dict, result: RunResult) -> dict:
+    """The run's `outcome`, `exit_code` and `outcome_why` (EXIT_CODES_HELP) from its summary so far (the
+    evaluation's `success`, `refused`, `collisions`) and how its processes ended."""
+    config = [f"{n} exited 2 (its configuration or arguments refused)" for n, c in result.returncodes.items()
+              if c == EXIT_USAGE]  # fmt: skip
+    crash = [f"{n} exited {c}" for n, c in result.returncodes.items() if c not in STOPPED_OK and c != EXIT_USAGE]
+    if result.timed_out:
+        crash.append(f"wall-clock limit reached after {result.wall_s:.1f} s (--timeout-s)")
+    if result.stopped:
+        crash.append("stopped by a signal")
+    if summary.get("session") is None:
+        crash.append("no session recorded")
+    if summary.get("session_error"):
+        crash.append(f"session unreadable: {summary['session_error']}")
+    if summary.get("evaluation_error"):
+        crash.append(f"evaluation failed: {summary['evaluation_error']}")
+    if config:
+        outcome, why = "config_error", config + crash
+    elif crash:
+        outcome, why = "crashed", crash
+    elif summary.get("success") is True:
+        outcome, why = "mated", []
+    elif summary.get("refused") is True and not summary.get("collisions"):
+        outcome, why = "refused", [f"flight refused: {summary.get('refusal_reason')}: {summary.get('refusal_text')}"]
+    else:
+        outcome, why = "failed", [str(w) for w in summary.get("why") or []]
+    return {"outcome": outcome, "exit_code": EXIT_OF[outcome], "outcome_why": why}
 
 
 _STATUS_SCHEMA, _EVENT_SCHEMA, _MAX_EVENTS = "rdv.v1.MissionStatus", "rdv.v1.Event", 50
@@ -271,7 +326,8 @@ def write_report(session: Path, out_dir: Path, timeout_s: float = 600.0) -> Path
 
 
 def main(argv: list[str]) -> int:
-    parser = argparse.ArgumentParser(prog="rdv run", description=__doc__)
+    parser = argparse.ArgumentParser(prog="rdv run", description=__doc__, epilog=EXIT_CODES_HELP,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("scenario", nargs="?", default=str(REPO_ROOT / "scenarios" / "case_study.yaml"))
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     parser.add_argument("--clock", choices=["lockstep", "realtime"], default=None)
@@ -308,5 +364,17 @@ def main(argv: list[str]) -> int:
         index = write_report(Path(session), run_dir.resolve() / "report")
         if index is not None:
             print(f"rdv run: report (estimates vs truth, polhode, plan, tube, timing) in {index}")
-    failed = {n: c for n, c in result.returncodes.items() if c not in (0, None, -signal.SIGINT)}
-    return 1 if failed else 0
+    for name, code in result.returncodes.items():  # a failing process is named, with its last log line
+        if code not in STOPPED_OK:
+            print(f"rdv run: {name} exited {code}: {_last_line(run_dir / f'{name}.log')}", file=sys.stderr)
+    print(f"rdv run: outcome {summary['outcome']} (exit {summary['exit_code']})"
+          + (f": {'; '.join(summary['outcome_why'])[:500]}" if summary["outcome_why"] else ""), flush=True)
+    return int(summary["exit_code"])
+
+
+def _last_line(path: Path) -> str:
+    try:
+        lines = [ln for ln in path.read_text(errors="replace").splitlines() if ln.strip()]
+    except OSError:
+        return "(no log)"
+    return lines[-1][:300] if lines else "(empty log)"

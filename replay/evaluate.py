@@ -13,6 +13,8 @@ Criteria (issue 8, paper 4.4):
       workspace truth wall clearance below 0 (the Chaser sphere outside the JEM walls);
   - every ground artifact used is named by its hash in the log: the LUT (when one was loaded),
     the uncertainty bound (when it came from ground) and the tube design.
+  - not refused: flight declared no MISSION_REFUSED event (`refused`, `refusal_reason` its data
+    `reason`, `refusal_text`); the Chaser navigation error against truth (`replay.nav_metrics`).
 `evaluate(path, wall_s)` returns the summary fields; `python -m replay.evaluate SESSION
 [--wall-s S] [--json]` prints them (the last line is JSON), as `rdv run`'s summary uses it.
 """
@@ -29,6 +31,7 @@ import numpy as np
 
 from flight.planning.config import F_MAX_C
 from flight.planning.geometry import load_geometry
+from replay.nav_metrics import nav_errors
 from replay.session_data import load_session
 
 V_MAX_M_S = 0.1  # [m/s] per axis of W (paper 2.3)
@@ -36,7 +39,9 @@ POS_TOL_M = 0.05  # [m]
 VEL_TOL_M_S = 0.01  # [m/s]
 HOLD_S = 10.0  # [s]
 # The only series the verdict reads: the session's other channels are not decoded.
-STREAMS = ("truth", "timing", "events", "ft_cmd")
+STREAMS = ("truth", "timing", "events", "ft_cmd", "nav")
+# flight's declared refusal (issue 21): event MISSION_REFUSED with data `reason` one of these
+REFUSAL_REASONS = ("no_feasible_plan", "cannot_characterise", "beyond_authority", "other")
 
 
 def _episodes(flags: np.ndarray) -> int:
@@ -159,6 +164,14 @@ def evaluate(path: str | Path, wall_s: float | None = None, hold_s: float = HOLD
         why.append(f"{out['collisions']} collisions")
     if out["constraint_violations"]:
         why.append(f"constraint violations {viol}")
+    refusal = next((e for e in ev if e.code == "MISSION_REFUSED"), None)
+    out.update(refused=refusal is not None, refusal_reason=refusal.data.get("reason") if refusal else None,
+               refusal_text=refusal.reason if refusal else None)
+    if refusal:
+        why.append(f"flight refused the mission ({out['refusal_reason']}): {refusal.reason}")
+        if out["refusal_reason"] not in REFUSAL_REASONS:
+            why.append(f"refusal reason {out['refusal_reason']!r} is not one of {list(REFUSAL_REASONS)}")
+    out.update(nav_errors(d.nav, tr))
     out["success"] = not why
     out["why"] = why
     return out

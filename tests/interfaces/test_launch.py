@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+import os
 import signal
 import subprocess
 import sys
@@ -11,7 +13,7 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
-from interfaces.launch import RunResult, summarise, write_report
+from interfaces.launch import RunResult, classify, summarise, write_report
 from tests.replay.session_fixture import EVENTS, build_session
 
 
@@ -103,3 +105,120 @@ def test_run_processes_get_one_openblas_thread_unless_the_caller_set_it(monkeypa
     assert env["OPENBLAS_NUM_THREADS"] == "1" and env["PYTHONUNBUFFERED"] == "1"
     monkeypatch.setenv("OPENBLAS_NUM_THREADS", "2")
     assert process_env()["OPENBLAS_NUM_THREADS"] == "2"
+
+
+# --------------------------------------------------------------------------- issue 21: outcome and exit code
+
+
+def _outcome(tmp_path, codes=None, **session) -> dict:
+    """summarise() of a written session (the real evaluator, a subprocess) with these process exit codes."""
+    from tests.replay.test_evaluate import write_outcome_session
+
+    path = tmp_path / "s.mcap"
+    write_outcome_session(path, **session)
+    return summarise(RunResult(tmp_path, path, codes or {"recorder": 0, "flight": 0, "plant": 0}, 10.0))
+
+
+def test_a_successful_mate_is_outcome_mated_exit_0(tmp_path):
+    s = _outcome(tmp_path, codes={"recorder": 0, "flight": 0, "plant": -signal.SIGINT, "ground": 130})
+    assert (s["outcome"], s["exit_code"], s["outcome_why"]) == ("mated", 0, []) and s["success"] is True
+
+
+def test_a_run_that_never_mates_is_outcome_failed_exit_1(tmp_path):
+    s = _outcome(tmp_path, mated=False)
+    assert (s["outcome"], s["exit_code"]) == ("failed", 1) and "never MATED" in s["outcome_why"]
+
+
+def test_a_declared_refusal_is_outcome_refused_exit_3_with_its_reason(tmp_path):
+    s = _outcome(tmp_path, mated=False, refusal=("cannot_characterise", "no principal axes in 3 windows"))
+    assert (s["outcome"], s["exit_code"]) == ("refused", 3)
+    assert s["refused"] is True and s["refusal_reason"] == "cannot_characterise"
+    assert s["refusal_text"] == "no principal axes in 3 windows" and "cannot_characterise" in s["outcome_why"][0]
+
+
+def test_a_refusal_with_a_collision_is_a_failure(tmp_path):
+    s = _outcome(tmp_path, mated=False, refusal=("other", "x"), collision_s=(12.0,))
+    assert (s["outcome"], s["exit_code"]) == ("failed", 1) and s["collisions"] == 1
+
+
+def test_a_process_that_crashed_or_was_killed_makes_the_run_crashed_exit_4_even_when_it_mated(tmp_path):
+    s = _outcome(tmp_path, codes={"recorder": 0, "flight": 0, "plant": -signal.SIGKILL})
+    assert (s["outcome"], s["exit_code"]) == ("crashed", 4) and s["success"] is True
+    assert s["outcome_why"] == [f"plant exited {-signal.SIGKILL}"]
+    s = _outcome(tmp_path, codes={"recorder": 0, "flight": 3, "plant": 0})
+    assert s["outcome"] == "crashed" and s["outcome_why"] == ["flight exited 3"]
+
+
+def test_a_timeout_a_stop_no_session_or_a_failed_evaluation_is_crashed(tmp_path):
+    from tests.replay.test_evaluate import write_outcome_session
+
+    path = tmp_path / "s.mcap"
+    write_outcome_session(path)
+    s = summarise(RunResult(tmp_path, path, {"plant": 0}, 10.0, timed_out=True))
+    assert s["outcome"] == "crashed" and "wall-clock limit" in s["outcome_why"][0]
+    s = summarise(RunResult(tmp_path, path, {"plant": 0}, 10.0, stopped=True))
+    assert s["outcome"] == "crashed" and s["outcome_why"] == ["stopped by a signal"]
+    s = summarise(RunResult(tmp_path, tmp_path / "none.mcap", {"plant": 0}, 10.0))
+    assert (s["session"], s["outcome"], s["exit_code"]) == (None, "crashed", 4)
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(b"not an mcap file at all")
+    s = summarise(RunResult(tmp_path, bad, {"plant": 0}, 10.0))
+    assert s["outcome"] == "crashed" and s["outcome_why"][0].startswith("session unreadable: InvalidMagic")
+    # the evaluator's own failure (a timeout, a traceback) as summarise records it
+    s = classify({"session": str(path), "success": True, "evaluation_error": ["ValueError: boom"]},
+                 RunResult(tmp_path, path, {"plant": 0}, 10.0))  # fmt: skip
+    assert (s["outcome"], s["exit_code"]) == ("crashed", 4) and "boom" in s["outcome_why"][0]
+
+
+def test_a_process_that_refused_its_configuration_gives_exit_2(tmp_path):
+    s = _outcome(tmp_path, codes={"recorder": 0, "flight": 130, "plant": 2})
+    assert (s["outcome"], s["exit_code"]) == ("config_error", 2)
+    assert s["outcome_why"] == ["plant exited 2 (its configuration or arguments refused)"]
+
+
+def _rdv_run(tmp_path, *args, timeout_s=240):
+    cmd = [sys.executable, "-m", "interfaces.cli", "run", *args, "--out-dir", str(tmp_path / "run"),
+           "--insecure", "--no-report"]  # fmt: skip
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s)
+
+
+def test_a_bad_scenario_value_exits_2_naming_the_field_before_starting_anything(tmp_path, repo_root):
+    cp = _rdv_run(tmp_path, str(repo_root / "scenarios" / "case_study.yaml"), "--set", "duration_s=-5")
+    assert cp.returncode == 2 and "duration_s" in cp.stderr
+    assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.integration
+def test_rdv_run_exit_codes_of_real_runs_failed_config_error_and_crashed(tmp_path, repo_root):
+    """Real processes: a 3 s run without the pipeline never mates (1); a plant field out of range is refused
+    by the plant (2, the field named); SIGKILL to the plant mid-run is a crash (4)."""
+    scenario = str(repo_root / "scenarios" / "case_study_short.yaml")
+    base = [scenario, "--processes", "recorder,flight,plant", "--set", "flight.pipeline.enabled=false"]
+    cp = _rdv_run(tmp_path / "a", *base, "--set", "duration_s=3")
+    summary = json.loads((tmp_path / "a" / "run" / "summary.json").read_text())
+    assert cp.returncode == 1, cp.stdout[-2000:] + cp.stderr[-2000:]
+    assert (summary["outcome"], summary["exit_code"]) == ("failed", 1) and summary["sim_time_s"] > 2.5
+    assert summary["nav_pos_err_cm"] is not None and summary["refused"] is False
+
+    cp = _rdv_run(tmp_path / "b", *base, "--set", "plant.hazcam.rate_hz=1000")
+    assert cp.returncode == 2 and "plant.hazcam.rate_hz" in cp.stderr, cp.stderr[-2000:]
+
+    cmd = [sys.executable, "-m", "interfaces.cli", "run", *base, "--set", "duration_s=300", "--out-dir",
+           str(tmp_path / "c"), "--insecure", "--no-report"]  # fmt: skip
+    rdv = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        deadline = time.monotonic() + 60.0
+        while time.monotonic() < deadline and not (tmp_path / "c" / "session.mcap").exists():
+            time.sleep(0.2)
+        time.sleep(8.0)  # the plant is ticking
+        plant = [k for k in _children(rdv.pid) if "plant" in Path(f"/proc/{k}/cmdline").read_text()]
+        assert len(plant) == 1
+        os.kill(plant[0], signal.SIGKILL)
+        out, _ = rdv.communicate(timeout=120)
+    finally:
+        if rdv.poll() is None:
+            rdv.kill()
+    summary = json.loads((tmp_path / "c" / "summary.json").read_text())
+    assert rdv.returncode == 4, out[-2000:]
+    assert summary["outcome"] == "crashed" and f"plant exited {-signal.SIGKILL}" in summary["outcome_why"]
+    assert "rdv run: plant exited -9" in out

@@ -94,3 +94,130 @@ def test_rotation_matrices_match_scipy_for_unnormalised_quaternions():
 
     q = np.random.default_rng(3).normal(size=(200, 4)) * 3.0
     assert np.allclose(evaluate.rotation_matrices(q), Rotation.from_quat(q).as_matrix(), atol=1e-14, rtol=0)
+
+
+# --------------------------------------------------------------------------- issue 21: refusal, navigation error
+
+
+def write_outcome_session(path, *, mated=True, refusal=None, collision_s=(), nav_offset_m=(0.0, 0.0, 0.0),
+                          nav_vel_offset_m_s=(0.0, 0.0, 0.0), nav_valid_from_s=0.0,
+                          v_WC=(0.002, 0.0, 0.0)):  # fmt: skip
+    """A session with the real SessionWriter: the Target at rest at the origin, the Chaser on the mating point
+    moving at `v_WC` (2 cm over the hold: it succeeds when mated); truth at 10 Hz.
+
+    `mated`: MATED at T_MATED_S and MISSION_COMPLETE after the hold (else neither). `refusal`: (reason, text)
+    of a MISSION_REFUSED event at 8 s (the contract of issue 21), followed by SAFE_HOLD. `collision_s`: truth
+    collision flags. Nav at 62.5 Hz, between the truth rows: truth + `nav_offset_m` / `nav_vel_offset_m_s`,
+    health LOST and 1 m off before `nav_valid_from_s`, one NaN row after it."""
+    p_T_MP = np.asarray(load_geometry().p_T_MP, float)
+    v_WC = np.asarray(v_WC, float)
+    w = SessionWriter(path, {"seed": "0"}, chunk_size=4096)
+    recs = []
+
+    def put(subject, m, t_s):
+        m.header.t_sample_ns, m.header.t_pub_ns = s_to_ns(t_s), s_to_ns(t_s)
+        recs.append((t_s, subject, m))
+
+    bound = {"bound_source": "ground", "ucbound_hash": "w-1", "tube_hash": "t-1"}
+    events = [(0.0, "flight", "LUT_LOADED", {"lut_hash": "lut-1"}), (5.0, "coordinator", "BOUND_READY", bound)]
+    if refusal is not None:
+        events += [(8.0, "pipeline", "MISSION_REFUSED", {"reason": refusal[0]}),
+                   (8.1, "coordinator", "SAFE_HOLD", {})]  # fmt: skip
+    if mated:
+        events += [(T_MATED_S, "coordinator", "MATED", {}), (T_MATED_S + 10.5, "coordinator", "MISSION_COMPLETE", {})]
+    for t_s, comp, code, data in events:
+        sev = msgs.SEVERITY_WARNING if code == "MISSION_REFUSED" else msgs.SEVERITY_INFO
+        text = refusal[1] if code == "MISSION_REFUSED" else code.lower()
+        ev = msgs.Event(severity=sev, component=comp, code=code, reason=text)
+        ev.data.update(data)
+        put("flight/events", ev, t_s)
+
+    def p_true(t_s):
+        return p_T_MP + v_WC * (t_s - T_MATED_S)
+
+    for t_s in np.round(np.arange(0.0, T_END_S + 1e-9, DT_S), 9):
+        hit = any(abs(t_s - c) < 1e-6 for c in collision_s)
+        m = msgs.TruthState(clearance_m=-0.01 if hit else 0.1, wall_clearance_m=0.5, collision=hit)
+        set_vec3(m.p_WC, p_true(t_s)), set_vec3(m.v_WC, v_WC)
+        set_vec3(m.p_WT, np.zeros(3)), set_vec3(m.v_WT, np.zeros(3)), set_vec3(m.w_T, np.zeros(3))
+        set_quat(m.q_WT, [0.0, 0.0, 0.0, 1.0]), set_quat(m.q_WC, [0.0, 0.0, 0.0, 1.0])
+        put("plant/truth", m, t_s)
+        put("flight/ft_cmd", msgs.ForceTorqueCommand(mode="tube_mpc"), t_s)
+    nav_t = np.round(np.arange(0.0, T_END_S, 0.016), 9)
+    for k, t_s in enumerate(nav_t):
+        valid = t_s >= nav_valid_from_s
+        m = msgs.ChaserNav(health=msgs.HEALTH_VALID if valid else msgs.HEALTH_LOST)
+        off = np.asarray(nav_offset_m, float) if valid else np.array([1.0, 0.0, 0.0])
+        p = p_true(t_s) + off
+        if valid and k == len(nav_t) // 2:
+            p = np.full(3, np.nan)  # an invalid row: left out
+        set_vec3(m.p_WC, p), set_vec3(m.v_WC, v_WC + (np.asarray(nav_vel_offset_m_s, float) if valid else 1.0))
+        put("flight/nav", m, float(t_s))
+    tr = msgs.TimingReport(llp_slowdown=10.0, mlp_slowdown=10.0, mode="deterministic")
+    put("flight/timing", tr, T_END_S)
+    recs.sort(key=lambda r: r[0])
+    for seq, (t_s, subject, m) in enumerate(recs, 1):
+        m.header.seq = seq
+        w.write_message(topic(subject).key, m, log_time_ns=s_to_ns(t_s) + 1)
+    w.close()
+
+
+def test_nav_error_is_the_known_offset_from_truth_after_the_first_valid_estimate(tmp_path):
+    p = tmp_path / "s.mcap"
+    write_outcome_session(p, nav_offset_m=(0.03, 0.0, 0.04), nav_vel_offset_m_s=(0.0, 0.002, 0.0),
+                          nav_valid_from_s=4.0)  # fmt: skip
+    r = evaluate.evaluate(p)
+    assert r["success"], r["why"]
+    # 5 cm and 2 mm/s at every valid row (truth interpolated between its 10 Hz rows); the LOST rows 1 m off
+    # before 4 s and the NaN row are left out, so the 95th percentile is the same
+    assert r["nav_pos_err_cm"] == pytest.approx(5.0, abs=1e-3)
+    assert r["nav_pos_err_p95_cm"] == pytest.approx(5.0, abs=1e-3)
+    assert r["nav_vel_err_mm_s"] == pytest.approx(2.0, abs=1e-3)
+    assert r["nav_vel_err_p95_mm_s"] == pytest.approx(2.0, abs=1e-3)
+    n_valid = int(np.count_nonzero(np.round(np.arange(0.0, T_END_S, 0.016), 9) >= 4.0))
+    assert r["nav_samples"] == n_valid - 1
+    assert r["refused"] is False and r["refusal_reason"] is None and r["refusal_text"] is None
+
+
+def test_nav_error_statistics_are_none_without_a_valid_estimate(tmp_path):
+    from replay.nav_metrics import FIELDS, nav_errors
+    from replay.session_data import load_session
+
+    p = tmp_path / "s.mcap"
+    write_outcome_session(p, nav_valid_from_s=T_END_S + 1.0)  # every nav row LOST
+    d = load_session(p, streams=("truth", "nav"))
+    assert nav_errors(d.nav, d.truth) == dict.fromkeys(FIELDS)
+    assert nav_errors(None, d.truth) == dict.fromkeys(FIELDS)
+
+
+def test_the_p95_of_the_nav_error_sees_a_tail_the_median_does_not(tmp_path):
+    from replay.nav_metrics import nav_errors
+    from replay.session_data import Series
+
+    t = np.arange(100.0)
+    truth = Series(t, {"p_WC": np.zeros((100, 3)), "v_WC": np.zeros((100, 3))})
+    err = np.where(np.arange(100) >= 90, 0.2, 0.01)  # [m] 10 % of the rows 20 cm off, the rest 1 cm
+    nav = Series(t, {"p_WC": np.c_[err, np.zeros(100), np.zeros(100)], "v_WC": np.zeros((100, 3)),
+                     "health": np.full(100, msgs.HEALTH_VALID)})  # fmt: skip
+    r = nav_errors(nav, truth)
+    assert r["nav_pos_err_cm"] == pytest.approx(1.0) and r["nav_pos_err_p95_cm"] == pytest.approx(20.0)
+    assert r["nav_vel_err_mm_s"] == 0.0 and r["nav_samples"] == 100
+
+
+@pytest.mark.parametrize("reason", ["no_feasible_plan", "cannot_characterise", "beyond_authority", "other"])
+def test_a_declared_refusal_is_read_from_the_flight_event_with_its_reason_and_text(tmp_path, reason):
+    p = tmp_path / "s.mcap"
+    write_outcome_session(p, mated=False, refusal=(reason, "tumble 7.0 deg/s beyond the planner's authority"))
+    r = evaluate.evaluate(p)
+    assert r["refused"] is True and r["refusal_reason"] == reason
+    assert r["refusal_text"] == "tumble 7.0 deg/s beyond the planner's authority"
+    assert not r["success"] and any(w.startswith(f"flight refused the mission ({reason})") for w in r["why"])
+    assert not any("is not one of" in w for w in r["why"])
+
+
+def test_a_refusal_reason_outside_the_contract_is_reported(tmp_path):
+    p = tmp_path / "s.mcap"
+    write_outcome_session(p, mated=False, refusal=("tired", "no"))
+    r = evaluate.evaluate(p)
+    assert r["refused"] and r["refusal_reason"] == "tired"
+    assert any("'tired' is not one of" in w for w in r["why"])
