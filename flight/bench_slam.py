@@ -48,9 +48,10 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from flight.estimation.config import GraphConfig, PolhodeConfig, RegistrationConfig, SlamConfig
+from flight.estimation.config import PolhodeConfig, RegistrationConfig, SlamConfig
 from flight.estimation.polhode import KLEIN
 from flight.estimation.slam import Slam
+from flight.target_model import TargetModelConfig, load_target_model
 from interfaces import msgs
 from interfaces.bus import BusConfig, free_local_endpoint, open_bus
 from interfaces.convert import np3, npq, unpack_f32
@@ -58,6 +59,8 @@ from interfaces.convert import np3, npq, unpack_f32
 # What flight knows of the case study (paper 4.4.1; scenarios/case_study.yaml, plant defaults):
 J_ENVISAT_T = (17023.3, 397.1, -2171.4, 397.1, 124825.7, 344.2, -2171.4, 344.2, 129112.2)  # [kg m^2] Eq. 8
 P_WT_PLACED = (0.0, -0.75, 0.0)  # [m] where the Target was placed (its CoM holds there)
+# The a-priori Target model the estimator is given: the nominal one, placed as declared.
+A_PRIORI = load_target_model(TargetModelConfig(J_T=J_ENVISAT_T, p_WT_prior_m=P_WT_PLACED))
 P_WC_PLACED = (0.0, 0.75, 0.0)  # [m] Chaser placement, 1.5 m along W y
 Q_WC_PLACED = (0.0, 0.0, -0.7071067811865476, 0.7071067811865476)  # C +x towards the Target
 NOMINAL_RPM = 2500.0  # [rpm] assets/astrobee.yaml nominal impeller speed
@@ -105,10 +108,8 @@ SUBFRAME_CLOUDS = RegistrationConfig().subframe_clouds  # --subframe-clouds over
 
 def slam_config(quick: bool) -> SlamConfig:
     return SlamConfig(
-        J_T=J_ENVISAT_T,
         geometry_refine_minor_turn_deg=GEOMETRY_REFINE_DEG,
         registration=RegistrationConfig(subframe_clouds=SUBFRAME_CLOUDS),
-        graph=GraphConfig(prior_p_WT_m=P_WT_PLACED),
         # quick: 40 s of tumble (25 s were enough for a polhode answer, but not for one that the
         # known-geometry check confirms)
         polhode=PolhodeConfig(min_observation_s=40.0, min_samples=20) if quick else PolhodeConfig(),
@@ -127,7 +128,7 @@ class _Feeder:
 
     def __init__(self, run: Run, cfg: SlamConfig, record: list | None = None):
         self.run = run
-        self.slam = Slam(cfg, T_WC0=_T_WC0(), t0_ns=0)
+        self.slam = Slam(cfg, T_WC0=_T_WC0(), t0_ns=0, model=A_PRIORI)
         self.rec = record  # when a list: every decoded input is appended (see `replay_record`)
         self._after_kf = False
 

@@ -17,6 +17,7 @@ from typing import Any
 from flight.control.config import TubeMpcConfig
 from flight.estimation.config import SlamConfig
 from flight.planning.config import PlannerConfig
+from flight.target_model import TargetModelConfig
 from interfaces.config import ConfigError, build, nonneg, pos, within
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -187,9 +188,6 @@ class CoordinatorConfig:
     abort_retreat_m: float = field(default=1.5, metadata=pos("m"))  # distance from the Target after ABORT
 
 
-J_ENVISAT_T = (17023.3, 397.1, -2171.4, 397.1, 124825.7, 344.2, -2171.4, 344.2, 129112.2)  # [kg m^2] Eq. 8, in T
-
-
 @dataclass
 class BoundConfig:
     """BOUND phase: the ground uncertainty-bound query and the tube design (paper 3.4-3.5)."""
@@ -215,7 +213,6 @@ class PipelineConfig:
 
     enabled: bool = False
     nav_source: str = field(default="localization", metadata={"choices": ("localization", "slam")})
-    J_T: tuple[float, ...] = J_ENVISAT_T  # [kg m^2] Target inertia in T (known a priori, paper 4.4.1)
     p_WC0: tuple[float, float, float] = (0.0, 0.75, 0.0)  # [m] Chaser placement (SLAM's prior)
     q_WC0: tuple[float, float, float, float] = (0.0, 0.0, -0.7071067811865476, 0.7071067811865476)
     characterize_timeout_s: float = field(default=60.0, metadata=pos("s"))  # no axes by then: re-observe
@@ -272,15 +269,6 @@ class PipelineConfig:
     mated_hold_s: float = field(default=10.0, metadata=nonneg("s"))  # hold at the MP, then mission complete
     exit_when_complete: bool = True  # the flight process ends after MATED + hold (rdv run then ends)
 
-    def validate(self) -> None:
-        if len(self.J_T) != 9:
-            raise ConfigError("flight.pipeline.J_T", f"needs 9 entries, got {len(self.J_T)}")
-        import numpy as np
-
-        J = np.asarray(self.J_T, float).reshape(3, 3)
-        if not np.allclose(J, J.T) or np.any(np.linalg.eigvalsh(J) <= 0):
-            raise ConfigError("flight.pipeline.J_T", "not symmetric positive definite")
-
 
 @dataclass
 class FlightConfig:
@@ -295,10 +283,10 @@ class FlightConfig:
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     faults: FlightFaultsConfig = field(default_factory=FlightFaultsConfig)
     coordinator: CoordinatorConfig = field(default_factory=CoordinatorConfig)
-    # Prior knowledge of the Target's centre of mass in W [m] (used until SLAM estimates it;
-    # the case study's Target sits 1.5 m from the Chaser along W y) and the standoff hold
-    # point of C in W [m] (None: hold where navigation first puts C).
-    p_WT_prior: tuple[float, float, float] = (0.0, -0.75, 0.0)
+    # The a-priori Target model (flight/target_model.py): geometry, inertia and the prior on its
+    # position, used until SLAM estimates it. Every flight consumer reads it from there.
+    target: TargetModelConfig = field(default_factory=TargetModelConfig)
+    # The standoff hold point of C in W [m] (None: hold where navigation first puts C).
     p_WC_hold: tuple[float, float, float] | None = None
     # The 5 Hz LLP force law: "pd" (placeholder station keeping) or "tube_mpc" (the tube MPC of
     # flight/control/mpc.py on a constant hold reference, with the PD law as its degraded fallback).
@@ -313,11 +301,35 @@ class FlightConfig:
     pipeline: PipelineConfig = field(default_factory=PipelineConfig)  # flight/pipeline/
 
 
+# Keys that held the a-priori Target model before it had one place (flight.target).
+MOVED_KEYS = {
+    ("p_WT_prior",): "flight.target.p_WT_prior_m",
+    ("pipeline", "J_T"): "flight.target.J_T",
+    ("slam", "J_T"): "flight.target.J_T",
+    ("slam", "geometry_file"): "flight.target.geometry_file",
+    ("slam", "graph", "prior_p_WT_m"): "flight.target.p_WT_prior_m",
+    ("slam", "graph", "prior_p_WT_sigma_m"): "flight.target.p_WT_prior_sigma_m",
+}
+
+
+def _refuse_moved(flight: dict[str, Any]) -> None:
+    for path, new in MOVED_KEYS.items():
+        node: Any = flight
+        for key in path:
+            node = node.get(key) if isinstance(node, dict) else None
+            if node is None:
+                break
+        else:
+            raise ConfigError("flight." + ".".join(path), f"moved: the a-priori Target model is set in {new}")
+
+
 def flight_config_from_scenario(raw: dict[str, Any]) -> FlightConfig:
-    """FlightConfig from a scenario tree: the `flight` section, `timing` from the top level, `seed`."""
+    """FlightConfig from a scenario tree: the `flight` section, `timing` from the top level, `seed`.
+    Nothing of the `plant` section is read: flight knows the Target only through `flight.target`."""
     flight = dict(raw.get("flight") or {})
     if "timing" in flight:
         raise ConfigError("flight.timing", "set the emulated processors in the top-level 'timing' section")
+    _refuse_moved(flight)
     cfg = build(FlightConfig, flight, "flight")
     cfg.timing = build(TimingConfig, raw.get("timing") or {}, "timing")
     if "seed" in raw and "seed" not in flight:

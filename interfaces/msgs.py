@@ -97,7 +97,7 @@ SPECS: dict[str, MessageSpec] = {
         MessageSpec(PmcCommand),
         MessageSpec(PmcTelemetry),
         MessageSpec(LocalizationPose),
-        MessageSpec(TruthState),
+        MessageSpec(TruthState, minor=1),  # 1.1: p_T_MP
         MessageSpec(ChaserNav),
         MessageSpec(TargetEstimate),
         MessageSpec(MotionPlan),

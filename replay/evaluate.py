@@ -5,7 +5,9 @@ Criteria (issue 8, paper 4.4):
   - at the end of the approach (MATED entry) and throughout the following `hold_s`, the Chaser's
     centre is within `pos_tol_m` (5 cm) and `vel_tol_m_s` (1 cm/s) of the mating point in the
     Target's rotating frame T: p_T = R_WT^T (p_WC - p_WT), v_T = R_WT^T (v_WC - v_WT) - w_T x p_T;
-    `mp_pos_err_cm` / `mp_vel_err_mm_s` are the worst values over that window;
+    `mp_pos_err_cm` / `mp_vel_err_mm_s` are the worst values over that window. The MP is the Target
+    as built (truth `p_T_MP`), not the a-priori model flight aims at; flight's own claim at MATED is
+    set beside it (`mate_claim_cm`, `mate_claim_error_cm`, `mate_claim_flagged` beyond 2 cm);
   - no collision (truth collision flag: rising edges counted), minimum clearance reported;
   - no constraint violation, counted as episodes (rising edges) per kind:
       speed     |v_WC| per axis of W above v_max (0.1 m/s, paper 2.3), truth;
@@ -38,6 +40,7 @@ V_MAX_M_S = 0.1  # [m/s] per axis of W (paper 2.3)
 POS_TOL_M = 0.05  # [m]
 VEL_TOL_M_S = 0.01  # [m/s]
 HOLD_S = 10.0  # [s]
+CLAIM_TOL_M = 0.02  # [m] flight's MATED claim (its distance to the MP) this far from the truth is flagged
 # The only series the verdict reads: the session's other channels are not decoded.
 STREAMS = ("truth", "timing", "events", "ft_cmd", "nav")
 # flight's declared refusal (issue 21): event MISSION_REFUSED with data `reason` one of these
@@ -70,6 +73,31 @@ def mp_errors(truth, p_T_MP: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     p_T = np.einsum("kij,kj->ki", R_TW, truth["p_WC"] - truth["p_WT"])
     v_T = np.einsum("kij,kj->ki", R_TW, truth["v_WC"] - truth["v_WT"]) - np.cross(truth["w_T"], p_T)
     return np.linalg.norm(p_T - p_T_MP, axis=1), np.linalg.norm(v_T, axis=1)
+
+
+def true_mating_point(truth) -> tuple[np.ndarray, str]:
+    """[m] the mating point in T of the Target as built (TruthState v1.1 `p_T_MP`) and where it came
+    from; a session recorded before v1.1 has only the nominal model's, and says so."""
+    mp = np.asarray(truth["p_T_MP"], float) if "p_T_MP" in truth.fields else np.zeros((0, 3))
+    ok = np.all(np.isfinite(mp), axis=1) if len(mp) else np.zeros(0, bool)
+    if np.any(ok):
+        return mp[np.flatnonzero(ok)[-1]], "truth"
+    return np.asarray(load_geometry().p_T_MP, float), "nominal model (the session carries no truth MP)"
+
+
+def mate_claim(events, true_dist_m: float) -> dict:
+    """Flight's own MATED claim (its estimated distance to the MP, MATED event data `mate_claim_m`)
+    against the truth at that instant; a claim more than CLAIM_TOL_M from the truth is flagged."""
+    e = next((e for e in events if e.component == "coordinator" and e.code == "MATED"), None)
+    try:
+        claim = float(e.data["mate_claim_m"]) if e is not None else math.nan
+    except (KeyError, ValueError):
+        claim = math.nan
+    if not math.isfinite(claim):
+        return {"mate_claim_cm": None, "mate_claim_error_cm": None, "mate_claim_flagged": None}
+    err = true_dist_m - claim
+    return {"mate_claim_cm": round(claim * 100, 3), "mate_claim_error_cm": round(err * 100, 3),
+            "mate_claim_flagged": bool(abs(err) > CLAIM_TOL_M)}  # fmt: skip
 
 
 def mated_time_s(events) -> float | None:
@@ -146,12 +174,14 @@ def evaluate(path: str | Path, wall_s: float | None = None, hold_s: float = HOLD
     if t_mated is None:
         why.append("never MATED")
     else:
-        m = mp_hold_errors(tr, t_mated, np.asarray(load_geometry().p_T_MP, float), hold_s)
+        p_T_MP, out["mp_reference"] = true_mating_point(tr)
+        m = mp_hold_errors(tr, t_mated, p_T_MP, hold_s)
         out["t_mated_s"] = round(t_mated, 3)
         if m is not None:
             out["mp_pos_err_cm"] = round(m["pos_m"] * 100, 3)
             out["mp_vel_err_mm_s"] = round(m["vel_m_s"] * 1000, 3)
             out["mp_pos_err_at_mate_cm"] = round(m["pos_at_mate_m"] * 100, 3)
+            out.update(mate_claim(ev, m["pos_at_mate_m"]))
         if m is None or not m["covered"]:
             why.append(f"truth ends {tr.t_s[-1] - t_mated:.2f} s after MATED: hold of {hold_s} s not covered")
         if out["mp_pos_err_cm"] is None or out["mp_pos_err_cm"] > POS_TOL_M * 100:

@@ -60,5 +60,19 @@ flight:
     # known geometry finds, when that fits (flight/estimation/config.py). Campaign case 16 (29 first answers
     # rejected at 0.024-0.028 m) never mated without it; with it (2d0fd87) it mated at 2.0 cm.
     geometry_turn_search: rejected
-    graph:
-      prior_p_WT_m: [0.0, -0.75, 0.0]   # [m] where the Target was placed
+  # The a-priori Target model (flight/target_model.py): all flight knows of the Target. The plant's
+  # Target is drawn from the same nominal values with errors flight never sees (plant.target.model_error).
+  target:
+    geometry_file: target_envisat.yaml
+    p_WT_prior_m: [0.0, -0.75, 0.0]   # [m] where the team placed the Target (the truth is ~5 cm off)
+plant:
+  target:
+    # The Target as built differs from the a-priori model (sim_plant/model_error.py; 1-sigma, per
+    # coordinate, drawn from the seed): each geometry dimension and centre, the CoM, each principal
+    # moment, the principal axes, and its position against the declared placement.
+    model_error:
+      geometry_sigma_m: 0.01
+      com_sigma_m: 0.01
+      moment_rel_sigma: 0.05
+      axes_sigma_deg: 1.0
+      p_WT_sigma_m: 0.05

@@ -50,15 +50,30 @@ def _check_inertia(J, path: str) -> None:
 
 
 @dataclass
+class ModelErrorConfig:
+    """How the Target as built differs from the nominal model flight knows (sim_plant/model_error.py).
+    Per-coordinate 1-sigma values, drawn once from the plant seed. All zero: the Target is the model."""
+
+    geometry_sigma_m: float = field(default=0.01, metadata=within(0.0, 0.1, "m"))  # each dimension and centre
+    com_sigma_m: float = field(default=0.01, metadata=within(0.0, 0.1, "m"))  # CoM offset, per axis
+    moment_rel_sigma: float = field(default=0.05, metadata=within(0.0, 0.3, ""))  # each principal moment
+    axes_sigma_deg: float = field(default=1.0, metadata=within(0.0, 30.0, "deg"))  # principal axes, per axis
+    p_WT_sigma_m: float = field(default=0.05, metadata=within(0.0, 0.5, "m"))  # position vs the declared p_WT0_m
+
+
+@dataclass
 class TargetConfig:
+    """The Target's nominal model and declared placement; `model_error` draws the truth from them."""
+
     inertia_T_kgm2: tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]] = (
         ENVISAT_INERTIA_T
     )
     q_WT0: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 1.0)  # scalar last; facing +x
     w_T0_deg_s: tuple[float, float, float] = (0.0, 3.53, 3.53)  # [deg/s] in T, paper 4.4.1
-    p_WT0_m: tuple[float, float, float] = (0.0, -0.75, 0.0)  # [m]
+    p_WT0_m: tuple[float, float, float] = (0.0, -0.75, 0.0)  # [m] declared placement (truth: + model_error)
     v_WT0_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)  # [m/s] (holds its position)
     max_step_s: float = field(default=0.016, metadata=within(1e-4, 1.0, "s"))  # attitude step
+    model_error: ModelErrorConfig = field(default_factory=ModelErrorConfig)
 
     def validate(self) -> None:
         _check_inertia(self.inertia_T_kgm2, f"{PREFIX}.target.inertia_T_kgm2")

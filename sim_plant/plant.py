@@ -26,6 +26,7 @@ from .faults import SensorFaults
 from .hazcam import HazCam, HazCamFrame
 from .imu import ImuModel, ImuSample
 from .localization import LocalizationPose, LocalizationStandIn
+from .model_error import draw_true_target
 from .propulsion import PmcCommand, PmcTelemetry, PropulsionModule
 from .scripted import ScriptedMotion, Segment
 from .tumble import TargetTumble
@@ -66,6 +67,7 @@ class TruthState:
     clearance: ClearanceReport
     accel_bias_C: np.ndarray  # IMU truth biases of the latest sample
     gyro_bias_C: np.ndarray
+    p_T_MP: np.ndarray  # [m] the true mating point in T (the Target as built)
 
 
 @dataclass
@@ -93,7 +95,11 @@ class Plant:
     ):
         self.cfg = cfg = cfg or PlantConfig()
         self.facts = astrobee or load_astrobee(cfg.astrobee_file)
-        self.geometry = geometry or load_target_geometry(cfg.target_file)
+        self.nominal_geometry = geometry or load_target_geometry(cfg.target_file)
+        tc = cfg.target
+        self.true_target = draw_true_target(self.nominal_geometry, np.asarray(tc.inertia_T_kgm2, float),
+                                            np.asarray(tc.p_WT0_m, float), tc.model_error, cfg.seed)  # fmt: skip
+        self.geometry = self.true_target.geometry  # the Target as built: ray cast and collided
         self.tick_ns = int(tick_ns)
         self.dt_s = self.tick_ns / NS_PER_S
         self.t_ns = 0
@@ -102,12 +108,11 @@ class Plant:
         rng_imu, rng_cam, rng_loc, rng_dist, rng_faults = (np.random.default_rng(s) for s in ss)
         self.rng_dist = rng_dist
 
-        tc = cfg.target
         self.target = TargetTumble(
-            np.asarray(tc.inertia_T_kgm2),
+            self.true_target.J_T,
             np.asarray(tc.q_WT0),
             np.radians(np.asarray(tc.w_T0_deg_s)),
-            np.asarray(tc.p_WT0_m),
+            self.true_target.p_WT0,
             np.asarray(tc.v_WT0_m_s),
             max_step_s=tc.max_step_s,
         )
@@ -172,7 +177,7 @@ class Plant:
             ScriptedMotion(
                 [Segment(s.kind, s.duration_s, s.amplitude) for s in sm.segments],
                 np.asarray(cc.p_WC0_m),
-                np.asarray(tc.p_WT0_m),
+                self.true_target.p_WT0,
                 sm.z_ref_W,
             )
             if sm.enabled
@@ -258,6 +263,7 @@ class Plant:
             clearance=rep,
             accel_bias_C=last.accel_bias_C if last else np.zeros(3),
             gyro_bias_C=last.gyro_bias_C if last else np.zeros(3),
+            p_T_MP=self.true_target.p_T_MP,
         )
         return self.faults.apply(PlantOutput(t, truth, pmc, imu, cam, loc, events))
 

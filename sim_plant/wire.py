@@ -83,6 +83,7 @@ def truth_msg(s: TruthState) -> msgs.TruthState:
     set_vec3(m.b_acc_C, s.accel_bias_C)
     set_vec3(m.b_gyro_C, s.gyro_bias_C)
     set_vec3(m.f_C, s.specific_force_C)
+    set_vec3(m.p_T_MP, s.p_T_MP)
     set_quat(m.q_WC, s.q_WC)
     set_quat(m.q_WT, s.q_WT)
     return m

@@ -152,8 +152,6 @@ class GraphConfig:
     prior_p_WC_sigma_m: float = field(default=0.05, metadata=nonneg("m"))  # Chaser placement
     prior_att_WC_sigma_rad: float = field(default=0.02, metadata=nonneg("rad"))
     prior_v_WC_sigma_m_s: float = field(default=0.005, metadata=nonneg("m/s"))  # starts at rest
-    prior_p_WT_m: tuple[float, float, float] = field(default=(0.0, 0.0, 0.0), metadata={"units": "m"})
-    prior_p_WT_sigma_m: float = field(default=0.3, metadata=nonneg("m"))  # Target CoM near the W origin
     prior_t_GT_sigma_m: float = field(default=0.5, metadata=nonneg("m"))  # CoM offset from the first centroid
     # Range-bearing is to the centroid of the visible surface, which wanders from the CoM by up to
     # the Target's half-extent (~0.3 m of the 1.1 m body at 1.5 m): sigmas of that size. Tighter
@@ -224,7 +222,6 @@ class SlamConfig:
     imu: ImuConfig = field(default_factory=ImuConfig)
     graph: GraphConfig = field(default_factory=GraphConfig)
     polhode: PolhodeConfig = field(default_factory=PolhodeConfig)
-    J_T: tuple[float, ...] | None = field(default=None, metadata={"units": "kg m^2"})  # 9 entries row-major, or None
     lost_after_s: float = field(default=5.0, metadata=pos("s"))  # no accepted ToF this long: lost
     # polhode analysis in a worker thread, applied this many keyframes later (0 = in the keyframe).
     # Off by default: measured on plant data, two replays of the same inputs with 2 gave slightly
@@ -232,9 +229,9 @@ class SlamConfig:
     # scheduling inside the native libraries, is not found), while 0 replays bit for bit.
     polhode_join_keyframes: int = field(default=0, metadata=within(0, None, "keyframes"))
     # Known Target geometry (geometry_check.py, a declared departure from the paper): resolves the
-    # 180 deg sign ambiguity of R_GP and gives a prior on t_GT. Needs J_T (T is defined by it).
+    # 180 deg sign ambiguity of R_GP and gives a prior on t_GT. It and J_T (T is defined by it) come
+    # from the a-priori Target model (flight/target_model.py) the estimator is given.
     use_known_geometry: bool = True
-    geometry_file: str = field(default="", metadata={"units": ""})  # "" = assets/target_envisat.yaml
     geometry_t_GT_prior: bool = True
     geometry_clip_m: float = field(default=0.05, metadata=pos("m"))  # point-to-surface truncation
     # a new polhode result whose surface cost exceeds this multiple of the axes in use is rejected,
@@ -306,13 +303,3 @@ class SlamConfig:
     geometry_model_gate_m: float = field(default=0.05, metadata=pos("m"))
     geometry_model_gate_deg: float = field(default=10.0, metadata=pos("deg"))
     geometry_model_max_rejects: int = field(default=3, metadata=within(1, None, "keyframes"))  # in a row: re-seed
-
-    def validate(self) -> None:
-        if self.J_T is not None:
-            import numpy as np
-
-            if len(self.J_T) != 9:
-                raise ConfigError("slam.J_T", f"needs 9 entries, got {len(self.J_T)}")
-            J = np.array(self.J_T, dtype=float).reshape(3, 3)
-            if not np.allclose(J, J.T) or np.any(np.linalg.eigvalsh(J) <= 0):
-                raise ConfigError("slam.J_T", "not symmetric positive definite")

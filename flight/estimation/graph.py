@@ -275,6 +275,7 @@ class TargetChaserGraph:
         loops: list[tuple[int, np.ndarray, np.ndarray]] | None = None,
         sub_ties: list[tuple[float, np.ndarray, np.ndarray]] | None = None,
         model_com_C: tuple[np.ndarray, np.ndarray] | None = None,
+        p_WT_prior: tuple[np.ndarray, float] = (np.zeros(3), 0.3),
     ) -> GraphEstimate:
         """Add keyframe k = previous + 1.
 
@@ -286,7 +287,9 @@ class TargetChaserGraph:
         between keyframes (see mean_com_error); with kinematic_form "absolute" the keyframe's tie is
         then their mean with its own. `model_com_C` = (the Target CoM in C [m], its covariance [m^2])
         from the cloud registered to the known geometry: a tie of X(k) to P_WT that does not pass
-        through the G chain (model_com_error).
+        through the G chain (model_com_error). `p_WT_prior` = (mean [m], 1-sigma per axis [m]) of the
+        Target CoM, from the a-priori Target model (flight/target_model.py); the first keyframe's prior on P_WT
+        (its mean replaced by the previous estimate on a re-initialisation).
         """
         cfg = self.cfg
         k = self.k + 1
@@ -302,14 +305,14 @@ class TargetChaserGraph:
                 pose_noise = gtsam.noiseModel.Diagonal.Sigmas(np.r_[[sa] * 3, [sp] * 3])
                 v_noise = gtsam.noiseModel.Isotropic.Sigma(3, cfg.prior_v_WC_sigma_m_s)
                 bs = np.r_[[self.imu.accel_bias_prior_sigma] * 3, [self.imu.gyro_bias_prior_sigma] * 3]
-                p_WT0 = np.asarray(cfg.prior_p_WT_m, float)
-                pwt_noise = gtsam.noiseModel.Isotropic.Sigma(3, cfg.prior_p_WT_sigma_m)
+                p_WT0 = np.asarray(p_WT_prior[0], float)
+                pwt_noise = gtsam.noiseModel.Isotropic.Sigma(3, float(p_WT_prior[1]))
             else:  # re-initialisation from a previous graph's estimate: (v0, bias0, cov_pose, cov_v, p_WT)
                 v0, b0, cov_pose, cov_v, p_WT0 = init
                 pose_noise = gtsam.noiseModel.Gaussian.Covariance(cov_pose)
                 v_noise = gtsam.noiseModel.Gaussian.Covariance(cov_v)
                 bs = np.r_[[self.imu.accel_bias_prior_sigma] * 3, [self.imu.gyro_bias_prior_sigma] * 3]
-                pwt_noise = gtsam.noiseModel.Isotropic.Sigma(3, cfg.prior_p_WT_sigma_m)
+                pwt_noise = gtsam.noiseModel.Isotropic.Sigma(3, float(p_WT_prior[1]))
             if bias_prior is not None and init is None:
                 b0, bs = np.asarray(bias_prior[0], float), np.asarray(bias_prior[1], float)
             bias0 = gtsam.imuBias.ConstantBias(b0[:3], b0[3:])

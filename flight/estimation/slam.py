@@ -29,6 +29,7 @@ from flight.estimation.config import SlamConfig
 from flight.estimation.graph import GraphEstimate, TargetChaserGraph, skew, so3_log
 from flight.estimation.polhode import PolhodeResult, _sign_convention, principal_axes, refine_with_momentum
 from flight.estimation.registration import TofFrontEnd
+from flight.target_model import UNKNOWN_TARGET, TargetModel
 from interfaces.timebase import s_to_ns
 
 VALID, DEGRADED, LOST = "valid", "degraded", "lost"
@@ -112,8 +113,13 @@ def imu_back(segs: list, t_i: int, b_a: np.ndarray, b_g: np.ndarray) -> tuple[np
 class Slam:
     """Factor-graph SLAM of Chaser and Target with principal-axes estimation (paper Sec. 3.2)."""
 
-    def __init__(self, cfg: SlamConfig | None = None, T_WC0: np.ndarray | None = None, t0_ns: int = 0):
+    def __init__(self, cfg: SlamConfig | None = None, T_WC0: np.ndarray | None = None, t0_ns: int = 0,
+                 model: TargetModel = UNKNOWN_TARGET):  # fmt: skip
+        """`model`: the a-priori Target model (flight/target_model.py): its inertia defines T and lets the
+        polhode find the principal axes, its geometry resolves their signs and ties the clouds, its
+        position prior fixes P_WT. UNKNOWN_TARGET: none of that (the Target chain in G only)."""
         self.cfg = cfg or SlamConfig()
+        self.model = model
         self.T_WC0 = np.eye(4) if T_WC0 is None else np.asarray(T_WC0, float)
         self.front = TofFrontEnd(self.cfg.registration, self.cfg.hazcam)
         self.graph = TargetChaserGraph(self.cfg.graph, self.cfg.imu, self.cfg.hazcam)
@@ -136,7 +142,7 @@ class Slam:
         self.t0_ns = int(t0_ns)
         self._rest_done = False
         self._bias_prior = None  # (mean (6,), sigma (6,)) from the rest calibration
-        self.J_T = None if self.cfg.J_T is None else np.array(self.cfg.J_T, float).reshape(3, 3)
+        self.J_T = None if model.J_T is None else np.array(model.J_T, float).reshape(3, 3)
         self.R_TP = None
         if self.J_T is not None:
             _, self.R_TP = np.linalg.eigh(self.J_T)
@@ -146,14 +152,7 @@ class Slam:
         self.geom = None
         self.geometry_fit = None  # last geometry_check.GeometryFit
         if self.cfg.use_known_geometry and self.R_TP is not None:
-            try:
-                from flight.planning.geometry import load_geometry
-
-                self.geom = load_geometry(self.cfg.geometry_file) if self.cfg.geometry_file else load_geometry()
-            except Exception as exc:  # noqa: BLE001 - without it the polhode's convention stands
-                self._geom_error = (
-                    f"known Target geometry not loaded ({type(exc).__name__}: {exc}); signs by convention"
-                )
+            self.geom = model.geometry
         self._model_T_GT: np.ndarray | None = None  # the Target's pose in G from the last model tie
         self._model_seed_fit = None  # the geometry fit that seeds the model ties
         self._model_rejects = 0  # model ties rejected in a row
@@ -176,8 +175,6 @@ class Slam:
             clouds_unused=0,
         )
         self._events: list[str] = []
-        if getattr(self, "_geom_error", None):
-            self._events.append(self._geom_error)
         self.last_output: SlamOutput | None = None
 
     # ------------------------------------------------------------------ inputs
@@ -375,7 +372,9 @@ class Slam:
                 kwargs["model_com_C"] = tie
         if first:
             init, self._init = self._init, None
-            est = self.graph.add_keyframe(t_kf, T_WC0=self.T_WC0, init=init, bias_prior=self._bias_prior, **kwargs)
+            prior = (self.model.p_WT_prior, self.model.p_WT_prior_sigma_m)
+            est = self.graph.add_keyframe(t_kf, T_WC0=self.T_WC0, init=init, bias_prior=self._bias_prior,
+                                          p_WT_prior=prior, **kwargs)  # fmt: skip
             self._cursor_ns = t_kf
         else:
             est = self.graph.add_keyframe(t_kf, pim=self._pim, **kwargs)
@@ -635,7 +634,7 @@ class Slam:
             T[:3, :3] = Rotation.from_quat(c.q_WC).as_matrix()
             T[:3, 3] = c.p_WC
             self.T_WC0 = T
-            p_WT = last.target.p_WT if last.target is not None else np.asarray(self.cfg.graph.prior_p_WT_m)
+            p_WT = last.target.p_WT if last.target is not None else self.model.p_WT_prior
             self._init = (c.v_WC, c.bias, 4.0 * c.cov_pose + 1e-8 * np.eye(6), 4.0 * c.cov_v + 1e-8 * np.eye(3), p_WT)
         self._events.append("graph restarted from the last estimate; Target chain restarted in a new G frame")
 

@@ -143,7 +143,8 @@ class FlightExecutive:
         self.coord = Coordinator(observe_ns=s_to_ns(cfg.coordinator.observe_s), auto_start=cfg.coordinator.auto_start)
         self.monitor = SafetyMonitor(cfg.safety)
         self.watchdog = Watchdog(s_to_ns(cfg.safety.watchdog_timeout_s))
-        self.p_WT_prior = np.asarray(cfg.p_WT_prior, float)
+        self.p_WT_prior = np.asarray(cfg.target.p_WT_prior_m, float)  # the a-priori model's (flight/target_model.py)
+        self._mate_claim_m: float | None = None  # [m] flight's estimated distance to the MP when it declared MATED
         self.p_hold_W: np.ndarray | None = None if cfg.p_WC_hold is None else np.asarray(cfg.p_WC_hold, float)
         self._hold_here_W: np.ndarray | None = None
         self._retreat_W: np.ndarray | None = None
@@ -523,7 +524,10 @@ class FlightExecutive:
         for tr in self.coord.drain_transitions():
             self._status_changed = True
             sev = "error" if tr.dst == State.SAFE_HOLD else "warning" if tr.dst == State.ABORT else "info"
-            self._event(sev, "coordinator", tr.dst.value, tr.reason, {"from": tr.src.value, "event": tr.event.value})
+            data = {"from": tr.src.value, "event": tr.event.value}
+            if tr.dst == State.MATED and self._mate_claim_m is not None:
+                data["mate_claim_m"] = f"{self._mate_claim_m:.5f}"  # [m] estimated distance to the MP
+            self._event(sev, "coordinator", tr.dst.value, tr.reason, data)
 
     def released_plant(self, wall_ns: int) -> None:
         """Flight acknowledged its tick at host time `wall_ns`: in lockstep the plant cannot tick before
@@ -561,6 +565,8 @@ class FlightExecutive:
             self.pipe.coordinate(t_ns, healthy)
             dist = self.pipe.mate_distance(t_ns) if c.state == State.APPROACH else None
             c.step(t_ns, healthy, dist, self.cfg.pipeline.mate_tol_m)
+            if c.state == State.MATED and dist is not None and self._mate_claim_m is None:
+                self._mate_claim_m = float(dist)  # flight's own estimate, compared with truth by the evaluator
         else:
             c.step(t_ns, healthy)
         if c.state == State.PLAN and self.planner_fn is not None:

@@ -18,7 +18,8 @@ from flight.estimation.config import SlamConfig
 from flight.estimation.slam import LOST, VALID, ChaserNav, Slam, TargetEstimate
 from flight.models.tumble import propagate
 from flight.pipeline.tumble_filter import TumbleFilter, rate_between
-from flight.planning.geometry import TargetGeometry, load_geometry, sphere_sdf
+from flight.planning.geometry import TargetGeometry, sphere_sdf
+from flight.target_model import TargetModel
 
 N_INNOVATIONS = 30  # consecutive-update innovations kept for the update-error statistics
 N_FIT_CLOUDS = 5  # keyframe clouds kept (in G) for the principal-axis sign choice
@@ -65,25 +66,26 @@ class EstimationOutput:
 class EstimationTask:
     """Holds the SLAM estimator; `step(t_ns)` runs a keyframe when one is due."""
 
-    def __init__(self, cfg: SlamConfig, J_T, p_WC0, q_WC0, geometry: TargetGeometry | None = None,
-                 model_refinement: bool = False, tumble_filter: dict | None = None):  # fmt: skip
-        """`tumble_filter` (with `model_refinement`): None = the refined poses as they are (rate from a
-        10 s fit); else the keyword arguments of `TumbleFilter` plus `meas_scale` (the refinement's
+    def __init__(self, cfg: SlamConfig, model: TargetModel, p_WC0, q_WC0, model_refinement: bool = False,
+                 tumble_filter: dict | None = None):  # fmt: skip
+        """`model`: the a-priori Target model (flight/target_model.py; its inertia and geometry are known,
+        paper 4.4.1). `tumble_filter` (with `model_refinement`): None = the refined poses as they are (rate
+        from a 10 s fit); else the keyword arguments of `TumbleFilter` plus `meas_scale` (the refinement's
         attitude covariance is multiplied by it) and `sigma_p_m` (a refined centre of mass, 1-sigma)."""
-        if cfg.J_T is None:  # the Target inertia is known a priori (paper 4.4.1)
-            cfg = replace(cfg, J_T=tuple(float(v) for v in np.asarray(J_T, float).ravel()))
+        if model.J_T is None or model.geometry is None:
+            raise ValueError("EstimationTask needs an a-priori Target model with inertia and geometry")
         T = np.eye(4)
         T[:3, :3] = Rotation.from_quat(np.asarray(q_WC0, float)).as_matrix()
         T[:3, 3] = np.asarray(p_WC0, float)
-        self.slam = Slam(cfg, T_WC0=T, t0_ns=0)
+        self.slam = Slam(cfg, T_WC0=T, t0_ns=0, model=model)
         self.target: TargetEstimate | None = None
         self.chaser: ChaserNav | None = None
         self.n_estimates = 0  # Target estimates produced (a new one bumps the count)
         self.axes_t_ns: int | None = None  # when the principal axes were first found
-        self.J_T = np.asarray(J_T, float).reshape(3, 3)
+        self.J_T = np.asarray(model.J_T, float).reshape(3, 3)
         self.innovations: list[np.ndarray] = []  # (6,) [rad, rad/s] new estimate minus prediction, in T
         # Principal-axis sign choice by the known Target geometry (see `_choose_flip`).
-        self.geom = geometry or load_geometry()
+        self.geom = model.geometry
         self.R_CH = Rotation.from_quat(np.asarray(cfg.hazcam.q_CH, float)).as_matrix()
         self.p_CH = np.asarray(cfg.hazcam.p_CH_m, float)
         _, R_TP = np.linalg.eigh(self.J_T)

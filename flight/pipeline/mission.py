@@ -36,6 +36,7 @@ from flight.pipeline.bound_client import BoundQuery, BoundReply, make_query
 from flight.pipeline.estimation_task import EstimationTask
 from flight.pipeline.planning_task import PlanningTask
 from flight.planning.geometry import sphere_sdf
+from flight.target_model import load_target_model
 from interfaces.timebase import LLP_TICK_NS, s_to_ns
 
 if TYPE_CHECKING:
@@ -91,15 +92,17 @@ class MlpCompute:
 
     def __init__(self, cfg, host_clock_s=None):
         pc = cfg.pipeline
-        J_T = np.asarray(pc.J_T, float).reshape(3, 3)
+        model = load_target_model(cfg.target)
+        J_T = model.J_T
         tf = None
         if pc.tumble_filter:
             tf = {"q_w": pc.filter_q_w, "meas_scale": pc.filter_meas_scale, "sigma_p_m": pc.filter_sigma_p_m,
                   "x_turn_llr": pc.filter_x_turn_llr}
-        self.est = EstimationTask(cfg.slam, J_T, pc.p_WC0, pc.q_WC0, model_refinement=pc.model_refinement,
+        self.est = EstimationTask(cfg.slam, model, pc.p_WC0, pc.q_WC0, model_refinement=pc.model_refinement,
                                   tumble_filter=tf)  # fmt: skip
         self.planning = PlanningTask(cfg.planner, J_T, pc.lut_path, pc.lut_sha256, pc.plan_lead_s, clock=host_clock_s,
-                                     host_time_limit=cfg.timing.mode != "deterministic")  # fmt: skip
+                                     host_time_limit=cfg.timing.mode != "deterministic",
+                                     geometry=model.geometry)  # fmt: skip
 
     def slam(self, t_ns: int, feed, cloud, nav):
         """One slam run: IMU samples and the newest cloud in, a keyframe when due; (output, view)."""
@@ -122,12 +125,13 @@ class MissionPipeline:
         self.ex = ex
         cfg = ex.cfg
         pc = self.pcfg = cfg.pipeline
-        self.J_T = np.asarray(pc.J_T, float).reshape(3, 3)
+        self.model = load_target_model(cfg.target)
+        self.J_T = self.model.J_T
         self.mlp = MlpCompute(cfg, host_clock_s)
         self.est, self.planning = self.mlp.est, self.mlp.planning
         self.approach = ApproachTask(cfg.mpc, self.J_T, cfg.planner.mass_kg, pc.reference_update_gain,
                                      pc.start_fade_s)  # fmt: skip
-        self.p_T_MP = np.asarray(self.planning.planner.geom.p_T_MP, float)
+        self.p_T_MP = self.model.p_T_MP
         self.imu: list[tuple[int, np.ndarray, np.ndarray]] = []
         self.clouds: list[tuple[int, Any]] = []  # received, not yet one tick old (bounded)
         self.nav_history: deque = deque(maxlen=128)  # recent nav estimates (2 s at 62.5 Hz)

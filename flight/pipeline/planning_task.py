@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from flight.planning.config import PlannerConfig
+from flight.planning.geometry import TargetGeometry
 from flight.planning.lut import Lut, LutError, load_lut
 from flight.planning.planner import Planner, PlanQuery, PlanResult, SolverReport
 
@@ -30,15 +31,16 @@ UNLIMITED_S = 1e9  # [s] a host-time limit that never binds (NLopt and IPOPT tak
 class PlanningTask:
     def __init__(self, cfg: PlannerConfig, J_T, lut_path: str = "", lut_sha256: str = "",
                  plan_lead_s: float = 0.0, clock: Callable[[], float] | None = None,
-                 host_time_limit: bool = True):  # fmt: skip
+                 host_time_limit: bool = True, geometry: TargetGeometry | None = None):  # fmt: skip
         """`host_time_limit` False (deterministic timing): the solves are bounded by `max_iter` only,
-        not by `max_time_s` of host time, so the plan does not depend on how busy the host is."""
+        not by `max_time_s` of host time, so the plan does not depend on how busy the host is.
+        `geometry`: the a-priori Target model's (flight/target_model.py; None: the planner's default file)."""
         if not host_time_limit:
             cfg = replace(cfg, max_time_s=UNLIMITED_S)
         self.cfg = cfg
         self.J_T = np.asarray(J_T, float).reshape(3, 3)
         self.plan_lead_s = float(plan_lead_s)
-        self.planner = Planner(cfg, clock=clock)
+        self.planner = Planner(cfg, geom=geometry, clock=clock)
         self.lut: Lut | None = None
         self.lut_status = "cold start: no LUT configured"
         self.lut_ok = False

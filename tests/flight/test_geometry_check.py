@@ -10,6 +10,7 @@ from flight.estimation.config import HazCamConfig, RegistrationConfig
 from flight.estimation.geometry_check import nearest_variant, register_to_model, resolve_with_geometry, search_pose
 from flight.estimation.polhode import KLEIN
 from flight.planning.geometry import load_geometry
+from flight.target_model import TargetModelConfig, load_target_model
 from tests.flight.slam_fixtures import J_ENVISAT, TargetCamera, look_at
 
 HZ = HazCamConfig()
@@ -148,7 +149,8 @@ def test_first_answers_take_the_searched_turn_in_first_mode_only():
     R_off = R_GP_true @ Rotation.from_rotvec([np.radians(88.0), 0.0, 0.0]).as_matrix()
 
     def check(mode, R_axes=None):
-        slam = Slam(SlamConfig(J_T=tuple(J_ENVISAT.ravel()), geometry_turn_search=mode))
+        model = load_target_model(TargetModelConfig(J_T=tuple(J_ENVISAT.ravel())))
+        slam = Slam(SlamConfig(geometry_turn_search=mode), model=model)
         res = PolhodeResult(True, R_GP=R_off.copy())
         job = dict(pts=p_G, t0=np.zeros(3), R_axes=R_axes)
         ok, _ = slam._check_geometry(res, job, [])

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from flight.config import J_ENVISAT_T, FlightConfig
+from flight.config import FlightConfig
 from flight.pipeline.approach_task import ApproachTask
+from flight.target_model import J_ENVISAT_T
 
 
 class _Plan:

@@ -7,15 +7,20 @@ from dataclasses import replace
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from flight.config import J_ENVISAT_T
 from flight.estimation.config import SlamConfig
 from flight.estimation.slam import TargetEstimate
 from flight.models.tumble import propagate
 from flight.pipeline.estimation_task import AXIS_FLIPS, EstimationTask, refine_to_geometry
+from flight.target_model import J_ENVISAT_T, TargetModelConfig, load_target_model
+
+
+def _model(J_T):
+    """The a-priori model of these tests: inertia J_T, the default geometry, the CoM prior at the W origin."""
+    return load_target_model(TargetModelConfig(J_T=tuple(np.ravel(J_T)), p_WT_prior_m=(0.0, 0.0, 0.0)))
 
 
 def _task():
-    return EstimationTask(SlamConfig(), np.reshape(J_ENVISAT_T, (3, 3)), (0.0, 0.75, 0.0),
+    return EstimationTask(SlamConfig(), _model(J_ENVISAT_T), (0.0, 0.75, 0.0),
                           (0.0, 0.0, -0.7071067811865476, 0.7071067811865476))  # fmt: skip
 
 
@@ -148,7 +153,7 @@ def test_rate_from_refined_attitudes_beats_the_finite_difference_noise():
 
 
 def test_tumble_filter_relabels_on_an_axis_convention_switch_and_restarts_the_statistics():
-    task = EstimationTask(SlamConfig(), np.reshape(J_ENVISAT_T, (3, 3)), (0.0, 0.75, 0.0),
+    task = EstimationTask(SlamConfig(), _model(J_ENVISAT_T), (0.0, 0.75, 0.0),
                           (0.0, 0.0, -0.7071067811865476, 0.7071067811865476), model_refinement=True,
                           tumble_filter={"meas_scale": 1.0})  # fmt: skip
     J = task.J_T
@@ -192,7 +197,7 @@ def test_model_refinement_tracks_the_body_from_the_filter_prediction_when_slam_d
     rng = np.random.default_rng(8)
 
     def run(with_prediction: bool):
-        task = EstimationTask(SlamConfig(), np.reshape(J_ENVISAT_T, (3, 3)), (0.0, 0.75, 0.0),
+        task = EstimationTask(SlamConfig(), _model(J_ENVISAT_T), (0.0, 0.75, 0.0),
                               (0.0, 0.0, -0.7071067811865476, 0.7071067811865476), model_refinement=True,
                               tumble_filter={"meas_scale": 1.0})  # fmt: skip
         if not with_prediction:
@@ -219,7 +224,7 @@ def test_model_refinement_tracks_the_body_from_the_filter_prediction_when_slam_d
 
 
 def _filter_task():
-    return EstimationTask(SlamConfig(), np.reshape(J_ENVISAT_T, (3, 3)), (0.0, 0.75, 0.0),
+    return EstimationTask(SlamConfig(), _model(J_ENVISAT_T), (0.0, 0.75, 0.0),
                           (0.0, 0.0, -0.7071067811865476, 0.7071067811865476), model_refinement=True,
                           tumble_filter={"meas_scale": 1.0})  # fmt: skip
 
@@ -285,7 +290,8 @@ def test_labelling_test_about_T_x_takes_the_labelling_whose_dynamics_fit():
     noise = [Rotation.from_rotvec(rng.normal(0, np.radians(0.5), 3)) for _ in t]
     S = np.eye(3) * np.radians(0.5) ** 2
     for turned in (False, True):
-        task = EstimationTask(SlamConfig(), J, (0.0, 0.75, 0.0), (0.0, 0.0, -0.7071067811865476, 0.7071067811865476),
+        task = EstimationTask(SlamConfig(), _model(J), (0.0, 0.75, 0.0),
+                              (0.0, 0.0, -0.7071067811865476, 0.7071067811865476),
                               model_refinement=True, tumble_filter={"meas_scale": 1.0, "x_turn_llr": 15.0})  # fmt: skip
         F = RX_T if turned else np.eye(3)
         events, decided_at = [], None

@@ -6,9 +6,9 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from flight.config import J_ENVISAT_T
 from flight.models.tumble import propagate
 from flight.pipeline.tumble_filter import TumbleFilter
+from flight.target_model import J_ENVISAT_T
 
 J = np.reshape(J_ENVISAT_T, (3, 3))
 W0 = np.radians([0.0, 3.53, 3.53])  # [rad/s] the case study's tumble

@@ -154,7 +154,7 @@ def test_abort_retreats_to_the_abort_distance():
     ex, _, _, _ = closed_loop(40.0, {"mode": "deterministic"}, flight, hook=hook)
     assert ex.coord.state == State.ABORT
     nav = ex.sched.output("nav")
-    d = np.linalg.norm(nav.p_WC - np.asarray(ex.cfg.p_WT_prior))
+    d = np.linalg.norm(nav.p_WC - np.asarray(ex.cfg.target.p_WT_prior_m))
     assert d == pytest.approx(1.7, abs=0.05)
 
 
@@ -164,7 +164,7 @@ def test_safe_hold_inside_the_keepout_radius_backs_off_instead_of_holding_still(
     ex, _, _, _ = closed_loop(60.0, {"mode": "deterministic"}, plant={"chaser": {"p_WC0_m": [0.0, 0.15, 0.0]}})
     assert ex.coord.state == State.SAFE_HOLD
     nav = ex.sched.output("nav")
-    d = np.linalg.norm(nav.p_WC - np.asarray(ex.cfg.p_WT_prior))
+    d = np.linalg.norm(nav.p_WC - np.asarray(ex.cfg.target.p_WT_prior_m))
     assert d == pytest.approx(ex.cfg.coordinator.abort_retreat_m, abs=0.1)
 
 

@@ -6,7 +6,14 @@ from scipy.spatial.transform import Rotation
 
 from flight.estimation.config import ImuConfig, PolhodeConfig, SlamConfig
 from flight.estimation.slam import LOST, VALID, Slam
+from flight.target_model import UNKNOWN_TARGET, TargetModel, TargetModelConfig, load_target_model
 from tests.flight.slam_fixtures import IMU_RATE_HZ, Scenario, TargetCamera
+
+
+def _known(sc: Scenario):
+    """The a-priori model these tests give: the scenario's inertia, the default geometry, the CoM prior
+    near the W origin (0.3 m)."""
+    return load_target_model(TargetModelConfig(J_T=tuple(sc.J_T.ravel()), p_WT_prior_m=(0.0, 0.0, 0.0)))
 
 
 def _run(
@@ -18,10 +25,11 @@ def _run(
     cloud_every=62,
     every_tick=True,
     on_output=None,
+    model=UNKNOWN_TARGET,
 ):
     a_C, w_C = sc.imu(seed=1)
     cam = TargetCamera(range_sigma_m=0.01, seed=2)
-    slam = Slam(cfg, T_WC0=sc.T_WC(0), t0_ns=0)
+    slam = Slam(cfg, T_WC0=sc.T_WC(0), t0_ns=0, model=model)
     outs = []
     R_TG = None
     for i in range(len(sc.t_s)):
@@ -128,8 +136,8 @@ def test_imu_gap_is_bridged_and_counted():
 def test_principal_axes_snap_after_the_observation():
     # the paper's path (no known-geometry check): the polhode's answer is taken as it comes
     sc = Scenario(duration_s=80.0)
-    cfg = SlamConfig(J_T=tuple(sc.J_T.ravel()), polhode=PolhodeConfig(min_observation_s=60.0), use_known_geometry=False)
-    _, outs, _ = _run(sc, cfg)
+    cfg = SlamConfig(polhode=PolhodeConfig(min_observation_s=60.0), use_known_geometry=False)
+    _, outs, _ = _run(sc, cfg, model=_known(sc))
     events = [ev for o in outs for ev in o.events]
     assert any("principal axes found" in ev for ev in events), events[-5:]
     assert outs[-1].target.frame == "T" and outs[-1].target.axes_found
@@ -142,8 +150,8 @@ def test_known_geometry_holds_back_axes_it_cannot_confirm():
     distance ~3.5 cm vs ~1 cm for right axes): it is rejected with an event, the estimate stays
     in G; had it been taken, the Target attitude would be far off."""
     sc = Scenario(duration_s=80.0)
-    cfg = SlamConfig(J_T=tuple(sc.J_T.ravel()), polhode=PolhodeConfig(min_observation_s=60.0))
-    _, outs, _ = _run(sc, cfg)
+    cfg = SlamConfig(polhode=PolhodeConfig(min_observation_s=60.0))
+    _, outs, _ = _run(sc, cfg, model=_known(sc))
     events = [ev for o in outs for ev in o.events]
     rejected = [ev for ev in events if "rejected by the known geometry" in ev]
     found = [ev for ev in events if "principal axes found" in ev]
@@ -207,14 +215,13 @@ def test_threaded_polhode_replays_bit_for_bit():
     two runs on the same inputs give identical outputs (it was not so with Open3D's ICP)."""
     sc = Scenario(duration_s=26.0)
     cfg = SlamConfig(
-        J_T=tuple(sc.J_T.ravel()),
         polhode=PolhodeConfig(min_observation_s=12.0, min_samples=10),
         polhode_join_keyframes=2,
         imu=ImuConfig(rest_init_s=2.0),
     )
     runs = []
     for _ in range(2):
-        slam, outs, _ = _run(sc, cfg)
+        slam, outs, _ = _run(sc, cfg, model=_known(sc))
         assert slam.counters["errors"] == 0
         assert any("principal axes" in ev or "polhode" in ev for o in outs for ev in o.events)
         runs.append(_digest(outs))
@@ -291,9 +298,8 @@ def test_early_t_GT_prior_takes_only_geometry_confirmed_answers_and_never_the_ax
     from flight.estimation.geometry_check import GeometryFit
     from flight.estimation.graph import GraphEstimate
 
-    cfg = SlamConfig(J_T=(3.0, 0, 0, 0, 2.0, 0, 0, 0, 1.0), graph=GraphConfig(geometry_t_GT_early_s=30.0,
-                     geometry_t_GT_early_every=5))  # fmt: skip
-    s = Slam(cfg)
+    cfg = SlamConfig(graph=GraphConfig(geometry_t_GT_early_s=30.0, geometry_t_GT_early_every=5))
+    s = Slam(cfg, model=TargetModel(None, np.diag([3.0, 2.0, 1.0]), np.zeros(3), 0.3))
     s.geom = object()  # known geometry "loaded"
     priors, answers = [], []
     s.graph.set_t_GT_prior = lambda t, c: priors.append((np.asarray(t), np.asarray(c)))
@@ -337,10 +343,8 @@ def _with_model_seed(sc: Scenario, turn_deg: float, at_keyframe: int = 6):
             R = T[:3, :3] @ Rotation.from_rotvec(np.radians(turn_deg) * np.array([0.0, 0.0, 1.0])).as_matrix()
             slam._seed_model_ties(GeometryFit(True, R_GT=R, t_GT=T[:3, 3]))
 
-    cfg = SlamConfig(
-        J_T=tuple(sc.J_T.ravel()), polhode=PolhodeConfig(min_observation_s=1000.0), geometry_acquire_s=0.0
-    )
-    return _run(sc, cfg, on_output=hook)
+    cfg = SlamConfig(polhode=PolhodeConfig(min_observation_s=1000.0), geometry_acquire_s=0.0)
+    return _run(sc, cfg, on_output=hook, model=_known(sc))
 
 
 def test_model_ties_follow_a_geometry_seed_and_place_the_chaser_relative_to_the_target():
@@ -378,8 +382,8 @@ def test_the_target_pose_is_acquired_from_the_map_and_the_known_geometry_alone()
     searched against the known geometry, the pose found seeds the model ties, and from then on the
     Chaser relative to the Target CoM is held to a few mm."""
     sc = Scenario(duration_s=20.0)
-    cfg = SlamConfig(J_T=tuple(sc.J_T.ravel()), polhode=PolhodeConfig(min_observation_s=1000.0))
-    slam, outs, _ = _run(sc, cfg)
+    cfg = SlamConfig(polhode=PolhodeConfig(min_observation_s=1000.0))
+    slam, outs, _ = _run(sc, cfg, model=_known(sc))
     events = [ev for o in outs for ev in o.events]
     assert any("Target pose acquired from the known geometry" in ev for ev in events), events
     assert slam.axes is None and slam.counters.get("model_ties", 0) >= 8

@@ -53,9 +53,10 @@ def test_standalone_zero_commands_keep_chaser_at_rest():
     np.testing.assert_array_equal(outs[-1].truth.p_WC, [0.0, 0.75, 0.0])
     assert not outs[-1].pmc.timed_out
     assert all(not o.events for o in outs)
-    # the Target tumbles and stays 1.5 m away
+    # the Target tumbles and holds where the model error put it (5 cm sigma about its declared place)
     assert np.linalg.norm(outs[-1].truth.w_T - np.radians([0, 3.53, 3.53])) > 0
-    assert np.linalg.norm(outs[-1].truth.p_WT - outs[-1].truth.p_WC) == 1.5
+    np.testing.assert_array_equal(outs[-1].truth.p_WT, p.true_target.p_WT0)
+    assert 0 < np.linalg.norm(p.true_target.p_WT0 - [0.0, -0.75, 0.0]) < 0.3
 
 
 def test_thrust_moves_the_chaser_and_imu_senses_it():
