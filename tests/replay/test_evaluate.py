@@ -22,9 +22,11 @@ from replay.mcap_io import SessionWriter
 T_MATED_S, T_END_S, DT_S = 15.0, 26.0, 0.1  # [s]
 
 
-def _write(path, force_spikes_s=(), absent_force_s=(), offset_m=0.0) -> None:
+def _write(path, force_spikes_s=(), absent_force_s=(), offset_m=0.0, true_mp=None, claim_m=None) -> None:
     """The Target at rest at the origin, the Chaser on the mating point (+ `offset_m` along T y);
-    ft_cmd of 10 mN except above the thrust box at `force_spikes_s`, and without F_C at `absent_force_s`."""
+    ft_cmd of 10 mN except above the thrust box at `force_spikes_s`, and without F_C at `absent_force_s`.
+    `true_mp`: the truth carries this MP of the Target as built (TruthState v1.1; None: a v1.0 truth
+    without it); the Chaser then sits on the nominal MP. `claim_m`: flight's MATED claim in the event data."""
     p_T_MP = np.asarray(load_geometry().p_T_MP, float)
     w = SessionWriter(path, {"seed": "0"}, chunk_size=4096)
     seq = 0
@@ -37,7 +39,8 @@ def _write(path, force_spikes_s=(), absent_force_s=(), offset_m=0.0) -> None:
 
     bound = {"bound_source": "ground", "ucbound_hash": "w-1", "tube_hash": "t-1"}
     events = [(0.0, "flight", "LUT_LOADED", {"lut_hash": "lut-1"}), (5.0, "coordinator", "BOUND_READY", bound),
-              (T_MATED_S, "coordinator", "MATED", {}), (T_MATED_S + 10.5, "coordinator", "MISSION_COMPLETE", {})]
+              (T_MATED_S, "coordinator", "MATED", {} if claim_m is None else {"mate_claim_m": f"{claim_m:.5f}"}),
+              (T_MATED_S + 10.5, "coordinator", "MISSION_COMPLETE", {})]
     for t_s, comp, code, data in events:
         ev = msgs.Event(severity=msgs.SEVERITY_INFO, component=comp, code=code, reason=code.lower())
         ev.data.update(data)
@@ -47,6 +50,8 @@ def _write(path, force_spikes_s=(), absent_force_s=(), offset_m=0.0) -> None:
         set_vec3(m.p_WC, p_T_MP + [0.0, offset_m, 0.0]), set_vec3(m.v_WC, np.zeros(3))
         set_vec3(m.p_WT, np.zeros(3)), set_vec3(m.v_WT, np.zeros(3)), set_vec3(m.w_T, np.zeros(3))
         set_quat(m.q_WT, [0.0, 0.0, 0.0, 1.0]), set_quat(m.q_WC, [0.0, 0.0, 0.0, 1.0])
+        if true_mp is not None:
+            set_vec3(m.p_T_MP, true_mp)
         put("plant/truth", m, t_s)
         c = msgs.ForceTorqueCommand(mode="tube_mpc")
         if not any(abs(t_s - a) < 1e-6 for a in absent_force_s):
@@ -221,3 +226,29 @@ def test_a_refusal_reason_outside_the_contract_is_reported(tmp_path):
     r = evaluate.evaluate(p)
     assert r["refused"] and r["refusal_reason"] == "tired"
     assert any("'tired' is not one of" in w for w in r["why"])
+
+
+def test_the_mating_point_is_the_target_as_built_and_a_wrong_claim_is_flagged(tmp_path):
+    """The Chaser holds on the a-priori MP while the Target as built has its MP 4 cm further along T x:
+    the truth error is 4 cm; flight claimed 0.5 cm, 3.5 cm short of the truth: flagged."""
+    nominal = np.asarray(load_geometry().p_T_MP, float)
+    p = tmp_path / "s.mcap"
+    _write(p, true_mp=nominal + [0.04, 0.0, 0.0], claim_m=0.005)
+    r = evaluate.evaluate(p)
+    assert r["mp_reference"] == "truth"
+    assert r["mp_pos_err_cm"] == pytest.approx(4.0, abs=1e-6) and r["mp_pos_err_at_mate_cm"] == pytest.approx(4.0)
+    assert r["mate_claim_cm"] == pytest.approx(0.5) and r["mate_claim_error_cm"] == pytest.approx(3.5, abs=1e-6)
+    assert r["mate_claim_flagged"] is True
+    q = tmp_path / "honest.mcap"
+    _write(q, true_mp=nominal + [0.01, 0.0, 0.0], claim_m=0.005)
+    r = evaluate.evaluate(q)
+    assert r["mate_claim_flagged"] is False and r["success"], r["why"]
+
+
+def test_a_truth_before_v1_1_is_scored_against_the_nominal_mp_and_says_so(tmp_path):
+    """Translation of TruthState 1.0 (no p_T_MP) to 1.1: the nominal model's MP, named as such."""
+    p = tmp_path / "s.mcap"
+    _write(p)
+    r = evaluate.evaluate(p)
+    assert r["mp_reference"].startswith("nominal model") and r["mp_pos_err_cm"] == pytest.approx(0.0, abs=1e-9)
+    assert r["mate_claim_cm"] is None and r["mate_claim_flagged"] is None
