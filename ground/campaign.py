@@ -1,11 +1,13 @@
 """`rdv campaign`: Monte Carlo campaigns of full multi-process runs on Dask (issue 8 item 5).
 
-    rdv campaign [--n N] [--seed S] [--spec scenarios/campaign.yaml] [--scheduler ADDRESS]
+    rdv campaign [--n N] [--seed S] [--spec|--config scenarios/campaign.yaml] [--scheduler ADDRESS]
                  [--workers K] [--out DIR] [--rerun CASE_ID] [--force] [--quick] [--set KEY=VALUE]
 
 Cases. The spec (`campaign:` section, `ground.campaign_config.CampaignSpec`) randomises the
 Target's tumble (w_T0: direction and magnitude), optionally its initial attitude, the Chaser's
-initial position (a box around the nominal start) and the scenario seed. Case i's parameters are
+initial position (a box around the nominal start; optionally a nominal start at a random standoff
+from the Target, which flight's placement prior can be told) and the scenario seed (which the plant's
+own random draws, its Target model error among them, derive from). Case i's parameters are
 drawn from a generator seeded by (master seed, i) alone, always in the same order and always all
 of them, so a case is re-runnable by itself (`--rerun 17`) and does not change when N changes.
 Each case becomes scenario overrides (`--set plant.target.w_T0_deg_s=[...]`), so ground never
@@ -24,17 +26,23 @@ Outcomes. A case's directory keeps `summary.json` (written by `rdv run`), one lo
   measures it against truth, `replay.evaluate`, with its reasons in `why`); empty when the
   summary has none. The campaign never invents one.
 - `completed`: the run ended by itself (not by the wall-clock limit), no process failed (exit
-  code 0 or stopped by SIGINT) and the session is readable.
-`status` is `success` / `failure` when `success` is known, otherwise `completed` / `incomplete`;
-`error` when `rdv run` did not produce a summary at all. A case `passed` when it succeeded, or,
-without a verdict, completed. The success rate is over the cases that report `success`; the
-completion rate over all cases. The exit code is 0 only when every case in the table passed.
+  code 0 or stopped by SIGINT), the session is readable and rdv run exited with a mission outcome
+  (0 mated, 1 failed, 3 refused; interfaces/launch.py).
+`outcome` is rdv run's (mated, failed, refused, crashed, config_error); `refused` and `reason` say
+whether flight declared a refusal (MISSION_REFUSED) and why. `status` is `success` / `refused` /
+`failure` when `success` is known (`refused`: the run's outcome is refused), otherwise `completed` /
+`incomplete`; `error` when `rdv run` did not produce a summary at all. A case `passed` when it
+succeeded, or, without a verdict, completed. The success rate is over the cases that report
+`success`, and again over the feasible ones (those not refused); the completion rate over all cases.
+The exit code is 0 only when every case in the table passed.
 
 Table. `DIR/campaign.json` (header, rates, one record per case) and `DIR/campaign.csv` (one row
-per case: id, status, parameters, outcome, every other scalar field of the run summary as
-`summary.<key>`, wall time, run dir and the `rdv run` command, run from the repository root,
-that reproduces the case). Both are rewritten after every finished case, so an interrupted
-campaign resumes: cases already in the table are skipped unless `--force`.
+per case: id (`case_id`, `case`), status, the headline columns `seed`, `success`, `refused`, `reason`,
+`mp_pos_err_cm`, `collisions`, `nav_pos_err_cm`, `nav_vel_err_mm_s`, parameters, outcome, every
+other scalar field of the run summary as `summary.<key>`, wall time, run dir and the `rdv run`
+command, run from the repository root, that reproduces the case). Both are rewritten after every
+finished case, so an interrupted campaign resumes: cases already in the table are skipped unless
+`--force`.
 The table belongs to one campaign (master seed, randomisation, base scenario content, common
 overrides, processes: the `campaign_key`); a different one is refused unless `--force`, which
 then starts a new table.
@@ -62,15 +70,26 @@ from typing import Any
 
 import numpy as np
 
-from ground.campaign_config import KEY_P_WC0, KEY_Q_WT0, KEY_SEED, KEY_W_T0, PREFIX, CampaignSpec
+from ground.campaign_config import (
+    KEY_FLIGHT_P_WC0,
+    KEY_P_WC0,
+    KEY_Q_WT0,
+    KEY_SEED,
+    KEY_W_T0,
+    PREFIX,
+    CampaignSpec,
+    ChaserSpec,
+)
 from interfaces.config import ConfigError, apply_overrides, build, load_yaml, to_dict
+from interfaces.launch import EXIT_CRASHED, EXIT_FAILED, EXIT_MATED, EXIT_REFUSED, STOPPED_OK
 from interfaces.scenario import REPO_ROOT, load_scenario
 
 DEFAULT_SPEC = REPO_ROOT / "scenarios" / "campaign.yaml"
 TABLE_JSON = "campaign.json"
 TABLE_CSV = "campaign.csv"
 STOP_GRACE_S = 120.0  # [s] after rdv run's own limit (its stop takes up to 4 x 20 s), before we stop it
-OK_EXIT = (0, None, -signal.SIGINT)  # a process stopped by rdv run's SIGINT did not fail
+OK_EXIT = STOPPED_OK  # a process stopped by rdv run's SIGINT did not fail
+MISSION_EXITS = (EXIT_MATED, EXIT_FAILED, EXIT_REFUSED, None)  # rdv run measured the mission's outcome
 
 
 # --------------------------------------------------------------------------- case generation
@@ -87,14 +106,20 @@ class Case:
     p_WC0_m: tuple[float, float, float]  # [m] in W
     rate_deg_s: float  # [deg/s] |w_T0|
     chaser_offset_m: tuple[float, float, float]  # [m] p_WC0_m - nominal
+    p_WC0_nominal_m: tuple[float, float, float] = (0.0, 0.75, 0.0)  # [m] in W, the nominal start
+    standoff_m: float = 1.5  # [m] |p_WC0_nominal_m - the Target's nominal position|
+    flight_p_WC0_m: tuple[float, float, float] | None = None  # [m] flight's placement prior; None: the scenario's
 
     def overrides(self) -> list[str]:
-        return [
+        out = [
             f"{KEY_SEED}={self.seed}",
             f"{KEY_W_T0}={_fmt_list(self.w_T0_deg_s)}",
             f"{KEY_Q_WT0}={_fmt_list(self.q_WT0)}",
             f"{KEY_P_WC0}={_fmt_list(self.p_WC0_m)}",
         ]
+        if self.flight_p_WC0_m is not None:
+            out.append(f"{KEY_FLIGHT_P_WC0}={_fmt_list(self.flight_p_WC0_m)}")
+        return out
 
     def params(self) -> dict[str, Any]:
         d = asdict(self)
@@ -142,6 +167,7 @@ def draw_case(spec: CampaignSpec, master_seed: int, case_id: int) -> Case:
     u_rate = float(rng.random())
     g_quat = rng.standard_normal(4)
     u_off = rng.random(3)
+    u_standoff = float(rng.random())  # drawn last: the cases of specs without a standoff are as before
 
     t = spec.tumble
     if t.axis == "sphere":
@@ -160,10 +186,19 @@ def draw_case(spec: CampaignSpec, master_seed: int, case_id: int) -> Case:
     else:
         q = np.array([0.0, 0.0, 0.0, 1.0])
 
-    half = np.asarray(spec.chaser.offset_half_width_m, float)
+    c = spec.chaser
+    p_WT0 = np.asarray(c.p_WT0_m, float)
+    if c.standoff_m is None:
+        nominal = _round(c.p_WC0_nominal_m)
+    else:
+        lo, hi = c.standoff_m
+        nominal = _round(p_WT0 + (lo + (hi - lo) * u_standoff) * _unit(np.asarray(c.direction_W, float)))
+    half = np.asarray(c.offset_half_width_m, float)
     offset = _round((2.0 * u_off - 1.0) * half)
-    p = _round(np.asarray(spec.chaser.p_WC0_nominal_m, float) + np.asarray(offset))
-    return Case(case_id, seed, w, _round(q), p, float(np.linalg.norm(w)), offset)
+    p = _round(np.asarray(nominal) + np.asarray(offset))
+    standoff = round(float(np.linalg.norm(np.asarray(nominal) - p_WT0)), 9)
+    prior = nominal if c.flight_prior == "nominal" else None
+    return Case(case_id, seed, w, _round(q), p, float(np.linalg.norm(w)), offset, nominal, standoff, prior)
 
 
 # --------------------------------------------------------------------------- spec and keys
@@ -194,7 +229,7 @@ def campaign_key(spec: CampaignSpec, master_seed: int, scenario: Path, common: l
             "master_seed": master_seed,
             "tumble": to_dict(spec.tumble),
             "target_attitude": spec.target_attitude,
-            "chaser": to_dict(spec.chaser),
+            "chaser": _chaser_key(spec.chaser),
             "scenario_sha256": hashlib.sha256(scenario.read_bytes()).hexdigest(),
             "overrides": common,
             "processes": sorted(spec.processes),
@@ -202,6 +237,16 @@ def campaign_key(spec: CampaignSpec, master_seed: int, scenario: Path, common: l
         sort_keys=True,
     )
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def _chaser_key(c: ChaserSpec) -> dict[str, Any]:
+    """The Chaser randomisation as the key sees it: without the standoff fields while they are unused, so
+    the tables of campaigns from before they existed keep their key (and resume)."""
+    d = to_dict(c)
+    if c.standoff_m is None and c.flight_prior == "scenario":
+        for k in ("standoff_m", "direction_W", "p_WT0_m", "flight_prior"):
+            d.pop(k)
+    return d
 
 
 def _display_path(p: Path) -> str:
@@ -307,6 +352,9 @@ def outcome(summary: dict | None, rc: int | None, timeout_s: float, killed: bool
         return {
             "status": "error",
             "success": None,
+            "outcome": None,
+            "refused": None,
+            "refusal_reason": None,
             "completed": False,
             "passed": False,
             "final_state": None,
@@ -330,9 +378,10 @@ def outcome(summary: dict | None, rc: int | None, timeout_s: float, killed: bool
         errors.append("no session recorded")
     if summary.get("session_error"):
         errors.append(f"session unreadable: {summary['session_error']}")
-    completed = not errors and rc in (0, None)
-    if rc not in (0, None) and not errors:
-        errors.append(f"rdv run exited {rc}")
+    completed = not errors and rc in MISSION_EXITS
+    if rc not in MISSION_EXITS and not errors:
+        why_not = [str(w) for w in summary.get("outcome_why") or []] if rc == EXIT_CRASHED else []
+        errors += [f"rdv run exited {rc}: {w}" for w in why_not] or [f"rdv run exited {rc}"]
 
     success = summary.get("success")
     if isinstance(success, dict):  # a verdict with its measurements
@@ -341,13 +390,18 @@ def outcome(summary: dict | None, rc: int | None, timeout_s: float, killed: bool
         success = None
     why = summary.get("why")  # the pipeline's reasons for its verdict
     metrics = summary_metrics(summary)
+    refused = summary.get("refused") if isinstance(summary.get("refused"), bool) else None
     if success is not None:
-        status, passed = ("success" if success else "failure"), success
+        status = "success" if success else ("refused" if summary.get("outcome") == "refused" else "failure")
+        passed = success
     else:
         status, passed = ("completed" if completed else "incomplete"), completed
     return {
         "status": status,
         "success": success,
+        "outcome": summary.get("outcome"),
+        "refused": refused,
+        "refusal_reason": summary.get("refusal_reason"),
         "completed": completed,
         "passed": passed,
         "final_state": summary.get("final_state"),
@@ -373,6 +427,7 @@ NOT_METRICS = {
     "messages",
     "events",
     "why",
+    "outcome_why",
 }
 
 
@@ -415,8 +470,12 @@ def load_table(out: Path) -> dict[str, Any] | None:
 
 
 def rates(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """Counts and rates of the table; `refused` is rdv run's outcome (a refusal without a collision), and the
+    feasible cases are the measured ones that were not refused."""
     measured = [r for r in rows if r.get("success") is not None]
     n_ok = sum(1 for r in measured if r["success"])
+    refused = [r for r in measured if r.get("outcome") == "refused"]
+    n_feasible = len(measured) - len(refused)
     n_comp = sum(1 for r in rows if r.get("completed"))
     walls = [r["wall_s"] for r in rows if isinstance(r.get("wall_s"), (int, float))]
     return {
@@ -424,6 +483,10 @@ def rates(rows: list[dict[str, Any]]) -> dict[str, Any]:
         "n_success_measured": len(measured),
         "n_success": n_ok,
         "success_rate": round(n_ok / len(measured), 4) if measured else None,
+        "n_refused": len(refused),
+        "refusal_reasons": dict(sorted(Counter(str(r.get("refusal_reason")) for r in refused).items())),
+        "n_feasible": n_feasible,
+        "success_rate_feasible": round(n_ok / n_feasible, 4) if n_feasible else None,
         "n_completed": n_comp,
         "completion_rate": round(n_comp / len(rows), 4) if rows else None,
         "n_passed": sum(1 for r in rows if r.get("passed")),
@@ -437,6 +500,7 @@ def rates(rows: list[dict[str, Any]]) -> dict[str, Any]:
 CSV_HEAD = (
     "case_id",
     "status",
+    "outcome",
     "success",
     "completed",
     "final_state",
@@ -446,8 +510,30 @@ CSV_HEAD = (
     "wall_s",
     "run_wall_s",
 )
-CSV_PARAMS = ("seed", "rate_deg_s", "w_T0_deg_s", "q_WT0", "p_WC0_m", "chaser_offset_m")
+CSV_PARAMS = (
+    "seed",
+    "rate_deg_s",
+    "w_T0_deg_s",
+    "q_WT0",
+    "p_WC0_m",
+    "chaser_offset_m",
+    "standoff_m",
+    "p_WC0_nominal_m",
+)
 CSV_TAIL = ("errors", "rdv_run_exit", "worker_host", "run_dir", "command")
+# The headline columns issue 21 names (after case_id): column -> (where in the row, key); the summary's
+# own copies stay in their `summary.<key>` columns too.
+CSV_HEADLINE = {
+    "case": ("row", "case_id"),
+    "seed": ("params", "seed"),
+    "success": ("row", "success"),
+    "refused": ("row", "refused"),
+    "reason": ("row", "refusal_reason"),
+    "mp_pos_err_cm": ("metrics", "mp_pos_err_cm"),
+    "collisions": ("metrics", "collisions"),
+    "nav_pos_err_cm": ("metrics", "nav_pos_err_cm"),
+    "nav_vel_err_mm_s": ("metrics", "nav_vel_err_mm_s"),
+}
 
 
 def write_table(out: Path, header: dict[str, Any], rows_by_id: dict[int, dict[str, Any]]) -> dict[str, Any]:
@@ -457,14 +543,18 @@ def write_table(out: Path, header: dict[str, Any], rows_by_id: dict[int, dict[st
     doc = {"campaign": header, "rates": stats, "cases": rows}
     _atomic_write(out / TABLE_JSON, json.dumps(doc, indent=1))
     metric_keys = sorted({k for r in rows for k in r.get("metrics", {})})
-    cols = list(CSV_HEAD) + list(CSV_PARAMS) + [f"summary.{k}" for k in metric_keys] + list(CSV_TAIL)
+    head = [c for c in CSV_HEAD if c not in CSV_HEADLINE]
+    params = [c for c in CSV_PARAMS if c not in CSV_HEADLINE]
+    cols = head[:1] + list(CSV_HEADLINE) + head[1:] + params + [f"summary.{k}" for k in metric_keys] + list(CSV_TAIL)
     tmp = out / (TABLE_CSV + ".tmp")
     with open(tmp, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=cols)
         w.writeheader()
         for r in rows:
-            rec = {c: _cell(r.get(c)) for c in CSV_HEAD + CSV_TAIL}
-            rec.update({c: _cell(r["params"].get(c)) for c in CSV_PARAMS})
+            rec = {c: _cell(r.get(c)) for c in head + list(CSV_TAIL)}
+            rec.update({c: _cell(r["params"].get(c)) for c in params})
+            src = {"row": r, "params": r["params"], "metrics": r.get("metrics", {})}
+            rec.update({c: _cell(src[where].get(k)) for c, (where, k) in CSV_HEADLINE.items()})
             rec.update({f"summary.{k}": _cell(r.get("metrics", {}).get(k)) for k in metric_keys})
             w.writerow(rec)
     os.replace(tmp, out / TABLE_CSV)
@@ -636,6 +726,14 @@ def _rate_line(s: dict[str, Any]) -> str:
         succ = f"success rate: not measured (0 of {s['n_cases']} runs report `success`)"
     else:
         succ = f"success rate {s['success_rate']:.1%} ({s['n_success']}/{s['n_success_measured']})"
+        if s.get("n_refused"):
+            feas = "n/a" if s["success_rate_feasible"] is None else f"{s['success_rate_feasible']:.1%}"
+            succ += (
+                f"; refused {s['n_refused']} {s['refusal_reasons']}; over the feasible (not refused) "
+                f"{feas} ({s['n_success']}/{s['n_feasible']})"
+            )
+        else:
+            succ += "; refused 0"
     comp = "" if s.get("completion_rate") is None else f"completed {s['n_completed']}/{s['n_cases']}"
     failed = s.get("failed_case_ids") or []
     tail = f"; not passed: {failed[:20]}{' ...' if len(failed) > 20 else ''}" if failed else ""
@@ -663,7 +761,13 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--n", type=int, help="number of cases (default: the spec's n, or quick.n with --quick)")
     ap.add_argument("--seed", type=int, help="master seed (default: the spec's seed)")
-    ap.add_argument("--spec", default=str(DEFAULT_SPEC), help="randomisation spec YAML (a `campaign:` section)")
+    ap.add_argument(
+        "--spec",
+        "--config",
+        dest="spec",
+        default=str(DEFAULT_SPEC),
+        help="randomisation spec YAML (a `campaign:` section), e.g. scenarios/campaign_heldout.yaml",
+    )
     ap.add_argument(
         "--scenario", help="base scenario YAML instead of the spec's (e.g. scenarios/case_study_short.yaml)"
     )

@@ -224,3 +224,128 @@ def test_a_failing_case_keeps_its_directory_and_reruns_alone(tmp_path):
     again = json.loads((out / "campaign.json").read_text())["cases"]
     assert len(again) == 1 and again[0]["params"] == row["params"] and again[0]["command"] == row["command"]
     assert not (Path(row["run_dir"]) / "marker").exists()  # a fresh run directory
+
+
+# --------------------------------------------------------------------------- issue 21: the held-out campaign
+
+HELDOUT = Path(__file__).resolve().parents[2] / "scenarios" / "campaign_heldout.yaml"
+
+
+def test_heldout_spec_is_wider_and_from_another_master_seed():
+    spec, _ = cp.load_spec(HELDOUT)
+    tuning, _ = cp.load_spec()
+    assert spec.n == 40 and spec.seed != tuning.seed == 2026
+    assert (spec.tumble.axis, spec.tumble.rate_deg_s, spec.target_attitude) == ("sphere", (1.0, 7.0), "uniform")
+    assert spec.chaser.standoff_m == (1.2, 2.0) and spec.chaser.flight_prior == "nominal"
+    # the seeds of its cases are none of the tuning campaign's (its 40 cases and well beyond)
+    held = {cp.draw_case(spec, spec.seed, i).seed for i in range(spec.n)}
+    tuned = {cp.draw_case(tuning, tuning.seed, i).seed for i in range(1000)}
+    assert len(held) == spec.n and not held & tuned
+
+
+def test_heldout_draws_hold_their_ranges_and_keep_the_chaser_in_the_room():
+    from flight.planning.geometry import load_geometry
+
+    spec, _ = cp.load_spec(HELDOUT)
+    cases = [cp.draw_case(spec, spec.seed, i) for i in range(2000)]
+    w = np.array([c.w_T0_deg_s for c in cases])
+    rate = np.linalg.norm(w, axis=1)
+    assert np.all(rate >= 1.0 - 1e-8) and np.all(rate <= 7.0 + 1e-8) and rate.min() < 1.1 and rate.max() > 6.9
+    assert len({tuple(np.sign(x)) for x in w}) == 8  # any axis
+    q = np.array([c.q_WT0 for c in cases])
+    assert np.allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-8) and np.linalg.norm(q[:, :3].mean(axis=0)) < 0.1
+    p_WT0 = np.array([0.0, -0.75, 0.0])
+    nominal = np.array([c.p_WC0_m for c in cases]) - np.array([c.chaser_offset_m for c in cases])
+    d = np.array([c.standoff_m for c in cases])
+    assert np.all(d >= 1.2 - 1e-9) and np.all(d <= 2.0 + 1e-9) and d.min() < 1.25 and d.max() > 1.95
+    assert np.allclose(nominal, p_WT0 + np.outer(d, [0.0, 1.0, 0.0]), atol=2e-9)  # +y of the Target
+    assert np.allclose(nominal, [c.p_WC0_nominal_m for c in cases], atol=2e-9)
+    off = np.array([c.chaser_offset_m for c in cases])
+    assert np.all(np.abs(off[:, [0, 2]]) <= 0.1 + 1e-12) and np.all(off[:, 1] == 0.0)  # lateral only
+    # the Chaser sphere inside the JEM box, and clear of the Target's swept sphere
+    p = np.array([c.p_WC0_m for c in cases])
+    half = np.array([2.8, 3.4, 1.4]) / 2
+    assert np.all(np.abs(p) + 0.2 <= half + 1e-12) and p[:, 1].max() <= 1.5
+    g = load_geometry()
+    assert np.linalg.norm(p - p_WT0, axis=1).min() > g.bounding_radius_m + g.chaser_radius_m
+    # flight is told the nominal start, never the offset
+    assert all(c.flight_p_WC0_m == c.p_WC0_nominal_m for c in cases)
+
+
+def test_heldout_case_overrides_reach_the_plant_and_flight_configs():
+    from flight.config import flight_config_from_scenario
+    from interfaces.config import parse_override
+    from interfaces.scenario import load_scenario
+    from sim_plant.config import load_plant_config
+
+    spec, path = cp.load_spec(HELDOUT)
+    c = cp.draw_case(spec, spec.seed, 7)
+    got = dict((".".join(k), v) for k, v in map(parse_override, c.overrides()))
+    assert got["flight.pipeline.p_WC0"] == list(c.p_WC0_nominal_m) != list(c.p_WC0_m)
+    sc = load_scenario(cp.scenario_path(spec, path), list(spec.overrides) + c.overrides())
+    data = dict(sc.section("plant"))
+    data.setdefault("seed", sc.common.seed)  # as sim_plant/main.py: the scenario's one seed, unless plant sets one
+    plant = load_plant_config(data)
+    assert "seed" not in sc.section("plant") and plant.seed == c.seed
+    assert plant.chaser.p_WC0_m == c.p_WC0_m and plant.target.w_T0_deg_s == c.w_T0_deg_s
+    assert tuple(flight_config_from_scenario(sc.raw).pipeline.p_WC0) == c.p_WC0_nominal_m
+
+
+def test_the_tuning_campaign_draws_and_key_are_unchanged_by_the_standoff_option():
+    spec, path = cp.load_spec()
+    c = cp.draw_case(spec, 2026, 3)  # its values before the option existed (commit bcdfb0d)
+    assert (c.seed, c.w_T0_deg_s, c.p_WC0_m) == (1187655065, (0.325727013, 4.579664668, 0.502837044),
+                                                 (0.069539722, 0.828487553, 0.034932577))  # fmt: skip
+    assert c.flight_p_WC0_m is None and not any(o.startswith("flight.pipeline.p_WC0") for o in c.overrides())
+    assert "standoff_m" not in cp._chaser_key(spec.chaser)
+    assert "standoff_m" in cp._chaser_key(cp.load_spec(HELDOUT)[0].chaser)
+
+
+def test_standoffs_outside_the_room_or_inside_the_target_are_refused_naming_the_field():
+    from ground.campaign_config import ROOM_SIZE_M
+    from sim_plant.config import WorkspaceConfig
+
+    assert tuple(WorkspaceConfig().size_m) == ROOM_SIZE_M
+    ok = {"standoff_m": [1.2, 2.0], "offset_half_width_m": [0.1, 0.0, 0.1]}
+    build(CampaignSpec, {"chaser": ok}, "campaign")
+    for bad, why in (({"standoff_m": [1.2, 2.3]}, "outside the room"), ({"standoff_m": [1.1, 2.0]}, "swept sphere"),
+                     ({"standoff_m": [2.0, 1.2]}, "lower bound"), ({"offset_half_width_m": [0.1, 0.0, 0.55]}, "room"),
+                     ({"direction_W": [0.0, 0.0, 0.0]}, "non-zero")):  # fmt: skip
+        with pytest.raises(ConfigError, match=r"campaign\.chaser\.(standoff_m|direction_W).*" + why):
+            build(CampaignSpec, {"chaser": {**ok, **bad}}, "campaign")
+    with pytest.raises(ConfigError, match=r"campaign\.chaser\.standoff_m"):
+        build(CampaignSpec, {"chaser": {"standoff_m": [-1.0, 2.0]}}, "campaign")
+
+
+def test_outcome_and_rates_count_refusals_apart_and_the_csv_has_the_headline_columns(tmp_path):
+    def row(i, **summary):
+        s = _summary(**summary)
+        return {"case_id": i, **cp.outcome(s, s.get("exit_code", 0), 100.0, False, tmp_path), "wall_s": 1.0,
+                "worker_host": "h", "run_dir": "d", "command": "c", "params": {"seed": 100 + i}}  # fmt: skip
+
+    metrics = {"mp_pos_err_cm": 2.5, "collisions": 0, "nav_pos_err_cm": 0.8, "nav_vel_err_mm_s": 1.9}
+    rows = {
+        0: row(0, success=True, outcome="mated", exit_code=0, refused=False, **metrics),
+        1: row(1, success=False, outcome="refused", exit_code=3, refused=True, refusal_reason="beyond_authority"),
+        2: row(2, success=False, outcome="failed", exit_code=1, refused=False, mp_pos_err_cm=7.0, collisions=0),
+        3: row(3, success=False, outcome="crashed", exit_code=4, outcome_why=["evaluation failed: boom"]),
+    }
+    assert [rows[i]["status"] for i in range(4)] == ["success", "refused", "failure", "failure"]
+    assert [rows[i]["completed"] for i in range(4)] == [True, True, True, False]
+    assert rows[3]["errors"] == ["rdv run exited 4: evaluation failed: boom"]
+    r = cp.rates(list(rows.values()))
+    assert (r["n_success"], r["n_success_measured"], r["n_refused"], r["n_feasible"]) == (1, 4, 1, 3)
+    assert r["success_rate"] == 0.25 and r["success_rate_feasible"] == pytest.approx(0.3333, abs=1e-4)
+    assert r["refusal_reasons"] == {"beyond_authority": 1}
+    line = cp._rate_line(r)
+    assert "refused 1 {'beyond_authority': 1}" in line and "over the feasible (not refused) 33.3% (1/3)" in line
+    cp.write_table(tmp_path, {"campaign_key": "k"}, rows)
+    csv_rows = _read_csv(tmp_path)
+    head = list(csv_rows[0])
+    assert head[:10] == ["case_id", "case", "seed", "success", "refused", "reason", "mp_pos_err_cm", "collisions",
+                         "nav_pos_err_cm", "nav_vel_err_mm_s"]  # fmt: skip
+    assert "summary.mp_pos_err_cm" in head and "outcome" in head
+    assert [(x["case"], x["seed"], x["refused"], x["reason"]) for x in csv_rows[:2]] == [
+        ("0", "100", "False", ""), ("1", "101", "True", "beyond_authority")]  # fmt: skip
+    assert (csv_rows[0]["mp_pos_err_cm"], csv_rows[0]["nav_pos_err_cm"], csv_rows[0]["nav_vel_err_mm_s"]) == (
+        "2.5", "0.8", "1.9")  # fmt: skip
