@@ -268,6 +268,10 @@ class PipelineConfig:
     mate_wait_s: float = field(default=20.0, metadata=nonneg("s"))  # after the plan's end, then SAFE_HOLD
     mated_hold_s: float = field(default=10.0, metadata=nonneg("s"))  # hold at the MP, then mission complete
     exit_when_complete: bool = True  # the flight process ends after MATED + hold (rdv run then ends)
+    # A phase failing this many times for the same reason (no feasible plan, cannot characterise the
+    # Target, the tube beyond the Chaser's authority) refuses the mission instead of re-observing
+    # again: event MISSION_REFUSED with the reason, SAFE_HOLD, then the flight process ends. 0 = never.
+    refuse_after_failures: int = field(default=2, metadata=within(0, 100, "1"))
 
 
 @dataclass

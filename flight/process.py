@@ -269,8 +269,9 @@ class FlightProcess:
                 self._step(tk)
                 if self.end_ns is not None and self.t_ns >= self.end_ns:
                     self.stop.set()
-                if self.ex.mission_complete and self.ex.cfg.pipeline.exit_when_complete:
-                    self.log(f"flight: mission complete at sim {self.t_ns / NS_PER_S:.3f} s; exiting")
+                if self.ex.mission_ended and self.ex.cfg.pipeline.exit_when_complete:
+                    how = "complete" if self.ex.mission_complete else "refused"
+                    self.log(f"flight: mission {how} at sim {self.t_ns / NS_PER_S:.3f} s; exiting")
                     self._publish_status(self.t_ns)
                     self.stop.set()
                     break

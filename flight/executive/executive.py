@@ -281,6 +281,11 @@ class FlightExecutive:
     def mission_complete(self) -> bool:
         return self.pipe is not None and self.pipe.complete
 
+    @property
+    def mission_ended(self) -> bool:
+        """Complete, or refused and held (the flight process may end)."""
+        return self.pipe is not None and self.pipe.ended
+
     def take_bound_query(self):
         """The ground uncertainty-bound query to send now (None: nothing to ask)."""
         return None if self.pipe is None else self.pipe.take_bound_query()

@@ -83,6 +83,10 @@ class _EstView:
         return F
 
 
+# Why a mission is refused (event MISSION_REFUSED, data `reason`); replay/evaluate.py reads them.
+REFUSAL_REASONS = ("no_feasible_plan", "cannot_characterise", "beyond_authority", "other")
+
+
 class MlpCompute:
     """The MLP's heavy state and computations: the SLAM estimator and the planner.
 
@@ -137,6 +141,8 @@ class MissionPipeline:
         self.nav_history: deque = deque(maxlen=128)  # recent nav estimates (2 s at 62.5 Hz)
         self.outputs: list[tuple[str, Any]] = []  # ("target"|"plan"|"tube", data) for the process
         self.complete = False
+        self.failures: dict[str, int] = {}  # failed phases of the mission by refusal reason
+        self.refused_ns: int | None = None  # when the mission was refused (MISSION_REFUSED)
         self._has_filter = self.est.filter is not None
         # What the main thread's tasks read of the estimator, as of the last slam run applied
         # (in realtime the MLP host thread runs the estimator meanwhile).
@@ -272,7 +278,9 @@ class MissionPipeline:
                            "J_ratios": _fmt(est.J_ratios if est.J_ratios is not None else [])})  # fmt: skip
                 c.handle(t_ns, Ev.CHARACTERIZED, "principal axes found; Target estimate in T", healthy)
             elif t_ns - c.entered_ns > s_to_ns(self.pcfg.characterize_timeout_s):
-                c.handle(t_ns, Ev.CHARACTERIZE_FAILED, "no principal axes within the timeout: re-observe", healthy)
+                self._fail(t_ns, Ev.CHARACTERIZE_FAILED, "cannot_characterise",
+                           f"no characterised Target within {self.pcfg.characterize_timeout_s:.0f} s "
+                           f"({self._characterise_state()})", healthy)  # fmt: skip
         elif c.state == State.PLAN:
             self._coordinate_plan(t_ns, healthy)
         elif c.state == State.BOUND:
@@ -291,6 +299,40 @@ class MissionPipeline:
                 ex._event("info", "pipeline", "MISSION_COMPLETE",
                           f"held the mating point for {self.pcfg.mated_hold_s} s")  # fmt: skip
 
+    def _fail(self, t_ns: int, ev: Ev, kind: str, text: str, healthy: bool) -> None:
+        """A failed phase: re-observe (the coordinator's transition for `ev`), or, the
+        `refuse_after_failures`-th time of the same kind, refuse the mission: MISSION_REFUSED with the
+        reason (`kind` one of REFUSAL_REASONS) and SAFE_HOLD at the standoff, then the flight process ends."""
+        c = self.ex.coord
+        kind = kind if kind in REFUSAL_REASONS else "other"
+        self.failures[kind] = self.failures.get(kind, 0) + 1
+        n, limit = self.failures[kind], self.pcfg.refuse_after_failures
+        if limit and n >= limit:
+            self.refused_ns = t_ns
+            self.ex._event("warning", "pipeline", "MISSION_REFUSED", f"{text}; {n} times: mission refused",
+                           {"reason": kind, "failures": str(n), "state": c.state.value})  # fmt: skip
+            c.handle(t_ns, Ev.FAULT, f"mission refused ({kind}): {text}", healthy)
+        else:
+            c.handle(t_ns, ev, f"{text}: re-observe ({n} of {limit or 'unlimited'})", healthy)
+
+    def _characterise_state(self) -> str:
+        """Why the characterisation has not converged, from the estimator's last state."""
+        info = self.ex.sched.output("slam")
+        est = getattr(info, "estimate", None)
+        v = self.est_view
+        parts = [f"principal axes {'found' if est is not None and est.axes_found else 'not found'}"]
+        if v.filter_updates is not None:
+            parts.append(f"tumble-filter updates {v.filter_updates} of {self.pcfg.characterize_min_updates}")
+            parts.append(f"T x labelling {'decided' if v.labelling_decided else 'undecided'}")
+        return "; ".join(parts)
+
+    @property
+    def ended(self) -> bool:
+        """Nothing more to do: MISSION_COMPLETE, or refused and held `mated_hold_s` in SAFE_HOLD."""
+        if self.complete:
+            return True
+        return self.refused_ns is not None and self.ex._t_ns - self.refused_ns >= s_to_ns(self.pcfg.mated_hold_s)
+
     def _coordinate_plan(self, t_ns: int, healthy: bool) -> None:
         c, ex = self.ex.coord, self.ex
         if self._plan_req_ns is None:
@@ -304,7 +346,7 @@ class MissionPipeline:
         if out is None or st is None or st < self._plan_req_ns:
             budget = ex.cfg.timing.tasks.planner.budget_s
             if t_ns - self._plan_req_ns > s_to_ns(3.0 * budget):
-                c.handle(t_ns, Ev.PLAN_FAILED, f"no plan within {3 * budget:.0f} s", healthy)
+                self._fail(t_ns, Ev.PLAN_FAILED, "no_feasible_plan", f"no plan within {3 * budget:.0f} s", healthy)
             return
         _, est, res = out
         rep = res.report
@@ -313,7 +355,7 @@ class MissionPipeline:
                 "iterations": str(rep.iterations), "delay_s": repr(rep.delay_s), "warm": str(rep.warm)}  # fmt: skip
         if res.plan is None:
             ex._event("warning", "pipeline", "PLAN_FAILED", f"planner: {rep.status}: {rep.message[:300]}", data)
-            c.handle(t_ns, Ev.PLAN_FAILED, f"planner: {rep.status}", healthy)
+            self._fail(t_ns, Ev.PLAN_FAILED, "no_feasible_plan", f"planner: {rep.status}", healthy)
             return
         plan = res.plan
         if int(plan.t_start_ns) <= t_ns:
@@ -382,7 +424,7 @@ class MissionPipeline:
                f"{excess:.3f} m), comes {clearance:.3f} m from the Target (limit {pc.replan_min_clearance_m} m)")
         if self._replans >= pc.max_replans:
             ex._event("warning", "pipeline", "PLAN_FAILED", f"{why} after {self._replans} re-plans: re-observe", data)
-            c.handle(t_ns, Ev.PLAN_FAILED, f"plan stale after {self._replans} re-plans: re-observe", healthy)
+            self._fail(t_ns, Ev.PLAN_FAILED, "no_feasible_plan", f"plan stale after {self._replans} re-plans", healthy)
             return
         self._replans += 1
         ex._event("warning", "pipeline", "PLAN_STALE", f"{why}: plan again ({self._replans}/{pc.max_replans})", data)
@@ -462,7 +504,7 @@ class MissionPipeline:
                 )
             else:
                 ex._event("error", "pipeline", "BOUND_FAILED", rep.error)
-                c.handle(t_ns, Ev.BOUND_INFEASIBLE, f"no bound: {rep.error}", healthy)
+                self._fail(t_ns, Ev.BOUND_INFEASIBLE, "beyond_authority", f"no bound: {rep.error}", healthy)
                 return
         sigma = float(bc.sigma) if float(bc.sigma) in table else max(s for s in table if np.isfinite(s))
         r = tighten_with_response(ex.cfg.mpc.tube, table, sigma)
@@ -471,7 +513,7 @@ class MissionPipeline:
                 "n_trials": str(rep.n_trials), "compute_s": repr(rep.compute_s)}  # fmt: skip
         if not r.feasible or not self.approach.set_tube(r, h):
             ex._event("error", "pipeline", "TUBE_INFEASIBLE", r.reason, data)
-            c.handle(t_ns, Ev.BOUND_INFEASIBLE, f"tube: {r.reason}", healthy)
+            self._fail(t_ns, Ev.BOUND_INFEASIBLE, "beyond_authority", f"tube: {r.reason}", healthy)
             return
         if self.plan is None or int(self.plan.t_start_ns) <= t_ns:
             ex._event("warning", "pipeline", "BOUND_LATE", "plan start time passed while bounding", data)

@@ -195,3 +195,59 @@ def test_a_plan_clipped_far_from_the_target_starts_and_one_stale_after_its_re_pl
     p._replans = ex.cfg.pipeline.max_replans
     p.coordinate(190_000_000_000, True)  # still stale after the re-plans: re-observe rather than start
     assert ex.coord.state == State.OBSERVE and "PLAN_FAILED" in _codes(ex)
+
+
+def _refusal(ex):
+    return [e for e in ex._events if e.code == "MISSION_REFUSED"]
+
+
+def test_the_second_infeasible_tube_refuses_the_mission_and_the_process_may_end():
+    """A phase that fails again for the same reason does not re-observe forever: MISSION_REFUSED with
+    its reason, SAFE_HOLD, and the mission ends after the hold (the flight process then exits)."""
+    infeasible = {3.0: np.array([0.5] * 3 + [0.1] * 3)}
+    ex, p = _in_bound()
+    p.bound_reply(BoundReply(1, True, "", infeasible, "ab" * 32))
+    p.coordinate(101_000_000_000, True)
+    assert ex.coord.state == State.OBSERVE and not _refusal(ex) and "1 of 2" in ex.coord.history[-1].reason
+    ex.coord.state = State.BOUND  # the next attempt reaches BOUND again
+    p._state_seen, p.plan, p._query, p._reply = State.BOUND, _Plan(), type("Q", (), {"request_id": 1})(), None
+    p.bound_reply(BoundReply(1, True, "", infeasible, "ab" * 32))
+    t = 150_000_000_000
+    ex._t_ns = t
+    p.coordinate(t, True)
+    (r,) = _refusal(ex)
+    assert r.data["reason"] == "beyond_authority" and r.data["failures"] == "2"
+    assert ex.coord.state == State.SAFE_HOLD and "mission refused (beyond_authority)" in ex.coord.fault
+    assert not ex.mission_ended
+    ex._t_ns = t + int(ex.cfg.pipeline.mated_hold_s * 1e9) + 1
+    assert ex.mission_ended and not ex.mission_complete
+
+
+def test_a_target_that_cannot_be_characterised_is_refused_with_why():
+    cfg = FlightConfig()
+    cfg.pipeline.enabled = True
+    cfg.pipeline.characterize_timeout_s = 10.0
+    ex = FlightExecutive(cfg)
+    c, p = ex.coord, ex.pipe
+    for attempt in (1, 2):
+        c.state, c.entered_ns = State.CHARACTERIZE, attempt * 100_000_000_000
+        p._state_seen = State.CHARACTERIZE
+        p.coordinate(c.entered_ns + 11_000_000_000, True)  # 11 s later, no estimate in T
+    (r,) = _refusal(ex)
+    assert r.data["reason"] == "cannot_characterise" and "principal axes not found" in r.reason
+    assert c.state == State.SAFE_HOLD
+
+
+def test_refusal_can_be_turned_off():
+    cfg = FlightConfig()
+    cfg.pipeline.enabled = True
+    cfg.pipeline.characterize_timeout_s = 10.0
+    cfg.pipeline.refuse_after_failures = 0
+    ex = FlightExecutive(cfg)
+    c, p = ex.coord, ex.pipe
+    for attempt in range(1, 5):
+        c.state, c.entered_ns = State.CHARACTERIZE, attempt * 100_000_000_000
+        p._state_seen = State.CHARACTERIZE
+        p.coordinate(c.entered_ns + 11_000_000_000, True)
+        assert c.state == State.OBSERVE
+    assert not _refusal(ex)
