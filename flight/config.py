@@ -246,6 +246,9 @@ class PipelineConfig:
     filter_meas_scale: float = field(default=100.0, metadata=pos(""))
     filter_q_w: float = field(default=1e-10, metadata=nonneg("rad^2/s^3"))  # rate random walk
     filter_sigma_p_m: float = field(default=0.01, metadata=pos("m"))  # one refined CoM, 1-sigma
+    # The filter also estimates the inertia (moments and axes, from flight.target's declared accuracy of
+    # J_T): a 5 % moment error turns a 60 s prediction tens of degrees (flight/pipeline/tumble_filter.py).
+    filter_estimate_inertia: bool = True
     # The labelling test about T x (flight/pipeline/estimation_task.py, RX_T): the known geometry cannot tell
     # the Target from itself turned 180 deg about T x, its dynamics can. A second tumble filter runs on the
     # measurements so turned; its labelling is taken when the log-likelihood ratio of the two filters'

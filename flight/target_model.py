@@ -6,7 +6,7 @@ geometry, the mating point) takes it from the `TargetModel` built here from `fli
 
 - the geometry file (primitives in T, the mating point, the Chaser's collision radius), by
   default `assets/target_envisat.yaml`;
-- the inertia tensor J_T about the centre of mass, in T (paper Eq. 8);
+- the inertia tensor J_T about the centre of mass, in T (paper Eq. 8), and how well it is known;
 - the prior on the Target's centre of mass in W: where the team believes it was placed, and
   how well they know it.
 
@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from flight.planning.geometry import TargetGeometry, load_geometry
-from interfaces.config import ConfigError, nonneg
+from interfaces.config import ConfigError, nonneg, within
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 ASSETS = REPO_ROOT / "assets"
@@ -39,6 +39,10 @@ class TargetModelConfig:
     J_T: tuple[float, ...] = J_ENVISAT_T  # [kg m^2] 9 entries, row-major, in T
     p_WT_prior_m: tuple[float, float, float] = (0.0, -0.75, 0.0)  # [m] where the Target was placed
     p_WT_prior_sigma_m: float = field(default=0.3, metadata=nonneg("m"))  # 1-sigma per axis of that belief
+    # How well the team knows J_T (1-sigma): each principal moment, relative, and the principal axes. The
+    # tumble filter starts from J_T with these and learns the rest from the motion; 0 and 0: J_T is exact.
+    J_moment_rel_sigma: float = field(default=0.05, metadata=within(0.0, 0.5, ""))
+    J_axes_sigma_deg: float = field(default=1.0, metadata=within(0.0, 30.0, "deg"))
 
     def validate(self) -> None:
         if len(self.J_T) != 9:
@@ -58,6 +62,8 @@ class TargetModel:
     J_T: np.ndarray | None  # (3, 3) [kg m^2] in T
     p_WT_prior: np.ndarray  # (3,) [m] in W
     p_WT_prior_sigma_m: float  # [m]
+    J_moment_rel_sigma: float = 0.0  # [1] 1-sigma of each principal moment, relative (0: J_T exact)
+    J_axes_sigma_rad: float = 0.0  # [rad] 1-sigma of the principal axes' orientation
 
     @property
     def p_T_MP(self) -> np.ndarray:
@@ -91,4 +97,6 @@ def load_target_model(cfg: TargetModelConfig | None = None) -> TargetModel:
         J_T=np.asarray(cfg.J_T, float).reshape(3, 3),
         p_WT_prior=np.asarray(cfg.p_WT_prior_m, float),
         p_WT_prior_sigma_m=float(cfg.p_WT_prior_sigma_m),
+        J_moment_rel_sigma=float(cfg.J_moment_rel_sigma),
+        J_axes_sigma_rad=float(np.radians(cfg.J_axes_sigma_deg)),
     )

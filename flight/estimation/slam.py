@@ -63,6 +63,7 @@ class TargetEstimate:
     R_GP: np.ndarray | None = None
     axes_found: bool = False
     J_ratios: np.ndarray | None = None
+    J_T: np.ndarray | None = None  # (3, 3) [kg m^2] the inertia this estimate's motion uses (None: the a-priori one)
     health: str = VALID
 
 

@@ -1,7 +1,8 @@
 """Flight's model of the Target's torque-free tumble (an implementation independent of the plant's).
 
 Batch-capable: leading dimensions of `q_WT` (..., 4) and `w_T` (..., 3) are trials, so the
-uncertainty bound and the planner propagate many tumbles with one vectorised loop over time.
+uncertainty bound and the planner propagate many tumbles with one vectorised loop over time;
+`J_T` is one (3, 3) inertia for all, or one per trial (..., 3, 3).
 Quaternions are scalar last [x, y, z, w]; `q_WT` takes T vectors to W; `w_T` is in T [rad/s].
 """
 
@@ -49,8 +50,12 @@ def quat_to_matrix(q: np.ndarray) -> np.ndarray:
 
 
 def _derivatives(q, w, J, J_inv):
-    Jw = w @ J.T
-    w_dot = -np.cross(w, Jw) @ J_inv.T
+    if J.ndim > 2:  # one inertia per trial (..., 3, 3)
+        Jw = np.einsum("...ij,...j->...i", J, w)
+        w_dot = np.einsum("...ij,...j->...i", J_inv, -np.cross(w, Jw))
+    else:
+        Jw = w @ J.T
+        w_dot = -np.cross(w, Jw) @ J_inv.T
     w_quat = np.concatenate([w, np.zeros(w.shape[:-1] + (1,))], axis=-1)
     q_dot = 0.5 * quat_multiply(q, w_quat)
     return q_dot, w_dot

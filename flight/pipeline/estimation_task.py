@@ -107,6 +107,8 @@ class EstimationTask:
         self.meas_scale = float(tf.pop("meas_scale", 1.0)) if tf is not None else 1.0
         self.sigma_p_m = float(tf.pop("sigma_p_m", 0.01)) if tf is not None else 0.01
         self.x_turn_llr = float(tf.pop("x_turn_llr", 0.0)) if tf is not None else 0.0  # 0: no labelling test
+        if tf is not None and tf.pop("estimate_inertia", False):  # J_T is a guess: the filter learns it
+            tf.update(inertia_sigma_rel=model.J_moment_rel_sigma, axes_sigma_rad=model.J_axes_sigma_rad)
         self.filter: TumbleFilter | None = TumbleFilter(self.J_T, **tf) if tf is not None else None
         # The labelling test about T x (RX_T): the filter of the other labelling, the evidence, the decision.
         self._x_shadow = TumbleFilter(self.J_T, **tf) if tf is not None and self.x_turn_llr > 0 else None
@@ -378,7 +380,8 @@ class EstimationTask:
             f = self.filter
         if t >= f.t_ns:
             q, w, P = f.predict(t)
-            return replace(est, q_WT=q, w_T=w, p_WT=f.p.copy(), Sigma_q=P[:3, :3], Sigma_w=P[3:, 3:]), events
+            return replace(est, q_WT=q, w_T=w, p_WT=f.p.copy(), Sigma_q=P[:3, :3], Sigma_w=P[3:6, 3:6],
+                           J_T=f.J.copy()), events
         return est, events  # an estimate older than the filter's state (not expected): unchanged
 
     def _x_turn_restart(self, meas) -> None:

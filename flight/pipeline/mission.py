@@ -21,7 +21,7 @@ Nothing raises: failures take the coordinator's declared transitions, with an ev
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -69,6 +69,7 @@ class _EstView:
     update_cov: tuple[np.ndarray, np.ndarray] | None  # `EstimationTask.update_covariance()`
     turn_log: list[tuple[int, np.ndarray]] = field(default_factory=list)  # `EstimationTask.turn_log`
     labelling_decided: bool = True  # `EstimationTask.x_turn_decided`
+    inertia_sigma_rel: float = 0.0  # `TumbleFilter.moment_sigma_rel` (0: no inertia estimate)
 
     def converged(self, min_updates: int) -> bool:
         """`EstimationTask.converged` on the copy."""
@@ -101,7 +102,7 @@ class MlpCompute:
         tf = None
         if pc.tumble_filter:
             tf = {"q_w": pc.filter_q_w, "meas_scale": pc.filter_meas_scale, "sigma_p_m": pc.filter_sigma_p_m,
-                  "x_turn_llr": pc.filter_x_turn_llr}
+                  "x_turn_llr": pc.filter_x_turn_llr, "estimate_inertia": pc.filter_estimate_inertia}
         self.est = EstimationTask(cfg.slam, model, pc.p_WC0, pc.q_WC0, model_refinement=pc.model_refinement,
                                   tumble_filter=tf)  # fmt: skip
         self.planning = PlanningTask(cfg.planner, J_T, pc.lut_path, pc.lut_sha256, pc.plan_lead_s, clock=host_clock_s,
@@ -118,10 +119,10 @@ class MlpCompute:
         out = est.step(t_ns, lambda t: _nav_pose_at(nav, t))
         f = est.filter
         return out, _EstView(None if f is None else f.n_updates, est.update_covariance(), list(est.turn_log),
-                             est.x_turn_decided)  # fmt: skip
+                             est.x_turn_decided, 0.0 if f is None else f.moment_sigma_rel())  # fmt: skip
 
-    def plan(self, t_estimate_ns: int, q_WT, w_T, p_WT, p_WC0):
-        return self.planning.plan(t_estimate_ns, q_WT, w_T, p_WT, p_WC0)
+    def plan(self, t_estimate_ns: int, q_WT, w_T, p_WT, p_WC0, J_T=None):
+        return self.planning.plan(t_estimate_ns, q_WT, w_T, p_WT, p_WC0, J_T=J_T)
 
 
 class MissionPipeline:
@@ -233,6 +234,11 @@ class MissionPipeline:
         """(p_WC, q_WC) of the navigation estimate nearest `t_ns` (None if none within 50 ms)."""
         return _nav_pose_at(self.nav_history, t_ns)
 
+    def _J_of(self, est) -> np.ndarray:
+        """The inertia `est`'s motion is predicted with: the tumble filter's estimate, else the a-priori one."""
+        J = getattr(est, "J_T", None)
+        return self.model.J_T if J is None else np.asarray(J, float)
+
     def _effective_estimate(self):
         info = self.ex.sched.output("slam")
         est = getattr(info, "estimate", None)
@@ -254,7 +260,7 @@ class MissionPipeline:
         from flight.executive.scheduler import Offload
 
         p0 = np.array(hold if hold is not None else nav.p_WC, float)
-        args = (int(est.t_ns), est.q_WT, est.w_T, est.p_WT, p0)
+        args = (int(est.t_ns), est.q_WT, est.w_T, est.p_WT, p0, self._J_of(est))
         return Offload(lambda: self.mlp.plan(*args), lambda res: (t_ns, est, res), ("plan", args))
 
     # ------------------------------------------------------------ coordinator
@@ -363,6 +369,7 @@ class MissionPipeline:
             c.handle(t_ns, Ev.PLAN_FAILED, "plan start time already passed", healthy)
             return
         self.plan = plan
+        self.J_T = self.approach.J_T = self._J_of(est)  # the inertia the plan's Target motion was made with
         self.approach.set_plan(plan, est.p_WT, (est.t_ns, est.q_WT, est.w_T))
         self.outputs.append(("plan", plan))
         data["t_start_ns"] = str(plan.t_start_ns)
@@ -374,9 +381,11 @@ class MissionPipeline:
         # With the start fade the reference begins on the Chaser, so the first online update jumps
         # like any other: its initial covariances are the update covariances (else the estimate's).
         S_q, S_w = (ucov if ucov is not None and self.pcfg.start_fade_s > 0 else (est.Sigma_q, est.Sigma_w))
+        # The ground's Monte Carlo also draws the inertia, with at least the filter's remaining uncertainty.
+        bcfg = replace(self.pcfg.bound, inertia_rel_sigma=max(self.pcfg.bound.inertia_rel_sigma,
+                                                              self.est_view.inertia_sigma_rel))  # fmt: skip
         self._query = make_query(self._request_id, plan, est.q_WT, est.w_T, est.t_ns, est.p_WT, S_q, S_w,
-                                 self.J_T, self.pcfg.bound, ex.cfg.slam.graph.keyframe_period_s, ex.cfg.seed,
-                                 ucov)  # fmt: skip
+                                 self.J_T, bcfg, ex.cfg.slam.graph.keyframe_period_s, ex.cfg.seed, ucov)  # fmt: skip
         uq = self._query.Sigma_q_update
         ex._event(
             "info",

@@ -63,12 +63,13 @@ class PlanningTask:
     def delays(self) -> list[float]:
         return [self.plan_lead_s + float(d) for d in self.cfg.start_delays_s]
 
-    def plan(self, t_estimate_ns: int, q_WT0, w_T0, p_WT, p_WC0, v_WC0=None) -> PlanResult:
+    def plan(self, t_estimate_ns: int, q_WT0, w_T0, p_WT, p_WC0, v_WC0=None, J_T=None) -> PlanResult:
+        """`J_T`: the estimated inertia the Target's motion is predicted with (None: the a-priori one)."""
         q = PlanQuery(
             t_estimate_ns=int(t_estimate_ns),
             q_WT0=np.asarray(q_WT0, float),
             w_T0=np.asarray(w_T0, float),
-            J_T=self.J_T,
+            J_T=self.J_T if J_T is None else np.asarray(J_T, float).reshape(3, 3),
             p_WT=np.asarray(p_WT, float),
             p_WC0=np.asarray(p_WC0, float),
             v_WC0=np.zeros(3) if v_WC0 is None else np.asarray(v_WC0, float),

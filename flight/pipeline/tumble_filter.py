@@ -51,17 +51,43 @@ def rate_between(q0, q1, dt_s: float, J, w0_guess, max_step_s: float = 0.05) -> 
     return propagate(q0, w0, J, np.array([0.0, dt_s]), max_step_s=max_step_s)[1][-1]
 
 
+N_INERTIA = 6  # inertia parameters: log-moment errors (3) and a principal-axes rotation (3), in P
+
+
+def inertia_of(J0_T: np.ndarray, par: np.ndarray) -> np.ndarray:
+    """J_T of the a-priori `J0_T` with parameters `par` (..., 6): each principal moment times
+    exp(kappa_i), the principal axes turned by the rotation vector phi (in P)."""
+    lam, R_TP = np.linalg.eigh(J0_T)
+    par = np.asarray(par, float)
+    kappa, phi = par[..., :3], par[..., 3:]
+    R_P = Rotation.from_rotvec(phi.reshape(-1, 3)).as_matrix().reshape(phi.shape[:-1] + (3, 3))
+    R = R_TP @ R_P
+    D = lam * np.exp(kappa)
+    return np.einsum("...ij,...j,...kj->...ik", R, D, R)
+
+
 class TumbleFilter:
+    """See the module docstring. With `inertia_sigma_rel` or `axes_sigma_rad` > 0 the state also holds the
+    inertia's parameters (`inertia_of`): the a-priori inertia is a guess (a 5 % error of Envisat's two near-
+    equal moments changes a 60 s prediction by tens of degrees), so the filter learns it from the motion,
+    starting from the model with those 1-sigma values. Its covariance is then propagated by differencing
+    the torque-free motion of the perturbed states (one batch per sub-step) instead of exp(A dt)."""
+
     def __init__(self, J_T, q_w: float = 0.0, q_p: float = 0.0, gate: float = CHI2_3_999, max_refused: int = 5,
-                 max_step_s: float = 0.5):  # fmt: skip
-        self.J = np.asarray(J_T, float).reshape(3, 3)
-        self.J_inv = np.linalg.inv(self.J)
+                 max_step_s: float = 0.5, inertia_sigma_rel: float = 0.0, axes_sigma_rad: float = 0.0):  # fmt: skip
+        self.J0 = np.asarray(J_T, float).reshape(3, 3)
+        self.n_par = N_INERTIA if inertia_sigma_rel > 0 or axes_sigma_rad > 0 else 0
+        self.par = np.zeros(self.n_par)
+        self.P_par0 = np.diag([inertia_sigma_rel**2] * 3 + [axes_sigma_rad**2] * 3)[: self.n_par, : self.n_par]
+        self._set_inertia(self.par)
         self.q_w, self.q_p, self.gate = float(q_w), float(q_p), float(gate)
         self.max_refused, self.max_step_s = int(max_refused), float(max_step_s)
         self.t_ns: int | None = None
         self.q = np.array([0.0, 0.0, 0.0, 1.0])
         self.w = np.zeros(3)
-        self.P = np.eye(6)
+        self.P = np.eye(6 + self.n_par)
+        if self.n_par:
+            self.P[6:, 6:] = self.P_par0
         self.p = np.zeros(3)
         self.P_p = np.eye(3)
         self.n_updates = 0  # accepted attitude updates since the (re-)initialisation
@@ -76,13 +102,22 @@ class TumbleFilter:
     def initialised(self) -> bool:
         return self.t_ns is not None
 
+    def _set_inertia(self, par: np.ndarray) -> None:
+        J = inertia_of(self.J0, par) if self.n_par else self.J0
+        self.J = 0.5 * (J + J.T)
+        self.J_inv = np.linalg.inv(self.J)
+
     def reset(self, t_ns: int, q_WT, w_T, Sigma_q, Sigma_w, p_WT, Sigma_p) -> None:
+        """A new attitude track. The inertia parameters (a property of the body, not of the track) and their
+        covariance are kept; their correlation with the old track's attitude and rate is dropped."""
         self.t_ns = int(t_ns)
         self.q = np.asarray(q_WT, float) / np.linalg.norm(q_WT)
         self.w = np.asarray(w_T, float).copy()
-        self.P = np.zeros((6, 6))
+        P_par = self.P[6:, 6:].copy()
+        self.P = np.zeros((6 + self.n_par, 6 + self.n_par))
         self.P[:3, :3] = np.asarray(Sigma_q, float)
-        self.P[3:, 3:] = np.asarray(Sigma_w, float)
+        self.P[3:6, 3:6] = np.asarray(Sigma_w, float)
+        self.P[6:, 6:] = P_par
         self.p = np.asarray(p_WT, float).copy()
         self.P_p = np.asarray(Sigma_p, float).copy()
         self.n_updates = 0
@@ -102,6 +137,8 @@ class TumbleFilter:
         if dt <= 0:
             return self.q.copy(), self.w.copy(), self.P.copy()
         n = max(1, int(np.ceil(dt / self.max_step_s - 1e-9)))
+        if self.n_par:
+            return self._predict_differenced(dt, n)
         ts = np.linspace(0.0, dt, n + 1)
         qs, ws = propagate(self.q, self.w, self.J, ts)
         P = self.P
@@ -111,6 +148,31 @@ class TumbleFilter:
             P = F @ P @ F.T
             P[3:, 3:] += np.eye(3) * self.q_w * h
         return qs[-1], ws[-1], 0.5 * (P + P.T)
+
+    def _predict_differenced(self, dt: float, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The augmented prediction: per sub-step the mean and one state perturbed along each error
+        coordinate are propagated together; the differences are the transition matrix's columns."""
+        m = 6 + self.n_par
+        eps = np.r_[[1e-6] * 3, [1e-8] * 3, [1e-6] * self.n_par]
+        q, w, P = self.q.copy(), self.w.copy(), self.P.copy()
+        R0 = Rotation.from_quat(q)
+        h = dt / n
+        for _ in range(n):
+            dq = np.tile(q, (m + 1, 1))
+            dq[1:4] = (R0 * Rotation.from_rotvec(np.eye(3) * eps[:3, None])).as_quat()
+            dw = np.tile(w, (m + 1, 1))
+            dw[4:7] += np.eye(3) * eps[3:6, None]
+            dp = np.tile(self.par, (m + 1, 1))
+            dp[7:] += np.eye(self.n_par) * eps[6:, None]
+            qs, ws = propagate(dq, dw, inertia_of(self.J0, dp), np.array([0.0, h]))
+            R1 = Rotation.from_quat(qs[-1, 0])
+            F = np.eye(m)
+            F[:3, :] = ((R1.inv() * Rotation.from_quat(qs[-1, 1:])).as_rotvec() / eps[:, None]).T
+            F[3:6, :] = ((ws[-1, 1:] - ws[-1, 0]) / eps[:, None]).T
+            P = F @ P @ F.T
+            P[3:6, 3:6] += np.eye(3) * self.q_w * h
+            q, w, R0 = qs[-1, 0], ws[-1, 0], R1
+        return q, w, 0.5 * (P + P.T)
 
     def attitude_at(self, t_ns: int) -> np.ndarray:
         """q_WT of the state's torque-free motion at t_ns, before or after the state's time (backwards:
@@ -143,8 +205,8 @@ class TumbleFilter:
             i = int(np.argmin([x.magnitude() for x in rs]))
             F = np.asarray(turns[i], float)
             r_F = rs[i].as_rotvec()
-            B = np.zeros((6, 6))
-            B[:3, :3] = B[3:, 3:] = F.T
+            B = np.eye(6 + self.n_par)
+            B[:3, :3] = B[3:6, 3:6] = F.T
             P_F = B @ P @ B.T
             if float(r_F @ np.linalg.solve(P_F[:3, :3] + R, r_F)) <= self.gate:
                 q = (Rotation.from_quat(q) * Rotation.from_matrix(F)).as_quat()
@@ -159,8 +221,11 @@ class TumbleFilter:
             K = np.linalg.solve(S, P[:3, :]).T  # P H^T S^-1, H = [I 0]
             dx = K @ r
             self.q = (Rotation.from_quat(q) * Rotation.from_rotvec(dx[:3])).as_quat()
-            self.w = w + dx[3:]
-            IKH = np.eye(6)
+            self.w = w + dx[3:6]
+            if self.n_par:
+                self.par = self.par + dx[6:]
+                self._set_inertia(self.par)
+            IKH = np.eye(6 + self.n_par)
             IKH[:, :3] -= K
             self.P = IKH @ P @ IKH.T + K @ R @ K.T
             self.n_updates += 1
@@ -200,7 +265,7 @@ class TumbleFilter:
         fitted rate replaced the prediction. Why not the fit alone: over a run of 5-6 s, poses 3-8 deg
         off give a rate good to ~1 deg/s, and a tracked one is good to ~0.05 deg/s."""
         _, w, P = self.predict(t_ns)
-        S_w = P[3:, 3:]
+        S_w = P[3:6, 3:6]
         fit = self._rate_through_run(t_ns, q_WT, Sigma_q, w)
         refit = False
         if fit is not None:
@@ -232,8 +297,16 @@ class TumbleFilter:
 
     def state(self):
         """(t_ns, q_WT, w_T, Sigma_q, Sigma_w, p_WT, Sigma_p) at the newest update."""
-        return (self.t_ns, self.q.copy(), self.w.copy(), self.P[:3, :3].copy(), self.P[3:, 3:].copy(),
+        return (self.t_ns, self.q.copy(), self.w.copy(), self.P[:3, :3].copy(), self.P[3:6, 3:6].copy(),
                 self.p.copy(), self.P_p.copy())  # fmt: skip
+
+    def inertia(self) -> tuple[np.ndarray, np.ndarray]:
+        """(J_T [kg m^2], covariance (6, 6) of its parameters `inertia_of`; empty without them)."""
+        return self.J.copy(), self.P[6:, 6:].copy()
+
+    def moment_sigma_rel(self) -> float:
+        """The largest 1-sigma of the principal moments' relative error (0 without inertia parameters)."""
+        return float(np.sqrt(np.max(np.diag(self.P[6:9, 6:9])))) if self.n_par else 0.0
 
     @property
     def lost(self) -> bool:

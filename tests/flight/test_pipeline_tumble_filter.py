@@ -142,3 +142,37 @@ def test_attitude_at_runs_the_torque_free_motion_both_ways():
     f2 = TumbleFilter(J)
     f2.reset(int(4e9), q_back, w_back, np.eye(3) * 1e-4, np.eye(3) * 1e-6, np.zeros(3), np.eye(3))
     assert np.degrees((Rotation.from_quat(Q0).inv() * Rotation.from_quat(f2.attitude_at(int(10e9)))).magnitude()) < 1e-4
+
+
+def test_with_inertia_parameters_the_filter_learns_a_wrong_a_priori_inertia():
+    """The Target's moments 5-9 % off the a-priori model (a plant model-error draw), its axes ~1 deg off;
+    attitude measurements at 1 Hz with 2 deg noise (fixed seeds). After 120 s the filter that also estimates
+    the inertia predicts the attitude 60 s ahead within 10 deg; the filter holding the a-priori inertia is
+    tens of degrees off and refuses most measurements."""
+    from sim_plant.assets import load_target_geometry
+    from sim_plant.config import ModelErrorConfig
+    from sim_plant.model_error import draw_true_target
+
+    J0 = np.reshape(J_ENVISAT_T, (3, 3))
+    true = draw_true_target(load_target_geometry(), J0, np.zeros(3), ModelErrorConfig(), 3)
+    assert np.max(np.abs(true.moment_errors_rel)) > 0.05
+    t = np.arange(0.0, 121.0)
+    qt, wt = propagate(np.array([0.0, 0.0, 0.0, 1.0]), np.radians([0.0, 3.53, 3.53]), true.J_T, t)
+    q_ahead, _ = propagate(qt[-1], wt[-1], true.J_T, np.array([0.0, 60.0]))
+    sig = np.radians(2.0)
+    out = {}
+    for name, kw in (("a priori", {}), ("learned", {"inertia_sigma_rel": 0.05, "axes_sigma_rad": np.radians(1.0)})):
+        rng = np.random.default_rng(0)
+        f = TumbleFilter(J0, q_w=1e-10, **kw)
+        for k, tk in enumerate(t):
+            qm = (Rotation.from_quat(qt[k]) * Rotation.from_rotvec(rng.standard_normal(3) * sig)).as_quat()
+            if k == 0:
+                f.reset(0, qm, wt[0] + np.radians(0.1) * rng.standard_normal(3), np.eye(3) * sig**2,
+                        np.eye(3) * np.radians(0.2) ** 2, np.zeros(3), np.eye(3))  # fmt: skip
+            else:
+                f.update(int(tk * 1e9), qm, np.eye(3) * sig**2)
+        qp, _ = propagate(f.q, f.w, f.J, np.array([0.0, 60.0]))
+        err = np.degrees((Rotation.from_quat(qp[-1]).inv() * Rotation.from_quat(q_ahead[-1])).magnitude())
+        out[name] = (err, f.n_refused)
+    assert out["learned"][0] < 10.0 and out["learned"][1] == 0, out
+    assert out["a priori"][0] > 25.0 and out["a priori"][1] > 50, out
