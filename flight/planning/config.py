@@ -46,6 +46,10 @@ class PlannerConfig:
         metadata=nonneg("s"),
     )  # candidate approach start delays after the estimate time
     max_cold_tries: int = field(default=4, metadata=within(1, 100, "1"))  # delays tried on a cold start
+    # Drop a delay whose convex relaxation (boxes + force polytope, flight/planning/convex.py) is
+    # infeasible before any NLP solve, and start from its optimum where the minimum-energy spline
+    # breaks a convex row.
+    convex_screen: bool = True
     detour_fallback_m: float = field(default=0.4, metadata=nonneg("m"))  # then detour guesses of this size
     detour_fallback_delays: int = field(default=2, metadata=within(0, 100, "1"))  # ... at this many delays
     mass_kg: float = field(default=9.58, metadata=pos("kg"))  # Chaser mass

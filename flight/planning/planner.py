@@ -30,6 +30,7 @@ import numpy as np
 from flight.planning.bspline import energy_gram, make_basis
 from flight.planning.config import PlannerConfig
 from flight.planning.constraints import ApproachProblem, Limits, limits_from_config, pointing_torque_bound
+from flight.planning.convex import ConvexRelaxation
 from flight.planning.geometry import FclTarget, TargetGeometry, load_geometry, sphere_sdf
 from flight.planning.target_motion import TargetTrajectory
 
@@ -69,7 +70,7 @@ class SolverReport:
     status: str  # "feasible", "infeasible", "bad_input"
     feasible: bool  # from the independent fine-grid check
     solver_success: bool  # the solver's own verdict (for comparison only)
-    iterations: int  # constraint evaluations over all attempts
+    iterations: int  # NLP constraint evaluations over all attempts (0 for a start proven optimal)
     solve_time_s: float  # host time, nan without a clock
     cost: float  # integral |F|^2 dt [N^2 s]
     max_violation: float  # worst scaled violation of the independent check (<= 0 is satisfied)
@@ -77,7 +78,10 @@ class SolverReport:
     message: str = ""
     attempts: int = 0
     delay_s: float = float("nan")
-    warm: bool = False
+    warm: bool = False  # the kept solution started from a LUT row (or the given WarmStart)
+    guess: str = ""  # its initial guess: "lut", "given", "min_energy", "convex" or "detour"
+    screened: int = 0  # windows dropped without a solve: their convex relaxation is infeasible
+    nlp_time_s: float = float("nan")  # host time inside the NLP solves (the part a warm start can shorten)
 
 
 @dataclass
@@ -174,6 +178,8 @@ class Planner:
         self.xi_free = gre[2 : 2 + c.n_free]
         H, G, _ = self.energy
         self.M_min_energy = -np.linalg.solve(H, G)  # (n_free, 4): unconstrained optimum P = M bc
+        lim_nlp = limits_from_config(c, self.geom.chaser_radius_m, for_nlp=True)
+        self.convex = ConvexRelaxation(self.basis, self.energy, lim_nlp, c.mass_kg, self.M_min_energy)
 
     def min_energy_guess(self, bc: np.ndarray, detour: np.ndarray | None = None) -> np.ndarray:
         """The minimum-energy spline through the boundary conditions (no inequality constraints)."""
@@ -301,12 +307,15 @@ class Planner:
     def delay_order(
         self, q: PlanQuery, prep: dict, p_T_MP: np.ndarray, delays: list[float], lut=None
     ) -> tuple[list[float], dict]:
-        """Start delays, cheapest expected approach first; LUT rows (if given) per delay.
+        """Start delays in the order they are tried; LUT rows (if given) per delay.
 
-        The expected cost of a delay is the minimum-energy lower bound, raised to the cost of
-        the LUT's nearest row for that delay when that row is a close match (constraints that
-        bite, e.g. a detour around the panel, show up only there). A LUT built for a Chaser start
-        more than `lut_start_tol_m` from this one (relative to the Target) gives no rows.
+        Delays whose nearest LUT row is a close match come first, cheapest stored cost first (the
+        offline search over start times reused online: such a row is a solved neighbour), then the
+        others by their minimum-energy lower bound. (Until 2026-12-24 both were sorted together on
+        max(bound, row cost), so a matched delay, whose row cost is above its bound, was tried
+        after unmatched delays with a lower bound and its row was rarely reached.) A LUT built
+        for a Chaser start more than `lut_start_tol_m` from this one (relative to the Target)
+        gives no rows.
         """
         bounds = []
         for d in delays:
@@ -318,13 +327,15 @@ class Planner:
             self.cfg.lut_start_tol_m
         ):
             lut = None  # built for another Chaser start relative to the Target: its plans do not apply
+        matched = np.zeros(len(delays), dtype=bool)
         if lut is not None and len(delays):
             cand = lut.candidates(q.q_WT0, q.w_T0, q.J_T, delays)
             for k, d in enumerate(delays):
                 if cand["close"][k]:
-                    score[k] = max(score[k], cand["cost"][k])
+                    matched[k] = True
+                    score[k] = cand["cost"][k]
                     rows[d] = lut.warm_row(int(cand["row"][k]), d, float(cand["dist"][k]))
-        order = [delays[i] for i in np.argsort(score, kind="stable")]
+        order = [delays[i] for i in np.lexsort((score, ~matched))]
         return order, rows
 
     # ------------------------------------------------------------------------------------------
@@ -345,22 +356,18 @@ class Planner:
             scores.append((float(np.maximum(g, 0.0).sum()), prob.cost(P.ravel())[0]))
         return guesses[min(range(len(guesses)), key=lambda i: scores[i])]
 
-    def solve_window(self, q: PlanQuery, prep: dict, delay: float, P0: np.ndarray, p_T_MP: np.ndarray):
-        """One NLP solve for a start delay from guess P0 (n_free, 3). Returns (x, problem, info)."""
+    def problem(self, q: PlanQuery, prep: dict, delay: float, p_T_MP: np.ndarray) -> ApproachProblem:
+        """The NLP of one start delay."""
         c = self.cfg
         R, p_WT, v_WT, w_T = self._window(prep, delay)
         bc = self.boundary(q, R[-1], p_WT[-1], v_WT[-1], w_T[-1], delay, p_T_MP)
-        prob = ApproachProblem(
-            c,
-            self.geom,
-            self.basis,
-            self.energy,
-            R,
-            p_WT,
-            v_WT,
-            bc,
-            self.fcl if c.collision_backend == "fcl" else None,
-        )
+        fcl = self.fcl if c.collision_backend == "fcl" else None
+        return ApproachProblem(c, self.geom, self.basis, self.energy, R, p_WT, v_WT, bc, fcl)
+
+    def solve_window(self, q: PlanQuery, prep: dict, delay: float, P0: np.ndarray, p_T_MP: np.ndarray):
+        """One NLP solve for a start delay from guess P0 (n_free, 3). Returns (x, problem, info)."""
+        c = self.cfg
+        prob = self.problem(q, prep, delay, p_T_MP)
         if c.solver == "ipopt":
             from flight.planning.ipopt_backend import solve_ipopt
 
@@ -477,7 +484,13 @@ class Planner:
 
         Order of attempts: an explicit `warm` start (its delay and guess) if given; then the
         candidate delays in `delay_order` (with `lut`, a delay whose LUT match is close starts
-        from that row's solution, else from the minimum-energy spline), up to `max_cold_tries`.
+        from that row's solution, else from the minimum-energy spline), up to `max_cold_tries`,
+        then detour guesses at the first `detour_fallback_delays` of them. With `convex_screen`
+        a delay whose convex relaxation is infeasible is dropped before any solve (and does not
+        count as a try), a delay whose minimum-energy spline breaks a convex row starts from the
+        relaxation's optimum instead, and a relaxation optimum that meets every NLP row is the
+        NLP's optimum (its cost is minimal over a superset of the NLP's feasible set): it is kept
+        without a solve (solver status "relaxation_optimal") and goes to the independent check.
         Multi-start (the LUT builder): `detours` is a list of mid-course offsets [m] (None = no
         offset) tried at every delay in `delays`; the cheapest feasible solution is kept.
         """
@@ -491,9 +504,6 @@ class Planner:
         if warm is not None and warm.delay_s not in cand:
             cand = sorted(cand + [float(warm.delay_s)])
         prep = self.prepare(q, cand)
-        attempts: list[tuple[float, object, WarmStart | None]] = []
-        if warm is not None:
-            attempts.append((float(warm.delay_s), warm.P_free_rel + np.asarray(q.p_WT, float), warm))
         reasons: list[str] = []
         usable = []
         for d in cand:
@@ -504,41 +514,86 @@ class Planner:
             else:
                 usable.append(d)
         order, rows = self.delay_order(q, prep, p_T_MP, usable, lut)
-        if detours is None:
-            for d in order[: c.max_cold_tries]:
-                if d in rows:
-                    attempts.append((d, rows[d].P_free_rel + np.asarray(q.p_WT, float), rows[d]))
-                else:
-                    attempts.append((d, None, None))
-            # Fallback when the direct guesses fail (e.g. the MP behind the Target): bent guesses
-            # around the line of approach at the most promising delays.
-            if c.detour_fallback_m > 0:
-                for d in order[: c.detour_fallback_delays]:
-                    for off in self.perpendicular_detours(q, prep, d, p_T_MP, c.detour_fallback_m):
-                        attempts.append((d, ("detour", off), None))
-        else:
-            for d in order:
-                for off in detours:
-                    attempts.append((d, ("detour", off), None))
-        evals, n_att = 0, 0
+        bcs = {d: self.boundary(q, *(a[-1] for a in self._window(prep, d)), d, p_T_MP) for d in usable}
+        screen: dict[float, tuple] = {}
+
+        def base_guess(d: float):
+            """(guess, source, exact) of the window's plain start; guess None when the window is screened out.
+
+            exact: the guess is the optimum of a relaxation of the NLP and meets every NLP row, so it
+            is the NLP's optimum (no solve needed). Only with `convex_screen`."""
+            if d not in screen:
+                bc = bcs[d]
+                if not c.convex_screen:
+                    screen[d] = (self.min_energy_guess(bc), "min_energy", False)
+                    return screen[d]
+                r = self.convex.solve(bc)
+                if r.status == "infeasible":
+                    reasons.append(
+                        f"delay {d:g} s: no trajectory meets the position/velocity boxes and the force "
+                        "limit (convex relaxation infeasible)"
+                    )
+                    screen[d] = (None, "", False)
+                elif r.status == "failed":  # no verdict from the QP: the plain minimum-energy start
+                    screen[d] = (self.min_energy_guess(bc), "min_energy", False)
+                else:  # "min_energy" (that spline meets the convex rows) or "solved"
+                    g, _ = self.problem(q, prep, d, p_T_MP).constraints(r.P_free.ravel())
+                    src = "min_energy" if r.status == "min_energy" else "convex"
+                    screen[d] = (r.P_free, src, bool(g.max() <= 0.0))
+            return screen[d]
+
+        def attempts():
+            """(delay, guess (n_free, 3), source, WarmStart or None, exact) in the order they are solved."""
+            if warm is not None and warm.delay_s in usable and base_guess(warm.delay_s)[0] is not None:
+                d = float(warm.delay_s)
+                P_w, (P0, src, exact) = self._lut_guess(q, bcs[d], warm), base_guess(d)
+                if warm.bc_rel is not None:  # corrected: kept only if it starts closer to feasibility
+                    P_w = self._better_guess(q, prep, d, bcs[d], [P_w, P0])
+                yield (d, P_w, "given", warm, False) if P_w is not P0 else (d, P0, src, None, exact)
+            if detours is None:
+                tried = []
+                for d in order:
+                    if len(tried) >= c.max_cold_tries:
+                        break
+                    P0, src, exact = base_guess(d)
+                    if P0 is None:
+                        continue
+                    tried.append(d)
+                    if d in rows and not exact:  # an exact start is the optimum: no row can improve it
+                        P_lut = self._lut_guess(q, bcs[d], rows[d])
+                        best = self._better_guess(q, prep, d, bcs[d], [P_lut, P0])
+                        yield (d, P_lut, "lut", rows[d], False) if best is P_lut else (d, P0, src, None, False)
+                    else:
+                        yield d, P0, src, None, exact
+                # Fallback when the direct guesses fail (e.g. the MP behind the Target): bent guesses
+                # around the line of approach at the most promising delays.
+                if c.detour_fallback_m > 0:
+                    for d in tried[: c.detour_fallback_delays]:
+                        for off in self.perpendicular_detours(q, prep, d, p_T_MP, c.detour_fallback_m):
+                            yield d, self.min_energy_guess(bcs[d], np.asarray(off, dtype=float)), "detour", None, False
+            else:
+                for d in order:
+                    P0, src, exact = base_guess(d)
+                    if P0 is None:
+                        continue
+                    for off in [None] if exact else detours:  # other starts cannot beat an exact optimum
+                        if off is None:
+                            yield d, P0, src, None, exact
+                        else:
+                            P_d = self.min_energy_guess(bcs[d], np.asarray(off, dtype=float))
+                            yield d, P_d, "detour", None, False
+
+        evals, n_att, nlp_time = 0, 0, 0.0
         best: tuple | None = None
-        for delay, P0, used_warm in attempts:
-            if delay not in usable:
-                continue
-            R, p_WT, v_WT, w_T = self._window(prep, delay)
-            bc = self.boundary(q, R[-1], p_WT[-1], v_WT[-1], w_T[-1], delay, p_T_MP)
-            if P0 is None or isinstance(P0, tuple):
-                off = None if P0 is None else P0[1]
-                P0 = self.min_energy_guess(bc, None if off is None else np.asarray(off, dtype=float))
-            elif used_warm is not None and used_warm.bc_rel is not None:
-                # LUT solution corrected linearly for the change of boundary conditions; kept only
-                # if it starts closer to feasibility than the minimum-energy guess.
-                bc_lut = used_warm.bc_rel.copy()
-                bc_lut[[0, 2]] += np.asarray(q.p_WT, dtype=float)
-                P0 = P0 + self.M_min_energy @ (bc - bc_lut)
-                P0 = self._better_guess(q, prep, delay, bc, [P0, self.min_energy_guess(bc)])
+        for delay, P0, source, used_warm, exact in attempts():
             n_att += 1
-            x, prob, info = self.solve_window(q, prep, delay, P0, p_T_MP)
+            if exact:
+                prob = self.problem(q, prep, delay, p_T_MP)
+                x, info = P0.ravel().copy(), {"status": "relaxation_optimal", "success": True, "evals": 0}
+            else:
+                t_nlp = self._now()
+                x, prob, info = self.solve_window(q, prep, delay, P0, p_T_MP)
+                nlp_time += self._now() - t_nlp
             evals += info["evals"]
             ctrl = self.basis.control_points(x.reshape(-1, 3), prob.bc)
             viol, _ = self.check(q, delay, ctrl, p_T_MP)
@@ -549,7 +604,7 @@ class Planner:
                 reasons.append(
                     f"delay {delay:g} s: solver {info['status']}, check failed on {worst} ({viol[worst]:.3g})"
                 )
-            cand_best = (ok, -cost, delay, x, prob, info, viol, used_warm)
+            cand_best = (ok, -cost, delay, x, prob, info, viol, used_warm, source)
             if (
                 best is None
                 or (ok and (not best[0] or -cost > best[1]))
@@ -558,6 +613,7 @@ class Planner:
                 best = cand_best
             if ok and detours is None:
                 break
+        n_screened = sum(1 for v in screen.values() if v[0] is None)
         elapsed = self._now() - t0
         if best is None:
             rep = SolverReport(
@@ -572,9 +628,11 @@ class Planner:
                 {},
                 "; ".join(reasons) or "no candidate start delay",
                 n_att,
+                screened=n_screened,
+                nlp_time_s=nlp_time,
             )
             return PlanResult(None, rep)
-        ok, negcost, delay, x, prob, info, viol, used_warm = best
+        ok, negcost, delay, x, prob, info, viol, used_warm, source = best
         rep = SolverReport(
             solver=c.solver,
             status="feasible" if ok else "infeasible",
@@ -589,12 +647,25 @@ class Planner:
             attempts=n_att,
             delay_s=delay,
             warm=used_warm is not None,
+            guess=source,
+            screened=n_screened,
+            nlp_time_s=nlp_time,
         )
         if not ok:
             return PlanResult(None, rep)
         plan = self._make_plan(q, delay, x, prob, rep, used_warm)
         rep.solve_time_s = self._now() - t0
         return PlanResult(plan, rep)
+
+    def _lut_guess(self, q: PlanQuery, bc: np.ndarray, ws: WarmStart) -> np.ndarray:
+        """A LUT row's (or a given) solution, corrected linearly for the query's boundary conditions
+        bc (4, 3): `P + M (bc - bc_row)`, M the minimum-energy map (exact for the unconstrained part)."""
+        P0 = ws.P_free_rel + np.asarray(q.p_WT, float)
+        if ws.bc_rel is not None:
+            bc_lut = ws.bc_rel.copy()
+            bc_lut[[0, 2]] += np.asarray(q.p_WT, dtype=float)
+            P0 = P0 + self.M_min_energy @ (bc - bc_lut)
+        return P0
 
     def _make_plan(
         self,
