@@ -48,6 +48,13 @@ RELABEL_MIN_DEG = 120.0
 # wins once the log-likelihood ratio of their innovations passes the pipeline's `filter_x_turn_llr`.
 RX_T = np.diag([1.0, -1.0, -1.0])  # the 180 deg turn about T x
 X_TURN_MAX_UPDATES = 120  # undecided after this many joint updates: the labelling in use stays
+
+
+def x_turn_offset_rad(J_T: np.ndarray) -> float:
+    """[rad] the angle between T x and the principal axis nearest it. The turn RX_T flips the products of
+    inertia J_xy and J_xz, which tilt that axis: this tilt is what lets the dynamics tell T from T turned about x."""
+    _, R_TP = np.linalg.eigh(np.asarray(J_T, float))
+    return float(np.arccos(min(1.0, float(np.max(np.abs(R_TP[0]))))))
 # The 180 deg turns about principal axes that no angular-velocity history can tell apart.
 AXIS_FLIPS = (np.diag([1.0, 1.0, 1.0]), np.diag([1.0, -1.0, -1.0]), np.diag([-1.0, 1.0, -1.0]),
               np.diag([-1.0, -1.0, 1.0]))  # fmt: skip
@@ -107,6 +114,13 @@ class EstimationTask:
         self.meas_scale = float(tf.pop("meas_scale", 1.0)) if tf is not None else 1.0
         self.sigma_p_m = float(tf.pop("sigma_p_m", 0.01)) if tf is not None else 0.01
         self.x_turn_llr = float(tf.pop("x_turn_llr", 0.0)) if tf is not None else 0.0  # 0: no labelling test
+        if self.x_turn_llr > 0 and 3.0 * model.J_axes_sigma_rad >= x_turn_offset_rad(self.J_T):
+            # The test tells the labellings apart by the principal axes' small offset from T's (products of
+            # inertia); an a-priori inertia whose axes are known no better than that offset cannot: no test.
+            self.x_turn_llr = 0.0
+            tilt, sig = np.degrees(x_turn_offset_rad(self.J_T)), np.degrees(model.J_axes_sigma_rad)
+            self.events.append(f"labelling test about T x off: the principal axis nearest T x is {tilt:.2f} deg from "
+                               f"it, within 3 sigma of the a-priori axes ({sig:.2f} deg); the labelling in use stays")
         if tf is not None and tf.pop("estimate_inertia", False):  # J_T is a guess: the filter learns it
             tf.update(inertia_sigma_rel=model.J_moment_rel_sigma, axes_sigma_rad=model.J_axes_sigma_rad)
         self.filter: TumbleFilter | None = TumbleFilter(self.J_T, **tf) if tf is not None else None
@@ -139,7 +153,7 @@ class EstimationTask:
         if out is None:
             return EstimationOutput(t_ns, self.target, self.chaser, False)
         self.chaser = out.chaser
-        events = list(out.events)
+        events, self.events = self.events + list(out.events), []
         if out.target is not None and out.target.frame == "T" and out.target.R_GP is not None:
             self._new_fit_sample = False
             self._fit_sample(out.target, out.chaser, chaser_pose)

@@ -14,9 +14,11 @@ from flight.pipeline.estimation_task import AXIS_FLIPS, EstimationTask, refine_t
 from flight.target_model import J_ENVISAT_T, TargetModelConfig, load_target_model
 
 
-def _model(J_T):
-    """The a-priori model of these tests: inertia J_T, the default geometry, the CoM prior at the W origin."""
-    return load_target_model(TargetModelConfig(J_T=tuple(np.ravel(J_T)), p_WT_prior_m=(0.0, 0.0, 0.0)))
+def _model(J_T, exact: bool = True):
+    """The a-priori model of these tests: inertia J_T (exact: known without error, as the synthetic Target's
+    is), the default geometry, the CoM prior at the W origin."""
+    sig = {"J_moment_rel_sigma": 0.0, "J_axes_sigma_deg": 0.0} if exact else {}
+    return load_target_model(TargetModelConfig(J_T=tuple(np.ravel(J_T)), p_WT_prior_m=(0.0, 0.0, 0.0), **sig))
 
 
 def _task():
@@ -363,3 +365,17 @@ def test_kept_clouds_are_carried_to_the_newest_keyframe_by_the_filters_motion():
     assert np.max(np.linalg.norm(p - expected, axis=1)) < 1e-4
     task.filter._refused_run = task.filter.max_refused  # a lost track carries nothing
     assert task._carried_points(est) is None
+
+
+def test_the_labelling_test_about_x_is_off_when_the_axes_are_known_no_better_than_their_tilt():
+    """Envisat's principal axis nearest T x is 1.13 deg from it; with the a-priori axes good to 1 deg (1-sigma)
+    the dynamics cannot tell T from T turned about x: the test is off, said once, and the labelling stays."""
+    task = EstimationTask(SlamConfig(), _model(J_ENVISAT_T, exact=False), (0.0, 0.75, 0.0),
+                          (0.0, 0.0, -0.7071067811865476, 0.7071067811865476), model_refinement=True,
+                          tumble_filter={"meas_scale": 1.0, "x_turn_llr": 15.0})  # fmt: skip
+    assert task.x_turn_llr == 0.0 and task.x_turn_decided
+    assert any("labelling test about T x off" in e and "1.13 deg" in e for e in task.events)
+    exact = EstimationTask(SlamConfig(), _model(J_ENVISAT_T), (0.0, 0.75, 0.0),
+                           (0.0, 0.0, -0.7071067811865476, 0.7071067811865476), model_refinement=True,
+                           tumble_filter={"meas_scale": 1.0, "x_turn_llr": 15.0})  # fmt: skip
+    assert exact.x_turn_llr == 15.0 and not exact.x_turn_decided
