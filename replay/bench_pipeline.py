@@ -3,9 +3,12 @@
 Runs `rdv run` (plant, ground, flight, recorder as separate OS processes over loopback Zenoh,
 lockstep, the emulated ARM slowdown on) on scenarios/case_study.yaml, or with `--quick` on
 scenarios/case_study_short.yaml, and prints the truth-based verdict of `replay.evaluate`. The
-last stdout line is one JSON object: success, mp_pos_err_cm, mp_vel_err_mm_s, min_clearance_m,
-collisions, constraint_violations, deadline_misses, realtime_factor (sim s per wall s over the
-whole run, process start-up included), mcap_bytes, plus wall_s, sim_time_s and the reasons.
+last stdout line is one JSON object: what the run was honest about (nav_source, timing_mode, the
+largest model error of the Target as built model_error_geometry_cm, the Target-position prior's error
+prior_error_cm), success and outcome, mp_pos_err_cm, mp_vel_err_mm_s (against the true MP), flight's
+MATED claim error, min_clearance_m, collisions, constraint_violations, deadline_misses, realtime_factor
+(sim s per wall s over the whole run, process start-up included), the Chaser navigation error, mcap_bytes,
+plus wall_s, sim_time_s and the reasons.
 
 In lockstep flight computes slam and the planner on its MLP host process in parallel with the LLP
 loop (`--set timing.lockstep_mlp=inline` runs them on the loop, the A/B); flight.log ends with the
@@ -24,8 +27,10 @@ from pathlib import Path
 from interfaces.launch import run, summarise
 from interfaces.scenario import REPO_ROOT
 
-FIELDS = ("success", "mp_pos_err_cm", "mp_vel_err_mm_s", "min_clearance_m", "collisions", "constraint_violations",
-          "deadline_misses", "realtime_factor", "mcap_bytes")  # fmt: skip
+FIELDS = ("nav_source", "timing_mode", "model_error_geometry_cm", "prior_error_cm", "success", "outcome",
+          "mp_pos_err_cm", "mp_vel_err_mm_s", "mate_claim_error_cm", "mate_claim_flagged", "min_clearance_m",
+          "collisions", "constraint_violations", "deadline_misses", "realtime_factor", "nav_pos_err_cm",
+          "nav_vel_err_mm_s", "mcap_bytes")  # fmt: skip
 
 
 def run_case_study(quick: bool, out_dir: Path | None = None, overrides: list[str] | None = None,

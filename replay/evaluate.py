@@ -33,8 +33,9 @@ import numpy as np
 
 from flight.planning.config import F_MAX_C
 from flight.planning.geometry import load_geometry
+from flight.target_model import TargetModelConfig
 from replay.nav_metrics import nav_errors
-from replay.session_data import load_session
+from replay.session_data import load_session, scenario_config
 
 V_MAX_M_S = 0.1  # [m/s] per axis of W (paper 2.3)
 POS_TOL_M = 0.05  # [m]
@@ -100,6 +101,24 @@ def mate_claim(events, true_dist_m: float) -> dict:
             "mate_claim_flagged": bool(abs(err) > CLAIM_TOL_M)}  # fmt: skip
 
 
+def run_conditions(d, events) -> dict:
+    """What the run was honest about: flight's navigation source and timing mode (its own reports), the
+    largest error of the Target as built against the a-priori model, and how far flight's prior on the
+    Target position (the recorded scenario's `flight.target.p_WT_prior_m`) was from the truth."""
+    nav = next((e.data.get("nav_source") for e in events if e.code == "NAV_SOURCE"), None)
+    tm = d.timing_meta
+    mode = str(tm["mode"][-1]) if tm is not None and len(tm) else None
+    tr = d.truth
+    geo_cm = prior_cm = None
+    if tr is not None and len(tr):
+        if "p_T_MP" in tr.fields and np.all(np.isfinite(tr["p_T_MP"][-1])):  # v1.1: the model error is recorded
+            geo_cm = round(100 * float(tr["model_geometry_error_m"][-1]), 3)
+        target = (scenario_config(d).get("flight") or {}).get("target") or {}
+        prior = np.asarray(target.get("p_WT_prior_m", TargetModelConfig().p_WT_prior_m), float)
+        prior_cm = round(100 * float(np.linalg.norm(tr["p_WT"][0] - prior)), 3)
+    return {"nav_source": nav, "timing_mode": mode, "model_error_geometry_cm": geo_cm, "prior_error_cm": prior_cm}
+
+
 def mated_time_s(events) -> float | None:
     """[s] when flight entered MATED (the coordinator's transition event), None if it never did."""
     return next((e.t_s for e in events if e.topic == "flight/events" and e.component == "coordinator"
@@ -135,6 +154,7 @@ def evaluate(path: str | Path, wall_s: float | None = None, hold_s: float = HOLD
     tr = d.truth
     sim_s = float(tr.t_s[-1]) if tr is not None and len(tr) else 0.0
     out["sim_time_s"] = round(sim_s, 3)
+    out.update(run_conditions(d, ev))
     if wall_s:
         out["realtime_factor"] = round(sim_s / wall_s, 3)
     if tr is None or not len(tr):

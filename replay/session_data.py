@@ -235,7 +235,8 @@ def load_session(path: str | Path, hazcam: bool = False, hazcam_stride: int = 1,
     records, counted = _records(path, data, wanted_set)
 
     truth = _Collector(["p_WC", "v_WC", "q_WC", "w_C", "p_WT", "v_WT", "q_WT", "w_T",
-                        "clearance_m", "wall_clearance_m", "collision", "F_C", "tau_C", "p_T_MP"])
+                        "clearance_m", "wall_clearance_m", "collision", "F_C", "tau_C", "p_T_MP",
+                        "model_geometry_error_m"])
     nav = _Collector(["p_WC", "v_WC", "q_WC", "w_C", "sigma_p_W", "sigma_v_W", "sigma_att_C", "health"])
     est = _Collector(["q_WT", "w_T", "q_WG", "w_G", "q_GP", "p_WT", "axes_found", "inertia_ratios", "health"])
     tube = _Collector(["z_W", "x_W", "x_ref_W", "tube_halfwidth", "u_tightened_N", "x_tightened", "v_W",
@@ -265,7 +266,8 @@ def load_session(path: str | Path, hazcam: bool = False, hazcam_stride: int = 1,
             truth.add(t, p_WC=_v3(m, "p_WC"), v_WC=_v3(m, "v_WC"), q_WC=_q(m, "q_WC"), w_C=_v3(m, "w_C"),
                       p_WT=_v3(m, "p_WT"), v_WT=_v3(m, "v_WT"), q_WT=_q(m, "q_WT"), w_T=_v3(m, "w_T"),
                       clearance_m=m.clearance_m, wall_clearance_m=m.wall_clearance_m, collision=m.collision,
-                      F_C=_v3(m, "F_C"), tau_C=_v3(m, "tau_C"), p_T_MP=_v3(m, "p_T_MP"))
+                      F_C=_v3(m, "F_C"), tau_C=_v3(m, "tau_C"), p_T_MP=_v3(m, "p_T_MP"),
+                      model_geometry_error_m=m.model_geometry_error_m)
         elif k == keys["nav"]:
             nav.add(t, p_WC=_v3(m, "p_WC"), v_WC=_v3(m, "v_WC"), q_WC=_q(m, "q_WC"), w_C=_v3(m, "w_C"),
                     sigma_p_W=_v3(m, "sigma_p_W"), sigma_v_W=_v3(m, "sigma_v_W"),

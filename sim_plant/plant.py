@@ -68,6 +68,7 @@ class TruthState:
     accel_bias_C: np.ndarray  # IMU truth biases of the latest sample
     gyro_bias_C: np.ndarray
     p_T_MP: np.ndarray  # [m] the true mating point in T (the Target as built)
+    model_geometry_error_m: float  # [m] the largest geometry error of the Target as built (model_error)
 
 
 @dataclass
@@ -264,6 +265,7 @@ class Plant:
             accel_bias_C=last.accel_bias_C if last else np.zeros(3),
             gyro_bias_C=last.gyro_bias_C if last else np.zeros(3),
             p_T_MP=self.true_target.p_T_MP,
+            model_geometry_error_m=self.true_target.largest_geometry_error_m,
         )
         return self.faults.apply(PlantOutput(t, truth, pmc, imu, cam, loc, events))
 

@@ -76,6 +76,7 @@ def truth_msg(s: TruthState) -> msgs.TruthState:
         collision=bool(c.target_collision or c.wall_collision),  # any contact
         collision_target=bool(c.target_collision),
         collision_wall=bool(c.wall_collision),
+        model_geometry_error_m=float(s.model_geometry_error_m),
     )
     m.header.t_sample_ns = s.t_ns
     for name in ("p_WC", "v_WC", "w_C", "p_WT", "v_WT", "w_T", "F_C", "tau_C"):
