@@ -186,6 +186,7 @@ class CoordinatorConfig:
     auto_start: bool = False  # start OBSERVE at t = 0 without a ground command
     mated_tol_m: float = field(default=0.02, metadata=pos("m"))
     abort_retreat_m: float = field(default=1.5, metadata=pos("m"))  # distance from the Target after ABORT
+    wall_margin_m: float = field(default=0.1, metadata=nonneg("m"))  # a retreat point stays this far inside the walls
 
 
 @dataclass

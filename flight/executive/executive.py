@@ -414,7 +414,8 @@ class FlightExecutive:
             r = nav.p_WC - self._target().p_WT
             n = np.linalg.norm(r)
             d = self.cfg.coordinator.abort_retreat_m
-            self._retreat_W = self._target().p_WT + (r / n * d if n > 1e-6 else np.array([0.0, d, 0.0]))
+            away = self._target().p_WT + (r / n * d if n > 1e-6 else np.array([0.0, d, 0.0]))
+            self._retreat_W = self._inside_walls(away)
         if mode == Mode.HOLD_HERE:
             # Holding still inside the keep-out radius of a tumbling Target is not safe (campaign
             # case 4: its panel struck a Chaser holding beside it): there SAFE_HOLD backs off as ABORT.
@@ -425,6 +426,13 @@ class FlightExecutive:
             return self._retreat_W
         # HOLD_STANDOFF, and TRACK_PLAN / HOLD_MATE until the tube MPC and planner are wired:
         return self.p_hold_W
+
+    def _inside_walls(self, p_W: np.ndarray) -> np.ndarray:
+        """`p_W` clipped into the JEM box the Chaser's centre may occupy (walls less its sphere,
+        `mpc.tube.p_max_W_m`) less `coordinator.wall_margin_m`: backing off from the Target never drives
+        the Chaser into a wall (a case-study retreat 1.5 m from the Target put it 0.47 m through the floor)."""
+        half = np.asarray(self.cfg.mpc.tube.p_max_W_m, float) - self.cfg.coordinator.wall_margin_m
+        return np.clip(p_W, -half, half)
 
     def _mode(self) -> Mode:
         co: CoordOutput | None = self.sched.output("coordinator")
