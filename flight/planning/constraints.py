@@ -190,8 +190,9 @@ class ApproachProblem:
         return float(val * self.cost_scale), (grad * self.cost_scale).ravel()
 
     def energy_Ns2(self, x: np.ndarray) -> float:
-        """Unscaled integral of |F|^2 over the approach [N^2 s]."""
-        return self.cost(x)[0] / self.cost_scale
+        """Integral of |F|^2 = m^2 |a|^2 over the approach [N^2 s]. (Until 2026-12-24 this returned
+        the integral of |a|^2 [m^2/s^3], a factor m^2 = 91.8 kg^2 less, while the label said N^2 s.)"""
+        return self.cost(x)[0] / self.cost_scale * self.mass**2
 
     # ---- constraints -------------------------------------------------------------------------
     def constraints(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

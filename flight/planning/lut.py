@@ -15,7 +15,9 @@ Arrays (N rows: one per sampled Target state and candidate start delay):
 - `P_free_rel` (N, n, 3) [m] solution control points relative to the Target CoM;
 - `bc_rel` (N, 4, 3) the boundary conditions it was solved for ([p0, v0, p_MP, v_MP], positions
   relative to the Target CoM; the planner corrects the guess linearly for the query's);
-- `cost` (N,) [N^2 s], `feasible` (N,) bool (infeasible entries are kept as a record, never used);
+- `cost` (N,) [N^2 s] (tables built before 2026-12-24, among them `assets/case_study_lut.npz`,
+  hold the integral of |a|^2 [m^2/s^3] instead, 1/m^2 of it: rows are compared only within one
+  table), `feasible` (N,) bool (infeasible entries are kept as a record, never used);
 - `J_T` (3, 3) the inertia the table was built for (any positive multiple tumbles identically),
   `p_T_MP` (3,), `p_WC0_rel` (3,) nominal Chaser start relative to the Target CoM, `t_f_s`,
   `degree`, `n_free`.

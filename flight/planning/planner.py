@@ -307,15 +307,13 @@ class Planner:
     def delay_order(
         self, q: PlanQuery, prep: dict, p_T_MP: np.ndarray, delays: list[float], lut=None
     ) -> tuple[list[float], dict]:
-        """Start delays in the order they are tried; LUT rows (if given) per delay.
+        """Start delays in the order they are tried (cheapest minimum-energy lower bound first) and
+        the LUT rows (if given) per delay: the nearest row when it is a close match.
 
-        Delays whose nearest LUT row is a close match come first, cheapest stored cost first (the
-        offline search over start times reused online: such a row is a solved neighbour), then the
-        others by their minimum-energy lower bound. (Until 2026-12-24 both were sorted together on
-        max(bound, row cost), so a matched delay, whose row cost is above its bound, was tried
-        after unmatched delays with a lower bound and its row was rarely reached.) A LUT built
-        for a Chaser start more than `lut_start_tol_m` from this one (relative to the Target)
-        gives no rows.
+        The LUT gives guesses, not the order: warm and cold try the same delays. (Until 2026-12-24
+        a matched delay's score was raised to its row's cost while the others kept their lower
+        bound, which can only push a matched delay back.) A LUT built for a Chaser start more than
+        `lut_start_tol_m` from this one (relative to the Target) gives no rows.
         """
         bounds = []
         for d in delays:
@@ -327,15 +325,12 @@ class Planner:
             self.cfg.lut_start_tol_m
         ):
             lut = None  # built for another Chaser start relative to the Target: its plans do not apply
-        matched = np.zeros(len(delays), dtype=bool)
         if lut is not None and len(delays):
             cand = lut.candidates(q.q_WT0, q.w_T0, q.J_T, delays)
             for k, d in enumerate(delays):
                 if cand["close"][k]:
-                    matched[k] = True
-                    score[k] = cand["cost"][k]
                     rows[d] = lut.warm_row(int(cand["row"][k]), d, float(cand["dist"][k]))
-        order = [delays[i] for i in np.lexsort((score, ~matched))]
+        order = [delays[i] for i in np.argsort(score, kind="stable")]
         return order, rows
 
     # ------------------------------------------------------------------------------------------
