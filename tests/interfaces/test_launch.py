@@ -222,3 +222,20 @@ def test_rdv_run_exit_codes_of_real_runs_failed_config_error_and_crashed(tmp_pat
     assert rdv.returncode == 4, out[-2000:]
     assert summary["outcome"] == "crashed" and f"plant exited {-signal.SIGKILL}" in summary["outcome_why"]
     assert "rdv run: plant exited -9" in out
+
+
+@pytest.mark.integration
+def test_rdv_run_exits_3_when_flight_refuses_the_mission(tmp_path, repo_root):
+    """Real processes: the pipeline gets 1 s to characterise after a 5 s observation and refuses on its first
+    failure (flight's MISSION_REFUSED, then SAFE_HOLD and its own exit); rdv run reads it back from the session."""
+    cp = _rdv_run(tmp_path, str(repo_root / "scenarios" / "case_study_short.yaml"), "--processes",
+                  "recorder,flight,plant", "--set", "flight.coordinator.auto_start=true", "--set",
+                  "flight.coordinator.observe_s=5", "--set", "flight.pipeline.characterize_timeout_s=1", "--set",
+                  "flight.pipeline.refuse_after_failures=1", "--set", "duration_s=120")  # fmt: skip
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert cp.returncode == 3, cp.stdout[-2000:] + cp.stderr[-2000:]
+    assert (summary["outcome"], summary["exit_code"], summary["refused"]) == ("refused", 3, True)
+    assert summary["refusal_reason"] == "cannot_characterise" and "no characterised Target" in summary["refusal_text"]
+    assert summary["final_state"] == "MISSION_SAFE_HOLD" and summary["collisions"] == 0
+    assert summary["sim_time_s"] < 100.0  # flight ended the run itself, long before the plant's 120 s
+    assert "outcome refused (exit 3)" in cp.stdout
