@@ -154,7 +154,10 @@ class SafetyConfig:
     stall_warn_s: float = field(default=0.1, metadata=pos("s"))
     stall_fatal_s: float = field(default=0.25, metadata=pos("s"))
     keepout_radius_m: float = field(default=1.0, metadata=pos("m"))  # outside APPROACH/MATED
-    approach_keepout_radius_m: float = field(default=0.45, metadata=pos("m"))
+    approach_keepout_radius_m: float = field(default=0.45, metadata=pos("m"))  # until the Target is known in T
+    # APPROACH/MATED with the Target's attitude in T: the predicted Chaser sphere to the a-priori surface. The
+    # Chaser holding the MP is 0.10 m from the bus face; the MP estimate is good to ~2 cm (case study).
+    approach_keepout_clearance_m: float = field(default=0.03, metadata=within(-0.1, 1.0, "m"))
     keepout_horizon_s: float = field(default=3.0, metadata=nonneg("s"))
     watchdog_timeout_s: float = field(default=0.5, metadata=pos("s"))
 

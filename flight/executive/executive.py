@@ -51,6 +51,7 @@ from flight.estimation.nav_placeholder import NavEstimate, NavPlaceholder
 from flight.executive.coordinator import Coordinator, Ev, Mode, State
 from flight.executive.safety import SafetyInputs, SafetyMonitor, Watchdog
 from flight.executive.scheduler import LLP, MLP, HostWorker, ProcessHost, SchedEvent, Scheduler, TaskSpec, TimingReport
+from flight.target_model import load_target_model
 from interfaces.timebase import LLP_TICK_NS, s_to_ns
 
 EVENTS_PER_KIND = 5  # scheduler events reported individually per (task, kind), then every 100th
@@ -141,7 +142,7 @@ class FlightExecutive:
         self.attitude = AttitudeController(cfg.attitude)
         self.alloc = ForceAllocator(cfg.allocation)
         self.coord = Coordinator(observe_ns=s_to_ns(cfg.coordinator.observe_s), auto_start=cfg.coordinator.auto_start)
-        self.monitor = SafetyMonitor(cfg.safety)
+        self.monitor = SafetyMonitor(cfg.safety, geometry=load_target_model(cfg.target).geometry)
         self.watchdog = Watchdog(s_to_ns(cfg.safety.watchdog_timeout_s))
         self.p_WT_prior = np.asarray(cfg.target.p_WT_prior_m, float)  # the a-priori model's (flight/target_model.py)
         self._mate_claim_m: float | None = None  # [m] flight's estimated distance to the MP when it declared MATED
@@ -506,6 +507,9 @@ class FlightExecutive:
             return SafetyInputs(**plant)
         nav: NavEstimate | None = self.sched.output("nav")
         tgt = self._target()
+        est = getattr(tgt, "estimate", None)
+        in_T = est is not None and getattr(est, "frame", "") == "T" and getattr(est, "axes_found", False)
+        q_T, w_T = (est.q_WT, est.w_T) if in_T else (None, None)
         if nav is None and c.state == State.IDLE:
             # Before the first localization fix (~2 Hz) nothing moves and no estimate is expected:
             # the monitor's "no estimate since start" clock starts when the first one is due.
@@ -518,6 +522,8 @@ class FlightExecutive:
             pos_sigma_m=None if nav is None else float(np.max(nav.sigma_p)),
             target_t_ns=tgt.t_ns if self.sched.output("slam") is not None else None,
             p_WT=tgt.p_WT,
+            q_WT=q_T,
+            w_T=w_T,
             need_target=c.state in (State.APPROACH, State.MATED),
             approach=c.state in (State.APPROACH, State.MATED),
             ctl_output_t_ns=self.sched.output_time("ctl"),

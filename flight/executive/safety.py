@@ -11,7 +11,9 @@
     that check is on the host's monotonic clock, which the process passes in: the monitor
     reads no clock itself);
   - ``keepout``: the Chaser, propagated at constant velocity over `keepout_horizon_s`, comes
-    closer to the Target's centre than the keep-out radius of the current phase;
+    closer to the Target's centre than the keep-out radius of the current phase; in APPROACH/MATED,
+    with the Target's attitude known in T, closer to its surface (the a-priori geometry turning at the
+    estimated rate) than `approach_keepout_clearance_m`;
   - ``loop_stall``: the LLP control output is older than `stall_fatal_s` (a warning event
     first, at `stall_warn_s`). Besides the 10 Hz `step`, the executive checks this one every
     LLP tick (`check_loop`), so a stall shorter than a few coordinator periods is still seen.
@@ -26,8 +28,10 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from flight.config import SafetyConfig
+from flight.planning.geometry import TargetGeometry, sphere_sdf
 from interfaces.timebase import s_to_ns
 
 TRIP_KINDS = ("nav_invalid", "nav_stale", "target_stale", "plant_lost", "keepout", "loop_stall")
@@ -44,6 +48,8 @@ class SafetyInputs:
     pos_sigma_m: float | None = None  # [m] largest position standard deviation
     target_t_ns: int | None = None
     p_WT: np.ndarray | None = None  # [m] Target centre of mass
+    q_WT: np.ndarray | None = None  # Target attitude in T's labelling (None: not known in T yet)
+    w_T: np.ndarray | None = None  # [rad/s] Target rate, in T
     need_target: bool = False  # the current phase needs a fresh Target estimate
     approach: bool = False  # APPROACH/MATED: the smaller keep-out radius applies
     plant_hb_t_ns: int | None = None  # sim time stamped in the plant's last heartbeat
@@ -65,6 +71,7 @@ class SafetyMonitor:
     """Fault monitor. Outputs: `healthy`, `active` (kinds), new trips via `drain_trips()`."""
 
     cfg: SafetyConfig = field(default_factory=SafetyConfig)
+    geometry: TargetGeometry | None = None  # the a-priori Target geometry: the approach keep-out's surface
     active: dict[str, Trip] = field(default_factory=dict)
     trip_counts: dict[str, int] = field(default_factory=lambda: {k: 0 for k in TRIP_KINDS})
     warned_stall: bool = False
@@ -107,12 +114,21 @@ class SafetyMonitor:
             found["plant_lost"] = lost
         # --- predicted keep-out violation
         if x.p_WC is not None and x.p_WT is not None and "nav_invalid" not in found:
-            radius = c.approach_keepout_radius_m if x.approach else c.keepout_radius_m
-            d, t_hit = _closest_approach(x.p_WC, x.v_WC, x.p_WT, c.keepout_horizon_s)
-            if d < radius:
-                found["keepout"] = (
-                    f"predicted {d:.3f} m from the Target centre in {t_hit:.2f} s (keep-out {radius:.2f} m)"
-                )
+            if x.approach and self.geometry is not None and x.q_WT is not None and x.w_T is not None:
+                # Near the Target its shape matters: a sphere about the CoM that the MP lies outside of by
+                # 10 cm trips on a Chaser 12 cm from the surface that follows the turning MP (case study).
+                d, t_hit = _closest_clearance(self.geometry, x.p_WC, x.v_WC, x.p_WT, x.q_WT, x.w_T,
+                                              c.keepout_horizon_s)  # fmt: skip
+                if d < c.approach_keepout_clearance_m:
+                    found["keepout"] = (f"predicted {d:.3f} m from the Target's surface in {t_hit:.2f} s "
+                                        f"(keep-out {c.approach_keepout_clearance_m:.3f} m)")  # fmt: skip
+            else:
+                radius = c.approach_keepout_radius_m if x.approach else c.keepout_radius_m
+                d, t_hit = _closest_approach(x.p_WC, x.v_WC, x.p_WT, c.keepout_horizon_s)
+                if d < radius:
+                    found["keepout"] = (
+                        f"predicted {d:.3f} m from the Target centre in {t_hit:.2f} s (keep-out {radius:.2f} m)"
+                    )
         # --- LLP control loop stall
         stall = self._loop_stall(t_ns, x.ctl_output_t_ns)
         if stall:
@@ -209,6 +225,20 @@ def _closest_approach(p_WC, v_WC, p_WT, horizon_s: float) -> tuple[float, float]
     vv = float(v @ v)
     t = 0.0 if vv == 0.0 else float(np.clip(-(r @ v) / vv, 0.0, horizon_s))
     return float(np.linalg.norm(r + v * t)), t
+
+
+def _closest_clearance(geom: TargetGeometry, p_WC, v_WC, p_WT, q_WT, w_T, horizon_s: float,
+                       n: int = 13) -> tuple[float, float]:  # fmt: skip
+    """Smallest signed distance [m] of the Chaser sphere to the Target geometry over [0, horizon], the Chaser at
+    constant velocity, the Target turning at constant body rate about its resting CoM, and when [s]."""
+    t = np.linspace(0.0, horizon_s, n)
+    v = np.zeros(3) if v_WC is None else np.asarray(v_WC, float)
+    p = np.asarray(p_WC, float) + t[:, None] * v
+    R_WT = (Rotation.from_quat(q_WT) * Rotation.from_rotvec(t[:, None] * np.asarray(w_T, float))).as_matrix()
+    sd, _ = sphere_sdf(geom, p, R_WT, np.tile(np.asarray(p_WT, float), (n, 1)))
+    d = np.min(sd, axis=1)
+    k = int(np.argmin(d))
+    return float(d[k]), float(t[k])
 
 
 @dataclass
