@@ -21,7 +21,7 @@ Nothing raises: failures take the coordinator's declared transitions, with an ev
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -69,7 +69,6 @@ class _EstView:
     update_cov: tuple[np.ndarray, np.ndarray] | None  # `EstimationTask.update_covariance()`
     turn_log: list[tuple[int, np.ndarray]] = field(default_factory=list)  # `EstimationTask.turn_log`
     labelling_decided: bool = True  # `EstimationTask.x_turn_decided`
-    inertia_sigma_rel: float = 0.0  # `TumbleFilter.moment_sigma_rel` (0: no inertia estimate)
 
     def converged(self, min_updates: int) -> bool:
         """`EstimationTask.converged` on the copy."""
@@ -119,7 +118,7 @@ class MlpCompute:
         out = est.step(t_ns, lambda t: _nav_pose_at(nav, t))
         f = est.filter
         return out, _EstView(None if f is None else f.n_updates, est.update_covariance(), list(est.turn_log),
-                             est.x_turn_decided, 0.0 if f is None else f.moment_sigma_rel())  # fmt: skip
+                             est.x_turn_decided)  # fmt: skip
 
     def plan(self, t_estimate_ns: int, q_WT, w_T, p_WT, p_WC0, J_T=None):
         return self.planning.plan(t_estimate_ns, q_WT, w_T, p_WT, p_WC0, J_T=J_T)
@@ -381,11 +380,13 @@ class MissionPipeline:
         # With the start fade the reference begins on the Chaser, so the first online update jumps
         # like any other: its initial covariances are the update covariances (else the estimate's).
         S_q, S_w = (ucov if ucov is not None and self.pcfg.start_fade_s > 0 else (est.Sigma_q, est.Sigma_w))
-        # The ground's Monte Carlo also draws the inertia, with at least the filter's remaining uncertainty.
-        bcfg = replace(self.pcfg.bound, inertia_rel_sigma=max(self.pcfg.bound.inertia_rel_sigma,
-                                                              self.est_view.inertia_sigma_rel))  # fmt: skip
+        # No inertia draw on top (bound.inertia_rel_sigma, 0 by default): the measured update innovations are
+        # the estimate's one-keyframe prediction errors, which already carry the inertia error's effect, while
+        # the filter's moment sigmas keep the unobservable common scale at its prior (5 %): drawn per axis as
+        # well, they raised the 3-sigma velocity jump from ~0.5 to ~12 mm/s (replayed on the case-study plan).
         self._query = make_query(self._request_id, plan, est.q_WT, est.w_T, est.t_ns, est.p_WT, S_q, S_w,
-                                 self.J_T, bcfg, ex.cfg.slam.graph.keyframe_period_s, ex.cfg.seed, ucov)  # fmt: skip
+                                 self.J_T, self.pcfg.bound, ex.cfg.slam.graph.keyframe_period_s, ex.cfg.seed,
+                                 ucov)  # fmt: skip
         uq = self._query.Sigma_q_update
         ex._event(
             "info",

@@ -304,10 +304,6 @@ class TumbleFilter:
         """(J_T [kg m^2], covariance (6, 6) of its parameters `inertia_of`; empty without them)."""
         return self.J.copy(), self.P[6:, 6:].copy()
 
-    def moment_sigma_rel(self) -> float:
-        """The largest 1-sigma of the principal moments' relative error (0 without inertia parameters)."""
-        return float(np.sqrt(np.max(np.diag(self.P[6:9, 6:9])))) if self.n_par else 0.0
-
     @property
     def lost(self) -> bool:
         return self._refused_run >= self.max_refused
