@@ -10,7 +10,7 @@ they are composed here as `mpc`, `planner` and `slam`.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields, make_dataclass
 from pathlib import Path
 from typing import Any
 
@@ -28,7 +28,8 @@ POLICY_CHOICES = ("skip_next", "hold_last", "degrade")
 
 @dataclass
 class TaskConfig:
-    """One task's declaration: period (0 = on demand), budget, overrun policy, fixed cost."""
+    """One task's declaration: period (0 = on demand), budget, overrun policy, fixed cost
+    (flight/executive/scheduler.py says what each policy does)."""
 
     period_s: float = field(default=0.016, metadata=nonneg("s"))
     budget_s: float = field(default=0.008, metadata=pos("s"))
@@ -37,10 +38,38 @@ class TaskConfig:
     fixed_cost_ms: float = field(default=0.1, metadata=nonneg("ms"))
     degraded_cost_ms: float = field(default=0.05, metadata=nonneg("ms"))
     degrade_cycles: int = field(default=5, metadata={"range": (1, None)})
+    # Policy degrade: a degraded run charged at or above this fraction of the budget keeps the task
+    # degraded for degrade_cycles more releases (0: back to nominal after degrade_cycles regardless).
+    recover_below: float = field(default=0.0, metadata=within(0.0, 1.0, ""))
+    # [s] relative deadline, 0 = the period (on demand: the budget). Longer than the period: a job may
+    # overlap its next release, which is then skipped (counted), and only a job later than this misses.
+    deadline_s: float = field(default=0.0, metadata=nonneg("s"))
 
 
-def _task(period_s, budget_s, policy, cost_ms, degraded_ms=0.05, cycles=5):
-    return field(default_factory=lambda: TaskConfig(period_s, budget_s, policy, cost_ms, degraded_ms, cycles))
+def _task_config(name: str, period_s, budget_s, policy, cost_ms, degraded_ms=0.05, cycles=5, recover_below=0.0):
+    """A TaskConfig subclass whose defaults are one task's, so that a scenario (or `--set
+    timing.tasks.slam.budget_s=0.9`) overriding some keys keeps that task's other values."""
+    defaults = dict(period_s=period_s, budget_s=budget_s, policy=policy, fixed_cost_ms=cost_ms,
+                    degraded_cost_ms=degraded_ms, degrade_cycles=cycles, recover_below=recover_below)  # fmt: skip
+    base = {f.name: f for f in fields(TaskConfig)}
+    own = [(k, base[k].type, field(default=v, metadata=base[k].metadata)) for k, v in defaults.items()]
+    cls = make_dataclass(name, own, bases=(TaskConfig,))
+    cls.__doc__ = f"TaskConfig with the defaults of the {name.removesuffix('TaskConfig').lower()} task."
+    cls.__module__ = __name__
+    return cls
+
+
+# Deterministic fixed costs (host-equivalent, before the slowdown): tracker 7.2 ms is the paper's MPC
+# time (4.4.4), slam 80 ms its factor-graph update (4.4.2), planner 1.12 s its mean plan time (4.4.3);
+# nav, ctl and coordinator are about this code's measured medians; slam_analysis 300 ms a polhode
+# analysis with its geometry check (measured 240-370 ms host).
+NavTaskConfig = _task_config("NavTaskConfig", 0.016, 0.006, "degrade", 0.15, 0.1, 5)
+CtlTaskConfig = _task_config("CtlTaskConfig", 0.016, 0.008, "skip_next", 0.40)
+TrackerTaskConfig = _task_config("TrackerTaskConfig", 0.2, 0.100, "degrade", 7.2, 0.1, 5)
+SlamTaskConfig = _task_config("SlamTaskConfig", 1.0, 0.800, "degrade", 80.0, 50.0, 10, 0.5)
+CoordinatorTaskConfig = _task_config("CoordinatorTaskConfig", 0.1, 0.050, "skip_next", 0.2)
+PlannerTaskConfig = _task_config("PlannerTaskConfig", 0.0, 30.0, "skip_next", 1120.0)
+SlamAnalysisTaskConfig = _task_config("SlamAnalysisTaskConfig", 0.0, 10.0, "skip_next", 300.0)
 
 
 @dataclass
@@ -48,38 +77,64 @@ class TasksConfig:
     """The rate groups. LLP: nav (IMU propagation, 62.5 Hz, as Astrobee's EKF runs on the LLP),
     ctl (attitude + allocation + command re-send, 62.5 Hz), tracker (tube MPC / PD placeholder,
     5 Hz). MLP: slam (1 Hz keyframes), coordinator with the safety monitor (10 Hz), planner (on
-    demand). A period that is not a multiple of the 16 ms tick releases at the first tick at or
-    after each nominal release time."""
+    demand), slam_analysis (on demand, with `timing.slam_analysis` "task": SLAM's polhode
+    analysis, early t_GT fits and map search, off the keyframe). A period that is not a multiple
+    of the 16 ms tick releases at the first tick at or after each nominal release time.
 
-    # Deterministic fixed costs (host-equivalent, before the slowdown): tracker 7.2 ms is the
-    # paper's MPC time (4.4.4), slam 80 ms its factor-graph update (4.4.2), planner 1.12 s its
-    # mean plan time (4.4.3); nav, ctl and coordinator are about this code's measured medians.
-    nav: TaskConfig = _task(0.016, 0.006, "degrade", 0.15, 0.1, 5)
-    ctl: TaskConfig = _task(0.016, 0.008, "skip_next", 0.40)
-    tracker: TaskConfig = _task(0.2, 0.100, "degrade", 7.2, 0.1, 5)
-    slam: TaskConfig = _task(1.0, 0.800, "skip_next", 80.0)
-    coordinator: TaskConfig = _task(0.1, 0.050, "skip_next", 0.2)
-    planner: TaskConfig = _task(0.0, 30.0, "skip_next", 1120.0)
+    slam's policy is degrade: a keyframe charged above its budget makes the next ones degraded
+    keyframes (fewer points, no loop closure, a lighter graph update: SlamConfig.degraded), until
+    a degraded keyframe is charged below recover_below x budget (the nominal one then has room:
+    measured, a nominal keyframe costs ~1.5-2x a degraded one). Without the pipeline the slam task
+    is the Target prior, whose charge never comes near the budget."""
+
+    nav: NavTaskConfig = field(default_factory=NavTaskConfig)
+    ctl: CtlTaskConfig = field(default_factory=CtlTaskConfig)
+    tracker: TrackerTaskConfig = field(default_factory=TrackerTaskConfig)
+    slam: SlamTaskConfig = field(default_factory=SlamTaskConfig)
+    coordinator: CoordinatorTaskConfig = field(default_factory=CoordinatorTaskConfig)
+    planner: PlannerTaskConfig = field(default_factory=PlannerTaskConfig)
+    slam_analysis: SlamAnalysisTaskConfig = field(default_factory=SlamAnalysisTaskConfig)
 
     def validate(self) -> None:
-        for name in ("nav", "ctl", "tracker", "slam", "coordinator", "planner"):
-            p = getattr(self, name).period_s
+        for name in TASK_NAMES:
+            tc = getattr(self, name)
+            p = tc.period_s
             if 0.0 < p < 0.016:
                 raise ConfigError(f"timing.tasks.{name}.period_s", f"{p} s is shorter than the 16 ms LLP tick")
+            if p > 0 and 0 < tc.deadline_s < p:
+                raise ConfigError(f"timing.tasks.{name}.deadline_s", f"{tc.deadline_s} s is shorter than the period")
 
 
 @dataclass
 class TimingConfig:
-    """ARM-slowdown emulation (DESIGN.md, Time)."""
+    """ARM-slowdown emulation (DESIGN.md, Time; flight/executive/scheduler.py).
+
+    `measured`: each run is charged its host thread CPU time x the processor's slowdown, in sim
+    time; `deterministic`: the fixed costs of `tasks` (bit-exact runs, for regression tests).
+    Cores: each emulated processor schedules its tasks over this many cores (global fixed
+    priority). Astrobee's MLP is a quad-core ARM board (its LLP runs the control loop on one
+    core); the default of 1 is the single-core emulation the deterministic runs were made with."""
 
     mode: str = field(default="measured", metadata={"choices": ("measured", "deterministic")})
     llp_slowdown: float = field(default=10.0, metadata=within(1e-3, 1e6, ""))
     mlp_slowdown: float = field(default=10.0, metadata=within(1e-3, 1e6, ""))
+    llp_cores: int = field(default=1, metadata=within(1, 64, "1"))
+    mlp_cores: int = field(default=1, metadata=within(1, 64, "1"))
+    # Where SLAM's heavy analyses run (the polhode analysis with its geometry check, the early t_GT fits,
+    # the map search: 0.25-0.6 s host each, 2.5-6 s charged at 10x, against the keyframe's 1 s period):
+    # "task": queued by the keyframe for the MLP task slam_analysis (on demand, its own budget), their
+    # results applied at the first keyframe after they take effect; "keyframe": inside the keyframe that
+    # starts them (what `rdv replay --run estimation` re-runs); "auto": task when measured, else keyframe.
+    slam_analysis: str = field(default="auto", metadata={"choices": ("auto", "task", "keyframe")})
     tasks: TasksConfig = field(default_factory=TasksConfig)
     report_period_s: float = field(default=1.0, metadata=pos("s"))
     # Lockstep, deterministic mode, `rdv flight`: the MLP's heavy tasks on a host process in parallel
     # with the LLP loop, joined when their results take effect ("process"), or on the loop ("inline").
     lockstep_mlp: str = field(default="process", metadata={"choices": ("process", "inline")})
+
+    def analysis_in_task(self) -> bool:
+        """Whether SLAM's analyses run as the slam_analysis task (`slam_analysis`, "auto" resolved)."""
+        return self.slam_analysis == "task" or (self.slam_analysis == "auto" and self.mode == "measured")
 
 
 @dataclass
@@ -166,7 +221,7 @@ class SafetyConfig:
             raise ConfigError("flight.safety.stall_warn_s", f"must be below stall_fatal_s ({self.stall_fatal_s} s)")
 
 
-TASK_NAMES = ("nav", "ctl", "tracker", "slam", "coordinator", "planner")
+TASK_NAMES = ("nav", "ctl", "tracker", "slam", "coordinator", "planner", "slam_analysis")
 
 
 @dataclass
@@ -253,6 +308,9 @@ class PipelineConfig:
     # The filter also estimates the inertia (moments and axes, from flight.target's declared accuracy of
     # J_T): a 5 % moment error turns a 60 s prediction tens of degrees (flight/pipeline/tumble_filter.py).
     filter_estimate_inertia: bool = True
+    # A keyframe without a new Target observation (the HazCam's 0.2 m near clip empties the clouds at the
+    # mating point) takes the filter's prediction, health DEGRADED, while its attitude sigma is below this. 0 = off.
+    filter_coast_max_sigma_deg: float = field(default=2.0, metadata=within(0.0, 30.0, "deg"))
     # The labelling test about T x (flight/pipeline/estimation_task.py, RX_T): the known geometry cannot tell
     # the Target from itself turned 180 deg about T x, its dynamics can. A second tumble filter runs on the
     # measurements so turned; its labelling is taken when the log-likelihood ratio of the two filters'

@@ -216,6 +216,22 @@ class PolhodeConfig:
 
 
 @dataclass
+class DegradedKeyframeConfig:
+    """A degraded keyframe: what the slam task runs after a keyframe overran its budget (the task's
+    degrade policy, flight/config.py TasksConfig). Fewer points and less work, same estimator: the
+    scan-to-map ICP on a thinner source with fewer iterations, no loop-closure attempt, one iSAM2
+    update instead of two, the model tie on fewer points, and only every `map_insert_every`-th
+    degraded keyframe inserted into the Target map (the insertion rebuilds the map's k-d tree)."""
+
+    map_icp_voxel_m: float = field(default=0.03, metadata=pos("m"))  # nominal: registration.map_icp_voxel_m
+    icp_max_iters: int = field(default=15, metadata=within(1, None, ""))
+    loop_closures: bool = False
+    map_insert_every: int = field(default=2, metadata=within(1, None, "keyframes"))
+    second_update: bool = False  # the nominal keyframe's second (relinearizing) iSAM2 update
+    model_points: int = field(default=200, metadata=within(20, None, ""))
+
+
+@dataclass
 class SlamConfig:
     hazcam: HazCamConfig = field(default_factory=HazCamConfig)
     registration: RegistrationConfig = field(default_factory=RegistrationConfig)
@@ -303,3 +319,5 @@ class SlamConfig:
     geometry_model_gate_m: float = field(default=0.05, metadata=pos("m"))
     geometry_model_gate_deg: float = field(default=10.0, metadata=pos("deg"))
     geometry_model_max_rejects: int = field(default=3, metadata=within(1, None, "keyframes"))  # in a row: re-seed
+    # What a degraded keyframe leaves out (the slam task's degrade policy; nominal keyframes are unchanged).
+    degraded: DegradedKeyframeConfig = field(default_factory=DegradedKeyframeConfig)

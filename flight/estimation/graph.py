@@ -276,6 +276,7 @@ class TargetChaserGraph:
         sub_ties: list[tuple[float, np.ndarray, np.ndarray]] | None = None,
         model_com_C: tuple[np.ndarray, np.ndarray] | None = None,
         p_WT_prior: tuple[np.ndarray, float] = (np.zeros(3), 0.3),
+        second_update: bool = True,
     ) -> GraphEstimate:
         """Add keyframe k = previous + 1.
 
@@ -289,7 +290,8 @@ class TargetChaserGraph:
         from the cloud registered to the known geometry: a tie of X(k) to P_WT that does not pass
         through the G chain (model_com_error). `p_WT_prior` = (mean [m], 1-sigma per axis [m]) of the
         Target CoM, from the a-priori Target model (flight/target_model.py); the first keyframe's prior on P_WT
-        (its mean replaced by the previous estimate on a re-initialisation).
+        (its mean replaced by the previous estimate on a re-initialisation). `second_update` False: one
+        iSAM2 update instead of two (a degraded keyframe: the second relinearizes once more).
         """
         cfg = self.cfg
         k = self.k + 1
@@ -410,7 +412,8 @@ class TargetChaserGraph:
             )
         del x_guess
         self.isam.update(graph, vals)
-        self.isam.update()
+        if second_update:
+            self.isam.update()
         self.estimate = self.isam.calculateEstimate()
         self.k = k
         self.t_ns[k] = int(t_ns)

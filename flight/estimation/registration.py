@@ -37,7 +37,7 @@ Bad input never raises: it is rejected with a reason.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import open3d as o3d
@@ -819,8 +819,11 @@ class TofFrontEnd:
         prior: np.ndarray | None = None,
         loop_priors: dict | None = None,
         T_GH_ref: np.ndarray | None = None,
+        cfg: RegistrationConfig | None = None,
     ) -> FrameResult:
         """Register one keyframe cloud. Never raises: a failure is a rejected result.
+        `cfg`: this keyframe's registration settings instead of the front end's (a degraded keyframe's,
+        `degraded_registration`); the frame is prepared with the front end's own either way.
 
         `loop_priors` {keyframe index: predicted T_old_cur (H)}: older keyframes the back end
         predicts to overlap; a loop closure is then tried locally (ICP from that prediction)
@@ -831,7 +834,7 @@ class TofFrontEnd:
         registration is the fallback."""
         t0 = time.perf_counter()
         try:
-            out = self._process(t_ns, cloud_H, prior, loop_priors, T_GH_ref)
+            out = self._process(t_ns, cloud_H, prior, loop_priors, T_GH_ref, cfg)
         except Exception as exc:  # noqa: BLE001 - flight code must not raise into the executive
             out = FrameResult(False, f"front end error: {type(exc).__name__}: {exc}", t_ns=t_ns)
         if not out.accepted:
@@ -840,13 +843,14 @@ class TofFrontEnd:
         return out
 
     def _process(
-        self, t_ns: int, cloud_H, prior: np.ndarray | None, loop_priors: dict | None = None, T_GH_ref=None
+        self, t_ns: int, cloud_H, prior: np.ndarray | None, loop_priors: dict | None = None, T_GH_ref=None,
+        reg_cfg: RegistrationConfig | None = None,
     ) -> FrameResult:
-        cfg = self.cfg
-        pts, why = crop_cloud(cloud_H, cfg, self.hazcam)
+        pts, why = crop_cloud(cloud_H, self.cfg, self.hazcam)
         if pts is None:
             return FrameResult(False, why, t_ns=t_ns)
-        frame, why = prepare(t_ns, pts, cfg)
+        frame, why = prepare(t_ns, pts, self.cfg)
+        cfg = self.cfg if reg_cfg is None else reg_cfg
         if frame is None:
             return FrameResult(False, why, t_ns=t_ns)
         if self.last_index >= 0 and t_ns <= self.keyframes[self.last_index].t_ns:
@@ -891,6 +895,14 @@ class TofFrontEnd:
             if lc is not None:
                 out.loops.append(LoopClosure(k, lc))
         return out
+
+    def degraded_registration(self, map_icp_voxel_m: float, icp_max_iters: int,
+                              loop_closures: bool) -> RegistrationConfig:  # fmt: skip
+        """The front end's settings for a degraded keyframe: the scan-to-map ICP source thinned to
+        `map_icp_voxel_m`, at most `icp_max_iters` ICP iterations, loop closures off unless kept."""
+        return replace(self.cfg, map_icp_voxel_m=max(self.cfg.map_icp_voxel_m, map_icp_voxel_m),
+                       icp_max_iters=min(self.cfg.icp_max_iters, icp_max_iters),
+                       loop_closure_every=self.cfg.loop_closure_every if loop_closures else 0)  # fmt: skip
 
     def try_loop_closure(self, cur: Frame, old: Frame, prior: np.ndarray | None = None) -> RegResult | None:
         g = global_register(cur, old, self.cfg) if prior is None else RegResult(True, T=prior)

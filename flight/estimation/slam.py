@@ -20,6 +20,7 @@ State: IMU buffer, latest cloud, front end, graph, counters. No I/O, no clock; n
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -73,6 +74,33 @@ class SlamOutput:
     target: TargetEstimate | None
     events: list[str] = field(default_factory=list)
     counters: dict = field(default_factory=dict)
+
+
+@dataclass
+class AnalysisDone:
+    """What one run of the slam_analysis task did (its output): the job's sequence number and kind
+    ("" when the queue was empty). The result itself stays in the estimator until a keyframe is told
+    it has taken effect (`Slam.prepare_keyframe`)."""
+
+    seq: int
+    kind: str = ""
+
+
+@dataclass
+class _Analyses:
+    """The heavy analyses queued for the slam_analysis task (`Slam.prepare_keyframe(task=True)`):
+    jobs (seq, kind, epoch, inputs), results by seq, the seqs the executive has released."""
+
+    task: bool = False  # queue them (the executive runs them as a task) instead of computing in the keyframe
+    degraded: bool = False  # the next keyframe is a degraded one
+    degraded_kfs: int = 0  # degraded keyframes made
+    seq: int = 0  # jobs queued so far
+    taken: int = 0  # highest seq taken by `run_analysis`
+    epoch: int = 0  # bumped by a graph restart: older jobs and results are dropped
+    jobs: deque = field(default_factory=deque)
+    done: dict = field(default_factory=dict)  # seq -> (kind, epoch, result, inputs)
+    released: set = field(default_factory=set)
+    inflight: set = field(default_factory=set)  # kinds queued or computed, not yet applied
 
 
 def euler_propagate(w_T: np.ndarray, J_T: np.ndarray, dt_s: float, max_step_s: float = 0.25) -> np.ndarray:
@@ -331,6 +359,12 @@ class Slam:
 
     def _keyframe(self, t_ns: int) -> SlamOutput:
         self._flush_map()  # no step between the keyframes: the map must hold the last one first
+        aq = self._aq()
+        degraded, aq.degraded = aq.degraded, False
+        dk = self.cfg.degraded
+        if degraded:
+            aq.degraded_kfs += 1
+            self.counters["degraded_keyframes"] = aq.degraded_kfs
         cloud = None
         if (
             self._cloud is not None
@@ -350,7 +384,10 @@ class Slam:
             self.counters["loop_candidates"] += len(priors)
             T_GH_ref = self._T_GH_ref()
             prior = None if first or T_GH_ref is None else self._motion_prior(t_kf, T_GH_ref)
-            tof = self.front.process(t_kf, cloud[1], prior=prior, loop_priors=priors, T_GH_ref=T_GH_ref)
+            reg = None
+            if degraded:
+                reg = self.front.degraded_registration(dk.map_icp_voxel_m, dk.icp_max_iters, dk.loop_closures)
+            tof = self.front.process(t_kf, cloud[1], prior=prior, loop_priors=priors, T_GH_ref=T_GH_ref, cfg=reg)
             if not tof.accepted:
                 self.counters["clouds_rejected"] += 1
                 self._events.append(f"cloud rejected: {tof.reason}")
@@ -368,7 +405,7 @@ class Slam:
                 if self.cfg.registration.subframe_clouds > 0 and tof.odom.method == "map" and T_GH_ref is not None:
                     kwargs["sub_ties"] = self._sub_ties(t_kf, tof, T_GH_ref)
         if tof is not None and kwargs.get("tof_odom") is not None and T_GH_ref is not None:
-            tie = self._model_tie(tof, T_GH_ref @ tof.odom.T)
+            tie = self._model_tie(tof, T_GH_ref @ tof.odom.T, dk.model_points if degraded else None)
             if tie is not None:
                 kwargs["model_com_C"] = tie
         if first:
@@ -378,10 +415,11 @@ class Slam:
                                           p_WT_prior=prior, **kwargs)  # fmt: skip
             self._cursor_ns = t_kf
         else:
-            est = self.graph.add_keyframe(t_kf, pim=self._pim, **kwargs)
+            est = self.graph.add_keyframe(t_kf, pim=self._pim, second_update=not degraded or dk.second_update, **kwargs)
         if kwargs:
             self._kf_of_tof[tof.index] = est.k
-            self._defer_map_insert(tof.index, est.k)
+            if not degraded or aq.degraded_kfs % max(1, int(dk.map_insert_every)) == 0:
+                self._defer_map_insert(tof.index, est.k)
             self.counters["tof_accepted"] += 1
             self._last_tof_ns = t_kf
             if self._first_tof_ns is None:
@@ -435,7 +473,7 @@ class Slam:
         self.counters["subframe_ties"] = self.counters.get("subframe_ties", 0) + len(out)
         return out
 
-    def _model_tie(self, tof, T_GH: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    def _model_tie(self, tof, T_GH: np.ndarray, n_points: int | None = None) -> tuple[np.ndarray, np.ndarray] | None:
         """The Target CoM in C from this keyframe's cloud registered to the known geometry
         (SlamConfig.geometry_model_tie), with its covariance. Seeded by the last tie's pose of T in G,
         or without one by the seed fit (the map search or a geometry fit of the polhode's axes). None
@@ -458,7 +496,7 @@ class Slam:
             T_GT[:3, :3], T_GT[:3, 3] = seed.R_GT, seed.t_GT
         T_HT0 = np.linalg.inv(T_GH) @ T_GT
         pts = frame.pts
-        n = int(cfg.geometry_model_points)
+        n = int(cfg.geometry_model_points if n_points is None else n_points)
         if len(pts) > n:
             pts = pts[np.linspace(0, len(pts) - 1, n).astype(int)]
         fit = register_to_model(self.geom, pts, T_HT0, cfg.geometry_clip_m, int(cfg.geometry_model_iters))
@@ -623,6 +661,7 @@ class Slam:
         self._last_early_k = -(10**9)
         self._last_acquire_k = -(10**9)
         self._pending = None  # a running analysis of the old G frame is dropped
+        self._drop_analyses()  # and those queued for the slam_analysis task
         self._map_pending = None  # a keyframe of the old front end
         self._model_T_GT = None  # a pose in the old G frame
         self._model_seed_fit = None
@@ -687,6 +726,7 @@ class Slam:
             _, fut = self._pending
             self._pending = None
             self._apply_polhode(fut.result())
+        self._apply_analyses()
         if self._first_tof_ns is None:
             return
         obs_s = (est.t_ns - self._first_tof_ns) * 1e-9
@@ -694,10 +734,13 @@ class Slam:
         if obs_s < pc.min_observation_s:
             self._maybe_early_t_GT(est, obs_s)
             return
-        if est.k - self._last_polhode_k < 10 or self._pending is not None:
+        if est.k - self._last_polhode_k < 10 or self._pending is not None or "polhode" in self._aq().inflight:
             return
         self._last_polhode_k = est.k
         job = self._polhode_inputs()
+        if self._aq().task:
+            self._queue_analysis("polhode", {"job": job})
+            return
         n = int(self.cfg.polhode_join_keyframes)
         if n <= 0:
             self._apply_polhode(self._polhode_compute(job))
@@ -707,6 +750,76 @@ class Slam:
 
             self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="polhode")
         self._pending = (est.k + n, self._executor.submit(self._polhode_compute, job))
+
+    # ------------------------------------------------------- analyses as an MLP task
+    def _aq(self) -> _Analyses:
+        aq = self.__dict__.get("_analyses")
+        if aq is None:
+            aq = self._analyses = _Analyses()
+        return aq
+
+    def prepare_keyframe(self, degraded: bool = False, released: tuple = (), task: bool = False) -> None:
+        """Before a slam task run (the executive): whether the next keyframe is a degraded one, the
+        analysis results that have taken effect (their seqs: applied at that keyframe), and whether
+        analyses go to the slam_analysis task (`task`) or run inside the keyframe that starts them."""
+        aq = self._aq()
+        aq.task, aq.degraded = bool(task), bool(degraded)
+        aq.released.update(int(s) for s in released)
+
+    def run_analysis(self) -> AnalysisDone:
+        """The slam_analysis task's computation: the oldest queued job, computed on its snapshot (no
+        graph or front-end access); the result waits for `prepare_keyframe` to release it. Never raises."""
+        from flight.estimation.geometry_check import search_pose
+
+        aq = self._aq()
+        if not aq.jobs:
+            return AnalysisDone(aq.taken)
+        seq, kind, epoch, inputs = aq.jobs.popleft()
+        aq.taken = seq
+        try:
+            if kind == "acquire":
+                out = search_pose(self.geom, inputs["pts"], clip_m=self.cfg.geometry_clip_m, view=inputs["view"])
+            else:
+                out = self._polhode_compute(inputs["job"], min_samples=inputs.get("min_samples"))
+        except Exception as exc:  # noqa: BLE001 - the estimator never raises into the executive
+            out = exc
+        aq.done[seq] = (kind, epoch, out, inputs)
+        return AnalysisDone(seq, kind)
+
+    def _queue_analysis(self, kind: str, inputs: dict) -> None:
+        aq = self._aq()
+        aq.seq += 1
+        aq.jobs.append((aq.seq, kind, aq.epoch, inputs))
+        aq.inflight.add(kind)
+        self.counters["analysis_queued"] = aq.seq
+
+    def _drop_analyses(self) -> None:
+        """A graph restart: queued and computed analyses of the old G frame are not applied."""
+        aq = self._aq()
+        aq.epoch += 1
+        aq.inflight.clear()
+
+    def _apply_analyses(self) -> None:
+        """Apply the released analysis results, in queue order (a result of an older G frame is dropped)."""
+        aq = self._aq()
+        for seq in sorted(q for q in aq.done if q in aq.released):
+            kind, epoch, out, inputs = aq.done.pop(seq)
+            aq.released.discard(seq)
+            if epoch != aq.epoch:
+                self._events.append(f"{kind} analysis of the previous G frame dropped")
+                continue
+            aq.inflight.discard(kind)
+            if isinstance(out, Exception):
+                self.counters["errors"] += 1
+                self._events.append(f"{kind} analysis error: {type(out).__name__}: {out}".splitlines()[0])
+            elif kind == "polhode":
+                self._apply_polhode(out)
+            elif kind == "early" and self.axes is None:
+                self._apply_early(out, inputs["obs_s"])
+            elif kind == "acquire" and self._model_seed_fit is None:
+                self._apply_acquire(out, inputs["obs_s"])
+            else:
+                self._events.append(f"{kind} analysis result not used: superseded while it ran")
 
     def _maybe_acquire(self, est: GraphEstimate, obs_s: float) -> None:
         """Before the model ties have a seed: the Target's pose in G from the map and the known geometry
@@ -718,13 +831,23 @@ class Slam:
             return
         if cfg.geometry_acquire_s <= 0 or obs_s < cfg.geometry_acquire_s:
             return
-        if est.k - self._last_acquire_k < max(1, int(cfg.geometry_acquire_every)):
+        if est.k - self._last_acquire_k < max(1, int(cfg.geometry_acquire_every)) or "acquire" in self._aq().inflight:
             return
         self._last_acquire_k = est.k
         self._flush_map()
         if self.front.map is None or len(self.front.map) < 50:
             return
-        best, other = search_pose(self.geom, self.front.map.points, clip_m=cfg.geometry_clip_m, view=self._last_view())
+        inputs = {"pts": self.front.map.points.copy(), "view": self._last_view(), "obs_s": obs_s}
+        if self._aq().task:
+            self._queue_analysis("acquire", inputs)
+            return
+        self._apply_acquire(search_pose(self.geom, inputs["pts"], clip_m=cfg.geometry_clip_m, view=inputs["view"]),
+                            obs_s)  # fmt: skip
+
+    def _apply_acquire(self, found, obs_s: float) -> None:
+        """The map search's answer (best, other) taken or refused as the model ties' seed."""
+        cfg = self.cfg
+        best, other = found
         why = best.reason
         if best.ok and best.costs[0] > cfg.geometry_accept_cost_m:
             why = f"surface cost {best.costs[0]:.4f} m > {cfg.geometry_accept_cost_m} m"
@@ -766,13 +889,21 @@ class Slam:
         early_s, every = gc.geometry_t_GT_early_s, max(1, int(gc.geometry_t_GT_early_every))
         if early_s <= 0 or obs_s < early_s or self.axes is not None or self.geom is None or self.J_T is None:
             return
-        if not self.cfg.geometry_t_GT_prior or est.k - self._last_early_k < every:
+        if not self.cfg.geometry_t_GT_prior or est.k - self._last_early_k < every or "early" in self._aq().inflight:
             return
         self._last_early_k = est.k
         job = self._polhode_inputs()
         if job["pts"] is None:
             return
-        out = self._polhode_compute(job, min_samples=gc.geometry_t_GT_early_min_samples)
+        if self._aq().task:
+            ms = gc.geometry_t_GT_early_min_samples
+            self._queue_analysis("early", {"job": job, "min_samples": ms, "obs_s": obs_s})
+            return
+        self._apply_early(self._polhode_compute(job, min_samples=gc.geometry_t_GT_early_min_samples), obs_s)
+
+    def _apply_early(self, out: dict, obs_s: float) -> None:
+        """An early polhode answer confirmed by the geometry: a t_GT prior and the model ties' seed
+        (its analysis events are not reported: it is provisional)."""
         fit = out["fit"]
         if out["accept"] and fit is not None:
             self._seed_model_ties(fit)

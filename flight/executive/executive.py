@@ -15,6 +15,11 @@ Tasks (config `timing.tasks`):
   MLP  slam      1 Hz    Target estimate: SLAM + polhode with the pipeline, else the prior
   MLP  coordinator 10 Hz safety monitor + mission state machine (+ the pipeline's phase logic)
   MLP  planner  on demand (the pipeline's planner; without it PLAN completes on an injected event)
+  MLP  slam_analysis on demand (with the pipeline and `timing.slam_analysis` task: SLAM's polhode
+                         analysis, early t_GT fits and map search, queued by a keyframe and
+                         released when that keyframe's output takes effect; its result is handed
+                         to the first keyframe released after it has taken effect)
+The slam task's degraded function is a degraded keyframe (SlamConfig.degraded: fewer points).
 
 Realtime (`realtime=True`): the MLP's heavy tasks (slam and planner with the pipeline) return an
 `Offload` and compute on one MLP host process (built from the same config), so they do not
@@ -50,7 +55,18 @@ from flight.control.pd_tracker import PdTracker
 from flight.estimation.nav_placeholder import NavEstimate, NavPlaceholder
 from flight.executive.coordinator import Coordinator, Ev, Mode, State
 from flight.executive.safety import SafetyInputs, SafetyMonitor, Watchdog
-from flight.executive.scheduler import LLP, MLP, HostWorker, ProcessHost, SchedEvent, Scheduler, TaskSpec, TimingReport
+from flight.executive.scheduler import (
+    LLP,
+    MLP,
+    SEQ,
+    HostWorker,
+    Offload,
+    ProcessHost,
+    SchedEvent,
+    Scheduler,
+    TaskSpec,
+    TimingReport,
+)
 from flight.target_model import load_target_model
 from interfaces.timebase import LLP_TICK_NS, s_to_ns
 
@@ -91,6 +107,7 @@ class TargetInfo:
     valid: bool
     source: str = "prior"
     estimate: Any = None  # pipeline: the full `flight.estimation.slam.TargetEstimate`
+    analysis_queued: int = 0  # SLAM analyses queued for the slam_analysis task so far (its counter)
 
 
 @dataclass
@@ -190,21 +207,30 @@ class FlightExecutive:
         tc = self.cfg.timing
         t = tc.tasks
 
-        def spec(name, proc, tcfg, fn, degraded=None):
+        def spec(name, proc, tcfg, fn, degraded=None, on_effect=None):
             return TaskSpec(
                 name=name, processor=proc, period_ns=s_to_ns(tcfg.period_s), budget_ns=s_to_ns(tcfg.budget_s),
                 policy=tcfg.policy, fn=fn, degraded_fn=degraded, fixed_cost_ns=int(round(tcfg.fixed_cost_ms * 1e6)),
                 degraded_cost_ns=int(round(tcfg.degraded_cost_ms * 1e6)), degrade_cycles=tcfg.degrade_cycles,
+                deadline_ns=s_to_ns(tcfg.deadline_s), recover_below=tcfg.recover_below, on_effect=on_effect,
             )  # fmt: skip
 
+        # SLAM's heavy analyses as their own MLP task (TimingConfig.slam_analysis), with the pipeline only.
+        self._analysis_task = self.cfg.pipeline.enabled and tc.analysis_in_task()
+        self._analysis_released: list[int] = []  # analysis seqs taken effect, for the next keyframe
+        self._analysis_done = 0  # highest analysis seq taken effect
         tasks = [
             spec("nav", LLP, t.nav, self._task_nav, self._task_nav_degraded),
             spec("ctl", LLP, t.ctl, self._task_ctl),
             spec("tracker", LLP, t.tracker, self._task_tracker, self._task_tracker_degraded),
-            spec("slam", MLP, t.slam, self._task_slam),
+            spec("slam", MLP, t.slam, self._task_slam, self._task_slam_degraded,
+                 self._slam_effect if self._analysis_task else None),  # fmt: skip
             spec("coordinator", MLP, t.coordinator, self._task_coordinator),
             spec("planner", MLP, t.planner, self._task_planner),
         ]
+        if self._analysis_task:
+            tasks.append(spec("slam_analysis", MLP, t.slam_analysis, self._task_slam_analysis,
+                              on_effect=self._analysis_effect))  # fmt: skip
         kw = {} if cpu_clock_ns is None else {"cpu_clock_ns": cpu_clock_ns}
         self.mlp_host = None
         self._host_ready = None
@@ -230,7 +256,8 @@ class FlightExecutive:
             self.mlp_host = HostWorker("mlp-host")
         if self.mlp_host is not None:
             kw.update(workers={MLP: self.mlp_host}, wait_for_workers=False, join_at_effect=lockstep_join)
-        self.sched = Scheduler(tasks, mode=tc.mode, llp_slowdown=tc.llp_slowdown, mlp_slowdown=tc.mlp_slowdown, **kw)
+        self.sched = Scheduler(tasks, mode=tc.mode, llp_slowdown=tc.llp_slowdown, mlp_slowdown=tc.mlp_slowdown,
+                               llp_cores=tc.llp_cores, mlp_cores=tc.mlp_cores, **kw)  # fmt: skip
 
     def wait_ready(self, timeout_s: float) -> bool:
         """Lockstep with an MLP host process: wait until it has built its state (False: not within
@@ -483,13 +510,61 @@ class FlightExecutive:
         sp = self.alloc.allocate(F_C, att.tau_C)
         return ControlOutput(t_ns, sp, F_W, F_C, att.tau_C, att.err_rad, mode)
 
-    def _task_slam(self, t_ns: int) -> TargetInfo:
+    def _task_slam_degraded(self, t_ns: int) -> TargetInfo | Offload:
+        return self._task_slam(t_ns, degraded=True)
+
+    def _task_slam(self, t_ns: int, degraded: bool = False) -> TargetInfo | Offload:
         if self.pipe is not None:
-            return self.pipe.task_slam(t_ns)
+            return self._keyframe_offload(self.pipe.task_slam(t_ns), degraded)
         if self.slam_fn is not None:
             return self.slam_fn(t_ns)
         # PLACEHOLDER until the SLAM issue lands: the configured prior of the Target's centre.
         return TargetInfo(t_ns, self.p_WT_prior.copy(), np.zeros(3), True, "prior")
+
+    def _keyframe_offload(self, off: Offload, degraded: bool) -> Offload:
+        """The pipeline's keyframe prefixed with `Slam.prepare_keyframe` (degraded or not, the analysis
+        results taken effect, where analyses run), on the same state: here, or on the MLP host."""
+        if not isinstance(off, Offload):
+            return off
+        released, self._analysis_released = tuple(self._analysis_released), []
+        args = (degraded, released, self._analysis_task)
+        slam = self.pipe.est.slam
+        compute0, apply0 = off.compute, off.apply
+
+        def compute():
+            slam.prepare_keyframe(*args)
+            return compute0()
+
+        def apply(r):
+            info = apply0(r)
+            if info is not None:
+                info.analysis_queued = int(r[0].counters.get("analysis_queued", 0))
+            return info
+
+        remote = None if off.remote is None else (SEQ, (("est.slam.prepare_keyframe", args), off.remote))
+        return Offload(compute, apply, remote)
+
+    def _task_slam_analysis(self, t_ns: int) -> Offload:
+        """The oldest queued SLAM analysis (its result stays in the estimator; the output is its seq)."""
+        slam = self.pipe.est.slam
+        return Offload(slam.run_analysis, remote=("est.slam.run_analysis", ()))
+
+    def _request_analysis(self, queued: int, t_ns: int) -> None:
+        if queued > self._analysis_done and not self.sched.running("slam_analysis"):
+            self.sched.request("slam_analysis", t_ns)
+
+    def _slam_effect(self, info: TargetInfo, t_ns: int) -> None:
+        """A keyframe took effect: a job it queued is released as the slam_analysis task."""
+        self._request_analysis(info.analysis_queued, t_ns)
+
+    def _analysis_effect(self, done, t_ns: int) -> None:
+        """An analysis took effect: the next keyframe applies it; a further queued one is released."""
+        if done.kind:
+            self._analysis_released.append(int(done.seq))
+        self._analysis_done = max(self._analysis_done, int(done.seq))
+        info = self.sched.output("slam")
+        if info is not None:
+            self._request_analysis(info.analysis_queued, t_ns)
 
     def _task_planner(self, t_ns: int) -> Any:
         if self.pipe is not None:

@@ -7,13 +7,17 @@ allowed in flight, here in the executive's accounting only) times the processor'
 factor is its *charged* time. In deterministic mode the charge is a fixed cost per task from
 the config instead, so a run is reproducible to the byte.
 
-The charge is then executed on an emulated single-core processor with preemptive
-fixed-priority scheduling (rate monotonic: shorter period = higher priority; on-demand tasks
-lowest), in sim time. A job's output takes effect only at its finish time rounded up to the
-next LLP tick; until then consumers see the previous output (zero-order hold). Per task the
-scheduler counts runs, charged time (max, mean), deadline misses (not finished by its next
-release, or by its budget for on-demand tasks), overruns (charge above budget), exceptions,
-skipped releases and degraded runs, as F Prime's rate groups report max time and cycle slips.
+The charge is then executed on an emulated processor with preemptive fixed-priority
+scheduling (rate monotonic: shorter period = higher priority; on-demand tasks lowest, in
+declaration order), in sim time. A processor has `cores` cores (default 1; global scheduling:
+the `cores` most urgent ready jobs run, a job on one core at a time). A job's output takes
+effect only at its finish time rounded up to the next LLP tick; until then consumers see the
+previous output (zero-order hold). Per task the
+scheduler counts releases, runs, charged and response time (max, mean, median, 95th
+percentile: `timing_stats.py`), deadline misses (not finished by its deadline: the next release,
+or `deadline_ns` after its release when declared, or its budget for on-demand tasks), overruns
+(charge above budget), exceptions, skipped releases, degraded runs and entries into the
+degraded mode, as F Prime's rate groups report max time and cycle slips.
 
 Overrun policies (what happens when a job is charged more than its budget, or is still
 running at its task's next release, a cycle slip):
@@ -22,7 +26,13 @@ running at its task's next release, a cycle slip):
     one still running at the next release is cancelled; consumers hold the last output that
     came in time.
   - ``degrade``: the late job runs on; the next ``degrade_cycles`` releases run the task's
-    cheaper degraded function instead (with none, they are skipped).
+    cheaper degraded function instead (with none, they are skipped). With ``recover_below``
+    > 0 a degraded run charged at or above that fraction of the budget keeps the task degraded
+    for ``degrade_cycles`` more releases (hysteresis: it returns to the nominal function only
+    when the degraded one leaves that much room).
+A periodic task with a declared deadline longer than its period (`deadline_ns`) may overlap
+its next release: that release is skipped (counted, an event; degrade: the degraded mode is
+entered), and only a job not finished by its deadline is a miss.
 
 Nothing raises out of a task: an exception is caught, counted, reported as an event, and the
 task's fallback applies (``hold_last``/``skip_next``: no new output, consumers hold the last;
@@ -31,11 +41,14 @@ task's fallback applies (``hold_last``/``skip_next``: no new output, consumers h
 Fault injection (`inject_stall`, config `flight.faults`): one run of a task is charged a
 given extra time, so the task stalls its processor in sim time, reproducibly in either mode.
 
-Host offload (realtime): a task's function may return an `Offload` instead of its output: it
-has snapshotted its inputs (on the main thread, at release), `compute()` is the computation
-and `apply(result)` turns the result into the output and does its side effects (events,
-state other tasks read) on the main thread. Without a `HostWorker` (lockstep) the three parts
-run at once, at release, as one run: today's behaviour, to the byte. With one whose results
+`on_effect(output, t_ns)` of a task is called when one of its outputs takes effect (main
+thread, in the tick): the executive releases follow-up on-demand tasks from there.
+
+Host offload (realtime; the hosts are in `hosts.py`): a task's function may return an
+`Offload` instead of its output: it has snapshotted its inputs (on the main thread, at
+release), `compute()` is the computation and `apply(result)` turns the result into the output
+and does its side effects (events, state other tasks read) on the main thread. Without a
+`HostWorker` (lockstep) the three parts run at once, at release, as one run. With one whose results
 are not waited for (realtime), the computation runs on the worker (`HostWorker`, a thread, or
 `ProcessHost`, a process: one per emulated processor, FIFO, so its jobs stay sequential as on
 one processor) and the main thread goes on
@@ -60,18 +73,18 @@ per task (`gc_excluded_ms`).
 
 from __future__ import annotations
 
-import functools
-import gc
-import queue
-import threading
 import time
 import traceback
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from interfaces.scenario import freeze_startup_heap
+from flight.executive.hosts import SEQ, HostJob, HostWorker, Offload, ProcessHost, _gc_clock
+from flight.executive.timing_stats import Samples, TaskTiming, TimingReport
 from interfaces.timebase import LLP_TICK_NS, ceil_to_tick
+
+__all__ = ["LLP", "MLP", "PROCESSORS", "POLICIES", "MODES", "SEQ", "HostJob", "HostWorker", "Offload", "ProcessHost",
+           "TaskSpec", "TaskTiming", "TimingReport", "SchedEvent", "Scheduler"]  # fmt: skip
 
 LLP = "LLP"
 MLP = "MLP"
@@ -79,227 +92,7 @@ _UNKNOWN_NS = 1 << 62  # [ns] processor time of an offloaded measured run until 
 PROCESSORS = (LLP, MLP)
 POLICIES = ("skip_next", "hold_last", "degrade")
 MODES = ("measured", "deterministic")
-
-
-def _identity(x: Any) -> Any:
-    return x
-
-
-@dataclass
-class Offload:
-    """What a task function returns to have its computation run on a host worker.
-
-    The function (main thread, at release) has taken its inputs; `compute()` must touch no
-    state the main thread reads or changes meanwhile; `apply(result)` runs on the main thread
-    when the output takes effect and returns the task output (None: no new output). `remote`
-    names the computation for a host in another process, which holds its own copy of the state
-    (`compute` is a closure over this process's)."""
-
-    compute: Callable[[], Any]
-    apply: Callable[[Any], Any] = _identity
-    remote: tuple[str, tuple] | None = None  # (method, args): the same computation on a `ProcessHost`'s state
-
-
-class HostJob:
-    """One offloaded computation: `done()`, then `value`, `ok`, `error`, `cpu_ns` (the worker
-    thread's CPU time of the computation, garbage collection excluded) and `gc_ns`."""
-
-    def __init__(self, fn: Callable[[], Any]):
-        self.fn = fn
-        self.value: Any = None
-        self.ok = False
-        self.error = ""
-        self.cpu_ns = 0
-        self.gc_ns = 0
-        self._done = threading.Event()
-
-    def done(self) -> bool:
-        return self._done.is_set()
-
-    def wait(self, timeout_s: float | None = None) -> bool:
-        return self._done.wait(timeout_s)
-
-    def _run(self, cpu_clock_ns: Callable[[], int], gcc: _GcClock | None) -> None:
-        g0 = gcc.total_ns() if gcc is not None else 0
-        c0 = cpu_clock_ns()
-        try:
-            self.value, self.ok = self.fn(), True
-        except Exception as exc:  # noqa: BLE001 - nothing raises out of a flight task
-            self.error = traceback.format_exception_only(type(exc), exc)[-1].strip()
-        c1 = cpu_clock_ns()
-        self.gc_ns = (gcc.total_ns() - g0) if gcc is not None else 0
-        self.cpu_ns = max(0, c1 - c0 - self.gc_ns)
-        self._done.set()
-
-
-class HostWorker:
-    """The host thread of an emulated processor: runs submitted computations one at a time,
-    in submission order. `submit(offload) -> HostJob`; `close()` ends the thread after its queue.
-    With the GIL the thread shares the interpreter with the loop (a long C call holds it)."""
-
-    def __init__(self, name: str = "mlp-host", exclude_gc: bool = True):
-        self._q: queue.SimpleQueue = queue.SimpleQueue()
-        self._gc = _gc_clock() if exclude_gc else None
-        self._thread = threading.Thread(target=self._loop, name=name, daemon=True)
-        self._thread.start()
-
-    def submit(self, off: Offload) -> HostJob:
-        job = HostJob(off.compute)
-        self._q.put(job)
-        return job
-
-    def close(self, timeout_s: float = 5.0) -> None:
-        self._q.put(None)
-        self._thread.join(timeout_s)
-
-    def _loop(self) -> None:
-        while True:
-            job = self._q.get()
-            if job is None:
-                return
-            job._run(time.thread_time_ns, self._gc)
-
-
-def _call(state: Any, why: str, method: str | None, args: tuple) -> Any:
-    if state is None:
-        raise RuntimeError(f"MLP host state not built: {why}")
-    if method is None:  # `ProcessHost.start`'s readiness check
-        return True
-    return getattr(state, method)(*args)
-
-
-def _process_host_main(conn, factory: Callable[..., Any], args: tuple, nice: int = 0) -> None:
-    """The host process: builds its state, then runs (method, args) requests in order."""
-    import os
-
-    if nice:
-        # Below the loop's process for the OS (on two shared cores a keyframe starting on a newly woken
-        # host preempted the LLP loop for 150-400 ms): niced, and batch (no wakeup preemption).
-        try:
-            os.nice(nice)
-            os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
-        except (AttributeError, OSError):
-            pass
-    gcc = _GcClock(time.thread_time_ns)
-    why = ""
-    try:
-        state = factory(*args)
-    except Exception as exc:  # noqa: BLE001 - every request then fails with this reason
-        state, why = None, traceback.format_exception_only(type(exc), exc)[-1].strip()
-    freeze_startup_heap()  # the built state and the imports: out of every later full collection
-    while True:
-        try:
-            req = conn.recv()
-        except (EOFError, OSError):
-            return
-        if req is None:
-            return
-        job = HostJob(functools.partial(_call, state, why, *req))
-        job._run(time.thread_time_ns, gcc)
-        try:
-            conn.send((job.ok, job.value, job.error, job.cpu_ns, job.gc_ns))
-        except Exception as exc:  # noqa: BLE001 - an unpicklable result is a failed computation
-            conn.send((False, None, f"result not sent: {exc!r}", job.cpu_ns, job.gc_ns))
-
-
-class ProcessHost:
-    """An emulated processor's host in a process of its own (no GIL shared with the loop).
-
-    The process builds its state with `factory(*args)` (picklable; a spawned process, so the
-    caller's threads and sockets are not inherited; `start_method="fork"` inherits the imported
-    modules instead, safe only before the caller has started threads), started at the first
-    `submit` or `start()` (not while the flight process starts and subscribes: in realtime
-    nothing waits for it), and runs each
-    submitted `Offload.remote` (method, args) on it, in order; results come back by pipe, read
-    by a thread here.
-    `cpu_ns` is the host process's thread CPU time of the call; `nice` > 0 runs the host below
-    the caller for the OS scheduler (niced, SCHED_BATCH), as the MLP must not take the LLP's core."""
-
-    def __init__(self, factory: Callable[..., Any], args: tuple = (), name: str = "mlp-host", nice: int = 0,
-                 start_method: str = "spawn"):  # fmt: skip
-        self._factory, self._args, self._name, self._nice = factory, args, name, int(nice)
-        self._method = start_method
-        self._jobs: list[HostJob] = []  # sent, result not back yet (FIFO)
-        self._lock = threading.Lock()
-        self._out: queue.SimpleQueue = queue.SimpleQueue()
-        self._proc = None
-
-    def _start(self) -> None:
-        import multiprocessing as mp
-
-        name = self._name
-        ctx = mp.get_context(self._method)
-        self._conn, child = ctx.Pipe()
-        self._proc = ctx.Process(target=_process_host_main, args=(child, self._factory, self._args, self._nice),
-                                 name=name, daemon=True)  # fmt: skip
-        self._proc.start()
-        child.close()
-        self._reader = threading.Thread(target=self._read, name=f"{name}-reader", daemon=True)
-        self._reader.start()
-        # Sending blocks while the pipe is full (a HazCam cloud is larger than its buffer, and the
-        # host may still be starting): a thread sends, so `submit` never blocks the loop.
-        self._sender = threading.Thread(target=self._send, name=f"{name}-sender", daemon=True)
-        self._sender.start()
-
-    def start(self) -> HostJob:
-        """Start the process now (not at the first `submit`); the job completes once its state is
-        built (`ok` False, with the reason, if building failed)."""
-        return self.submit(Offload(lambda: True, remote=(None, ())))
-
-    def submit(self, off: Offload) -> HostJob:
-        if self._proc is None:
-            self._start()
-        job = HostJob(off.compute)
-        self._out.put((job, off.remote))
-        return job
-
-    def _send(self) -> None:
-        while True:
-            item = self._out.get()
-            if item is None:
-                try:
-                    self._conn.send(None)
-                except Exception:  # noqa: BLE001 - the host is gone already
-                    pass
-                return
-            job, remote = item
-            with self._lock:
-                self._jobs.append(job)
-            try:
-                self._conn.send(remote)
-            except Exception as exc:  # noqa: BLE001 - the host is gone: the job fails
-                with self._lock:
-                    if job in self._jobs:
-                        self._jobs.remove(job)
-                job.error = f"MLP host process: {exc!r}"
-                job._done.set()
-
-    def _read(self) -> None:
-        while True:
-            try:
-                ok, value, error, cpu_ns, gc_ns = self._conn.recv()
-            except (EOFError, OSError):
-                break
-            with self._lock:
-                job = self._jobs.pop(0)
-            job.ok, job.value, job.error, job.cpu_ns, job.gc_ns = ok, value, error, cpu_ns, gc_ns
-            job._done.set()
-        with self._lock:
-            jobs, self._jobs = self._jobs, []
-        for job in jobs:
-            job.error = "MLP host process ended"
-            job._done.set()
-
-    def close(self, timeout_s: float = 5.0) -> None:
-        if self._proc is None:
-            return
-        self._out.put(None)
-        self._sender.join(timeout_s)
-        self._proc.join(timeout_s)
-        if self._proc.is_alive():
-            self._proc.terminate()
-            self._proc.join(1.0)
-        self._conn.close()
+_PCT = (50.0, 95.0)
 
 
 @dataclass
@@ -319,6 +112,11 @@ class TaskSpec:
     degrade_cycles: int = 5  # releases run degraded after an overrun
     offset_ns: int = 0  # [ns] first release time (phase)
     priority: int | None = None  # lower = more urgent; default: rate monotonic
+    # [ns] relative deadline; 0 = the next release (periodic) or the budget (on demand)
+    deadline_ns: int = 0
+    # degrade policy: a degraded run charged >= this x budget stays degraded (0 = recover after degrade_cycles)
+    recover_below: float = 0.0
+    on_effect: Callable[[Any, int], None] | None = None  # (output, t_ns) when an output takes effect
 
     def validate(self) -> None:
         if self.processor not in PROCESSORS:
@@ -331,83 +129,10 @@ class TaskSpec:
             raise ValueError(f"task {self.name}: budget must be positive, got {self.budget_ns} ns")
         if self.fixed_cost_ns < 0 or self.degraded_cost_ns < 0:
             raise ValueError(f"task {self.name}: fixed costs must be >= 0")
-
-
-@dataclass
-class TaskTiming:
-    """Per-task timing report (the shape of `msgs.TimingReport`'s per-task entry)."""
-
-    name: str
-    processor: str
-    period_ms: float
-    budget_ms: float
-    policy: str
-    runs: int = 0
-    max_charged_ms: float = 0.0
-    mean_charged_ms: float = 0.0
-    last_charged_ms: float = 0.0
-    max_response_ms: float = 0.0  # release to finish, including preemption
-    deadline_misses: int = 0
-    overruns: int = 0
-    skipped: int = 0
-    cancelled: int = 0
-    degraded_runs: int = 0
-    exceptions: int = 0
-    gc_excluded_ms: float = 0.0  # host garbage-collection time inside runs, not charged (x slowdown)
-    offloaded: int = 0  # runs computed on the host worker (realtime)
-    host_late: int = 0  # of those, completed on the host after their charged finish
-    max_host_late_ms: float = 0.0  # [ms] host completion after the charged finish (worst)
-
-
-@dataclass
-class TimingReport:
-    """All tasks' timing at `t_ns`."""
-
-    t_ns: int
-    mode: str
-    llp_slowdown: float
-    mlp_slowdown: float
-    tasks: list[TaskTiming]
-    llp_utilization: float = 0.0  # charged time / elapsed sim time
-    mlp_utilization: float = 0.0
-
-    def by_name(self) -> dict[str, TaskTiming]:
-        return {t.name: t for t in self.tasks}
-
-
-class _GcClock:
-    """Thread CPU time spent in Python's garbage collector, per thread.
-
-    A collection that happens to start inside a task run is an artefact of emulating the flight
-    code in Python (the LLP runs compiled code); the scheduler subtracts it from the run and
-    reports it separately instead of charging it."""
-
-    def __init__(self, cpu_clock_ns: Callable[[], int]):
-        self._cpu = cpu_clock_ns
-        self._local = threading.local()
-        gc.callbacks.append(self._cb)
-
-    def _cb(self, phase: str, info: dict) -> None:
-        loc = self._local
-        if phase == "start":
-            loc.t0 = self._cpu()
-        elif getattr(loc, "t0", None) is not None:
-            loc.total = getattr(loc, "total", 0) + self._cpu() - loc.t0
-            loc.t0 = None
-
-    def total_ns(self) -> int:
-        return getattr(self._local, "total", 0)
-
-
-_GC_CLOCK: _GcClock | None = None
-
-
-def _gc_clock() -> _GcClock:
-    """The one collector hook of the process (shared by all schedulers)."""
-    global _GC_CLOCK
-    if _GC_CLOCK is None:
-        _GC_CLOCK = _GcClock(time.thread_time_ns)
-    return _GC_CLOCK
+        if self.deadline_ns < 0 or (self.period_ns and 0 < self.deadline_ns < self.period_ns):
+            raise ValueError(f"task {self.name}: deadline {self.deadline_ns} ns must be 0 or at least the period")
+        if self.recover_below < 0:
+            raise ValueError(f"task {self.name}: recover_below must be >= 0")
 
 
 @dataclass
@@ -416,7 +141,7 @@ class SchedEvent:
 
     t_ns: int
     task: str
-    kind: str  # "deadline_miss", "overrun", "exception", "skipped", "cancelled", "degraded"
+    kind: str  # "deadline_miss", "overrun", "exception", "skipped", "cancelled", "degraded", "recovered"
     detail: str
 
 
@@ -452,18 +177,22 @@ class _TaskState:
     sum_charged_ns: int = 0
     skip_pending: int = 0
     degrade_left: int = 0
+    degraded_mode: bool = False  # in the degraded mode (entered on an overrun, left at a nominal release)
     current: _Job | None = None
     last_output: Any = None
     last_output_ns: int | None = None  # [ns] when the last output took effect
     last_sample_ns: int | None = None  # [ns] release time of the last output that took effect
+    charged: Samples = field(default_factory=Samples)
+    response: Samples = field(default_factory=Samples)
 
 
 @dataclass
 class _Processor:
     name: str
     slowdown: float
+    cores: int = 1
     time_ns: int = 0  # [ns] emulated processor time up to which jobs have been executed
-    busy_ns: int = 0  # [ns] total charged time executed
+    busy_ns: int = 0  # [ns] total charged time executed (summed over cores)
     queue: list[_Job] = field(default_factory=list)
 
 
@@ -471,7 +200,8 @@ class Scheduler:
     """Emulated LLP/MLP scheduler in sim time.
 
     Inputs: `tick(t_ns)` once per LLP tick (t_ns a multiple of the tick, ascending),
-    `request(name, t_ns)` to release an on-demand task. `workers` ({processor: HostWorker}):
+    `request(name, t_ns)` to release an on-demand task. `llp_cores`/`mlp_cores`: cores per
+    emulated processor (global fixed-priority scheduling over them). `workers` ({processor: HostWorker}):
     where tasks returning an `Offload` compute; `wait_for_workers` False (realtime): their
     results are not waited for (see the module docstring), True: joined at release;
     `join_at_effect` (with False, deterministic mode): joined at the tick they take effect, waiting
@@ -497,6 +227,8 @@ class Scheduler:
         wait_for_workers: bool = True,
         join_at_effect: bool = False,
         join_timeout_s: float = 600.0,
+        llp_cores: int = 1,
+        mlp_cores: int = 1,
     ):
         if mode not in MODES:
             raise ValueError(f"timing mode {mode!r} not one of {MODES}")
@@ -505,6 +237,8 @@ class Scheduler:
             raise ValueError("join_at_effect needs wait_for_workers=False and deterministic mode")
         if llp_slowdown <= 0 or mlp_slowdown <= 0:
             raise ValueError("slowdown factors must be positive")
+        if int(llp_cores) < 1 or int(mlp_cores) < 1:
+            raise ValueError("an emulated processor needs at least one core")
         self.mode = mode
         self.tick_ns = tick_ns
         self.sink = sink
@@ -512,7 +246,8 @@ class Scheduler:
         # GC time is measured with the real thread clock, so only when that is the task clock.
         use_gc = mode == "measured" and exclude_gc and cpu_clock_ns is time.thread_time_ns
         self._gc = _gc_clock() if use_gc else None
-        self._procs = {LLP: _Processor(LLP, llp_slowdown), MLP: _Processor(MLP, mlp_slowdown)}
+        self._procs = {LLP: _Processor(LLP, llp_slowdown, int(llp_cores)),
+                       MLP: _Processor(MLP, mlp_slowdown, int(mlp_cores))}  # fmt: skip
         self._tasks: dict[str, _TaskState] = {}
         self._events: list[SchedEvent] = []
         self._t_ns: int | None = None
@@ -546,6 +281,7 @@ class Scheduler:
                 period_ms=spec.period_ns / 1e6,
                 budget_ms=spec.budget_ns / 1e6,
                 policy=spec.policy,
+                deadline_ms=(spec.deadline_ns or spec.period_ns or spec.budget_ns) / 1e6,
             )
             first = spec.offset_ns if spec.period_ns else None
             self._tasks[spec.name] = _TaskState(spec, prio, first, stats)
@@ -562,6 +298,11 @@ class Scheduler:
             return False
         ts.next_release_ns = ceil_to_tick(t_ns, self.tick_ns)
         return True
+
+    def running(self, name: str) -> bool:
+        """Whether a job of `name` has been released and not finished (or cancelled) yet."""
+        ts = self._tasks[name]
+        return ts.current is not None and ts.current.finish_ns is None
 
     def inject_stall(self, name: str, at_ns: int, extra_ns: int) -> None:
         """Fault injection: the first run of `name` released at or after `at_ns` is charged
@@ -622,15 +363,20 @@ class Scheduler:
             ts = self._tasks[name]
             s = ts.stats
             s.mean_charged_ms = (ts.sum_charged_ns / s.runs / 1e6) if s.runs else 0.0
+            s.p50_charged_ms, s.p95_charged_ms = ts.charged.percentiles_ms(_PCT)
+            s.p50_response_ms, s.p95_response_ms = ts.response.percentiles_ms(_PCT)
             tasks.append(TaskTiming(**vars(s)))
+        lp, mp = self._procs[LLP], self._procs[MLP]
         return TimingReport(
             t_ns=t or 0,
             mode=self.mode,
-            llp_slowdown=self._procs[LLP].slowdown,
-            mlp_slowdown=self._procs[MLP].slowdown,
+            llp_slowdown=lp.slowdown,
+            mlp_slowdown=mp.slowdown,
             tasks=tasks,
-            llp_utilization=self._procs[LLP].busy_ns / elapsed,
-            mlp_utilization=self._procs[MLP].busy_ns / elapsed,
+            llp_utilization=lp.busy_ns / (elapsed * lp.cores),
+            mlp_utilization=mp.busy_ns / (elapsed * mp.cores),
+            llp_cores=lp.cores,
+            mlp_cores=mp.cores,
         )
 
     def task_names(self) -> list[str]:
@@ -639,6 +385,8 @@ class Scheduler:
     # --------------------------------------------------------------- internals
     def _release(self, ts: _TaskState, t_ns: int) -> None:
         spec = ts.spec
+        nominal_ns = ts.next_release_ns
+        ts.stats.releases += 1
         if spec.period_ns:
             # Nominal releases at offset + k * period, each at the first tick at or after it,
             # so a 5 Hz task alternates 12 and 13 ticks and keeps its 200 ms average.
@@ -650,6 +398,13 @@ class Scheduler:
         else:
             ts.next_release_ns = None
         job = ts.current
+        if job is not None and job.finish_ns is None and t_ns < job.deadline_ns:
+            # Overlap within a declared deadline longer than the period: this release is skipped.
+            ts.skip_pending = 0
+            if spec.policy == "degrade":
+                self._degrade(ts, t_ns, "previous job still running within its deadline")
+            self._skip(ts, t_ns, "previous job still running (within its deadline)")
+            return
         if job is not None and job.finish_ns is None:
             # Cycle slip: the previous job is still running at this release.
             if not job.missed:
@@ -661,7 +416,7 @@ class Scheduler:
             else:
                 ts.skip_pending = 0  # this skip is the one the overrun asked for
                 if spec.policy == "degrade":
-                    ts.degrade_left = max(ts.degrade_left, spec.degrade_cycles)
+                    self._degrade(ts, t_ns, "previous job still running at its next release")
                 self._skip(ts, t_ns, "previous job still running")
                 return
         if ts.skip_pending > 0:
@@ -676,6 +431,9 @@ class Scheduler:
                 self._skip(ts, t_ns, "degraded: no degraded function")
                 return
             degraded, fn = True, spec.degraded_fn
+        elif ts.degraded_mode:
+            ts.degraded_mode = False
+            self._event(t_ns, spec.name, "recovered", "nominal function again")
         output, ok, cpu_ns = self._run(spec, fn, t_ns, inline_offload=not self._async)
         off = output if ok and isinstance(output, Offload) else None
         if not ok:
@@ -684,7 +442,7 @@ class Scheduler:
                 output, ok, cpu2 = self._run(spec, spec.degraded_fn, t_ns)
                 cpu_ns += cpu2
                 degraded = True
-                ts.degrade_left = max(ts.degrade_left, spec.degrade_cycles - 1)
+                self._degrade(ts, t_ns, "exception in the nominal function", spec.degrade_cycles - 1)
                 if not ok:
                     ts.stats.exceptions += 1
         proc = self._procs[spec.processor]
@@ -697,10 +455,12 @@ class Scheduler:
             del self._stalls[spec.name]
             stall_ns = stall[1]
             self._event(t_ns, spec.name, "stall_injected", f"run charged {stall[1] / 1e6:.1f} ms more (injected fault)")
-        if spec.period_ns:
+        if spec.period_ns and spec.deadline_ns:
+            deadline = ceil_to_tick(nominal_ns + spec.deadline_ns, self.tick_ns)
+        elif spec.period_ns:
             deadline = ceil_to_tick(ts.next_release_ns, self.tick_ns)  # done before the next release
         else:
-            deadline = t_ns + spec.budget_ns
+            deadline = t_ns + (spec.deadline_ns or spec.budget_ns)
         if known:
             charged = int(round(cpu_ns * proc.slowdown)) + stall_ns
             run_ns, keep = self._account(ts, t_ns, charged, degraded)
@@ -724,6 +484,7 @@ class Scheduler:
         s.last_charged_ms = charged / 1e6
         s.max_charged_ms = max(s.max_charged_ms, charged / 1e6)
         ts.sum_charged_ns += charged
+        ts.charged.add(charged)
         run_ns, keep = charged, True
         if charged > spec.budget_ns:
             s.overruns += 1
@@ -742,9 +503,21 @@ class Scheduler:
                 s.cancelled += 1
                 self._event(t_ns, spec.name, "cancelled", "cut at budget; holding last output")
             elif not degraded:
+                self._degrade(ts, t_ns, f"charged {charged / 1e6:.1f} ms > budget {spec.budget_ns / 1e6:.1f} ms")
+        if degraded and spec.policy == "degrade" and spec.recover_below > 0:
+            if charged >= spec.recover_below * spec.budget_ns:  # not room enough for the nominal function
                 ts.degrade_left = max(ts.degrade_left, spec.degrade_cycles)
-                self._event(t_ns, spec.name, "degraded", f"next {spec.degrade_cycles} releases degraded")
         return run_ns, keep
+
+    def _degrade(self, ts: _TaskState, t_ns: int, why: str, cycles: int | None = None) -> None:
+        """Policy degrade: the next releases run the degraded function (an entry is counted once per mode)."""
+        spec = ts.spec
+        n = spec.degrade_cycles if cycles is None else cycles
+        ts.degrade_left = max(ts.degrade_left, n)
+        if not ts.degraded_mode:
+            ts.degraded_mode = True
+            ts.stats.degrade_entries += 1
+            self._event(t_ns, spec.name, "degraded", f"{why}: next {n} releases degraded")
 
     def _collect(self, t_ns: int) -> None:
         """Host computations completed since the last tick: their charge (measured mode), errors."""
@@ -784,7 +557,7 @@ class Scheduler:
             job.has_output = False
             self._event(t_ns, ts.spec.name, "exception", hj.error)
             if ts.spec.policy == "degrade" and ts.spec.degraded_fn is not None:
-                ts.degrade_left = max(ts.degrade_left, ts.spec.degrade_cycles)
+                self._degrade(ts, t_ns, "exception on the host")
         if job.cancelled and hj.ok:
             self._apply(job, t_ns)  # its side effects happen; its output is dropped
 
@@ -800,6 +573,14 @@ class Scheduler:
                         traceback.format_exception_only(type(exc), exc)[-1].strip())  # fmt: skip
         if job.output is None:
             job.has_output = False
+
+    def _on_effect(self, ts: _TaskState, output: Any, t_ns: int) -> None:
+        try:
+            ts.spec.on_effect(output, t_ns)
+        except Exception as exc:  # noqa: BLE001 - nothing raises out of a flight task
+            ts.stats.exceptions += 1
+            self._event(t_ns, ts.spec.name, "exception",
+                        "on_effect: " + traceback.format_exception_only(type(exc), exc)[-1].strip())  # fmt: skip
 
     def _skip(self, ts: _TaskState, t_ns: int, why: str) -> None:
         ts.stats.skipped += 1
@@ -861,16 +642,19 @@ class Scheduler:
         """
         t = proc.time_ns
         while proc.queue:
-            job = min(proc.queue, key=lambda j: (j.task.priority, j.release_ns))
-            if job.remaining_ns == 0:
-                self._finish(proc, job, t)
+            running = sorted(proc.queue, key=lambda j: (j.task.priority, j.release_ns))[: proc.cores]
+            done = [j for j in running if j.remaining_ns == 0]
+            if done:
+                for job in done:
+                    self._finish(proc, job, t)
                 continue
             if t >= until_ns:
                 break
-            step = min(job.remaining_ns, until_ns - t)
-            job.remaining_ns -= step
-            job.executed_ns += step
-            proc.busy_ns += step
+            step = min(min(j.remaining_ns for j in running), until_ns - t)
+            for job in running:
+                job.remaining_ns -= step
+                job.executed_ns += step
+            proc.busy_ns += step * len(running)
             t += step
         proc.time_ns = max(t, until_ns)
 
@@ -879,6 +663,7 @@ class Scheduler:
         job.finish_ns = t_ns
         s = job.task.stats
         s.max_response_ms = max(s.max_response_ms, (t_ns - job.release_ns) / 1e6)
+        job.task.response.add(t_ns - job.release_ns)
         if t_ns > job.deadline_ns and not job.missed:
             job.missed = True
             s.deadline_misses += 1
@@ -919,4 +704,6 @@ class Scheduler:
                 ts.last_sample_ns = job.release_ns
                 if self.sink is not None:
                     self.sink(ts.spec.name, job.output, job.effect_ns, job.release_ns)
+                if ts.spec.on_effect is not None:
+                    self._on_effect(ts, job.output, t_ns)
         self._pending = keep
