@@ -15,7 +15,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from flight.estimation.config import SlamConfig
-from flight.estimation.slam import LOST, VALID, ChaserNav, Slam, TargetEstimate
+from flight.estimation.slam import DEGRADED, LOST, VALID, ChaserNav, Slam, TargetEstimate
 from flight.models.tumble import propagate
 from flight.pipeline.tumble_filter import TumbleFilter, rate_between
 from flight.planning.geometry import TargetGeometry, sphere_sdf
@@ -114,6 +114,8 @@ class EstimationTask:
         self.meas_scale = float(tf.pop("meas_scale", 1.0)) if tf is not None else 1.0
         self.sigma_p_m = float(tf.pop("sigma_p_m", 0.01)) if tf is not None else 0.01
         self.x_turn_llr = float(tf.pop("x_turn_llr", 0.0)) if tf is not None else 0.0  # 0: no labelling test
+        self.coast_max_sigma_rad = np.radians(float(tf.pop("coast_max_sigma_deg", 0.0))) if tf is not None else 0.0
+        self._coasting = False  # the last output was a coasted prediction
         if self.x_turn_llr > 0 and 3.0 * model.J_axes_sigma_rad >= x_turn_offset_rad(self.J_T):
             # The test tells the labellings apart by the principal axes' small offset from T's (products of
             # inertia); an a-priori inertia whose axes are known no better than that offset cannot: no test.
@@ -168,6 +170,8 @@ class EstimationTask:
             tgt = out.target
             if out.target is not None and out.target.frame == "G":
                 self._fit_pts_G, self._fit_pts_W = [], []
+        tgt, ev = self._coasted(tgt, out.chaser)
+        events += ev
         if tgt is not None and tgt is not self.target:
             self._innovation(self.target, tgt)
             self.target = tgt
@@ -175,6 +179,30 @@ class EstimationTask:
             if out.target.axes_found and self.axes_t_ns is None:
                 self.axes_t_ns = int(out.target.t_ns)
         return EstimationOutput(t_ns, self.target, self.chaser, True, events, dict(out.counters))
+
+    def _coasted(self, tgt: TargetEstimate | None, chaser: ChaserNav | None) -> tuple[TargetEstimate | None, list[str]]:
+        """A keyframe without a new Target observation (SLAM's estimate older than the keyframe): with a
+        tracking tumble filter, its torque-free prediction at the keyframe, health DEGRADED, while its
+        attitude sigma stays within `coast_max_sigma_rad`; else SLAM's estimate as it is. Why: at the mating
+        point the bus face is ~0.17 m from the HazCam, inside its 0.2 m near clip, so the clouds empty in the
+        last centimetres of every approach (case study: LOST 5 s later, the mission fell back to the prior
+        Target position and tripped the keep-out); the filter's prediction is good to ~1 deg over 20 s."""
+        f = self.filter
+        if tgt is not None and chaser is not None and int(chaser.t_ns) <= int(tgt.t_ns):
+            self._coasting = False  # observed again
+        if (tgt is None or chaser is None or f is None or self.coast_max_sigma_rad <= 0 or tgt.frame != "T"
+                or not f.initialised or f.lost or int(chaser.t_ns) <= int(tgt.t_ns) or int(chaser.t_ns) < f.t_ns):
+            return tgt, []  # fmt: skip
+        t = int(chaser.t_ns)
+        q, w, P = f.predict(t)
+        sigma = float(np.sqrt(np.max(np.linalg.eigvalsh(P[:3, :3]))))
+        if sigma > self.coast_max_sigma_rad:
+            return tgt, []
+        events = [] if self._coasting else [f"Target coasted on the tumble filter (no new observation since "
+                                              f"{tgt.t_ns / 1e9:.1f} s; attitude sigma {np.degrees(sigma):.2f} deg)"]
+        self._coasting = True
+        return replace(tgt, t_ns=t, q_WT=q, w_T=w, p_WT=f.p.copy(), Sigma_q=P[:3, :3], Sigma_w=P[3:6, 3:6],
+                       J_T=f.J.copy(), health=DEGRADED), events  # fmt: skip
 
     # ---------------------------------------------------- principal-axis signs
     def _R_GT(self, est: TargetEstimate) -> np.ndarray:

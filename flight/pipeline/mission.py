@@ -101,7 +101,8 @@ class MlpCompute:
         tf = None
         if pc.tumble_filter:
             tf = {"q_w": pc.filter_q_w, "meas_scale": pc.filter_meas_scale, "sigma_p_m": pc.filter_sigma_p_m,
-                  "x_turn_llr": pc.filter_x_turn_llr, "estimate_inertia": pc.filter_estimate_inertia}
+                  "x_turn_llr": pc.filter_x_turn_llr, "estimate_inertia": pc.filter_estimate_inertia,
+                  "coast_max_sigma_deg": pc.filter_coast_max_sigma_deg}
         self.est = EstimationTask(cfg.slam, model, pc.p_WC0, pc.q_WC0, model_refinement=pc.model_refinement,
                                   tumble_filter=tf)  # fmt: skip
         self.planning = PlanningTask(cfg.planner, J_T, pc.lut_path, pc.lut_sha256, pc.plan_lead_s, clock=host_clock_s,

@@ -379,3 +379,32 @@ def test_the_labelling_test_about_x_is_off_when_the_axes_are_known_no_better_tha
                            (0.0, 0.0, -0.7071067811865476, 0.7071067811865476), model_refinement=True,
                            tumble_filter={"meas_scale": 1.0, "x_turn_llr": 15.0})  # fmt: skip
     assert exact.x_turn_llr == 15.0 and not exact.x_turn_decided
+
+
+def test_without_new_observations_the_estimate_coasts_on_the_filter_then_is_left_to_degrade():
+    """A keyframe whose cloud is empty (the HazCam's near clip at the mating point): the estimate is the
+    tumble filter's prediction at the keyframe, health degraded, while its attitude sigma is within the
+    limit; beyond it SLAM's own (stale) estimate stands."""
+    from flight.estimation.slam import LOST, ChaserNav, TargetEstimate
+
+    task = EstimationTask(SlamConfig(), _model(J_ENVISAT_T), (0.0, 0.75, 0.0),
+                          (0.0, 0.0, -0.7071067811865476, 0.7071067811865476), model_refinement=True,
+                          tumble_filter={"meas_scale": 1.0, "coast_max_sigma_deg": 2.0})  # fmt: skip
+    w0 = np.radians([0.0, 3.53, 3.53])
+    task.filter.reset(10_000_000_000, [0.0, 0.0, 0.0, 1.0], w0, np.eye(3) * np.radians(0.5) ** 2,
+                      np.eye(3) * np.radians(0.02) ** 2, np.array([0.0, -0.75, 0.0]), np.eye(3) * 1e-4)  # fmt: skip
+    stale = TargetEstimate(10_000_000_000, "T", np.array([0.0, 0.0, 0.0, 1.0]), w0, np.array([0.0, -0.75, 0.0]),
+                           np.eye(3) * 1e-4, np.eye(3) * 1e-6, R_GP=np.eye(3), axes_found=True, health=LOST)  # fmt: skip
+
+    def chaser(t_ns):
+        z = np.zeros(3)
+        return ChaserNav(t_ns, z, z, np.array([0.0, 0.0, 0.0, 1.0]), z, np.eye(6), np.eye(3), np.eye(3), np.zeros(6))
+
+    out, ev = task._coasted(stale, chaser(15_000_000_000))
+    qs, ws = propagate(np.array([0.0, 0.0, 0.0, 1.0]), w0, task.J_T, np.array([0.0, 5.0]))
+    assert out.t_ns == 15_000_000_000 and out.health == "degraded" and ev and "coasted" in ev[0]
+    np.testing.assert_allclose(out.q_WT, qs[-1], atol=1e-6)
+    _, ev2 = task._coasted(stale, chaser(16_000_000_000))
+    assert ev2 == []  # said once per coast
+    far, _ = task._coasted(stale, chaser(200_000_000_000))  # 190 s later: sigma 0.02 deg/s x 190 s > 2 deg
+    assert far is stale and far.health == LOST
