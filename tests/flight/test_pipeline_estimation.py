@@ -394,7 +394,8 @@ def test_without_new_observations_the_estimate_coasts_on_the_filter_then_is_left
     task.filter.reset(10_000_000_000, [0.0, 0.0, 0.0, 1.0], w0, np.eye(3) * np.radians(0.5) ** 2,
                       np.eye(3) * np.radians(0.02) ** 2, np.array([0.0, -0.75, 0.0]), np.eye(3) * 1e-4)  # fmt: skip
     stale = TargetEstimate(10_000_000_000, "T", np.array([0.0, 0.0, 0.0, 1.0]), w0, np.array([0.0, -0.75, 0.0]),
-                           np.eye(3) * 1e-4, np.eye(3) * 1e-6, R_GP=np.eye(3), axes_found=True, health=LOST)  # fmt: skip
+                           np.eye(3) * 1e-4, np.eye(3) * 1e-6, R_GP=np.eye(3), axes_found=True,
+                           health=LOST)  # fmt: skip
 
     def chaser(t_ns):
         z = np.zeros(3)

@@ -37,6 +37,10 @@ def _sources():
     return [p for p in FLIGHT.rglob("*.py") if "__pycache__" not in p.parts and not p.name.startswith("bench_")]
 
 
+def _is_plant(node) -> bool:
+    return isinstance(node, ast.Constant) and node.value == "plant"
+
+
 def test_no_flight_module_reaches_the_plant_or_its_truth():
     """No import of sim_plant; no read of the scenario's `plant` section; no subscription to plant/truth;
     no mention of the model error that draws the truth."""
@@ -51,10 +55,10 @@ def test_no_flight_module_reaches_the_plant_or_its_truth():
                 bad.append(f"{path.name}: import sim_plant")
             elif isinstance(node, ast.Constant) and node.value in ("plant/truth", "model_error"):
                 bad.append(f"{path.name}:{node.lineno}: {node.value!r}")
-            elif isinstance(node, ast.Subscript) and isinstance(node.slice, ast.Constant) and node.slice.value == "plant":
+            elif isinstance(node, ast.Subscript) and _is_plant(node.slice):
                 bad.append(f"{path.name}:{node.lineno}: [\"plant\"]")
             elif (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) and node.func.attr == "get"
-                  and node.args and isinstance(node.args[0], ast.Constant) and node.args[0].value == "plant"):  # fmt: skip
+                  and node.args and _is_plant(node.args[0])):  # fmt: skip
                 bad.append(f"{path.name}:{node.lineno}: .get(\"plant\")")
     assert not bad, bad
 
