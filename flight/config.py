@@ -173,7 +173,8 @@ class AllocationConfig:
 
 @dataclass
 class NavConfig:
-    """Chaser navigation PLACEHOLDER (IMU + localization stand-in), until SLAM lands.
+    """Chaser navigation for control (flight/estimation/chaser_nav.py): the IMU error-state EKF,
+    corrected by SLAM's keyframe poses or by the localization stand-in (`pipeline.nav_source`).
 
     IMU densities default to the Epson M-G362 facts of assets/astrobee.yaml; the localization
     sigmas are used when a pose message carries none."""
@@ -184,21 +185,52 @@ class NavConfig:
     gyro_bias_walk: float = field(default=1.4083e-6, metadata=pos("rad/s^2/sqrt(Hz)"))
     loc_pos_sigma: float = field(default=0.01, metadata=pos("m"))
     loc_att_sigma: float = field(default=0.01, metadata=pos("rad"))
+    # The declared start (pipeline.p_WC0 / q_WC0, at rest) in the map's W: the placement's accuracy, the
+    # same as SLAM's prior on it (slam.graph.prior_p_WC_sigma_m / prior_att_WC_sigma_rad).
     init_pos_sigma: float = field(default=0.05, metadata=pos("m"))
-    init_vel_sigma: float = field(default=0.01, metadata=pos("m/s"))
-    init_att_sigma: float = field(default=0.05, metadata=pos("rad"))
+    init_att_sigma: float = field(default=0.02, metadata=pos("rad"))
+    init_vel_sigma: float = field(default=0.01, metadata=pos("m/s"))  # a re-start on a pose: velocity unknown
+    start_vel_sigma: float = field(default=0.002, metadata=pos("m/s"))  # the declared start: at rest
+    # With nav_source "slam" the navigation frame is SLAM's, which its prior puts on the same declared
+    # start pose: the start is off it only by SLAM's re-estimate of its first keyframe (measured, case
+    # study: 0.2 cm, 0.2 mrad at 4.8 s).
+    slam_start_pos_sigma: float = field(default=0.005, metadata=pos("m"))
+    slam_start_att_sigma: float = field(default=0.005, metadata=pos("rad"))
+    # SLAM's Chaser pose covariance without its prior's part (which nothing observes) is floored here.
+    slam_pos_sigma_floor: float = field(default=0.003, metadata=pos("m"))
+    slam_att_sigma_floor: float = field(default=0.002, metadata=pos("rad"))
     init_accel_bias_sigma: float = field(default=2.0e-3, metadata=pos("m/s^2"))
     init_gyro_bias_sigma: float = field(default=2.0e-3, metadata=pos("rad/s"))  # Epson: 0.1 deg/s
     gate_chi2: float = field(default=30.0, metadata=pos(""))  # 6-dof innovation gate
     max_gated: int = field(default=6, metadata={"range": (1, None)})  # consecutive rejections -> reinit
+    # Inputs kept for measurements that arrive late (SLAM's poses take effect ~1 s after their sample
+    # time: the slam task's emulated cost); older ones are dropped and counted.
+    history_s: float = field(default=4.0, metadata=pos("s"))
+    # The mission declares the Chaser at rest for the first rest_prior_s (it is placed at rest, and SLAM
+    # calibrates its IMU biases over the same 5 s, slam.imu.rest_init_s): flight commands neither force
+    # nor torque then, and every rest_update_s the filter takes zero velocity and zero rate (the mean
+    # gyro reading is its bias). Sigmas: what air currents could do to a Chaser left alone.
+    rest_prior_s: float = field(default=5.0, metadata=nonneg("s"))
+    rest_update_s: float = field(default=0.1, metadata=pos("s"))
+    rest_speed_sigma: float = field(default=0.001, metadata=pos("m/s"))
+    rest_rate_sigma: float = field(default=2.0e-5, metadata=pos("rad/s"))
+    rest_gate_chi2: float = field(default=22.5, metadata=pos(""))  # 6 dof, p = 0.999
 
 
 @dataclass
 class SafetyConfig:
     """Fault monitor and watchdog thresholds (flight/executive/safety.py)."""
 
-    nav_stale_s: float = field(default=0.5, metadata=pos("s"))
+    nav_stale_s: float = field(default=0.5, metadata=pos("s"))  # no navigation estimate (IMU or nav task stopped)
     nav_pos_sigma_max: float = field(default=0.10, metadata=pos("m"))
+    # No accepted absolute pose (nor rest update) for this long, by sample time: the IMU alone is
+    # steering (SLAM's poses come at 1 Hz, ~1 s late: their age runs 1-2 s).
+    nav_unaided_s: float = field(default=5.0, metadata=pos("s"))
+    # The same in APPROACH and MATED: there the HazCam goes blind by design (its near clip is 0.2 m, SLAM's
+    # range gate 0.3 m: case study, SLAM's last cloud 8 s before MATED, none through the 10 s hold), so
+    # navigation coasts on the IMU until the mission ends. Its position sigma then grows to
+    # nav_pos_sigma_max in ~25 s (measured, case study), which this matches.
+    nav_unaided_approach_s: float = field(default=25.0, metadata=pos("s"))
     target_stale_s: float = field(default=3.0, metadata=pos("s"))
     heartbeat_timeout_s: float = field(default=1.0, metadata=pos("s"))  # plant application heartbeat
     # No plant heartbeat and no clock tick for this long (wall clock; a tick proves the plant alive):
@@ -266,13 +298,14 @@ class PipelineConfig:
     """The rendezvous pipeline (flight/pipeline/): SLAM, characterisation, plan, bound, approach.
 
     Off by default (the executive then runs its placeholders: Target prior, injected events).
-    `nav_source` picks the Chaser's navigation for control: "localization" (the IMU filter with
-    Astrobee's map-based localization, legitimate on the ISS) or "slam" (the IMU filter fed with
-    SLAM's Chaser poses at 1 Hz instead of localization). SLAM always estimates the Target."""
+    `nav_source` picks what corrects the Chaser's IMU navigation for control (flight/estimation/chaser_nav.py):
+    "slam" (SLAM's keyframe Chaser poses, 1 Hz, in SLAM's frame, the one the Target is estimated in) or
+    "localization" (the plant's stand-in for Astrobee's map-based localization, a sensor option). Either
+    way the filter starts at p_WC0 / q_WC0 at rest. SLAM always estimates the Target."""
 
     enabled: bool = False
-    nav_source: str = field(default="localization", metadata={"choices": ("localization", "slam")})
-    p_WC0: tuple[float, float, float] = (0.0, 0.75, 0.0)  # [m] Chaser placement (SLAM's prior)
+    nav_source: str = field(default="slam", metadata={"choices": ("slam", "localization")})
+    p_WC0: tuple[float, float, float] = (0.0, 0.75, 0.0)  # [m] declared Chaser start (SLAM's prior, nav's start)
     q_WC0: tuple[float, float, float, float] = (0.0, 0.0, -0.7071067811865476, 0.7071067811865476)
     characterize_timeout_s: float = field(default=60.0, metadata=pos("s"))  # no axes by then: re-observe
     lut_path: str = ""  # relative to the repository root; "" = cold start (declared, an event)

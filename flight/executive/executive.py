@@ -1,6 +1,6 @@
 """The flight executive without I/O: components, their rate groups, and the data between them.
 
-`FlightExecutive` owns the components (navigation placeholder, PD tracker / tube MPC slot,
+`FlightExecutive` owns the components (Chaser navigation filter, PD tracker / tube MPC slot,
 attitude law, force allocation, coordinator, safety monitor, watchdog), declares them as
 tasks of the emulated LLP and MLP (`Scheduler`), and keeps the blackboard through which task
 outputs reach other tasks once they have taken effect. The process wiring (`flight/process.py`)
@@ -8,7 +8,8 @@ feeds it sensor data as it arrives and calls `tick(t_ns, wall_ns)` once per plan
 the returned `TickResult` holds the PMC command to publish (or None), and what to report.
 
 Tasks (config `timing.tasks`):
-  LLP  nav      62.5 Hz  IMU propagation + localization updates (PLACEHOLDER navigation)
+  LLP  nav      62.5 Hz  Chaser navigation: IMU propagation, corrected by SLAM's keyframe poses or
+                         the localization (`pipeline.nav_source`), late ones where they belong
   LLP  ctl      62.5 Hz  attitude law + force allocation -> PMC set point (the command re-sent
                          every tick; the 5 Hz force is held between tracker runs)
   LLP  tracker   5 Hz    station keeping (PD) / approach and MATED hold (tube MPC, pipeline)
@@ -52,7 +53,7 @@ from flight.config import FlightConfig
 from flight.control.allocation import ForceAllocator, PmcSetpoint
 from flight.control.attitude import AttitudeController
 from flight.control.pd_tracker import PdTracker
-from flight.estimation.nav_placeholder import NavEstimate, NavPlaceholder
+from flight.estimation.chaser_nav import ChaserNavFilter, NavEstimate
 from flight.executive.coordinator import Coordinator, Ev, Mode, State
 from flight.executive.safety import SafetyInputs, SafetyMonitor, Watchdog
 from flight.executive.scheduler import (
@@ -154,7 +155,10 @@ class FlightExecutive:
         self.realtime = realtime
         self.mlp_process = mlp_process
         self._host_clock_s = host_clock_s
-        self.nav = NavPlaceholder(cfg.nav)
+        self.nav = self._build_nav(cfg)
+        # With the pipeline the mission declares the start (pipeline.p_WC0 / q_WC0) and that the Chaser is
+        # at rest there for nav.rest_prior_s: no force, no torque, and the filter's rest updates.
+        self._rest_until_ns = s_to_ns(cfg.nav.rest_prior_s) if cfg.pipeline.enabled else 0
         self.tracker = PdTracker(cfg.station_keeping)
         self.attitude = AttitudeController(cfg.attitude)
         self.alloc = ForceAllocator(cfg.allocation)
@@ -169,7 +173,7 @@ class FlightExecutive:
         self._mode_seen: Mode | None = None
         # inputs as they arrive (sample time order is restored by the nav filter)
         self._imu: list[tuple[int, np.ndarray, np.ndarray]] = []
-        self._poses: list[tuple[int, np.ndarray, np.ndarray, float, float]] = []
+        self._poses: list[tuple] = []  # (t_sample_ns, p_WC, q_WC, sigma_p, sigma_att, cov or None)
         self._commands: list[tuple[str, str]] = []
         self._injected: list[tuple[Ev, str]] = []
         self.plant_hb_t_ns: int | None = None
@@ -324,9 +328,17 @@ class FlightExecutive:
             self.pipe.bound_reply(reply)
 
     def add_pose(self, t_sample_ns: int, p_WC, q_WC, sigma_p: float = 0.0, sigma_att: float = 0.0) -> None:
+        """A localization pose (the plant's stand-in); ignored when SLAM's poses correct the navigation."""
         if self.pipe is not None and self.cfg.pipeline.nav_source == "slam":
-            return  # SLAM's Chaser poses replace the localization updates
-        self._poses.append((int(t_sample_ns), np.asarray(p_WC, float), np.asarray(q_WC, float), sigma_p, sigma_att))
+            return
+        self._poses.append((int(t_sample_ns), np.asarray(p_WC, float), np.asarray(q_WC, float), sigma_p, sigma_att,
+                            None))  # fmt: skip
+
+    def add_slam_pose(self, t_sample_ns: int, p_WC, q_WC, cov) -> None:
+        """SLAM's keyframe Chaser pose with its covariance (6, 6) [attitude in C, position in W], for the
+        navigation (nav_source "slam"): taken by the next nav run, at its sample time."""
+        self._poses.append((int(t_sample_ns), np.asarray(p_WC, float), np.asarray(q_WC, float), 0.0, 0.0,
+                            np.asarray(cov, float)))  # fmt: skip
 
     def plant_heartbeat(self, t_sample_ns: int, wall_ns: int) -> None:
         self.plant_hb_t_ns = int(t_sample_ns)
@@ -400,19 +412,43 @@ class FlightExecutive:
     def _task_nav_degraded(self, t_ns: int) -> NavEstimate | None:
         return self._task_nav(t_ns, coarse=True)
 
+    @staticmethod
+    def _build_nav(cfg: FlightConfig) -> ChaserNavFilter:
+        """The navigation filter. With the pipeline it starts at the declared start pose, at rest, at t = 0:
+        with SLAM's poses its frame is SLAM's (whose prior sits on that same pose), else the map's W (where
+        the placement's accuracy applies). Without the pipeline it starts on the first localization pose."""
+        nc, pc = cfg.nav, cfg.pipeline
+        if not pc.enabled:
+            return ChaserNavFilter(nc, source="imu_ekf+localization")
+        nav = ChaserNavFilter(nc, source=f"imu_ekf+{pc.nav_source}")
+        if pc.nav_source == "slam":
+            nav.start(0, pc.p_WC0, pc.q_WC0, nc.slam_start_pos_sigma, nc.slam_start_att_sigma, nc.start_vel_sigma)
+        else:
+            nav.start(0, pc.p_WC0, pc.q_WC0, nc.init_pos_sigma, nc.init_att_sigma, nc.start_vel_sigma)
+        return nav
+
+    def at_rest(self, t_ns: int) -> bool:
+        """Inside the declared rest at the start: flight commands neither force nor torque."""
+        return t_ns < self._rest_until_ns
+
     def _task_nav(self, t_ns: int, coarse: bool = False) -> NavEstimate | None:
         cutoff = t_ns - LLP_TICK_NS
         keep_i, keep_p = [], []
         for s in self._imu:
             (self.nav.add_imu(*s) if s[0] <= cutoff else keep_i.append(s))
         for s in self._poses:
-            (self.nav.add_pose(*s) if s[0] <= cutoff else keep_p.append(s))
+            if s[0] > cutoff:
+                keep_p.append(s)
+            elif s[5] is not None:
+                self.nav.add_pose(s[0], s[1], s[2], cov=s[5])
+            else:
+                self.nav.add_pose(*s[:5])
         self._imu, self._poses = keep_i, keep_p
-        est = self.nav.step(cutoff, coarse=coarse)
+        est = self.nav.step(cutoff, coarse=coarse, at_rest=self.at_rest(cutoff))
         if est is not None and self.pipe is not None:
             self.pipe.nav_history.append(est)  # the pipeline places HazCam clouds at their time
         settled = est is not None and float(np.max(est.sigma_p)) <= self.cfg.station_keeping.settle_sigma_m
-        if est is not None and self.p_hold_W is None and est.valid and settled:
+        if est is not None and self.p_hold_W is None and est.valid and settled and not self.at_rest(t_ns):
             self.p_hold_W = est.p_WC.copy()
             self._event(
                 "info",
@@ -424,8 +460,12 @@ class FlightExecutive:
         return est
 
     def _fresh_nav(self, t_ns: int) -> NavEstimate | None:
+        """The navigation estimate fit for control: finite, not stale, its position sigma within the
+        monitor's nav_pos_sigma_max (beyond it no force is steered on it: the Chaser drifts, not driven)."""
         nav: NavEstimate | None = self.sched.output("nav")
         if nav is None or not nav.valid or t_ns - nav.t_ns > s_to_ns(self.cfg.safety.nav_stale_s):
+            return None
+        if float(np.max(nav.sigma_p)) > self.cfg.safety.nav_pos_sigma_max:
             return None
         return nav
 
@@ -471,8 +511,8 @@ class FlightExecutive:
         mode = self._mode()
         if nav is None:
             return ForceCommand(t_ns, np.zeros(3), mode, np.full(3, np.nan), False)
-        if self.p_hold_W is None:  # navigation not settled yet: no force (the Chaser starts at rest)
-            return ForceCommand(t_ns, np.zeros(3), mode, np.full(3, np.nan), False)
+        if self.p_hold_W is None or self.at_rest(t_ns):  # navigation not settled yet, or the declared rest:
+            return ForceCommand(t_ns, np.zeros(3), mode, np.full(3, np.nan), False)  # no force
         if self.pipe is not None and mode in (Mode.TRACK_PLAN, Mode.HOLD_MATE) and not degraded:
             fc = self.pipe.track(t_ns, nav, mode)
             if fc is not None:
@@ -491,8 +531,8 @@ class FlightExecutive:
         nav = self._fresh_nav(t_ns)
         fc: ForceCommand | None = self.sched.output("tracker")
         mode = self._mode()
-        if nav is None:
-            # no attitude knowledge: closed nozzles (the tracker already asks for no force)
+        if nav is None or self.at_rest(t_ns):
+            # no attitude knowledge, or the declared rest: closed nozzles (the tracker asks for no force)
             sp = self.alloc.allocate(np.zeros(3), np.zeros(3))
             return ControlOutput(t_ns, sp, np.zeros(3), np.zeros(3), np.zeros(3), float("nan"), mode)
         fc_t = self.sched.output_time("tracker")
@@ -595,6 +635,7 @@ class FlightExecutive:
             v_WC=None if nav is None else nav.v_WC,
             q_WC=None if nav is None else nav.q_WC,
             pos_sigma_m=None if nav is None else float(np.max(nav.sigma_p)),
+            nav_aided_t_ns=None if nav is None else nav.t_aided_ns,
             target_t_ns=tgt.t_ns if self.sched.output("slam") is not None else None,
             p_WT=tgt.p_WT,
             q_WT=q_T,

@@ -3,7 +3,12 @@
 `SafetyMonitor.step(t_ns, wall_ns, inputs)` checks, in this order:
   - ``nav_invalid``: the Chaser navigation estimate has NaNs, a non-unit quaternion, or a
     position sigma above `nav_pos_sigma_max`;
-  - ``nav_stale``: no navigation estimate for `nav_stale_s` of sim time;
+  - ``nav_stale``: no navigation estimate for `nav_stale_s` of sim time (the IMU or the nav task
+    stopped);
+  - ``nav_unaided``: the estimate's last accepted absolute pose (or rest update) was sampled more
+    than `nav_unaided_s` ago (`nav_unaided_approach_s` in APPROACH and MATED, where the HazCam is
+    blind near the Target): the IMU alone is steering (its position sigma grows meanwhile, so
+    ``nav_invalid`` follows later on its own);
   - ``target_stale``: in states that need it, no Target estimate for `target_stale_s`;
   - ``plant_lost``: the plant's application heartbeat (its sim time) is older than
     `heartbeat_timeout_s`, or neither a plant heartbeat nor a clock tick arrived for
@@ -34,7 +39,7 @@ from flight.config import SafetyConfig
 from flight.planning.geometry import TargetGeometry, sphere_sdf
 from interfaces.timebase import s_to_ns
 
-TRIP_KINDS = ("nav_invalid", "nav_stale", "target_stale", "plant_lost", "keepout", "loop_stall")
+TRIP_KINDS = ("nav_invalid", "nav_stale", "nav_unaided", "target_stale", "plant_lost", "keepout", "loop_stall")
 
 
 @dataclass
@@ -46,6 +51,7 @@ class SafetyInputs:
     v_WC: np.ndarray | None = None  # [m/s]
     q_WC: np.ndarray | None = None  # [x, y, z, w]
     pos_sigma_m: float | None = None  # [m] largest position standard deviation
+    nav_aided_t_ns: int | None = None  # sample time of the estimate's last accepted pose or rest update
     target_t_ns: int | None = None
     p_WT: np.ndarray | None = None  # [m] Target centre of mass
     q_WT: np.ndarray | None = None  # Target attitude in T's labelling (None: not known in T yet)
@@ -103,6 +109,11 @@ class SafetyMonitor:
         age = _age(t_ns, x.nav_t_ns, self._t0_ns)
         if age > s_to_ns(c.nav_stale_s):
             found["nav_stale"] = f"no navigation estimate for {age / 1e9:.2f} s (limit {c.nav_stale_s} s)"
+        if x.nav_t_ns is not None:
+            age = _age(t_ns, x.nav_aided_t_ns, self._t0_ns)
+            limit = c.nav_unaided_approach_s if x.approach else c.nav_unaided_s
+            if age > s_to_ns(limit):
+                found["nav_unaided"] = f"no navigation pose update for {age / 1e9:.2f} s (limit {limit} s)"
         # --- Target estimate
         if x.need_target:
             age = _age(t_ns, x.target_t_ns, self._t0_ns)

@@ -85,6 +85,7 @@ class EstimationTask:
         T[:3, :3] = Rotation.from_quat(np.asarray(q_WC0, float)).as_matrix()
         T[:3, 3] = np.asarray(p_WC0, float)
         self.slam = Slam(cfg, T_WC0=T, t0_ns=0, model=model)
+        self.T_WC0 = T  # the declared start pose: SLAM's prior on its first keyframe fixes its frame there
         self.target: TargetEstimate | None = None
         self.chaser: ChaserNav | None = None
         self.n_estimates = 0  # Target estimates produced (a new one bumps the count)
@@ -538,11 +539,42 @@ class EstimationTask:
 
     @staticmethod
     def chaser_pose_sigma(c: ChaserNav) -> tuple[float, float]:
-        """[m], [rad] 1-sigma of SLAM's Chaser pose (largest axis), for the IMU filter's update."""
+        """[m], [rad] 1-sigma of SLAM's Chaser pose (largest axis; its marginal, prior included)."""
         cov = np.asarray(c.cov_pose, float)
         s_att = float(np.sqrt(max(np.max(np.diag(cov)[:3]), 0.0)))
         s_p = float(np.sqrt(max(np.max(np.diag(cov)[3:]), 0.0)))
         return s_p, s_att
+
+    def chaser_pose_measurement(self, c: ChaserNav, floor_p_m: float, floor_att_rad: float):
+        """SLAM's keyframe Chaser pose as a measurement for the control navigation, in SLAM's frame:
+        (p_WC [m], q_WC, cov (6, 6) [attitude error in C rad^2, position in W m^2]).
+
+        SLAM's frame is fixed by its prior on the first keyframe (the declared start pose); nothing
+        observes that prior's error, so SLAM's marginal covariance holds it forever (5 cm, 20 mrad: the
+        prior's sigmas, measured on the case study). Relative to its own frame (the frame the Target is
+        estimated in, and the navigation's) a pose is known better: the prior's part, carried to the pose
+        (T_k = T_0 D: a right perturbation xi_0 of T_0 is Ad(D^-1) xi_0 of T_k), is taken out, and what
+        remains is floored at (floor_att_rad, floor_p_m) in every direction. After a graph restart SLAM's
+        new prior is its last marginal, inflated: the remainder keeps the inflation (not the old prior)."""
+        g = self.slam.cfg.graph
+        T_k = np.eye(4)
+        R_k = Rotation.from_quat(np.asarray(c.q_WC, float)).as_matrix()
+        T_k[:3, :3], T_k[:3, 3] = R_k, np.asarray(c.p_WC, float)
+        D_inv = np.linalg.inv(T_k) @ self.T_WC0  # D^-1 = T_k^-1 T_0
+        R_d, p_d = D_inv[:3, :3], D_inv[:3, 3]
+        Ad = np.zeros((6, 6))  # GTSAM's Pose3 adjoint, tangent [rot, trans] with trans in the body frame
+        Ad[:3, :3] = R_d
+        Ad[3:, 3:] = R_d
+        Ad[3:, :3] = np.array([[0.0, -p_d[2], p_d[1]], [p_d[2], 0.0, -p_d[0]], [-p_d[1], p_d[0], 0.0]]) @ R_d
+        P0 = np.diag([g.prior_att_WC_sigma_rad**2] * 3 + [g.prior_p_WC_sigma_m**2] * 3)
+        rel = np.asarray(c.cov_pose, float) - Ad @ P0 @ Ad.T
+        d = np.array([floor_att_rad] * 3 + [floor_p_m] * 3)
+        M = 0.5 * (rel + rel.T) / np.outer(d, d)  # in units of the floor
+        w, V = np.linalg.eigh(M)
+        rel = (V * np.maximum(w, 1.0)) @ V.T * np.outer(d, d)
+        J = np.eye(6)
+        J[3:, 3:] = R_k  # translation from C (GTSAM's body frame) to W
+        return np.asarray(c.p_WC, float).copy(), np.asarray(c.q_WC, float).copy(), J @ rel @ J.T
 
     @staticmethod
     def chaser_valid(c: ChaserNav | None) -> bool:

@@ -126,6 +126,8 @@ class MlpCompute:
 
 
 class MissionPipeline:
+    _slam_pose_t: int | None = None  # sample time of SLAM's last keyframe Chaser pose (nav_source "slam")
+
     def __init__(self, ex: FlightExecutive, host_clock_s=None):
         self.ex = ex
         cfg = ex.cfg
@@ -223,9 +225,14 @@ class MissionPipeline:
                 ex._event("info", "slam", "TARGET_AXES_FOUND", "principal axes found: the estimate snaps from G to T",
                           {"q_WT": _fmt(tgt.q_WT), "w_T": _fmt(tgt.w_T), "R_GP": _fmt(tgt.R_GP)})  # fmt: skip
         if self.pcfg.nav_source == "slam" and out.new_keyframe and EstimationTask.chaser_valid(out.chaser):
+            # SLAM's keyframe Chaser pose corrects the navigation at its sample time (~1 s ago: the slam
+            # run's cost), in SLAM's frame. Not its first: that is SLAM's prior, the start the filter took.
             c = out.chaser
-            s_p, s_att = EstimationTask.chaser_pose_sigma(c)
-            ex._poses.append((int(c.t_ns), c.p_WC.copy(), c.q_WC.copy(), s_p, s_att))
+            if self._slam_pose_t is not None:
+                nc = ex.cfg.nav
+                p, q, cov = self.est.chaser_pose_measurement(c, nc.slam_pos_sigma_floor, nc.slam_att_sigma_floor)
+                ex.add_slam_pose(int(c.t_ns), p, q, cov)
+            self._slam_pose_t = int(c.t_ns)
         if EstimationTask.usable(tgt):
             return TargetInfo(t_ns, np.asarray(tgt.p_WT, float), np.zeros(3), True, "slam", estimate=tgt)
         return TargetInfo(t_ns, ex.p_WT_prior.copy(), np.zeros(3), True, "prior")

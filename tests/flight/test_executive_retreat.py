@@ -3,7 +3,7 @@
 import numpy as np
 
 from flight.config import FlightConfig
-from flight.estimation.nav_placeholder import NavEstimate
+from flight.estimation.chaser_nav import NavEstimate
 from flight.executive.coordinator import Mode
 from flight.executive.executive import FlightExecutive
 

@@ -20,6 +20,7 @@ def healthy_inputs(t_ns: int) -> SafetyInputs:
         v_WC=np.zeros(3),
         q_WC=np.array([0.0, 0.0, 0.70710678, 0.70710678]),
         pos_sigma_m=0.01,
+        nav_aided_t_ns=t_ns,
         target_t_ns=t_ns,
         p_WT=np.zeros(3),
         plant_hb_t_ns=t_ns,
@@ -43,6 +44,7 @@ def test_healthy_inputs_do_not_trip():
         ("nav_invalid", dict(q_WC=np.array([0.0, 0.0, 0.0, 0.5]))),
         ("nav_invalid", dict(pos_sigma_m=0.5)),
         ("nav_stale", dict(nav_t_ns=0)),
+        ("nav_unaided", dict(nav_aided_t_ns=0)),
         ("target_stale", dict(target_t_ns=0, need_target=True)),
         ("plant_lost", dict(plant_hb_t_ns=0)),
         ("plant_lost", dict(plant_hb_wall_ns=0)),
@@ -184,10 +186,32 @@ def test_trip_drives_the_coordinator_to_safe_hold():
     assert not c.command(2 * S_NS, "resume", healthy=m.healthy)
 
 
+def test_slam_pose_ages_do_not_trip_nav_unaided_but_an_outage_does():
+    """SLAM's poses: 1 Hz, each sampled ~1 s before it takes effect, so the last update's age runs 1-2 s.
+    No trip then; when they stop, the trip comes at the declared nav_unaided_s, and clears on the next."""
+    cfg = SafetyConfig()
+    m = SafetyMonitor(cfg)
+    trips = []
+    for k in range(0, 400):  # 40 s at the coordinator's 10 Hz
+        t = k * S_NS // 10
+        last = ((t - S_NS) // S_NS) * S_NS - S_NS // 5  # the newest pose in effect: sampled 1.2-2.2 s ago
+        if 20 * S_NS <= t < 30 * S_NS:
+            last = 19 * S_NS - S_NS // 5  # outage: nothing new after the pose sampled at 18.8 s
+        x = healthy_inputs(t)
+        x.nav_aided_t_ns = max(last, 0)
+        m.step(t, t, x)
+        trips += [(tr.t_ns, tr.kind, tr.severity) for tr in m.drain_trips()]
+    assert [(k, s) for _, k, s in trips] == [("nav_unaided", "fatal"), ("nav_unaided", "cleared")], trips
+    age_s = (trips[0][0] - (19 * S_NS - S_NS // 5)) / S_NS
+    assert cfg.nav_unaided_s < age_s <= cfg.nav_unaided_s + 0.1, age_s
+    assert trips[1][0] == 30 * S_NS
+
+
 def test_every_trip_kind_is_covered():
     assert set(TRIP_KINDS) == {
         "nav_invalid",
         "nav_stale",
+        "nav_unaided",
         "target_stale",
         "plant_lost",
         "keepout",
