@@ -140,10 +140,21 @@ class HazcamConfig:
 
 @dataclass
 class LocalizationConfig:
+    """Astrobee's map-based localization stand-in (sim_plant/localization.py): white noise on a slowly
+    drifting bias (first-order Gauss-Markov per axis), and dropouts in bursts. A sensor option: flight
+    uses it only with `flight.pipeline.nav_source: localization` (or without the pipeline). The values
+    are this model's declared ones (a few cm and tenths of a degree, the order Coltin et al. 2016 give
+    for Astrobee's localization from visual landmarks), not a fit to flight data."""
+
     enabled: bool = True  # the SLAM benchmark scenario turns it off
     rate_hz: float = field(default=2.0, metadata=within(0.01, 62.5, "Hz"))
-    sigma_p_m: float = field(default=0.01, metadata=nonneg("m"))
-    sigma_theta_rad: float = field(default=0.005, metadata=nonneg("rad"))
+    sigma_p_m: float = field(default=0.005, metadata=nonneg("m"))  # white, per axis
+    sigma_theta_rad: float = field(default=0.002, metadata=nonneg("rad"))  # white, per axis, in C
+    bias_sigma_p_m: float = field(default=0.01, metadata=nonneg("m"))  # drifting bias, stationary sigma
+    bias_sigma_theta_rad: float = field(default=0.005, metadata=nonneg("rad"))
+    bias_tau_s: float = field(default=60.0, metadata=pos("s"))  # the biases' correlation time
+    dropout_start_prob: float = field(default=0.02, metadata=within(0.0, 1.0, ""))  # per sample
+    dropout_mean_s: float = field(default=1.5, metadata=pos("s"))  # mean burst length
 
 
 @dataclass

@@ -169,7 +169,7 @@ class Plant:
         )
         self._cam_sched = RateSchedule(round(NS_PER_S / hc.rate_hz))
         lc = cfg.localization
-        self.localization = LocalizationStandIn(rng_loc, lc.sigma_p_m, lc.sigma_theta_rad)
+        self.localization = LocalizationStandIn.from_config(rng_loc, lc)
         self._loc_sched = RateSchedule(round(NS_PER_S / lc.rate_hz))
         wc = cfg.workspace
         self.workspace = Workspace(self.geometry, np.asarray(wc.size_m), np.asarray(wc.center_W_m), wc.chaser_radius_m)
