@@ -309,7 +309,7 @@ def main(argv: list[str]) -> int:
     if quick:
         out["note"] = (
             f"quick mode: {built.n_states}-state bench LUT ({built.n_entries} rows), {n_q} held-out queries: "
-            "p95 over so few is the 2nd-largest value, not the full-mode figure"
+            "p95 over so few lies between the two largest values, not the full-mode figure"
         )
     print(json.dumps(out))
     return 0
