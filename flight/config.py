@@ -341,6 +341,9 @@ class PipelineConfig:
     # The filter also estimates the inertia (moments and axes, from flight.target's declared accuracy of
     # J_T): a 5 % moment error turns a 60 s prediction tens of degrees (flight/pipeline/tumble_filter.py).
     filter_estimate_inertia: bool = True
+    # ... and where the model's origin is from the CoM it turns about (flight.target.com_sigma_m's prior): the
+    # mating point and the keep-out surface are placed from the CoM by it.
+    filter_estimate_com_offset: bool = True
     # A keyframe without a new Target observation (the HazCam's 0.2 m near clip empties the clouds at the
     # mating point) takes the filter's prediction, health DEGRADED, while its attitude sigma is below this. 0 = off.
     filter_coast_max_sigma_deg: float = field(default=2.0, metadata=within(0.0, 30.0, "deg"))

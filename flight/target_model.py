@@ -43,6 +43,9 @@ class TargetModelConfig:
     # tumble filter starts from J_T with these and learns the rest from the motion; 0 and 0: J_T is exact.
     J_moment_rel_sigma: float = field(default=0.05, metadata=within(0.0, 0.5, ""))
     J_axes_sigma_deg: float = field(default=1.0, metadata=within(0.0, 30.0, "deg"))
+    # How well the team knows where the CoM is in the geometry (1-sigma per axis): the tumble filter
+    # estimates the model origin's offset from the CoM it turns about, from this prior. 0: exact.
+    com_sigma_m: float = field(default=0.01, metadata=within(0.0, 0.5, "m"))
 
     def validate(self) -> None:
         if len(self.J_T) != 9:
@@ -64,6 +67,7 @@ class TargetModel:
     p_WT_prior_sigma_m: float  # [m]
     J_moment_rel_sigma: float = 0.0  # [1] 1-sigma of each principal moment, relative (0: J_T exact)
     J_axes_sigma_rad: float = 0.0  # [rad] 1-sigma of the principal axes' orientation
+    com_sigma_m: float = 0.0  # [m] 1-sigma per axis of the CoM's place in the geometry (0: exact)
 
     @property
     def p_T_MP(self) -> np.ndarray:
@@ -99,4 +103,5 @@ def load_target_model(cfg: TargetModelConfig | None = None) -> TargetModel:
         p_WT_prior_sigma_m=float(cfg.p_WT_prior_sigma_m),
         J_moment_rel_sigma=float(cfg.J_moment_rel_sigma),
         J_axes_sigma_rad=float(np.radians(cfg.J_axes_sigma_deg)),
+        com_sigma_m=float(cfg.com_sigma_m),
     )

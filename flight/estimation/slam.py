@@ -65,6 +65,7 @@ class TargetEstimate:
     axes_found: bool = False
     J_ratios: np.ndarray | None = None
     J_T: np.ndarray | None = None  # (3, 3) [kg m^2] the inertia this estimate's motion uses (None: the a-priori one)
+    p_TM: np.ndarray | None = None  # [m] the a-priori model's origin in T (T's origin: the CoM); None: at the CoM
     health: str = VALID
 
 

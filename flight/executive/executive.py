@@ -625,6 +625,7 @@ class FlightExecutive:
         est = getattr(tgt, "estimate", None)
         in_T = est is not None and getattr(est, "frame", "") == "T" and getattr(est, "axes_found", False)
         q_T, w_T = (est.q_WT, est.w_T) if in_T else (None, None)
+        p_TM = getattr(est, "p_TM", None) if in_T else None
         if nav is None and c.state == State.IDLE:
             # Before the first localization fix (~2 Hz) nothing moves and no estimate is expected:
             # the monitor's "no estimate since start" clock starts when the first one is due.
@@ -640,6 +641,7 @@ class FlightExecutive:
             p_WT=tgt.p_WT,
             q_WT=q_T,
             w_T=w_T,
+            p_TM=p_TM,
             need_target=c.state in (State.APPROACH, State.MATED),
             approach=c.state in (State.APPROACH, State.MATED),
             ctl_output_t_ns=self.sched.output_time("ctl"),

@@ -56,6 +56,7 @@ class SafetyInputs:
     p_WT: np.ndarray | None = None  # [m] Target centre of mass
     q_WT: np.ndarray | None = None  # Target attitude in T's labelling (None: not known in T yet)
     w_T: np.ndarray | None = None  # [rad/s] Target rate, in T
+    p_TM: np.ndarray | None = None  # [m] the a-priori geometry's origin in T (None: at the CoM)
     need_target: bool = False  # the current phase needs a fresh Target estimate
     approach: bool = False  # APPROACH/MATED: the smaller keep-out radius applies
     plant_hb_t_ns: int | None = None  # sim time stamped in the plant's last heartbeat
@@ -129,7 +130,7 @@ class SafetyMonitor:
                 # Near the Target its shape matters: a sphere about the CoM that the MP lies outside of by
                 # 10 cm trips on a Chaser 12 cm from the surface that follows the turning MP (case study).
                 d, t_hit = _closest_clearance(self.geometry, x.p_WC, x.v_WC, x.p_WT, x.q_WT, x.w_T,
-                                              c.keepout_horizon_s)  # fmt: skip
+                                              c.keepout_horizon_s, p_TM=x.p_TM)  # fmt: skip
                 if d < c.approach_keepout_clearance_m:
                     found["keepout"] = (f"predicted {d:.3f} m from the Target's surface in {t_hit:.2f} s "
                                         f"(keep-out {c.approach_keepout_clearance_m:.3f} m)")  # fmt: skip
@@ -239,14 +240,16 @@ def _closest_approach(p_WC, v_WC, p_WT, horizon_s: float) -> tuple[float, float]
 
 
 def _closest_clearance(geom: TargetGeometry, p_WC, v_WC, p_WT, q_WT, w_T, horizon_s: float,
-                       n: int = 13) -> tuple[float, float]:  # fmt: skip
+                       n: int = 13, p_TM=None) -> tuple[float, float]:  # fmt: skip
     """Smallest signed distance [m] of the Chaser sphere to the Target geometry over [0, horizon], the Chaser at
-    constant velocity, the Target turning at constant body rate about its resting CoM, and when [s]."""
+    constant velocity, the Target turning at constant body rate about its resting CoM (the geometry's origin
+    at p_TM in T), and when [s]."""
     t = np.linspace(0.0, horizon_s, n)
     v = np.zeros(3) if v_WC is None else np.asarray(v_WC, float)
     p = np.asarray(p_WC, float) + t[:, None] * v
     R_WT = (Rotation.from_quat(q_WT) * Rotation.from_rotvec(t[:, None] * np.asarray(w_T, float))).as_matrix()
-    sd, _ = sphere_sdf(geom, p, R_WT, np.tile(np.asarray(p_WT, float), (n, 1)))
+    origin = np.asarray(p_WT, float) + (0.0 if p_TM is None else R_WT @ np.asarray(p_TM, float))
+    sd, _ = sphere_sdf(geom, p, R_WT, np.broadcast_to(origin, (n, 3)).copy())
     d = np.min(sd, axis=1)
     k = int(np.argmin(d))
     return float(d[k]), float(t[k])

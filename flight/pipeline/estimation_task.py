@@ -126,6 +126,8 @@ class EstimationTask:
                                f"it, within 3 sigma of the a-priori axes ({sig:.2f} deg); the labelling in use stays")
         if tf is not None and tf.pop("estimate_inertia", False):  # J_T is a guess: the filter learns it
             tf.update(inertia_sigma_rel=model.J_moment_rel_sigma, axes_sigma_rad=model.J_axes_sigma_rad)
+        if tf is not None and tf.pop("estimate_com_offset", False):  # so is the CoM's place in the geometry
+            tf.update(com_offset_sigma_m=model.com_sigma_m)
         self.filter: TumbleFilter | None = TumbleFilter(self.J_T, **tf) if tf is not None else None
         # The labelling test about T x (RX_T): the filter of the other labelling, the evidence, the decision.
         self._x_shadow = TumbleFilter(self.J_T, **tf) if tf is not None and self.x_turn_llr > 0 else None
@@ -203,7 +205,8 @@ class EstimationTask:
                                               f"{tgt.t_ns / 1e9:.1f} s; attitude sigma {np.degrees(sigma):.2f} deg)"]
         self._coasting = True
         return replace(tgt, t_ns=t, q_WT=q, w_T=w, p_WT=f.p.copy(), Sigma_q=P[:3, :3], Sigma_w=P[3:6, 3:6],
-                       J_T=f.J.copy(), health=DEGRADED), events  # fmt: skip
+                       J_T=f.J.copy(), p_TM=f.p_TM.copy() if f.estimate_offset else None,
+                       health=DEGRADED), events  # fmt: skip
 
     # ---------------------------------------------------- principal-axis signs
     def _R_GT(self, est: TargetEstimate) -> np.ndarray:
@@ -363,12 +366,13 @@ class EstimationTask:
             return None
         q_pred, _, _ = f.predict(t)
         R_pred = Rotation.from_quat(q_pred).as_matrix()
+        origin = f.model_origin_W(R_pred)  # where the model's origin is (the fit places the model, not the CoM)
         if self._x_turn:
             R_pred = R_pred @ RX_T  # the prediction in SLAM's chosen T
         R_c = R_pred.T @ Rotation.from_quat(est.q_WT).as_matrix()
         if np.degrees(Rotation.from_matrix(R_c).magnitude()) > RELABEL_MIN_DEG:
             return None
-        return R_c, R_pred.T @ (np.asarray(est.p_WT, float) - f.p)
+        return R_c, R_pred.T @ (np.asarray(est.p_WT, float) - origin)
 
     def _filtered(self, est, q_WT, p_WT, w_T, Sigma_w, Sigma_q, measured: bool) -> tuple[TargetEstimate, list[str]]:
         """The refined pose through the tumble filter: a measurement when this keyframe's own cloud was
@@ -424,7 +428,7 @@ class EstimationTask:
         if t >= f.t_ns:
             q, w, P = f.predict(t)
             return replace(est, q_WT=q, w_T=w, p_WT=f.p.copy(), Sigma_q=P[:3, :3], Sigma_w=P[3:6, 3:6],
-                           J_T=f.J.copy()), events
+                           J_T=f.J.copy(), p_TM=f.p_TM.copy() if f.estimate_offset else None), events
         return est, events  # an estimate older than the filter's state (not expected): unchanged
 
     def _x_turn_restart(self, meas) -> None:

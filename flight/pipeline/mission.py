@@ -102,6 +102,7 @@ class MlpCompute:
         if pc.tumble_filter:
             tf = {"q_w": pc.filter_q_w, "meas_scale": pc.filter_meas_scale, "sigma_p_m": pc.filter_sigma_p_m,
                   "x_turn_llr": pc.filter_x_turn_llr, "estimate_inertia": pc.filter_estimate_inertia,
+                  "estimate_com_offset": pc.filter_estimate_com_offset,
                   "coast_max_sigma_deg": pc.filter_coast_max_sigma_deg}
         self.est = EstimationTask(cfg.slam, model, pc.p_WC0, pc.q_WC0, model_refinement=pc.model_refinement,
                                   tumble_filter=tf)  # fmt: skip
@@ -121,8 +122,8 @@ class MlpCompute:
         return out, _EstView(None if f is None else f.n_updates, est.update_covariance(), list(est.turn_log),
                              est.x_turn_decided)  # fmt: skip
 
-    def plan(self, t_estimate_ns: int, q_WT, w_T, p_WT, p_WC0, J_T=None):
-        return self.planning.plan(t_estimate_ns, q_WT, w_T, p_WT, p_WC0, J_T=J_T)
+    def plan(self, t_estimate_ns: int, q_WT, w_T, p_WT, p_WC0, J_T=None, p_T_MP=None):
+        return self.planning.plan(t_estimate_ns, q_WT, w_T, p_WT, p_WC0, J_T=J_T, p_T_MP=p_T_MP)
 
 
 class MissionPipeline:
@@ -246,6 +247,12 @@ class MissionPipeline:
         J = getattr(est, "J_T", None)
         return self.model.J_T if J is None else np.asarray(J, float)
 
+    def _mp_of(self, est) -> np.ndarray:
+        """[m] the mating point in T (origin: the CoM) under `est`: the model's, moved by the model origin's
+        estimated offset from the CoM (`p_TM`, when the tumble filter estimates it)."""
+        p_TM = getattr(est, "p_TM", None)
+        return self.model.p_T_MP + (np.zeros(3) if p_TM is None else np.asarray(p_TM, float))
+
     def _effective_estimate(self):
         info = self.ex.sched.output("slam")
         est = getattr(info, "estimate", None)
@@ -267,7 +274,7 @@ class MissionPipeline:
         from flight.executive.scheduler import Offload
 
         p0 = np.array(hold if hold is not None else nav.p_WC, float)
-        args = (int(est.t_ns), est.q_WT, est.w_T, est.p_WT, p0, self._J_of(est))
+        args = (int(est.t_ns), est.q_WT, est.w_T, est.p_WT, p0, self._J_of(est), self._mp_of(est))
         return Offload(lambda: self.mlp.plan(*args), lambda res: (t_ns, est, res), ("plan", args))
 
     # ------------------------------------------------------------ coordinator
@@ -377,6 +384,7 @@ class MissionPipeline:
             return
         self.plan = plan
         self.J_T = self.approach.J_T = self._J_of(est)  # the inertia the plan's Target motion was made with
+        self.p_T_MP = self._mp_of(est)  # and the mating point it ends on
         self.approach.set_plan(plan, est.p_WT, (est.t_ns, est.q_WT, est.w_T))
         self.outputs.append(("plan", plan))
         data["t_start_ns"] = str(plan.t_start_ns)

@@ -63,8 +63,9 @@ class PlanningTask:
     def delays(self) -> list[float]:
         return [self.plan_lead_s + float(d) for d in self.cfg.start_delays_s]
 
-    def plan(self, t_estimate_ns: int, q_WT0, w_T0, p_WT, p_WC0, v_WC0=None, J_T=None) -> PlanResult:
-        """`J_T`: the estimated inertia the Target's motion is predicted with (None: the a-priori one)."""
+    def plan(self, t_estimate_ns: int, q_WT0, w_T0, p_WT, p_WC0, v_WC0=None, J_T=None, p_T_MP=None) -> PlanResult:
+        """`J_T`: the estimated inertia the Target's motion is predicted with (None: the a-priori one);
+        `p_T_MP`: the estimated mating point in T (None: the geometry's)."""
         q = PlanQuery(
             t_estimate_ns=int(t_estimate_ns),
             q_WT0=np.asarray(q_WT0, float),
@@ -73,6 +74,7 @@ class PlanningTask:
             p_WT=np.asarray(p_WT, float),
             p_WC0=np.asarray(p_WC0, float),
             v_WC0=np.zeros(3) if v_WC0 is None else np.asarray(v_WC0, float),
+            p_T_MP=None if p_T_MP is None else np.asarray(p_T_MP, float),
         )
         try:
             return self.planner.plan(q, lut=self.lut, delays=self.delays())

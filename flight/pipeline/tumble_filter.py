@@ -74,7 +74,8 @@ class TumbleFilter:
     the torque-free motion of the perturbed states (one batch per sub-step) instead of exp(A dt)."""
 
     def __init__(self, J_T, q_w: float = 0.0, q_p: float = 0.0, gate: float = CHI2_3_999, max_refused: int = 5,
-                 max_step_s: float = 0.5, inertia_sigma_rel: float = 0.0, axes_sigma_rad: float = 0.0):  # fmt: skip
+                 max_step_s: float = 0.5, inertia_sigma_rel: float = 0.0, axes_sigma_rad: float = 0.0,
+                 com_offset_sigma_m: float = 0.0):  # fmt: skip
         self.J0 = np.asarray(J_T, float).reshape(3, 3)
         self.n_par = N_INERTIA if inertia_sigma_rel > 0 or axes_sigma_rad > 0 else 0
         self.par = np.zeros(self.n_par)
@@ -90,6 +91,12 @@ class TumbleFilter:
             self.P[6:, 6:] = self.P_par0
         self.p = np.zeros(3)
         self.P_p = np.eye(3)
+        # With com_offset_sigma_m > 0 the position measurements are of the model's origin, which sits at
+        # p_TM in T (the CoM is not where the a-priori model puts it): x = [p_WT, p_TM], z = p_WT + R_WT p_TM.
+        self.estimate_offset = com_offset_sigma_m > 0
+        self.p_TM = np.zeros(3)
+        self.P_x = np.eye(6)
+        self.P_x[3:, 3:] = np.eye(3) * com_offset_sigma_m**2
         self.n_updates = 0  # accepted attitude updates since the (re-)initialisation
         self.n_refused = 0  # refused in total
         self._refused_run = 0
@@ -120,6 +127,11 @@ class TumbleFilter:
         self.P[6:, 6:] = P_par
         self.p = np.asarray(p_WT, float).copy()
         self.P_p = np.asarray(Sigma_p, float).copy()
+        if self.estimate_offset:  # p_WT is the model origin's position: the CoM is p_WT - R_WT p_TM
+            self.p = self.p - Rotation.from_quat(self.q).as_matrix() @ self.p_TM
+            P_off = self.P_x[3:, 3:].copy()
+            self.P_x = np.zeros((6, 6))
+            self.P_x[:3, :3], self.P_x[3:, 3:] = self.P_p, P_off
         self.n_updates = 0
         self._refused_run = 0
         self._refused_poses = []
@@ -231,7 +243,9 @@ class TumbleFilter:
             self.n_updates += 1
             self._refused_run = 0
             self._refused_poses = []
-            if p_WT is not None and Sigma_p is not None:
+            if p_WT is not None and Sigma_p is not None and self.estimate_offset:
+                self._update_position_and_offset(np.asarray(p_WT, float), np.asarray(Sigma_p, float), dt)
+            elif p_WT is not None and Sigma_p is not None:
                 Sp = P_p + np.asarray(Sigma_p, float)
                 Kp = np.linalg.solve(Sp, P_p).T
                 self.p = self.p + Kp @ (np.asarray(p_WT, float) - self.p)
@@ -241,6 +255,26 @@ class TumbleFilter:
             self._refused_run += 1
             self._refused_poses.append((int(t_ns), np.asarray(q_WT, float).copy(), _sigma(R)))
         return accepted
+
+    def _update_position_and_offset(self, z_W: np.ndarray, Sigma_z: np.ndarray, dt: float) -> None:
+        """Kalman update of [p_WT, p_TM] with the model origin's measured position z = p_WT + R_WT p_TM
+        (R_WT the updated attitude): the turning body makes the offset observable."""
+        P = self.P_x.copy()
+        P[:3, :3] += np.eye(3) * self.q_p * dt
+        R = Rotation.from_quat(self.q).as_matrix()
+        H = np.hstack([np.eye(3), R])
+        S = H @ P @ H.T + Sigma_z
+        K = np.linalg.solve(S, H @ P).T
+        x = np.r_[self.p, self.p_TM] + K @ (z_W - self.p - R @ self.p_TM)
+        IKH = np.eye(6) - K @ H
+        self.P_x = IKH @ P @ IKH.T + K @ Sigma_z @ K.T
+        self.p, self.p_TM = x[:3], x[3:]
+        self.P_p = self.P_x[:3, :3].copy()
+
+    def model_origin_W(self, R_WT: np.ndarray | None = None) -> np.ndarray:
+        """[m] where the a-priori model's origin is in W: p_WT + R_WT p_TM (R_WT: the state's attitude)."""
+        R = Rotation.from_quat(self.q).as_matrix() if R_WT is None else R_WT
+        return self.p + R @ self.p_TM
 
     def disagreement_with_last_refused_deg(self, t_ns: int, q_WT) -> float:
         """[deg] between the attitude `q_WT` at `t_ns` and the newest refused one carried to that time with

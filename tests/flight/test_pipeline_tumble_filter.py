@@ -176,3 +176,29 @@ def test_with_inertia_parameters_the_filter_learns_a_wrong_a_priori_inertia():
         out[name] = (err, f.n_refused)
     assert out["learned"][0] < 10.0 and out["learned"][1] == 0, out
     assert out["a priori"][0] > 25.0 and out["a priori"][1] > 50, out
+
+
+def test_the_model_origin_offset_from_the_com_is_learned_from_the_turning_body():
+    """The fits place the a-priori model, whose origin sits 2.7 cm from the CoM the body turns about
+    (p_TM). Measured origins with 1 cm noise at 1 Hz for 120 s of the case study's tumble (fixed seeds):
+    the filter puts p_TM within 6 mm and the CoM within 6 mm; a filter without the offset is as far off as
+    the offset itself at the worst keyframe."""
+    J = np.reshape(J_ENVISAT_T, (3, 3))
+    t = np.arange(0.0, 121.0)
+    qt, wt = propagate(np.array([0.0, 0.0, 0.0, 1.0]), np.radians([0.0, 3.53, 3.53]), J, t)
+    p_WT, p_TM = np.array([0.0, -0.75, 0.0]), np.array([0.01, -0.02, 0.015])
+    rng = np.random.default_rng(4)
+    f = TumbleFilter(J, q_w=1e-10, com_offset_sigma_m=0.02)
+    plain = TumbleFilter(J, q_w=1e-10)
+    worst_plain = 0.0
+    for k, tk in enumerate(t):
+        z = p_WT + Rotation.from_quat(qt[k]).as_matrix() @ p_TM + 0.01 * rng.standard_normal(3)
+        for g in (f, plain):
+            if k == 0:
+                g.reset(0, qt[0], wt[0], np.eye(3) * 1e-6, np.eye(3) * 1e-8, z, np.eye(3) * 1e-4)
+            else:
+                g.update(int(tk * 1e9), qt[k], np.eye(3) * 1e-6, z, np.eye(3) * 1e-4)
+        if k > 60:
+            worst_plain = max(worst_plain, float(np.linalg.norm(plain.p - p_WT)))
+    assert np.linalg.norm(f.p_TM - p_TM) < 0.006 and np.linalg.norm(f.p - p_WT) < 0.006, (f.p_TM, f.p)
+    assert worst_plain > 0.01
