@@ -25,10 +25,11 @@ Arrays (N rows: one per sampled Target state and candidate start delay):
 Normalised parameter space for the nearest neighbour: an attitude difference counts its
 rotation angle [rad]; an angular-velocity difference counts |dw| * t_f [rad], the attitude
 error it produces over one approach. distance^2 = angle(q_a, q_b)^2 + (t_f |w_a - w_b|)^2.
-The warm start compares the query's Target state propagated to every candidate start delay
-with every row's state at its approach start; per delay the nearest row predicts the cost, and
-the cheapest well-matched delay is chosen (the offline search over start times, reused online).
-Because only the inertia's ratios matter, the query's J_T is compared to the table's up to scale.
+The lookup compares the query's Target state propagated to every candidate start delay with
+every row's state at its approach start (`candidates`). The planner (`lut=`) takes the nearest
+row of a delay as that delay's guess when it is a close match; it does not reorder the delays.
+`warm_start` (a single WarmStart) picks the cheapest well-matched delay. Because only the
+inertia's ratios matter, the query's J_T is compared to the table's up to scale.
 """
 
 from __future__ import annotations
