@@ -58,7 +58,9 @@ def solve_entries(cfg_dict: dict, q: np.ndarray, w: np.ndarray, first_index: int
     """Multi-start solves for a block of Target states (runs on a Dask worker).
 
     One row per (state, start delay): the cheapest independently feasible solution over the
-    guesses {minimum energy, four mid-course detours}, or an infeasible record.
+    guesses {the planner's base start, four mid-course detours}, or an infeasible record. With the
+    planner's `convex_screen` a delay whose relaxation is infeasible is recorded infeasible without
+    a solve, and one whose relaxation optimum is exact is not multi-started (nothing can be cheaper).
     """
     cfg = build(LutBuildConfig, cfg_dict, "lut")
     pcfg: PlannerConfig = cfg.planner
