@@ -26,8 +26,10 @@ flight:
     # localization only. nav_source: slam feeds SLAM's Chaser poses instead.
     nav_source: localization
     # Built by `rdv ground lut build --config scenarios/lut_case_study.yaml` (200 random tumbles x 12
-    # delays, the case-study placement). A plan starts from a row only when the Target state at a
-    # candidate start is close to the row's; otherwise the plan is a declared cold start.
+    # delays, the case-study placement). A row gives the NLP its guess only when the Target state at a
+    # candidate start is close to the row's: 0.3 % of held-out 1-7 deg/s queries, 1 % of its own range,
+    # so it rarely acts. What speeds the plan is the planner's convex relaxation screen (p95 0.13x of a
+    # cold plan on 300 held-out queries, same success; docs/results/planner_lut.md).
     lut_path: assets/case_study_lut.npz
     lut_sha256: 6aa6a1fb514af6373d55b7f5afbe8971be919c95e92546eb04d3d049bec8023a
     plan_lead_s: 75.0      # [s] plan response on the loaded MLP + the ground bound

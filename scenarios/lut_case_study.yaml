@@ -7,8 +7,9 @@
 # the rest have the MP in a wall at arrival or during the hold, or fail the solve.
 # Coverage is thin by nature: a close match (distance <= 0.5) needs the attitude within ~0.5 rad
 # and the rate within ~0.5 deg/s in 6 dimensions; with 3000 states only ~18 % of campaign-like
-# queries would find one (measured on the propagated states alone). The planner's cold start is
-# as fast and as reliable (rdv bench planner), so a miss is a declared cold start.
+# queries would find one (measured on the propagated states alone); against held-out 1-7 deg/s
+# queries this table has a close row for 0.3 % (docs/results/planner_lut.md). The planner's own
+# convex relaxation screen is what shortens the plans (rdv bench planner); a miss is a declared cold start.
 lut:
   n_entries: 200
   seed: 2026
