@@ -224,8 +224,10 @@ class SafetyConfig:
     nav_stale_s: float = field(default=0.5, metadata=pos("s"))  # no navigation estimate (IMU or nav task stopped)
     nav_pos_sigma_max: float = field(default=0.10, metadata=pos("m"))
     # No accepted absolute pose (nor rest update) for this long, by sample time: the IMU alone is
-    # steering (SLAM's poses come at 1 Hz, ~1 s late: their age runs 1-2 s).
-    nav_unaided_s: float = field(default=5.0, metadata=pos("s"))
+    # steering. SLAM's poses come at 1 Hz, ~1 s late (their age runs 1-2 s); the localization's declared
+    # dropouts (bursts of mean 1.5 s) last 10 s with probability ~5e-4 per burst (the case study at 5 s
+    # tripped on a 5.0 s burst at 96.5 s); 10 s on the Epson's 0.1 mg/sqrt(Hz) alone is ~2 cm of position.
+    nav_unaided_s: float = field(default=10.0, metadata=pos("s"))
     # The same in APPROACH and MATED: there the HazCam goes blind by design (its near clip is 0.2 m, SLAM's
     # range gate 0.3 m: case study, SLAM's last cloud 8 s before MATED, none through the 10 s hold), so
     # navigation coasts on the IMU until the mission ends. Its position sigma then grows to

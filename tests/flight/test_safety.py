@@ -56,7 +56,7 @@ def test_healthy_inputs_do_not_trip():
 )
 def test_each_trigger_trips_with_a_reason_and_clears(kind, change):
     m = SafetyMonitor()
-    t = 10 * S_NS
+    t = 20 * S_NS  # past every limit (nav_unaided_s 10 s the longest)
     m.step(0, 0, healthy_inputs(0))
     x = healthy_inputs(t)
     for k, v in change.items():
