@@ -28,7 +28,10 @@ primitives:
     length_m: 0.03
     p_T_m: [0.10, 0.0, 0.145]
     q_T: [0.0, 0.0, 0.0, 1.0]
-# The mating point, fixed in T: on the +x end of the bus, beyond the Chaser's radius.
-p_T_MP_m: [0.55, 0.0, 0.0]          # [m]
+# The mating point, fixed in T: on the +x end of the bus, beyond the Chaser's radius. 0.60 m puts the
+# HazCam (0.133 m ahead of the Chaser's centre) 0.22 m from the bus face, past its 0.2 m near clip: at
+# 0.55 m a cloud there held 319 points (0.58 m: 23,687; ray cast, nominal geometry), so the Chaser's own
+# navigation and the Target estimate went blind over the last centimetres and the hold.
+p_T_MP_m: [0.60, 0.0, 0.0]          # [m]
 # Chaser collision model used against this geometry (a sphere about its centre of mass).
 chaser_radius_m: 0.20               # [m]

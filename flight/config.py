@@ -38,7 +38,8 @@ class TaskConfig:
     fixed_cost_ms: float = field(default=0.1, metadata=nonneg("ms"))
     degraded_cost_ms: float = field(default=0.05, metadata=nonneg("ms"))
     degrade_cycles: int = field(default=5, metadata={"range": (1, None)})
-    # Policy degrade: a degraded run charged at or above this fraction of the budget keeps the task
+    # Policy degrade: the task returns to nominal only when a degraded run's charge x the nominal/degraded
+    # ratio seen at the entry predicts a nominal run below this fraction of the budget; else it stays
     # degraded for degrade_cycles more releases (0: back to nominal after degrade_cycles regardless).
     recover_below: float = field(default=0.0, metadata=within(0.0, 1.0, ""))
     # [s] relative deadline, 0 = the period (on demand: the budget). Longer than the period: a job may
@@ -66,7 +67,7 @@ def _task_config(name: str, period_s, budget_s, policy, cost_ms, degraded_ms=0.0
 NavTaskConfig = _task_config("NavTaskConfig", 0.016, 0.006, "degrade", 0.15, 0.1, 5)
 CtlTaskConfig = _task_config("CtlTaskConfig", 0.016, 0.008, "skip_next", 0.40)
 TrackerTaskConfig = _task_config("TrackerTaskConfig", 0.2, 0.100, "degrade", 7.2, 0.1, 5)
-SlamTaskConfig = _task_config("SlamTaskConfig", 1.0, 0.800, "degrade", 80.0, 50.0, 10, 0.5)
+SlamTaskConfig = _task_config("SlamTaskConfig", 1.0, 0.800, "degrade", 80.0, 50.0, 10, 0.9)
 CoordinatorTaskConfig = _task_config("CoordinatorTaskConfig", 0.1, 0.050, "skip_next", 0.2)
 PlannerTaskConfig = _task_config("PlannerTaskConfig", 0.0, 30.0, "skip_next", 1120.0)
 SlamAnalysisTaskConfig = _task_config("SlamAnalysisTaskConfig", 0.0, 10.0, "skip_next", 300.0)
@@ -82,10 +83,11 @@ class TasksConfig:
     of the 16 ms tick releases at the first tick at or after each nominal release time.
 
     slam's policy is degrade: a keyframe charged above its budget makes the next ones degraded
-    keyframes (fewer points, no loop closure, a lighter graph update: SlamConfig.degraded), until
-    a degraded keyframe is charged below recover_below x budget (the nominal one then has room:
-    measured, a nominal keyframe costs ~1.5-2x a degraded one). Without the pipeline the slam task
-    is the Target prior, whose charge never comes near the budget."""
+    keyframes (fewer points, no loop closure, a windowed graph update: SlamConfig.degraded), until a
+    degraded keyframe predicts a nominal one below recover_below x budget (scaled by the ratio seen
+    when it degraded). Measured on a replayed case study (load ~5): a nominal keyframe (analyses in
+    their own task) 70 / 118 ms host median at 60-120 / 120-240 s and growing with the graph, a
+    degraded one ~50-55 ms throughout. Without the pipeline the slam task is the Target prior."""
 
     nav: NavTaskConfig = field(default_factory=NavTaskConfig)
     ctl: CtlTaskConfig = field(default_factory=CtlTaskConfig)
@@ -245,7 +247,7 @@ class SafetyConfig:
     keepout_radius_m: float = field(default=1.0, metadata=pos("m"))  # outside APPROACH/MATED
     approach_keepout_radius_m: float = field(default=0.45, metadata=pos("m"))  # until the Target is known in T
     # APPROACH/MATED with the Target's attitude in T: the predicted Chaser sphere to the a-priori surface. The
-    # Chaser holding the MP is 0.10 m from the bus face; the MP estimate is good to ~2 cm (case study).
+    # Chaser holding the MP is 0.15 m from the bus face; the MP estimate is good to ~2 cm (case study).
     approach_keepout_clearance_m: float = field(default=0.03, metadata=within(-0.1, 1.0, "m"))
     keepout_horizon_s: float = field(default=3.0, metadata=nonneg("s"))
     watchdog_timeout_s: float = field(default=0.5, metadata=pos("s"))

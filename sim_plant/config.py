@@ -7,7 +7,7 @@ so the numbers live in one place.
 Case-study placement in the JEM box (W origin at the box centre, box 2.8 x 3.4 x 1.4 m along
 W x, y, z): the Target at y = -0.75 m facing +x (q_WT0 = identity), the Chaser 1.5 m away along
 +y at y = +0.75 m, at rest, facing port (C +x along W -y, towards the Target). That leaves
-0.75 m between the Chaser's sphere and the +y wall and keeps the mating-point approach (0.55 m
+0.75 m between the Chaser's sphere and the +y wall and keeps the mating-point approach (0.60 m
 from the Target centre, plus the Chaser radius) inside the 1.4 m height for this tumble.
 """
 

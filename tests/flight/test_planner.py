@@ -6,7 +6,7 @@ from scipy.spatial.transform import Rotation
 
 from flight.models.tumble import propagate, quat_to_matrix
 from flight.planning.config import PlannerConfig
-from flight.planning.geometry import sphere_sdf
+from flight.planning.geometry import load_geometry, sphere_sdf
 from flight.planning.planner import Planner, PlanQuery
 
 J_ENVISAT = np.array([[17023.3, 397.1, -2171.4], [397.1, 124825.7, 344.2], [-2171.4, 344.2, 129112.2]])
@@ -48,7 +48,7 @@ def test_final_state_matches_mp(case_plan):
     t_end = plan.delay_s + plan.t_s[-1]
     qT, wT = propagate(q.q_WT0, q.w_T0, q.J_T, np.array([t_end]), max_step_s=0.01)
     R = quat_to_matrix(qT[0])
-    p_T_MP = np.array([0.55, 0.0, 0.0])
+    p_T_MP = np.asarray(load_geometry().p_T_MP, float)  # the geometry file's MP
     np.testing.assert_allclose(plan.x_ref_W[-1, :3], P_WT + R @ p_T_MP, atol=1e-5)
     np.testing.assert_allclose(plan.x_ref_W[-1, 3:], R @ np.cross(wT[0], p_T_MP), atol=1e-6)
     # In the body frame the Chaser ends at the MP, at rest relative to T.
@@ -142,9 +142,9 @@ def test_planner_box_is_the_plants_walls(planner):
 
 
 def test_hold_check_rejects_an_mp_that_swings_into_a_wall(planner):
-    """A flat spin about W y carries the MP (0.55 m along T x) round the x-z plane: at 6 deg/s it reaches
-    |z| = 0.55 m > the 0.45 m box within the 15 s hold after arrival; at 0.5 deg/s it stays below
-    (30-37.5 deg of turn, |z| <= 0.34 m)."""
+    """A flat spin about W y carries the MP (0.60 m along T x) round the x-z plane: at 6 deg/s it reaches
+    |z| = 0.60 m > the 0.45 m box within the 15 s hold after arrival; at 0.5 deg/s it stays below
+    (30-37.5 deg of turn, |z| <= 0.37 m)."""
     J = np.diag([17023.3, 124825.7, 129112.2])
     for rate_deg_s, leaves in ((6.0, True), (0.5, False)):
         q = _query(q_WT0=np.array([0.0, 0.0, 0.0, 1.0]), w_T0=np.deg2rad([0.0, rate_deg_s, 0.0]), J_T=J)

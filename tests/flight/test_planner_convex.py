@@ -7,10 +7,15 @@ import pytest
 
 from flight.planning.config import PlannerConfig
 from flight.planning.convex import _normals
+from flight.planning.geometry import load_geometry
 from flight.planning.planner import Planner, PlanQuery
 
 J_ENVISAT = np.array([[17023.3, 397.1, -2171.4], [397.1, 124825.7, 344.2], [-2171.4, 344.2, 129112.2]])
 P_WT = np.array([0.0, -0.75, 0.0])  # [m] case-study placement
+
+# These cases were built on the geometry with its mating point at 0.55 m along T x; the asset's is
+# 0.60 m since the HazCam's near clip moved it. The windows, screens and guesses they pin are the 0.55 m ones.
+GEOM_055 = replace(load_geometry(), p_T_MP=np.array([0.55, 0.0, 0.0]))
 
 
 def _query(q, w, standoff_m):
@@ -26,7 +31,7 @@ RELAXED = _query([-0.639919, 0.313097, -0.147296, 0.686133], [0.053297, -0.01320
 @pytest.fixture(scope="module")
 def planners():
     cfg = PlannerConfig()
-    return Planner(cfg), Planner(replace(cfg, convex_screen=False))
+    return Planner(cfg, geom=GEOM_055), Planner(replace(cfg, convex_screen=False), geom=GEOM_055)
 
 
 def _corner_radius() -> float:

@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from flight.planning.geometry import load_geometry
 from flight.planning.lut import Lut
 from flight.planning.planner import Planner, PlanQuery
-from ground.lut_build import solve_entries
+from ground import lut_build
 from ground.planning_config import LutBuildConfig
 from interfaces.config import to_dict
 
@@ -18,13 +19,19 @@ Q_ROW = np.array([0.645404, -0.311887, -0.598371, 0.357956])  # q_WT0, scalar la
 W_ROW = np.array([-0.021971, 0.048642, -0.076578])  # [rad/s] w_T0 (5.3 deg/s)
 DELAY_S = 30.0  # [s]
 
+# These cases were built on the geometry with its mating point at 0.55 m along T x; the asset's is
+# 0.60 m since the HazCam's near clip moved it. The windows, screens and guesses they pin are the 0.55 m ones.
+GEOM_055 = replace(load_geometry(), p_T_MP=np.array([0.55, 0.0, 0.0]))
+
 
 @pytest.fixture(scope="module")
 def setup():
     cfg = LutBuildConfig(n_entries=1, build_delays_s=[DELAY_S], detour_m=0.0)
-    rows = solve_entries(to_dict(cfg), Q_ROW[None], W_ROW[None])  # the offline solve of one LUT row
+    with pytest.MonkeyPatch.context() as mp:  # the offline solve of one LUT row, for the same geometry
+        mp.setattr(lut_build, "Planner", lambda pcfg: Planner(pcfg, geom=GEOM_055))
+        rows = lut_build.solve_entries(to_dict(cfg), Q_ROW[None], W_ROW[None])
     assert rows["feasible"].all()
-    planner = Planner(cfg.planner)
+    planner = Planner(cfg.planner, geom=GEOM_055)
     p_WT, p_WC0 = np.asarray(cfg.p_WT), np.asarray(cfg.p_WC0)
     const = {"J_T": np.asarray(cfg.J_T), "p_T_MP": planner.geom.p_T_MP, "t_f_s": np.array(cfg.planner.t_f_s),
              "degree": np.array(cfg.planner.degree), "n_free": np.array(cfg.planner.n_free),
@@ -52,7 +59,7 @@ def test_warm_start_from_a_matching_row_takes_fewer_iterations_than_cold(setup):
     """Fewer NLP iterations than both cold starts: the convex relaxation's optimum (flight's cold
     start here) and the minimum-energy spline (the cold start without the screen)."""
     planner, lut, query = setup
-    plain = Planner(replace(planner.cfg, convex_screen=False))
+    plain = Planner(replace(planner.cfg, convex_screen=False), geom=GEOM_055)
     warm = planner.plan(query, lut=lut, delays=[DELAY_S])
     colds = [planner.plan(query, delays=[DELAY_S]), plain.plan(query, delays=[DELAY_S])]
     assert [c.report.guess for c in colds] == ["convex", "min_energy"]

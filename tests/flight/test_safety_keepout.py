@@ -18,7 +18,7 @@ def _inputs(p_WC, v_WC):
 
 
 def test_a_chaser_riding_the_turning_mating_point_is_not_tripped():
-    """On the MP (0.10 m from the bus face), moving with it (w x r, 3.4 cm/s): no trip."""
+    """On the MP (0.15 m from the bus face), moving with it (w x r, 5.2 cm/s): no trip."""
     mon = SafetyMonitor(SafetyConfig(), geometry=GEOM)
     r = GEOM.p_T_MP
     assert mon.step(0, None, _inputs(P_WT + r, np.cross(W_T, r)))
@@ -26,10 +26,10 @@ def test_a_chaser_riding_the_turning_mating_point_is_not_tripped():
 
 
 def test_a_chaser_heading_into_the_face_is_tripped_before_contact():
-    """Same place, closing on the bus face at 4 cm/s: contact in 2.5 s, inside the 3 s horizon."""
+    """Same place, closing on the bus face at 6 cm/s: contact in 2.5 s, inside the 3 s horizon."""
     mon = SafetyMonitor(SafetyConfig(), geometry=GEOM)
     r = GEOM.p_T_MP
-    assert not mon.step(0, None, _inputs(P_WT + r, np.cross(W_T, r) + [-0.04, 0.0, 0.0]))
+    assert not mon.step(0, None, _inputs(P_WT + r, np.cross(W_T, r) + [-0.06, 0.0, 0.0]))
     assert "keepout" in mon.active and "surface" in mon.active["keepout"].reason
 
 
