@@ -569,29 +569,7 @@ class FlightProcess:
         self._put("status", m, t)
 
     def _publish_timing(self, t: int) -> None:
-        rep = self.ex.timing_report()
-        m = msgs.TimingReport(llp_slowdown=rep.llp_slowdown, mlp_slowdown=rep.mlp_slowdown, mode=rep.mode,
-                              llp_utilization=rep.llp_utilization, mlp_utilization=rep.mlp_utilization)
-        for tt in rep.tasks:
-            m.tasks.add(
-                name=tt.name,
-                processor=tt.processor,
-                period_ns=int(round(tt.period_ms * 1e6)),
-                budget_ns=int(round(tt.budget_ms * 1e6)),
-                runs=tt.runs,
-                max_charged_ns=int(round(tt.max_charged_ms * 1e6)),
-                mean_charged_ns=int(round(tt.mean_charged_ms * 1e6)),
-                last_charged_ns=int(round(tt.last_charged_ms * 1e6)),
-                deadline_misses=tt.deadline_misses,
-                overruns=tt.overruns,
-                skipped=tt.skipped,
-                errors=tt.exceptions,
-                policy=tt.policy,
-                max_response_ns=int(round(tt.max_response_ms * 1e6)),
-                cancelled=tt.cancelled,
-                degraded_runs=tt.degraded_runs,
-                gc_excluded_ns=int(round(tt.gc_excluded_ms * 1e6)),
-            )
+        m = timing_msg(self.ex.timing_report())
         m.header.t_sample_ns = t
         self._put("timing", m, t)
 
@@ -630,16 +608,42 @@ class FlightProcess:
         s = self.stats
         rep = self.ex.timing_report()
         misses = {t.name: t.deadline_misses for t in rep.tasks}
+        skips = {t.name: t.skipped for t in rep.tasks if t.skipped}
+        degraded = {t.name: t.degraded_runs for t in rep.tasks if t.degraded_runs}
         late = {t.name: f"{t.host_late}/{t.offloaded} (max {t.max_host_late_ms:.0f} ms)" for t in rep.tasks
                 if t.offloaded}  # fmt: skip
         return (
-            f"{s.ticks} ticks, sim {self.t_ns / NS_PER_S:.3f} s, misses {misses}, imu waits timed out "
+            f"{s.ticks} ticks, sim {self.t_ns / NS_PER_S:.3f} s, misses {misses}, skipped {skips}, degraded runs "
+            f"{degraded}, imu waits timed out "
             f"{s.imu_wait_timeouts}, dropped {s.ticks_dropped}, errors {s.loop_errors}, "
             f"max LLP control-output age {self.ex.max_ctl_age_ns / 1e6:.0f} ms, slow ticks {s.slow_ticks}"
             + (f", MLP host results late/offloaded {late}" if late else "")
             + f"; loop host time: inputs {s.inputs_wall_s:.1f} s, executive {s.exec_wall_s:.1f} s "
             f"({s.exec_cpu_s:.1f} s CPU), publish {s.publish_wall_s:.1f} s"
         )
+
+
+def timing_msg(rep) -> msgs.TimingReport:
+    """The wire form (TimingReport v1.1, header not set) of a scheduler `TimingReport`."""
+    m = msgs.TimingReport(llp_slowdown=rep.llp_slowdown, mlp_slowdown=rep.mlp_slowdown, mode=rep.mode,
+                          llp_utilization=rep.llp_utilization, mlp_utilization=rep.mlp_utilization,
+                          llp_cores=rep.llp_cores, mlp_cores=rep.mlp_cores)  # fmt: skip
+
+    def ns(ms: float) -> int:
+        return int(round(ms * 1e6))
+
+    for tt in rep.tasks:
+        m.tasks.add(
+            name=tt.name, processor=tt.processor, period_ns=ns(tt.period_ms), budget_ns=ns(tt.budget_ms),
+            runs=tt.runs, max_charged_ns=ns(tt.max_charged_ms), mean_charged_ns=ns(tt.mean_charged_ms),
+            last_charged_ns=ns(tt.last_charged_ms), deadline_misses=tt.deadline_misses, overruns=tt.overruns,
+            skipped=tt.skipped, errors=tt.exceptions, policy=tt.policy, max_response_ns=ns(tt.max_response_ms),
+            cancelled=tt.cancelled, degraded_runs=tt.degraded_runs, gc_excluded_ns=ns(tt.gc_excluded_ms),
+            releases=tt.releases, p50_charged_ns=ns(tt.p50_charged_ms), p95_charged_ns=ns(tt.p95_charged_ms),
+            p50_response_ns=ns(tt.p50_response_ms), p95_response_ns=ns(tt.p95_response_ms),
+            degrade_entries=tt.degrade_entries, deadline_ns=ns(tt.deadline_ms),
+        )  # fmt: skip
+    return m
 
 
 def hold_error_m(p_WC: np.ndarray, p_hold_W: np.ndarray | None) -> float:

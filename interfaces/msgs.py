@@ -103,7 +103,7 @@ SPECS: dict[str, MessageSpec] = {
         MessageSpec(MotionPlan),
         MessageSpec(TubeStatus),
         MessageSpec(ForceTorqueCommand),
-        MessageSpec(TimingReport),
+        MessageSpec(TimingReport, minor=1),  # 1.1: per-task releases, p50/p95, degrade entries, deadline; cores
         MessageSpec(UcBoundRequest),
         MessageSpec(UcBoundReply),
         MessageSpec(Heartbeat),

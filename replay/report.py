@@ -8,9 +8,12 @@ Figures (paper numbering), each skipped with a note when its data is absent:
 - `fig11_plan.png`: the motion plan in W: position and velocity vs time, 3D path with the Target.
 - `fig13_tube.png`: tube MPC tracking: state, nominal z and reference, tube half-widths as
   bands; inputs with the tightened bounds.
-- `timing.png`: per task max / mean charged time against the budget, deadline misses.
-`index.md` lists the figures and the headline numbers (MP error against truth by the success
-measure of `replay.evaluate`, minimum clearance, deadline misses, events).
+- `timing.png`: per task the median / 95th percentile / max charged time against the budget and
+  response time against the deadline, and misses, skipped releases and degraded runs over time.
+`index.md` lists the figures, the headline numbers (MP error against truth by the success
+measure of `replay.evaluate`, minimum clearance, deadline misses, events) and a timing table
+per task (releases, runs, charged and response median / p95 / max against budget and deadline,
+misses, skips, degraded runs and entries into the degraded mode, overruns).
 """
 
 from __future__ import annotations
@@ -63,6 +66,7 @@ class Report:
     skipped: dict[str, str] = field(default_factory=dict)   # file -> why not
     headline: dict[str, object] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
+    timing: list[dict[str, object]] = field(default_factory=list)  # one row per task (`timing_rows`)
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -582,44 +586,100 @@ def fig_tube(data: SessionData, rep: Report) -> None:
     _save(fig, rep, name)
 
 
+def _last(a) -> float:
+    return float(a[-1]) if a is not None and len(a) else float("nan")
+
+
+def timing_rows(data: SessionData) -> list[dict[str, object]]:
+    """Per task, from its last timing report (cumulative over the session): releases, runs, charged and
+    response time (median, 95th percentile, max [ms]) against budget and deadline, misses, skips,
+    degraded runs and degrade entries, overruns. A v1.0 session has no percentiles, releases or
+    deadline (NaN) and its mean charged time stands in."""
+    rows = []
+    for st in sorted(data.timing.values(), key=lambda x: (x.processor, x.period_s == 0, x.period_s, x.name)):
+        ms = 1e3
+        deadline = st.deadline_s if np.isfinite(st.deadline_s) else (st.period_s or st.budget_s)
+        rows.append({
+            "task": st.name, "processor": st.processor, "policy": st.policy,
+            "period_ms": st.period_s * ms, "budget_ms": st.budget_s * ms, "deadline_ms": deadline * ms,
+            "releases": int(_last(st.releases)) if st.v11 else None, "runs": int(_last(st.runs)),
+            "charged_p50_ms": _last(st.p50_charged_s) * ms, "charged_p95_ms": _last(st.p95_charged_s) * ms,
+            "charged_max_ms": float(np.nanmax(st.max_charged_s)) * ms if np.any(np.isfinite(st.max_charged_s))
+            else float("nan"),
+            "charged_mean_ms": _last(st.mean_charged_s) * ms,
+            "response_p50_ms": _last(st.p50_response_s) * ms, "response_p95_ms": _last(st.p95_response_s) * ms,
+            "response_max_ms": _last(st.max_response_s) * ms,
+            "misses": int(_last(st.deadline_misses)), "skipped": int(_last(st.skipped)),
+            "degraded_runs": int(_last(st.degraded_runs)) if st.degraded_runs is not None else 0,
+            "degrade_entries": int(_last(st.degrade_entries)) if st.degrade_entries is not None else 0,
+            "overruns": int(_last(st.overruns)), "errors": int(_last(st.errors)),
+        })  # fmt: skip
+    return rows
+
+
 def fig_timing(data: SessionData, rep: Report) -> None:
     name = "timing.png"
     if not data.timing:
         rep.skipped[name] = "needs flight/timing"
         return
-    tasks = sorted(data.timing.values(), key=lambda s: (s.processor, s.name))
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(13, 1.2 + 0.5 * len(tasks) + 2))
-    y = np.arange(len(tasks))
-    mx = np.array([np.nanmax(s.max_charged_s) if np.any(np.isfinite(s.max_charged_s)) else np.nan for s in tasks])
-    mean = np.array([s.mean_charged_s[-1] for s in tasks])
-    budget = np.array([s.budget_s for s in tasks])
-    period = np.array([s.period_s for s in tasks])
-    misses = [int(np.max(s.deadline_misses)) for s in tasks]
-    a1.barh(y, mx * 1e3, height=0.6, color="tab:orange", label="max charged")
-    a1.barh(y, mean * 1e3, height=0.35, color="tab:blue", label="mean charged")
-    a1.scatter(budget * 1e3, y, marker="|", s=300, color="k", label="budget", zorder=3)
-    a1.scatter(period * 1e3, y, marker="|", s=300, color="tab:gray", label="period", zorder=3)
-    for yi, m, s in zip(y, misses, tasks, strict=True):
-        text = f"{m} miss{'es' if m != 1 else ''}, {int(s.runs[-1])} runs"
-        a1.annotate(text, (1, yi), xycoords=("axes fraction", "data"),
-                    xytext=(4, 0), textcoords="offset points", va="center", fontsize=7,
-                    color="tab:red" if m else "k")
-    a1.set_yticks(y, [f"{s.name} ({s.processor})" for s in tasks])
-    a1.set_xscale("log")
-    a1.set_xlabel("charged time per run [ms] (host CPU time x slowdown)")
-    a1.legend(fontsize=7, loc="lower right")
-    a1.grid(alpha=0.3, axis="x")
-    for s in tasks:
-        a2.step(s.t_s, s.deadline_misses, where="post", label=s.name)
-    a2.set_xlabel("sim time [s]")
-    a2.set_ylabel("deadline misses (cumulative) [1]")
-    a2.yaxis.set_major_locator(matplotlib.ticker.MaxNLocator(integer=True))
-    a2.legend(fontsize=7)
-    a2.grid(alpha=0.3)
+    rows = timing_rows(data)
+    by = {st.name: st for st in data.timing.values()}
+    n = len(rows)
+    fig = plt.figure(figsize=(16, 2.6 + 0.45 * n + 2.5))
+    gs = fig.add_gridspec(2, 3, height_ratios=[1.2 + 0.45 * n, 2.5], width_ratios=[1.0, 1.0, 0.42])
+    a1, a2, a3 = fig.add_subplot(gs[0, 0]), fig.add_subplot(gs[0, 1]), fig.add_subplot(gs[1, :])
+    at = fig.add_subplot(gs[0, 2], sharey=a2)
+    y = np.arange(n)[::-1]
+
+    def bars(ax, kind: str, limit_key: str, limit_label: str) -> None:
+        mx = np.array([r[f"{kind}_max_ms"] for r in rows], float)
+        p95 = np.array([r[f"{kind}_p95_ms"] for r in rows], float)
+        p50 = np.array([r[f"{kind}_p50_ms"] for r in rows], float)
+        if kind == "charged" and not np.any(np.isfinite(p50)):  # a v1.0 session: the mean stands in
+            p50 = np.array([r["charged_mean_ms"] for r in rows], float)
+        ax.barh(y, mx, height=0.7, color="#f4c28f", label="max")
+        ax.barh(y, p95, height=0.5, color="tab:orange", label="95th percentile")
+        ax.barh(y, p50, height=0.3, color="tab:blue", label="median")
+        ax.scatter([r[limit_key] for r in rows], y, marker="|", s=350, color="k", label=limit_label, zorder=3)
+        ax.set_yticks(y, [f"{r['task']} ({r['processor']}, {r['policy'] or '?'})" for r in rows], fontsize=8)
+        ax.set_xscale("log")
+        ax.set_ylim(-0.6, n - 0.4 + 0.9)  # room above the top task for the legend
+        ax.grid(alpha=0.3, axis="x")
+        ax.legend(fontsize=7, loc="upper center", ncol=4, frameon=False)
+
+    bars(a1, "charged", "budget_ms", "budget")
+    a1.set_xlabel("charged time per run [ms] (host CPU time x slowdown, or the fixed cost)")
+    bars(a2, "response", "deadline_ms", "deadline")
+    a2.set_xlabel("response time, release to finish [ms]")
+    at.axis("off")
+    at.text(-0.25, n - 0.4 + 0.45, "releases / runs, misses, skips,\ndegraded runs (entries)", fontsize=7,
+            va="center", color="0.3")  # fmt: skip
+    for yi, r in zip(y, rows, strict=True):
+        rel = "?" if r["releases"] is None else r["releases"]
+        text = (f"{rel} / {r['runs']}, {r['misses']} miss, {r['skipped']} skip, "
+                f"{r['degraded_runs']} degr ({r['degrade_entries']})")  # fmt: skip
+        at.text(-0.25, yi, text, va="center", fontsize=8, color="tab:red" if r["misses"] else "k")
+    for i, r in enumerate(rows):
+        st, c = by[r["task"]], f"C{i % 10}"
+        if np.max(st.deadline_misses) > 0:
+            a3.step(st.t_s, st.deadline_misses, where="post", color=c, lw=1.5, label=f"{r['task']} misses")
+        if np.max(st.skipped) > 0:
+            a3.step(st.t_s, st.skipped, where="post", color=c, ls="--", label=f"{r['task']} skipped")
+        if st.degraded_runs is not None and np.max(st.degraded_runs) > 0:
+            a3.step(st.t_s, st.degraded_runs, where="post", color=c, ls=":", label=f"{r['task']} degraded runs")
+    a3.set_xlabel("sim time [s]")
+    a3.set_ylabel("cumulative count [1]")
+    a3.yaxis.set_major_locator(matplotlib.ticker.MaxNLocator(integer=True))
+    if a3.get_legend_handles_labels()[0]:
+        a3.legend(fontsize=7, ncol=3)
+    else:
+        a3.text(0.5, 0.5, "no misses, skipped releases or degraded runs", transform=a3.transAxes, ha="center")
+    a3.grid(alpha=0.3)
     tm = data.timing_meta
-    slow = "" if tm is None else (f" (LLP slowdown {tm['llp_slowdown'][-1]:g}, MLP {tm['mlp_slowdown'][-1]:g}, "
-                                  f"{tm['mode'][-1]})")
-    fig.suptitle("Timing budgets per task" + slow, fontsize=10)
+    slow = "" if tm is None else (f" ({tm['mode'][-1]}; LLP slowdown {tm['llp_slowdown'][-1]:g}, "
+                                  f"{int(tm['llp_cores'][-1])} core(s); MLP slowdown {tm['mlp_slowdown'][-1]:g}, "
+                                  f"{int(tm['mlp_cores'][-1])} core(s))")  # fmt: skip
+    fig.suptitle("Timing per task" + slow, fontsize=10)
     fig.tight_layout()
     _save(fig, rep, name)
 
@@ -699,6 +759,14 @@ def headline(data: SessionData, geom: TargetGeometry) -> dict[str, object]:
         per = {name: int(np.max(s.deadline_misses)) for name, s in data.timing.items()}
         h["deadline_misses"] = sum(per.values())
         h["deadline_misses_per_task"] = per
+        tm = data.timing_meta
+        if tm is not None:
+            nl, nm = int(tm["llp_cores"][-1]), int(tm["mlp_cores"][-1])
+            h["timing_mode"] = (f"{tm['mode'][-1]}; LLP {tm['llp_slowdown'][-1]:g}x, {nl} core{'s' * (nl > 1)}; "
+                                f"MLP {tm['mlp_slowdown'][-1]:g}x, {nm} core{'s' * (nm > 1)}")  # fmt: skip
+        for key, col in (("skipped_per_task", "skipped"), ("degraded_runs_per_task", "degraded_runs"),
+                         ("overruns_per_task", "overruns")):  # fmt: skip
+            h[key] = {r["task"]: r[col] for r in timing_rows(data) if r[col]}
     h["events"] = len(data.events)
     warn = [e for e in data.events if e.severity in ("WARNING", "ERROR", "FATAL")]
     h["events_warning_or_worse"] = len(warn)
@@ -757,6 +825,10 @@ LABELS = {
     "tube_infeasible_steps": "tube MPC infeasible steps",
     "deadline_misses": "deadline misses (all tasks)",
     "deadline_misses_per_task": "deadline misses per task",
+    "timing_mode": "timing (mode, slowdown and cores per emulated processor)",
+    "skipped_per_task": "skipped releases per task (nonzero)",
+    "degraded_runs_per_task": "degraded runs per task (nonzero)",
+    "overruns_per_task": "runs charged above budget per task (nonzero)",
     "events": "events",
     "events_warning_or_worse": "events of severity warning or worse",
     "final_mission_state": "final mission state",
@@ -771,6 +843,21 @@ def write_index(data: SessionData, rep: Report) -> Path:
     lines += ["## Headline numbers", "", "| quantity | value |", "|---|---|"]
     for k, v in rep.headline.items():
         lines.append(f"| {LABELS.get(k, k)} | {v} |")
+    if rep.timing:
+        lines += ["", "## Timing per task", "",
+                  "Charged: host CPU time x slowdown (or the fixed cost); response: release to finish on the emulated "
+                  "processor. Median, 95th percentile, max [ms] over the session.", "",
+                  "| task | proc | policy | releases | runs | charged p50 / p95 / max | budget "
+                  "| response p50 / p95 / max | deadline | misses | skipped | degraded (entries) | overruns |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+        for r in rep.timing:
+            rel = "-" if r["releases"] is None else r["releases"]
+            lines.append(
+                f"| {r['task']} | {r['processor']} | {r['policy']} | {rel} | {r['runs']} | "
+                f"{_ms(r['charged_p50_ms'])} / {_ms(r['charged_p95_ms'])} / {_ms(r['charged_max_ms'])} | "
+                f"{_ms(r['budget_ms'])} | {_ms(r['response_p50_ms'])} / {_ms(r['response_p95_ms'])} / "
+                f"{_ms(r['response_max_ms'])} | {_ms(r['deadline_ms'])} | {r['misses']} | {r['skipped']} | "
+                f"{r['degraded_runs']} ({r['degrade_entries']}) | {r['overruns']} |")
     lines += ["", "## Figures", ""]
     for fname, caption in rep.figures.items():
         lines += [f"### {caption}", "", f"![{caption}]({fname})", ""]
@@ -819,11 +906,19 @@ def make_report(session: str | Path, out_dir: str | Path | None = None) -> Repor
             plt.close("all")
             rep.skipped[name] = f"failed: {type(exc).__name__}: {exc}"
     try:
+        rep.timing = timing_rows(data)
+    except Exception as exc:  # noqa: BLE001 - a table, not worth the report
+        rep.notes.append(f"timing table incomplete: {type(exc).__name__}: {exc}")
+    try:
         rep.headline = headline(data, geom)
     except Exception as exc:  # noqa: BLE001
         rep.notes.append(f"headline numbers incomplete: {type(exc).__name__}: {exc}")
     write_index(data, rep)
     return rep
+
+
+def _ms(v) -> str:
+    return "-" if not isinstance(v, (int, float)) or not math.isfinite(v) else f"{v:.3g}"
 
 
 def _fmt(v) -> str:

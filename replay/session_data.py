@@ -114,7 +114,10 @@ class EventRow:
 
 @dataclass
 class TaskStats:
-    """Per-task timing over the timing reports (one entry per report)."""
+    """Per-task timing over the timing reports (one entry per report; cumulative counts).
+
+    The fields after `errors` came with TimingReport v1.1 (a v1.0 session: NaN percentiles and
+    deadline, zero counts; `v11` False)."""
 
     name: str
     processor: str
@@ -128,6 +131,18 @@ class TaskStats:
     overruns: np.ndarray
     skipped: np.ndarray
     errors: np.ndarray
+    policy: str = ""
+    deadline_s: float = float("nan")
+    releases: np.ndarray | None = None
+    p50_charged_s: np.ndarray | None = None
+    p95_charged_s: np.ndarray | None = None
+    max_response_s: np.ndarray | None = None
+    p50_response_s: np.ndarray | None = None
+    p95_response_s: np.ndarray | None = None
+    degraded_runs: np.ndarray | None = None
+    degrade_entries: np.ndarray | None = None
+    cancelled: np.ndarray | None = None
+    v11: bool = False
 
 
 @dataclass
@@ -242,7 +257,7 @@ def load_session(path: str | Path, hazcam: bool = False, hazcam_stride: int = 1,
     tube = _Collector(["z_W", "x_W", "x_ref_W", "tube_halfwidth", "u_tightened_N", "x_tightened", "v_W",
                        "u_W", "w_max", "feasible", "margin", "solve_ms", "status", "tube_hash", "ucbound_hash"])
     status = _Collector(["state", "state_name", "armed", "reason", "content_hashes"])
-    tmeta = _Collector(["llp_slowdown", "mlp_slowdown", "mode"])
+    tmeta = _Collector(["llp_slowdown", "mlp_slowdown", "mode", "llp_cores", "mlp_cores"])
     ft = _Collector(["F_C", "tau_C"])
     tasks: dict[str, dict] = {}
     hz_i = 0
@@ -288,12 +303,16 @@ def load_session(path: str | Path, hazcam: bool = False, hazcam_stride: int = 1,
             zh = np.asarray(m.z_horizon_W, dtype=float)
             data.tube_horizons.append(zh.reshape(-1, 6) if zh.size and zh.size % 6 == 0 else np.zeros((0, 6)))
         elif k == keys["timing"]:
-            tmeta.add(t, llp_slowdown=m.llp_slowdown, mlp_slowdown=m.mlp_slowdown, mode=m.mode)
+            tmeta.add(t, llp_slowdown=m.llp_slowdown, mlp_slowdown=m.mlp_slowdown, mode=m.mode,
+                      llp_cores=m.llp_cores or 1, mlp_cores=m.mlp_cores or 1)  # fmt: skip
             for tk in m.tasks:
                 d = tasks.setdefault(tk.name, {"processor": tk.processor, "period_ns": tk.period_ns,
                                                "budget_ns": tk.budget_ns, "rows": []})
+                d["policy"], d["deadline_ns"] = tk.policy, tk.deadline_ns
                 d["rows"].append((t, tk.max_charged_ns, tk.mean_charged_ns, tk.runs, tk.deadline_misses,
-                                  tk.overruns, tk.skipped, tk.errors))
+                                  tk.overruns, tk.skipped, tk.errors, tk.releases, tk.p50_charged_ns,
+                                  tk.p95_charged_ns, tk.max_response_ns, tk.p50_response_ns, tk.p95_response_ns,
+                                  tk.degraded_runs, tk.degrade_entries, tk.cancelled))  # fmt: skip
         elif k == keys["status"]:
             status.add(t, state=int(m.state), state_name=msgs.MissionState.Name(m.state)
                        if m.state in msgs.MissionState.values() else str(m.state), armed=bool(m.armed),
@@ -320,10 +339,20 @@ def load_session(path: str | Path, hazcam: bool = False, hazcam_stride: int = 1,
     data.hazcam.sort(key=lambda c: c.t_s)
     for name, d in tasks.items():
         rows = np.array(sorted(d["rows"], key=lambda r: r[0]), dtype=float)
+        v11 = bool(np.any(rows[:, 8] > 0))  # releases: absent (0) in a v1.0 report
+
+        def sec(i, rows=rows, v11=v11):
+            return np.where((rows[:, i] >= 0) & v11, rows[:, i] * 1e-9, np.nan)
+
         data.timing[name] = TaskStats(
             name, d["processor"], ns_to_s(d["period_ns"]), ns_to_s(d["budget_ns"]), rows[:, 0],
             np.where(rows[:, 1] >= 0, rows[:, 1] * 1e-9, np.nan), np.where(rows[:, 2] >= 0, rows[:, 2] * 1e-9, np.nan),
-            rows[:, 3], rows[:, 4], rows[:, 5], rows[:, 6], rows[:, 7])
+            rows[:, 3], rows[:, 4], rows[:, 5], rows[:, 6], rows[:, 7], policy=d.get("policy", ""),
+            deadline_s=ns_to_s(d["deadline_ns"]) if v11 and d.get("deadline_ns") else float("nan"),
+            releases=rows[:, 8], p50_charged_s=sec(9), p95_charged_s=sec(10),
+            max_response_s=np.where(rows[:, 11] >= 0, rows[:, 11] * 1e-9, np.nan), p50_response_s=sec(12),
+            p95_response_s=sec(13), degraded_runs=rows[:, 14], degrade_entries=rows[:, 15], cancelled=rows[:, 16],
+            v11=v11)  # fmt: skip
     return data
 
 

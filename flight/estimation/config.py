@@ -220,14 +220,19 @@ class DegradedKeyframeConfig:
     """A degraded keyframe: what the slam task runs after a keyframe overran its budget (the task's
     degrade policy, flight/config.py TasksConfig). Fewer points and less work, same estimator: the
     scan-to-map ICP on a thinner source with fewer iterations, no loop-closure attempt, one iSAM2
-    update instead of two, the model tie on fewer points, and only every `map_insert_every`-th
-    degraded keyframe inserted into the Target map (the insertion rebuilds the map's k-d tree)."""
+    update instead of two that relinearizes only the last `relinearize_last` keyframes' states (not
+    the older ones nor the Target's CoM variables, whose relinearization re-eliminates most of the
+    graph: its cost grew with the run), the model tie on fewer points, and only every
+    `map_insert_every`-th degraded keyframe inserted into the Target map (the insertion rebuilds
+    the map's k-d tree)."""
 
     map_icp_voxel_m: float = field(default=0.03, metadata=pos("m"))  # nominal: registration.map_icp_voxel_m
     icp_max_iters: int = field(default=15, metadata=within(1, None, ""))
     loop_closures: bool = False
     map_insert_every: int = field(default=2, metadata=within(1, None, "keyframes"))
     second_update: bool = False  # the nominal keyframe's second (relinearizing) iSAM2 update
+    # the update relinearizes only the states of the last this many keyframes (graph.add_keyframe; -1: all)
+    relinearize_last: int = field(default=10, metadata=within(-1, None, "keyframes"))
     model_points: int = field(default=200, metadata=within(20, None, ""))
 
 

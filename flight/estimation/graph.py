@@ -277,6 +277,7 @@ class TargetChaserGraph:
         model_com_C: tuple[np.ndarray, np.ndarray] | None = None,
         p_WT_prior: tuple[np.ndarray, float] = (np.zeros(3), 0.3),
         second_update: bool = True,
+        relinearize_last: int = -1,
     ) -> GraphEstimate:
         """Add keyframe k = previous + 1.
 
@@ -292,6 +293,11 @@ class TargetChaserGraph:
         Target CoM, from the a-priori Target model (flight/target_model.py); the first keyframe's prior on P_WT
         (its mean replaced by the previous estimate on a re-initialisation). `second_update` False: one
         iSAM2 update instead of two (a degraded keyframe: the second relinearizes once more).
+        `relinearize_last` >= 0: this update may relinearize only the states of the last that many keyframes
+        (a degraded keyframe): older states and the Target's CoM variables (t_GT, P_WT, which every keyframe's
+        ties touch) keep their linearization point. Relinearizing any of those re-eliminates most of the
+        Bayes tree, so the update's cost grows with the graph (measured on a replayed case study: 28, 60,
+        128 ms median at 120-200, 200-300, 300-600 s; with the last 10 only, ~2 ms). -1: all (iSAM2's rule).
         """
         cfg = self.cfg
         k = self.k + 1
@@ -411,13 +417,25 @@ class TargetChaserGraph:
                 )
             )
         del x_guess
-        self.isam.update(graph, vals)
+        if relinearize_last < 0 or k == 0:
+            self.isam.update(graph, vals)
+        else:
+            self.isam.update(graph, vals, [], None, self._frozen_keys(k - int(relinearize_last)))
         if second_update:
             self.isam.update()
         self.estimate = self.isam.calculateEstimate()
         self.k = k
         self.t_ns[k] = int(t_ns)
         return self.latest()
+
+    def _frozen_keys(self, k_min: int) -> gtsam.KeyList:
+        """The variables of the graph not to relinearize: the states of keyframes before `k_min`, t_GT, P_WT."""
+        keep = {sym(j) for j in range(max(0, k_min), self.k + 1) for sym in (X, V, B, G)}
+        frozen = gtsam.KeyList()
+        for key in self.estimate.keys():
+            if key not in keep:
+                frozen.push_back(key)
+        return frozen
 
     def set_t_GT_prior(self, t_GT: np.ndarray, cov: np.ndarray) -> None:
         """Replace the (previous) external prior on the Target CoM in G (from the known geometry:

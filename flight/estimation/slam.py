@@ -90,7 +90,7 @@ class AnalysisDone:
 @dataclass
 class _Analyses:
     """The heavy analyses queued for the slam_analysis task (`Slam.prepare_keyframe(task=True)`):
-    jobs (seq, kind, epoch, inputs), results by seq, the seqs the executive has released."""
+    jobs (seq, kind, epoch, parameters), results by seq, the seqs the executive has released."""
 
     task: bool = False  # queue them (the executive runs them as a task) instead of computing in the keyframe
     degraded: bool = False  # the next keyframe is a degraded one
@@ -416,7 +416,9 @@ class Slam:
                                           p_WT_prior=prior, **kwargs)  # fmt: skip
             self._cursor_ns = t_kf
         else:
-            est = self.graph.add_keyframe(t_kf, pim=self._pim, second_update=not degraded or dk.second_update, **kwargs)
+            relin = dk.relinearize_last if degraded else -1
+            est = self.graph.add_keyframe(t_kf, pim=self._pim, second_update=not degraded or dk.second_update,
+                                          relinearize_last=relin, **kwargs)  # fmt: skip
         if kwargs:
             self._kf_of_tof[tof.index] = est.k
             if not degraded or aq.degraded_kfs % max(1, int(dk.map_insert_every)) == 0:
@@ -738,10 +740,10 @@ class Slam:
         if est.k - self._last_polhode_k < 10 or self._pending is not None or "polhode" in self._aq().inflight:
             return
         self._last_polhode_k = est.k
-        job = self._polhode_inputs()
         if self._aq().task:
-            self._queue_analysis("polhode", {"job": job})
+            self._queue_analysis("polhode", {})
             return
+        job = self._polhode_inputs()
         n = int(self.cfg.polhode_join_keyframes)
         if n <= 0:
             self._apply_polhode(self._polhode_compute(job))
@@ -768,8 +770,11 @@ class Slam:
         aq.released.update(int(s) for s in released)
 
     def run_analysis(self) -> AnalysisDone:
-        """The slam_analysis task's computation: the oldest queued job, computed on its snapshot (no
-        graph or front-end access); the result waits for `prepare_keyframe` to release it. Never raises."""
+        """The slam_analysis task's computation: the oldest queued job, on a snapshot of the graph and
+        the map taken now, at the task's release (so the keyframe that queued it does not pay for the
+        snapshot: it grows with the graph). The estimator's state is not changed (but for the map
+        insertion due anyway before the next keyframe); the result waits for `prepare_keyframe` to
+        release it. Never raises."""
         from flight.estimation.geometry_check import search_pose
 
         aq = self._aq()
@@ -777,11 +782,19 @@ class Slam:
             return AnalysisDone(aq.taken)
         seq, kind, epoch, inputs = aq.jobs.popleft()
         aq.taken = seq
+        out = None
         try:
-            if kind == "acquire":
-                out = search_pose(self.geom, inputs["pts"], clip_m=self.cfg.geometry_clip_m, view=inputs["view"])
+            if epoch != aq.epoch:
+                pass  # of a G frame restarted since: dropped when released
+            elif kind == "acquire":
+                self._flush_map()
+                if self.front.map is not None and len(self.front.map) >= 50:
+                    out = search_pose(self.geom, self.front.map.points, clip_m=self.cfg.geometry_clip_m,
+                                      view=self._last_view())  # fmt: skip
             else:
-                out = self._polhode_compute(inputs["job"], min_samples=inputs.get("min_samples"))
+                job = self._polhode_inputs()
+                if kind == "polhode" or job["pts"] is not None:
+                    out = self._polhode_compute(job, min_samples=inputs.get("min_samples"))
         except Exception as exc:  # noqa: BLE001 - the estimator never raises into the executive
             out = exc
         aq.done[seq] = (kind, epoch, out, inputs)
@@ -810,6 +823,8 @@ class Slam:
                 self._events.append(f"{kind} analysis of the previous G frame dropped")
                 continue
             aq.inflight.discard(kind)
+            if out is None:
+                continue  # nothing to fit yet (a map too small)
             if isinstance(out, Exception):
                 self.counters["errors"] += 1
                 self._events.append(f"{kind} analysis error: {type(out).__name__}: {out}".splitlines()[0])
@@ -835,15 +850,14 @@ class Slam:
         if est.k - self._last_acquire_k < max(1, int(cfg.geometry_acquire_every)) or "acquire" in self._aq().inflight:
             return
         self._last_acquire_k = est.k
+        if self._aq().task:
+            self._queue_analysis("acquire", {"obs_s": obs_s})
+            return
         self._flush_map()
         if self.front.map is None or len(self.front.map) < 50:
             return
-        inputs = {"pts": self.front.map.points.copy(), "view": self._last_view(), "obs_s": obs_s}
-        if self._aq().task:
-            self._queue_analysis("acquire", inputs)
-            return
-        self._apply_acquire(search_pose(self.geom, inputs["pts"], clip_m=cfg.geometry_clip_m, view=inputs["view"]),
-                            obs_s)  # fmt: skip
+        self._apply_acquire(search_pose(self.geom, self.front.map.points, clip_m=cfg.geometry_clip_m,
+                                        view=self._last_view()), obs_s)  # fmt: skip
 
     def _apply_acquire(self, found, obs_s: float) -> None:
         """The map search's answer (best, other) taken or refused as the model ties' seed."""
@@ -893,12 +907,11 @@ class Slam:
         if not self.cfg.geometry_t_GT_prior or est.k - self._last_early_k < every or "early" in self._aq().inflight:
             return
         self._last_early_k = est.k
+        if self._aq().task:
+            self._queue_analysis("early", {"min_samples": gc.geometry_t_GT_early_min_samples, "obs_s": obs_s})
+            return
         job = self._polhode_inputs()
         if job["pts"] is None:
-            return
-        if self._aq().task:
-            ms = gc.geometry_t_GT_early_min_samples
-            self._queue_analysis("early", {"job": job, "min_samples": ms, "obs_s": obs_s})
             return
         self._apply_early(self._polhode_compute(job, min_samples=gc.geometry_t_GT_early_min_samples), obs_s)
 

@@ -27,9 +27,10 @@ running at its task's next release, a cycle slip):
     came in time.
   - ``degrade``: the late job runs on; the next ``degrade_cycles`` releases run the task's
     cheaper degraded function instead (with none, they are skipped). With ``recover_below``
-    > 0 a degraded run charged at or above that fraction of the budget keeps the task degraded
-    for ``degrade_cycles`` more releases (hysteresis: it returns to the nominal function only
-    when the degraded one leaves that much room).
+    > 0 the task returns to its nominal function only when a degraded run predicts a nominal
+    one within that fraction of the budget: its charge times the nominal/degraded ratio seen
+    when the mode was entered (the last nominal run's charge over the first degraded run's);
+    otherwise it stays degraded for ``degrade_cycles`` more releases.
 A periodic task with a declared deadline longer than its period (`deadline_ns`) may overlap
 its next release: that release is skipped (counted, an event; degrade: the degraded mode is
 entered), and only a job not finished by its deadline is a miss.
@@ -114,7 +115,8 @@ class TaskSpec:
     priority: int | None = None  # lower = more urgent; default: rate monotonic
     # [ns] relative deadline; 0 = the next release (periodic) or the budget (on demand)
     deadline_ns: int = 0
-    # degrade policy: a degraded run charged >= this x budget stays degraded (0 = recover after degrade_cycles)
+    # degrade policy: back to nominal only when a degraded run predicts a nominal one below this x budget
+    # (0 = after degrade_cycles regardless; see the module docstring)
     recover_below: float = 0.0
     on_effect: Callable[[Any, int], None] | None = None  # (output, t_ns) when an output takes effect
 
@@ -178,6 +180,8 @@ class _TaskState:
     skip_pending: int = 0
     degrade_left: int = 0
     degraded_mode: bool = False  # in the degraded mode (entered on an overrun, left at a nominal release)
+    last_nominal_ns: int = 0  # [ns] charge of the last nominal run accounted
+    entry_degraded_ns: int = 0  # [ns] charge of the first degraded run of the current degraded mode
     current: _Job | None = None
     last_output: Any = None
     last_output_ns: int | None = None  # [ns] when the last output took effect
@@ -504,8 +508,13 @@ class Scheduler:
                 self._event(t_ns, spec.name, "cancelled", "cut at budget; holding last output")
             elif not degraded:
                 self._degrade(ts, t_ns, f"charged {charged / 1e6:.1f} ms > budget {spec.budget_ns / 1e6:.1f} ms")
-        if degraded and spec.policy == "degrade" and spec.recover_below > 0:
-            if charged >= spec.recover_below * spec.budget_ns:  # not room enough for the nominal function
+        if not degraded:
+            ts.last_nominal_ns = charged
+        elif spec.policy == "degrade" and spec.recover_below > 0:
+            if ts.entry_degraded_ns <= 0:
+                ts.entry_degraded_ns = max(1, charged)
+            predicted = charged * ts.last_nominal_ns / ts.entry_degraded_ns  # the nominal function's charge now
+            if predicted >= spec.recover_below * spec.budget_ns:  # not room enough for it: stay degraded
                 ts.degrade_left = max(ts.degrade_left, spec.degrade_cycles)
         return run_ns, keep
 
@@ -516,6 +525,7 @@ class Scheduler:
         ts.degrade_left = max(ts.degrade_left, n)
         if not ts.degraded_mode:
             ts.degraded_mode = True
+            ts.entry_degraded_ns = 0
             ts.stats.degrade_entries += 1
             self._event(t_ns, spec.name, "degraded", f"{why}: next {n} releases degraded")
 

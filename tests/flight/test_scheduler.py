@@ -666,3 +666,193 @@ def test_process_host_start_reports_its_state_built():
         assert ready.wait(30.0) and ready.ok and ready.value is True
     finally:
         h.close()
+
+
+# ------------------------------------------------------------------ cores, statistics, degrade, deadlines
+
+
+def _mlp_task(name: str, cost_ms: float, period_ns: int = 1000 * MS, budget_ms: float = 900.0, **kw) -> TaskSpec:
+    return TaskSpec(name, MLP, period_ns, int(budget_ms * MS), kw.pop("policy", "skip_next"), lambda t: name,
+                    fixed_cost_ns=int(cost_ms * MS), **kw)  # fmt: skip
+
+
+@pytest.mark.parametrize("cores, finish_ms", [(1, (64, 112)), (2, (64, 64))])
+def test_cores_run_the_most_urgent_ready_jobs_in_parallel(cores, finish_ms):
+    """Two MLP jobs of 50 ms charged released together: one core runs them one after the other
+    (effect at the ticks after 50 and 100 ms), two cores side by side (both after 50 ms)."""
+    a, b = _mlp_task("a", 5.0, period_ns=500 * MS), _mlp_task("b", 5.0)  # a: higher priority (shorter period)
+    s = Scheduler([a, b], mode="deterministic", mlp_slowdown=10, mlp_cores=cores)
+    run(s, 10)
+    assert (s.output_time("a"), s.output_time("b")) == (finish_ms[0] * MS, finish_ms[1] * MS)
+    rep = s.report(9 * T)
+    assert rep.mlp_cores == cores and rep.llp_cores == 1
+    assert rep.mlp_utilization == pytest.approx(100 * MS / (9 * T * cores))  # busy / (elapsed x cores)
+    assert rep.by_name()["b"].max_response_ms == pytest.approx(100.0 if cores == 1 else 50.0)
+
+
+def test_one_core_reproduces_the_single_processor_order():
+    """A zero-cost low-priority job waits behind a running urgent one on one core (as before cores)."""
+    urgent, idle = _mlp_task("urgent", 3.2, period_ns=200 * MS), _mlp_task("idle", 0.0)
+    s = Scheduler([urgent, idle], mode="deterministic", mlp_slowdown=10)
+    s.tick(0)
+    assert s.output("idle") is None  # queued behind the 32 ms job
+    run(s, 3, t0=T)
+    assert s.output_time("idle") == 2 * T and s.output_time("urgent") == 2 * T
+
+
+def test_percentiles_and_releases_are_exact_on_synthetic_costs():
+    """Charged 1..20 ms (x10: 10..200 ms) on a 1 s period: median and p95 are observed values
+    (inverted CDF: the 10th and 19th smallest), releases count every release."""
+    cpu = FakeCpu()
+    costs = iter(range(1, 21))
+
+    def fn(t):
+        cpu.burn(next(costs) * MS)
+        return t
+
+    s = Scheduler([TaskSpec("slam", MLP, 1000 * MS, 900 * MS, "skip_next", fn)], mode="measured",
+                  mlp_slowdown=10, cpu_clock_ns=cpu)  # fmt: skip
+    run(s, int(20 * 1000 * MS / T) - 1)  # 20 releases (0 .. 19 s)
+    r = s.report().by_name()["slam"]
+    assert r.releases == 20 and r.runs == 20
+    assert (r.p50_charged_ms, r.p95_charged_ms, r.max_charged_ms) == (100.0, 190.0, 200.0)
+    # response: release to the finish on the emulated processor (not rounded to the tick of its effect)
+    assert (r.p50_response_ms, r.p95_response_ms) == (100.0, 190.0)
+
+
+def test_degrade_stays_until_a_degraded_run_predicts_a_nominal_one_within_budget():
+    """Budget 100 ms: a nominal run of 150 ms enters the degraded mode; degraded runs of 60 ms predict
+    60 x 150 / 60 = 150 ms >= 0.9 x 100: it stays degraded; once they cost 30 ms (75 ms predicted) it
+    returns to nominal after its degrade_cycles, and one entry was counted."""
+    kinds = []
+    state = {"deg_ms": 6.0}
+    cpu = FakeCpu()
+
+    def nominal(t):
+        kinds.append("n")
+        cpu.burn(15 * MS)
+        return "n"
+
+    def degraded(t):
+        kinds.append("d")
+        cpu.burn(int(state["deg_ms"] * MS))
+        return "d"
+
+    spec = TaskSpec("slam", MLP, 1000 * MS, 100 * MS, "degrade", nominal, degraded, degrade_cycles=2,
+                    recover_below=0.9)  # fmt: skip
+    s = Scheduler([spec], mode="measured", mlp_slowdown=10, cpu_clock_ns=cpu)
+    ticks = iter(range(0, 20 * 1000 * MS, T))
+
+    def until(t_s: float) -> None:  # tick up to (not including) t_s
+        for t in ticks:
+            s.tick(t)
+            if t + T >= t_s * 1000 * MS:
+                return
+
+    until(5.5)  # releases at 0 .. 5 s
+    assert kinds == ["n", "d", "d", "d", "d", "d"]  # stays degraded while 60 ms predicts 150 ms
+    state["deg_ms"] = 3.0
+    until(9.5)  # releases at 6 .. 9 s
+    # the first 30 ms run predicts 75 ms (< 90): no extension; the cycles left run out, then nominal again,
+    # which overruns and degrades once more
+    assert kinds[6:] == ["d", "d", "n", "d"]
+    r = s.report().by_name()["slam"]
+    assert r.degrade_entries == 2 and r.overruns == 2 and r.deadline_misses == 0
+    assert r.degraded_runs == kinds.count("d") == 8
+    assert [e.kind for e in s.drain_events() if e.kind in ("degraded", "recovered")] == \
+        ["degraded", "recovered", "degraded"]  # fmt: skip
+
+
+def test_a_deadline_longer_than_the_period_skips_the_overlapped_release_without_a_miss():
+    """Period 1 s, deadline 2 s: a 1.5 s job overlaps the release at 1 s (skipped, counted) and is not
+    a miss; a 2.5 s job is (still running at 2 s after its release)."""
+    costs = iter([150, 250, 10, 10])
+    cpu = FakeCpu()
+
+    def fn(t):
+        cpu.burn(next(costs) * MS)
+        return t
+
+    spec = TaskSpec("slam", MLP, 1000 * MS, 3000 * MS, "skip_next", fn, deadline_ns=2000 * MS)
+    s = Scheduler([spec], mode="measured", mlp_slowdown=10, cpu_clock_ns=cpu)
+    run(s, int(6 * 1000 * MS / T))
+    r = s.report().by_name()["slam"]
+    assert r.deadline_ms == 2000.0
+    assert r.runs == 3  # at 0 s (1.5 s), 2 s (2.5 s: still running at 4 s), 5 s
+    assert r.skipped == 3  # 1 s and 3 s (within the deadline), 4 s (the miss's skip)
+    assert r.deadline_misses == 1 and r.releases == 6
+
+
+def test_a_declared_deadline_shorter_than_the_period_is_refused():
+    with pytest.raises(ValueError, match="deadline"):
+        TaskSpec("slam", MLP, 1000 * MS, 800 * MS, "skip_next", lambda t: t, deadline_ns=500 * MS).validate()
+
+
+def test_on_effect_is_called_when_the_output_takes_effect_and_never_raises_out():
+    seen = []
+    spec_a = _mlp_task("a", 3.2, on_effect=lambda out, t: seen.append((out, t)))
+    spec_b = _mlp_task("b", 0.0, on_effect=lambda out, t: 1 / 0)
+    s = Scheduler([spec_a, spec_b], mode="deterministic", mlp_slowdown=10, mlp_cores=2)
+    run(s, 4)
+    assert seen == [("a", 2 * T)]  # 32 ms charged: finishes at 32 ms, effect at that tick
+    r = s.report().by_name()["b"]
+    assert r.exceptions == 1 and s.output("b") == "b"
+    assert any(e.kind == "exception" and "on_effect" in e.detail for e in s.drain_events())
+
+
+def test_request_from_on_effect_releases_a_follow_up_task_at_the_same_tick():
+    s = None
+
+    def chain(out, t):
+        s.request("follow", t)
+
+    first = _mlp_task("first", 1.6, on_effect=chain)
+    follow = TaskSpec("follow", MLP, 0, 500 * MS, "skip_next", lambda t: t, fixed_cost_ns=0)
+    s = Scheduler([first, follow], mode="deterministic", mlp_slowdown=10)
+    run(s, 3)
+    assert s.output_time("first") == T and s.output("follow") == T and s.output_time("follow") == T
+    assert not s.running("follow")
+
+
+def test_a_host_request_may_name_a_dotted_method_and_run_a_sequence_on_one_state():
+    """`ProcessHost` requests: "est.slam.prepare_keyframe"-style paths, and SEQ runs several in order
+    (the keyframe prefixed with its preparation), returning the last one's value."""
+    from flight.executive.hosts import SEQ, _call
+
+    class Inner:
+        def __init__(self):
+            self.log = []
+
+        def mark(self, x):
+            self.log.append(x)
+            return len(self.log)
+
+    class State:
+        def __init__(self):
+            self.inner = Inner()
+
+    st = State()
+    assert _call(st, "", "inner.mark", ("a",)) == 1
+    assert _call(st, "", SEQ, (("inner.mark", ("b",)), ("inner.mark", ("c",)))) == 3
+    assert st.inner.log == ["a", "b", "c"]
+    with pytest.raises(RuntimeError, match="not built: boom"):
+        _call(None, "boom", "inner.mark", ("d",))
+
+
+@pytest.mark.parametrize("mode, analysis, registered", [("measured", "auto", True), ("deterministic", "auto", False),
+                                                        ("deterministic", "task", True),
+                                                        ("measured", "keyframe", False)])  # fmt: skip
+def test_the_slam_analysis_task_is_registered_as_the_timing_config_says(mode, analysis, registered):
+    from flight.config import flight_config_from_scenario
+    from flight.executive.executive import FlightExecutive
+
+    cfg = flight_config_from_scenario({"timing": {"mode": mode, "slam_analysis": analysis, "mlp_cores": 2,
+                                                  "lockstep_mlp": "inline"},
+                                       "flight": {"pipeline": {"enabled": True}}})  # fmt: skip
+    ex = FlightExecutive(cfg)
+    try:
+        assert ("slam_analysis" in ex.sched.task_names()) == registered
+        rep = ex.timing_report()
+        assert rep.mlp_cores == 2 and rep.by_name()["slam"].policy == "degrade"
+    finally:
+        ex.close()
