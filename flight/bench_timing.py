@@ -8,9 +8,12 @@ from the hold point flight chose (its HOLD_POINT event), over the run after the 
 was set.
 
 Last stdout line: one JSON object with `slowdown`, `misses` (per task), `max_charged_ms` (per
-task), `hold_error_cm` (max over the run), plus `hold_error_rms_cm`, `nav_error_rms_cm` (the
-placeholder navigation against truth), `overruns`, `wall_s`, `realtime_factor` and the run
-conditions. `--quick` runs 20 s of sim time instead of 60 s.
+task), `p50_charged_ms` / `p95_charged_ms` / `p95_response_ms`, `releases`, `degraded_runs` (per
+task; TimingReport v1.1), `hold_error_cm` (max over the run), plus `hold_error_rms_cm`,
+`nav_error_rms_cm` (flight's navigation against truth), `overruns`, `skipped`, `wall_s`,
+`realtime_factor`, the load average over the run (`load_1min`, from /proc/loadavg where there is one:
+host CPU time inflates on a loaded machine) and the run conditions. `--mlp-cores` sets
+`timing.mlp_cores`. `--quick` runs 20 s of sim time instead of 60 s.
 """
 
 from __future__ import annotations
@@ -51,6 +54,7 @@ class RunObservation:
     events: list[msgs.Event] = field(default_factory=list)
     states: list[int] = field(default_factory=list)
     logs: dict[str, str] = field(default_factory=dict)
+    load_1min: tuple[float, float] | None = None  # /proc/loadavg's 1-minute load at the start and the end
 
     def hold_errors_m(self) -> np.ndarray:
         if self.hold_point is None:
@@ -67,6 +71,13 @@ class RunObservation:
         if self.timing is None:
             return {}
         return {t.name: getattr(t, field_name) for t in self.timing.tasks}
+
+
+def _load_1min() -> float | None:
+    try:
+        return float(Path("/proc/loadavg").read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        return None
 
 
 def _cmd(name: str, args: list[str]) -> list[str]:
@@ -185,6 +196,11 @@ def summarize(obs: RunObservation, slowdown: float, duration_s: float, mode: str
         "slowdown": slowdown,
         "misses": obs.per_task("deadline_misses"),
         "max_charged_ms": {k: v / 1e6 for k, v in obs.per_task("max_charged_ns").items()},
+        "p50_charged_ms": {k: v / 1e6 for k, v in obs.per_task("p50_charged_ns").items()},
+        "p95_charged_ms": {k: v / 1e6 for k, v in obs.per_task("p95_charged_ns").items()},
+        "p95_response_ms": {k: v / 1e6 for k, v in obs.per_task("p95_response_ns").items()},
+        "releases": obs.per_task("releases"),
+        "degraded_runs": obs.per_task("degraded_runs"),
         "hold_error_cm": float(np.max(err) * 100) if err.size else None,
         "hold_error_rms_cm": float(np.sqrt(np.mean(err**2)) * 100) if err.size else None,
         "nav_error_rms_cm": float(np.sqrt(np.mean(nav**2)) * 100) if nav.size else None,  # placeholder nav
@@ -196,6 +212,7 @@ def summarize(obs: RunObservation, slowdown: float, duration_s: float, mode: str
         "wall_s": round(obs.wall_s, 2),
         "realtime_factor": round(obs.sim_s / obs.wall_s, 2) if obs.wall_s > 0 else None,
         "returncodes": obs.returncodes,
+        "load_1min": obs.load_1min,
         "safe_hold": any(m.code == "SAFE_HOLD" for m in obs.events),
     }
 
@@ -242,6 +259,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--slowdown", type=float, default=10.0, help="LLP and MLP slowdown factor")
     ap.add_argument("--mode", choices=["measured", "deterministic"], default="measured")
     ap.add_argument("--duration-s", type=float, default=None)
+    ap.add_argument("--mlp-cores", type=int, default=1, help="cores of the emulated MLP (timing.mlp_cores)")
     ap.add_argument("--plot", type=Path, default=None, help="write a PNG of the timing budget and hold error")
     args = ap.parse_args(sys.argv[1:] if argv is None else argv)
     duration = args.duration_s or (20.0 if args.quick else 60.0)
@@ -249,17 +267,23 @@ def main(argv: list[str] | None = None) -> int:
         f"timing.llp_slowdown={args.slowdown}",
         f"timing.mlp_slowdown={args.slowdown}",
         f"timing.mode={args.mode}",
+        f"timing.mlp_cores={args.mlp_cores}",
     ]
+    load0 = _load_1min()
     obs = run_plant_and_flight(duration, overrides, plant_overrides=["plant.hazcam.enabled=false"])
+    load1 = _load_1min()
+    obs.load_1min = None if load0 is None or load1 is None else (load0, load1)
     out = summarize(obs, args.slowdown, duration, args.mode)
     if args.plot is not None:
         plot(obs, args.plot, f"rdv bench timing: {duration:g} s station keeping, plant + flight over Zenoh")
         out["plot"] = str(args.plot)
     if not args.json:
         print(f"plant rc {obs.returncodes.get('plant')}, flight rc {obs.returncodes.get('flight')}")
-        print(f"{obs.sim_s:.1f} s sim in {obs.wall_s:.1f} s wall; hold error max {out['hold_error_cm']} cm")
+        print(f"{obs.sim_s:.1f} s sim in {obs.wall_s:.1f} s wall (load {obs.load_1min}); hold error max "
+              f"{out['hold_error_cm']} cm")  # fmt: skip
         for name in out["misses"]:
-            print(f"  {name:12s} misses {out['misses'][name]:4d}  max charged {out['max_charged_ms'][name]:8.3f} ms")
+            print(f"  {name:12s} misses {out['misses'][name]:4d}  charged p50 {out['p50_charged_ms'][name]:8.3f} "
+                  f"p95 {out['p95_charged_ms'][name]:8.3f} max {out['max_charged_ms'][name]:8.3f} ms")  # fmt: skip
     print(json.dumps(out))
     return 0 if obs.returncodes.get("plant") == 0 else 1
 
