@@ -225,6 +225,10 @@ class SafetyConfig:
 
     nav_stale_s: float = field(default=0.5, metadata=pos("s"))  # no navigation estimate (IMU or nav task stopped)
     nav_pos_sigma_max: float = field(default=0.10, metadata=pos("m"))
+    # In APPROACH/MATED the Chaser is centimetres from the Target (0.15 m at the MP): an estimate with a
+    # larger position sigma than this steers it blind; back off instead (the slam case study coasted 24 s
+    # on the IMU, its error reached 46 cm and it struck a wall after the late SAFE_HOLD at 10 cm sigma).
+    approach_nav_sigma_max_m: float = field(default=0.03, metadata=pos("m"))
     # No accepted absolute pose (nor rest update) for this long, by sample time: the IMU alone is
     # steering. SLAM's poses come at 1 Hz, ~1 s late (their age runs 1-2 s); the localization's declared
     # dropouts (bursts of mean 1.5 s) last 10 s with probability ~5e-4 per burst (the case study at 5 s

@@ -2,7 +2,7 @@
 
 `SafetyMonitor.step(t_ns, wall_ns, inputs)` checks, in this order:
   - ``nav_invalid``: the Chaser navigation estimate has NaNs, a non-unit quaternion, or a
-    position sigma above `nav_pos_sigma_max`;
+    position sigma above `nav_pos_sigma_max` (in APPROACH/MATED `approach_nav_sigma_max_m`);
   - ``nav_stale``: no navigation estimate for `nav_stale_s` of sim time (the IMU or the nav task
     stopped);
   - ``nav_unaided``: the estimate's last accepted absolute pose (or rest update) was sampled more
@@ -104,7 +104,7 @@ class SafetyMonitor:
         found: dict[str, str] = {}
         # --- navigation estimate
         if x.nav_t_ns is not None:
-            bad = _nav_invalid(x, c.nav_pos_sigma_max)
+            bad = _nav_invalid(x, c.approach_nav_sigma_max_m if x.approach else c.nav_pos_sigma_max)
             if bad:
                 found["nav_invalid"] = bad
         age = _age(t_ns, x.nav_t_ns, self._t0_ns)

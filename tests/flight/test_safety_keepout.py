@@ -38,3 +38,14 @@ def test_without_the_target_in_t_the_sphere_keepout_stands():
     x = _inputs(P_WT + [0.0, 0.4, 0.0], [0.0, 0.0, 0.0])
     x.q_WT = x.w_T = None
     assert not mon.step(0, None, x) and "Target centre" in mon.active["keepout"].reason
+
+
+def test_near_the_target_a_navigation_sigma_of_a_few_centimetres_already_trips():
+    """4 cm of position sigma is tolerable at the standoff, not in APPROACH 0.15 m from the bus face."""
+    cfg = SafetyConfig()
+    for approach, healthy in ((False, True), (True, False)):
+        x = _inputs(P_WT + [0.0, 1.5, 0.0], [0.0, 0.0, 0.0])
+        x.pos_sigma_m, x.approach = 0.04, approach
+        mon = SafetyMonitor(cfg, geometry=GEOM)
+        assert mon.step(0, None, x) == healthy, mon.active
+        assert ("nav_invalid" in mon.active) != healthy
