@@ -724,5 +724,5 @@ class FlightExecutive:
         n = self._event_counts.get(key, 0) + 1
         self._event_counts[key] = n
         if n <= EVENTS_PER_KIND or n % 100 == 0:
-            sev = "error" if e.kind in ("exception", "deadline_miss") else "warning"
+            sev = {"exception": "error", "deadline_miss": "error", "recovered": "info"}.get(e.kind, "warning")
             self._events.append(ExecEvent(e.t_ns, sev, f"sched.{e.task}", e.kind.upper(), e.detail, {"count": str(n)}))
