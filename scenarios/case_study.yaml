@@ -20,10 +20,12 @@ recorder:
 flight:
   pipeline:
     enabled: true
-    # Chaser navigation for control: Astrobee's map-based localization with the IMU filter
-    # (1 cm / 0.01 rad). SLAM's Chaser estimate is 0.8-1.2 cm / 2.3-2.5 mm/s since its model ties
-    # (bench slam, three plant seeds; 1.3-2.6 cm before), but the campaigns have run with the
-    # localization only. nav_source: slam feeds SLAM's Chaser poses instead.
+    # Chaser navigation for control: the IMU filter (flight/estimation/chaser_nav.py) corrected by
+    # Astrobee's map-based localization (the plant's stand-in: per-axis Gauss-Markov biases of 1 cm /
+    # 5 mrad, white noise, dropout bursts). nav_source: slam (the flight default) corrects it with SLAM's
+    # keyframe poses instead; against the Target as built it does not mate yet: SLAM's Chaser is 5-9 cm
+    # off during the observation and its clouds fail from ~0.7 m to the MP (a single flat face in
+    # view), so the estimate coasts on the IMU through the last 25 s (case study, seed 7).
     nav_source: localization
     # Built by `rdv ground lut build --config scenarios/lut_case_study.yaml` (200 random tumbles x 12
     # delays, the case-study placement). A row gives the NLP its guess only when the Target state at a
