@@ -201,6 +201,7 @@ class EstimationTask:
         sigma = float(np.sqrt(np.max(np.linalg.eigvalsh(P[:3, :3]))))
         if sigma > self.coast_max_sigma_rad:
             return tgt, []
+        f.advance(t)  # the next coasted keyframe predicts from here (a gap-long prediction cost 64-86 ms each)
         events = [] if self._coasting else [f"Target coasted on the tumble filter (no new observation since "
                                               f"{tgt.t_ns / 1e9:.1f} s; attitude sigma {np.degrees(sigma):.2f} deg)"]
         self._coasting = True

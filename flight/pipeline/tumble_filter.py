@@ -186,6 +186,16 @@ class TumbleFilter:
             q, w, R0 = qs[-1, 0], ws[-1, 0], R1
         return q, w, 0.5 * (P + P.T)
 
+    def advance(self, t_ns: int) -> None:
+        """Time update only: the state carried to `t_ns` (later than its time) and kept, so a long run of
+        predictions without measurements (a coast) costs one keyframe's step each, not the whole gap."""
+        if int(t_ns) > self.t_ns:
+            self.q, self.w, self.P = self.predict(t_ns)
+            self.P_p = self.P_p + np.eye(3) * self.q_p * (int(t_ns) - self.t_ns) * 1e-9
+            if self.estimate_offset:
+                self.P_x[:3, :3] = self.P_p
+            self.t_ns = int(t_ns)
+
     def attitude_at(self, t_ns: int) -> np.ndarray:
         """q_WT of the state's torque-free motion at t_ns, before or after the state's time (backwards:
         Euler's equations and the attitude kinematics are unchanged under t -> -t with w -> -w)."""
