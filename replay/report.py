@@ -702,21 +702,22 @@ def headline(data: SessionData, geom: TargetGeometry) -> dict[str, object]:
         # The success measure (replay.evaluate, the same function as `rdv bench pipeline`): worst error
         # over the 10 s from MATED entry; without MATED, the error at the end of the last plan.
         t_mated = evaluate.mated_time_s(data.events)
-        m = None if t_mated is None else evaluate.mp_hold_errors(tr, t_mated, geom.p_T_MP)
+        p_T_MP, h["mp_reference"] = evaluate.true_mating_point(tr)  # the Target as built, as the verdict scores
+        m = None if t_mated is None else evaluate.mp_hold_errors(tr, t_mated, p_T_MP)
         if m is not None:
             h["mp_t_s"] = round(t_mated, 3)
             h["mp_pos_err_cm"] = round(100 * m["pos_m"], 3)
             h["mp_vel_err_mm_s"] = round(1000 * m["vel_m_s"], 3)
             h["mp_pos_err_at_mate_cm"] = round(100 * m["pos_at_mate_m"], 3)
         else:
-            t_used, e_p, e_v = mp_error(data, min(plans[-1].t_end_s, float(tr.t_s[-1])), geom.p_T_MP)
+            t_used, e_p, e_v = mp_error(data, min(plans[-1].t_end_s, float(tr.t_s[-1])), p_T_MP)
             h["mp_plan_end_t_s"] = round(t_used, 3)
             h["mp_pos_err_plan_end_cm"] = round(100 * e_p, 3)
             h["mp_vel_err_plan_end_mm_s"] = round(1000 * e_v, 3)
-        t_used, e_p, e_v = mp_error(data, float(tr.t_s[-1]), geom.p_T_MP)
+        t_used, e_p, e_v = mp_error(data, float(tr.t_s[-1]), p_T_MP)
         h["mp_pos_err_end_cm"] = round(100 * e_p, 2)
         h["mp_vel_err_end_mm_s"] = round(1000 * e_v, 2)
-        t_all, ep_all, ev_all = mp_errors(data, geom.p_T_MP)
+        t_all, ep_all, ev_all = mp_errors(data, p_T_MP)
         ok = (ep_all <= MP_TOL_M) & (ev_all <= MP_TOL_M_S)
         h["mp_hold_s"] = round(final_hold_s(t_all, ok), 3)
     if tr is not None:
@@ -802,6 +803,7 @@ LABELS = {
     "messages": "messages read",
     "snap_t_s": "principal axes found (snap) [s]",
     "mp_t_s": "MATED entry (the MP hold starts) [s]",
+    "mp_reference": "the MP scored against: truth (the Target as built) or the nominal model's",
     "mp_pos_err_cm": "MP position error, worst over the 10 s from MATED [cm]",
     "mp_vel_err_mm_s": "MP velocity error seen in T, worst over the 10 s from MATED [mm/s]",
     "mp_pos_err_at_mate_cm": "MP position error at MATED entry [cm]",
