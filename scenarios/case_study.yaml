@@ -9,11 +9,14 @@ bus:
 timing:
   llp_slowdown: 10.0       # emulated ARM slowdown of the LLP (paper's assumption)
   mlp_slowdown: 10.0
-  # Fixed task costs (flight/config.py, the paper's times) keep lockstep runs reproducible.
-  mode: deterministic
+  # Each task is charged its host thread CPU time x the slowdown (docs/results/timing_measured.md).
+  # `deterministic` charges the fixed costs below instead (the paper's times): for bit-exact
+  # regression runs only (tests/integration/test_case_study.py sets it).
+  mode: measured
+  mlp_cores: 2             # Astrobee's MLP is quad-core; flight's MLP tasks claim two (one: 60 slam misses)
   tasks:
-    # SLAM takes ~80 % of the emulated MLP, so the 11.2 s plan finishes ~60 s after its
-    # request: the planner's budget is declared for that response time.
+    # Deterministic: SLAM takes ~80 % of the emulated MLP, so the 11.2 s plan finishes ~60 s after its
+    # request: the planner's budget is declared for that response time. Measured: 0.3-0.4 s.
     planner: {period_s: 0.0, budget_s: 90.0, policy: skip_next, fixed_cost_ms: 1120.0}
 recorder:
   flush_period_s: 0.5      # [s] a recorder crash loses at most about this much data

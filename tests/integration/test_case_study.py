@@ -19,7 +19,10 @@ pytestmark = pytest.mark.integration
 
 @pytest.fixture(scope="module")
 def summary(tmp_path_factory):
-    return run_case_study(quick=True, out_dir=tmp_path_factory.mktemp("case_study_short"), timeout_s=900.0)
+    # Deterministic timing: the re-run below must reproduce the recorded estimates bit for bit, which host
+    # CPU charging (the scenario's measured mode) cannot promise.
+    return run_case_study(quick=True, out_dir=tmp_path_factory.mktemp("case_study_short"), timeout_s=900.0,
+                          overrides=["timing.mode=deterministic"])
 
 
 def _codes(summary):
