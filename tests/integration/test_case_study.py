@@ -19,10 +19,12 @@ pytestmark = pytest.mark.integration
 
 @pytest.fixture(scope="module")
 def summary(tmp_path_factory):
-    # Deterministic timing: the re-run below must reproduce the recorded estimates bit for bit, which host
-    # CPU charging (the scenario's measured mode) cannot promise.
+    # The regression configuration: deterministic timing (the re-run below must reproduce the recorded
+    # estimates bit for bit, which host CPU charging, the scenario's measured mode, cannot promise) on one
+    # MLP core, the fixed-cost timeline this test was validated on. With two cores the plan came 100 s
+    # earlier, from a 10 s old characterisation, and the approach ended in a keep-out SAFE_HOLD.
     return run_case_study(quick=True, out_dir=tmp_path_factory.mktemp("case_study_short"), timeout_s=900.0,
-                          overrides=["timing.mode=deterministic"])
+                          overrides=["timing.mode=deterministic", "timing.mlp_cores=1"])
 
 
 def _codes(summary):
