@@ -145,6 +145,14 @@ class TickResult:
     outputs: list[tuple[str, Any]] = field(default_factory=list)  # pipeline: ("target"|"plan"|"tube", data)
 
 
+# 2000 directions spread evenly over the sphere (Fibonacci lattice): the retreat's candidate directions.
+_N_DIR = 2000
+_GOLDEN = np.pi * (3.0 - np.sqrt(5.0))
+_z = 1.0 - 2.0 * (np.arange(_N_DIR) + 0.5) / _N_DIR
+_SPHERE_DIRECTIONS = np.column_stack([np.sqrt(1 - _z**2) * np.cos(_GOLDEN * np.arange(_N_DIR)),
+                                      np.sqrt(1 - _z**2) * np.sin(_GOLDEN * np.arange(_N_DIR)), _z])  # fmt: skip
+
+
 class FlightExecutive:
     """Components + scheduler + blackboard; see module docstring. No I/O, no clock reads."""
 
@@ -167,6 +175,8 @@ class FlightExecutive:
         self.watchdog = Watchdog(s_to_ns(cfg.safety.watchdog_timeout_s))
         self.p_WT_prior = np.asarray(cfg.target.p_WT_prior_m, float)  # the a-priori model's (flight/target_model.py)
         self._mate_claim_m: float | None = None  # [m] flight's estimated distance to the MP when it declared MATED
+        geom = load_target_model(cfg.target).geometry
+        self._swept_radius_m = geom.bounding_radius_m + geom.chaser_radius_m  # [m] Target sphere + Chaser's
         self.p_hold_W: np.ndarray | None = None if cfg.p_WC_hold is None else np.asarray(cfg.p_WC_hold, float)
         self._hold_here_W: np.ndarray | None = None
         self._retreat_W: np.ndarray | None = None
@@ -479,11 +489,7 @@ class FlightExecutive:
         if mode != self._mode_seen:
             self._mode_seen = mode
             self._hold_here_W = nav.p_WC.copy()
-            r = nav.p_WC - self._target().p_WT
-            n = np.linalg.norm(r)
-            d = self.cfg.coordinator.abort_retreat_m
-            away = self._target().p_WT + (r / n * d if n > 1e-6 else np.array([0.0, d, 0.0]))
-            self._retreat_W = self._inside_walls(away)
+            self._retreat_W = self._retreat_point(nav.p_WC, self._target().p_WT)
         if mode == Mode.HOLD_HERE:
             # Holding still inside the keep-out radius of a tumbling Target is not safe (campaign
             # case 4: its panel struck a Chaser holding beside it): there SAFE_HOLD backs off as ABORT.
@@ -495,12 +501,25 @@ class FlightExecutive:
         # HOLD_STANDOFF, and TRACK_PLAN / HOLD_MATE until the tube MPC and planner are wired:
         return self.p_hold_W
 
-    def _inside_walls(self, p_W: np.ndarray) -> np.ndarray:
-        """`p_W` clipped into the JEM box the Chaser's centre may occupy (walls less its sphere,
-        `mpc.tube.p_max_W_m`) less `coordinator.wall_margin_m`: backing off from the Target never drives
-        the Chaser into a wall (a case-study retreat 1.5 m from the Target put it 0.47 m through the floor)."""
+    def _retreat_point(self, p_WC: np.ndarray, p_WT: np.ndarray) -> np.ndarray:
+        """Where to back off to (ABORT; SAFE_HOLD inside the keep-out radius): inside the JEM box the Chaser's
+        centre may occupy (`mpc.tube.p_max_W_m` less `coordinator.wall_margin_m`) and outside the sphere the
+        tumbling Target sweeps (its bounding radius, the Chaser's, and the margin), at least
+        `abort_retreat_m` from the Target, in the direction nearest to straight away from it; without such a
+        point, the box point farthest from the Target. Why: 1.5 m straight out went 0.47 m through the floor
+        (case study); clipped into the box instead, it held 0.78 m from a Target whose panel reaches ~1 m,
+        and the panel struck it (held-out case 15)."""
         half = np.asarray(self.cfg.mpc.tube.p_max_W_m, float) - self.cfg.coordinator.wall_margin_m
-        return np.clip(p_W, -half, half)
+        r = np.asarray(p_WC, float) - p_WT
+        away = r / n if (n := float(np.linalg.norm(r))) > 1e-6 else np.array([0.0, 1.0, 0.0])
+        reach = max(self.cfg.coordinator.abort_retreat_m, self._swept_radius_m + self.cfg.coordinator.wall_margin_m)
+        pts = p_WT + reach * _SPHERE_DIRECTIONS
+        inside = np.all(np.abs(pts) <= half, axis=1)
+        if np.any(inside):
+            cand = np.flatnonzero(inside)
+            return pts[cand[np.argmax(_SPHERE_DIRECTIONS[cand] @ away)]]
+        corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * half
+        return corners[np.argmax(np.linalg.norm(corners - p_WT, axis=1))]
 
     def _mode(self) -> Mode:
         co: CoordOutput | None = self.sched.output("coordinator")

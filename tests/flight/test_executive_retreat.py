@@ -29,3 +29,22 @@ def test_a_retreat_below_the_target_is_clipped_inside_the_walls():
         assert np.linalg.norm(ref - p_WT) > np.linalg.norm(p_WC - p_WT) + 0.3
     unclipped = p_WT + (p_WC - p_WT) / np.linalg.norm(p_WC - p_WT) * ex.cfg.coordinator.abort_retreat_m
     assert unclipped[2] < -0.7  # what the retreat was before: outside the floor
+
+
+def test_the_retreat_point_is_outside_the_targets_swept_sphere_wherever_the_chaser_is():
+    """Held-out case 15: the retreat clipped into the box held 0.78 m from the CoM of a Target whose panel
+    reaches ~1 m, and the panel struck it. From 200 places around the Target (0.5-1.5 m out), the retreat
+    point is inside the box and at least the swept radius (Target bounding sphere + Chaser) plus the margin
+    from the Target."""
+    ex = FlightExecutive(FlightConfig())
+    half = np.asarray(ex.cfg.mpc.tube.p_max_W_m) - ex.cfg.coordinator.wall_margin_m
+    need = ex._swept_radius_m + ex.cfg.coordinator.wall_margin_m
+    assert need > 1.2  # the Envisat-like Target: panel tip ~0.95 m from the CoM
+    rng = np.random.default_rng(15)
+    p_WT = np.array([0.01, -0.78, 0.02])
+    for _ in range(200):
+        u = rng.standard_normal(3)
+        p_WC = np.clip(p_WT + u / np.linalg.norm(u) * rng.uniform(0.5, 1.5), -half, half)
+        ref = ex._retreat_point(p_WC, p_WT)
+        assert np.all(np.abs(ref) <= half + 1e-9), ref
+        assert np.linalg.norm(ref - p_WT) >= need - 1e-9, (p_WC, ref)
