@@ -273,6 +273,8 @@ def pipeline_loop(duration_s: float, *, realtime: bool = False, workers=None, pa
     from sim_plant.config import load_plant_config
 
     raw = dict(load_scenario("scenarios/case_study_short.yaml").raw)
+    # the scenario charges measured host time on two MLP cores; these closed loops compare runs byte for byte
+    raw["timing"] = {**(raw.get("timing") or {}), "mode": "deterministic", "mlp_cores": 1}
     plant = Plant(load_plant_config({**(raw.get("plant") or {}), "seed": raw["seed"]}))
     ex = FlightExecutive(flight_config_from_scenario(raw), realtime=realtime, host_clock_s=time.perf_counter,
                          mlp_process=mlp_process)  # fmt: skip
