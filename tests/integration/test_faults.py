@@ -625,7 +625,7 @@ for i in range(a["n"]):
     else:
         pub.put(p)
         sent["untagged"] += 1
-    time.sleep(0.02)
+    time.sleep(0.005)  # 0.5 s for all: at 0.02 s a quiet machine's lockstep plant ended its 30 s first (44 of 50)
 time.sleep(1.0)
 print("RESULT " + json.dumps({"sent": sent, "peers": peers, "sim_ns": sim[0]}), flush=True)
 bus.close()
