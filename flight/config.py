@@ -109,7 +109,7 @@ class TasksConfig:
 
 @dataclass
 class TimingConfig:
-    """ARM-slowdown emulation (DESIGN.md, Time; flight/executive/scheduler.py).
+    """ARM-slowdown emulation (README, Timing; flight/executive/scheduler.py).
 
     `measured`: each run is charged its host thread CPU time x the processor's slowdown, in sim
     time; `deterministic`: the fixed costs of `tasks` (bit-exact runs, for regression tests).

@@ -17,7 +17,7 @@ PREFIX = "rdv"
 
 
 class Qos(Enum):
-    """QoS classes of DESIGN.md: (priority, express, reliable, congestion drop)."""
+    """QoS classes (README, Processes and topics): (priority, express, reliable, congestion drop)."""
 
     CONTROL = "control"      # real-time priority, express, reliable, block on congestion
     HEARTBEAT = "heartbeat"  # as CONTROL

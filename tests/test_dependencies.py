@@ -1,4 +1,5 @@
-"""The one-way dependencies of DESIGN.md, checked on every import statement of every package."""
+"""The one-way dependencies between the packages (README, Processes and topics), checked on every import
+statement of every package."""
 
 import ast
 from pathlib import Path
