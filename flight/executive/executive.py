@@ -171,11 +171,12 @@ class FlightExecutive:
         self.attitude = AttitudeController(cfg.attitude)
         self.alloc = ForceAllocator(cfg.allocation)
         self.coord = Coordinator(observe_ns=s_to_ns(cfg.coordinator.observe_s), auto_start=cfg.coordinator.auto_start)
-        self.monitor = SafetyMonitor(cfg.safety, geometry=load_target_model(cfg.target).geometry)
+        self.target_model = load_target_model(cfg.target)  # the a-priori Target model (flight/target_model.py)
+        self.monitor = SafetyMonitor(cfg.safety, geometry=self.target_model.geometry)
         self.watchdog = Watchdog(s_to_ns(cfg.safety.watchdog_timeout_s))
-        self.p_WT_prior = np.asarray(cfg.target.p_WT_prior_m, float)  # the a-priori model's (flight/target_model.py)
+        self.p_WT_prior = self.target_model.p_WT_prior.copy()
         self._mate_claim_m: float | None = None  # [m] flight's estimated distance to the MP when it declared MATED
-        geom = load_target_model(cfg.target).geometry
+        geom = self.target_model.geometry
         self._swept_radius_m = geom.bounding_radius_m + geom.chaser_radius_m  # [m] Target sphere + Chaser's
         self.p_hold_W: np.ndarray | None = None if cfg.p_WC_hold is None else np.asarray(cfg.p_WC_hold, float)
         self._hold_here_W: np.ndarray | None = None

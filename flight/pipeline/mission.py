@@ -133,7 +133,7 @@ class MissionPipeline:
         self.ex = ex
         cfg = ex.cfg
         pc = self.pcfg = cfg.pipeline
-        self.model = load_target_model(cfg.target)
+        self.model = ex.target_model
         self.J_T = self.model.J_T
         self.mlp = MlpCompute(cfg, host_clock_s)
         self.est, self.planning = self.mlp.est, self.mlp.planning
