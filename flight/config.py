@@ -240,6 +240,14 @@ class SafetyConfig:
     # nav_pos_sigma_max in ~25 s (measured, case study), which this matches.
     nav_unaided_approach_s: float = field(default=25.0, metadata=pos("s"))
     target_stale_s: float = field(default=3.0, metadata=pos("s"))
+    # A Target estimate older than target_stale_s is still fit to steer on while its predicted error at
+    # the mating point stays small: the tumble is predicted by the estimate's own motion model, its error
+    # growing as |p_T_MP| (attitude sigma + rate sigma x age). The slam task's output on the loaded MLP
+    # comes every 1-3.1 s (measured timing, case study, 300-330 s), its prediction 3 s ahead off by
+    # ~2 mm at the MP: the age alone tripped SAFE_HOLD on an estimate that good. Never older than
+    # target_stale_max_s, whatever the sigma (a model error grows faster than the sigma says).
+    target_predict_sigma_max_m: float = field(default=0.01, metadata=pos("m"))
+    target_stale_max_s: float = field(default=10.0, metadata=pos("s"))
     heartbeat_timeout_s: float = field(default=1.0, metadata=pos("s"))  # plant application heartbeat
     # No plant heartbeat and no clock tick for this long (wall clock; a tick proves the plant alive):
     # with flight's 50 ms idle poll a frozen plant is seen within the 0.5 s stale budget.

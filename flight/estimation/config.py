@@ -237,12 +237,37 @@ class DegradedKeyframeConfig:
 
 
 @dataclass
+class LocalizationAidConfig:
+    """Astrobee's map-based localization as factors on SLAM's Chaser chain (nav_source "slam").
+
+    Each keyframe takes the localization pose nearest its time (within `max_dt_s`, moved to the
+    keyframe's time by the predicted velocity). Its error is white noise plus a bias that drifts as
+    a first-order Gauss-Markov process per axis: the bias is a state L(k) of each aided keyframe,
+    tied to the previous one by L(k) - a L(k-1), a = exp(-dt / bias_tau_s). Counted as independent
+    1 Hz samples the bias would be averaged away and the graph would trust the map over the Target.
+    The values are the sensor's declared characteristics (flight's copy of the data sheet)."""
+
+    enabled: bool = True
+    white_pos_sigma_m: float = field(default=0.005, metadata=pos("m"))
+    white_att_sigma_rad: float = field(default=0.002, metadata=pos("rad"))
+    bias_pos_sigma_m: float = field(default=0.01, metadata=pos("m"))  # stationary, per axis
+    bias_att_sigma_rad: float = field(default=0.005, metadata=pos("rad"))
+    bias_tau_s: float = field(default=60.0, metadata=pos("s"))
+    # the 2 Hz poses at or before the keyframe's cloud: up to 0.5 s and a tick old (at 0.3 s, 278 of 588 keyframes
+    # were aided, case study); moved by the velocity, a 3 mm/s error costs 1.5 mm
+    max_dt_s: float = field(default=0.6, metadata=pos("s"))
+    # the Chaser is valid while an aided keyframe is this recent, whatever the ToF
+    valid_for_s: float = field(default=5.0, metadata=pos("s"))
+
+
+@dataclass
 class SlamConfig:
     hazcam: HazCamConfig = field(default_factory=HazCamConfig)
     registration: RegistrationConfig = field(default_factory=RegistrationConfig)
     imu: ImuConfig = field(default_factory=ImuConfig)
     graph: GraphConfig = field(default_factory=GraphConfig)
     polhode: PolhodeConfig = field(default_factory=PolhodeConfig)
+    localization: LocalizationAidConfig = field(default_factory=LocalizationAidConfig)
     lost_after_s: float = field(default=5.0, metadata=pos("s"))  # no accepted ToF this long: lost
     # polhode analysis in a worker thread, applied this many keyframes later (0 = in the keyframe).
     # Off by default: measured on plant data, two replays of the same inputs with 2 gave slightly

@@ -6,6 +6,8 @@ Variables (keyframe k):
        (BetweenFactorPose3 from ToF odometry and loop closures), only at keyframes with ToF
   T_GT Point3 (one variable): the Target centre of mass in G   (paper's constant offset t_GT)
   P_WT Point3 (one variable): the Target centre of mass in W  (range-bearing factors, Eq. 17)
+  L(k) Vector6 [attitude rad (in C), position m (in W)]: the map-based localization's drifting bias at
+       keyframe k, only at keyframes aided by a localization pose (loc_error, loc_bias_error)
 Factors: priors on X(0), V(0), B(0) (the Chaser starts placed and at rest), G(0) (the gauge of G:
 H at the first keyframe, origin at that cloud's centroid), P_WT (Target near the W origin), T_GT;
 CombinedImuFactor between consecutive keyframes (no gravity: the ISS is in free fall); ToF odometry;
@@ -21,7 +23,7 @@ from functools import partial
 
 import gtsam
 import numpy as np
-from gtsam.symbol_shorthand import B, G, V, X
+from gtsam.symbol_shorthand import B, G, L, V, X
 
 from flight.estimation.config import GraphConfig, HazCamConfig, ImuConfig
 
@@ -148,6 +150,36 @@ def _mean_com_cb(subs: list, this: gtsam.CustomFactor, values: gtsam.Values, jac
     )
 
 
+def loc_error(X: gtsam.Pose3, L: np.ndarray, R_m: np.ndarray, p_m: np.ndarray, H=None):
+    """A localization pose (R_m, p_m) of keyframe X with bias L = [dtheta (in C), dp (in W)]:
+    [Log(R_m^T R_WC) - L_theta, p_WC - p_m - L_p]. Jacobians in the order X (tangent: rotation, then
+    translation in C), L."""
+    R = X.rotation().matrix()
+    e_r = gtsam.Rot3.Logmap(gtsam.Rot3(np.asarray(R_m).T @ R))
+    e = np.r_[e_r - L[:3], X.translation() - p_m - L[3:]]
+    if H is not None:
+        Hx = np.zeros((6, 6))
+        Hx[:3, :3] = right_jacobian_inv(e_r)
+        Hx[3:, 3:] = R
+        H[0] = Hx
+        H[1] = -np.eye(6)
+    return e
+
+
+def _loc_cb(R_m: np.ndarray, p_m: np.ndarray, this: gtsam.CustomFactor, values: gtsam.Values, jac):
+    k = this.keys()
+    return loc_error(values.atPose3(k[0]), values.atVector(k[1]), R_m, p_m, jac)
+
+
+def _loc_bias_cb(a: float, this: gtsam.CustomFactor, values: gtsam.Values, jac):
+    """L(j) - a L(i): the Gauss-Markov bias increment."""
+    k = this.keys()
+    if jac is not None:
+        jac[0] = -a * np.eye(6)
+        jac[1] = np.eye(6)
+    return values.atVector(k[1]) - a * values.atVector(k[0])
+
+
 def _kinematic_cb(this: gtsam.CustomFactor, values: gtsam.Values, jac):
     k = this.keys()
     e = kinematic_error(
@@ -234,6 +266,7 @@ class TargetChaserGraph:
         self.k = -1
         self.t_ns: dict[int, int] = {}
         self.tof_keys: list[int] = []  # keyframes that have a G variable, ascending
+        self.loc_keys: list[int] = []  # keyframes that have an L variable (a localization factor), ascending
         self.imu_rot_cov: dict[int, np.ndarray] = {}  # k -> preintegrated rotation covariance over (k-1, k]
         self.tof_rot_cov: dict[int, np.ndarray] = {}  # k -> ToF relative rotation covariance (ref, k]
         self.estimate = gtsam.Values()
@@ -276,6 +309,8 @@ class TargetChaserGraph:
         sub_ties: list[tuple[float, np.ndarray, np.ndarray]] | None = None,
         model_com_C: tuple[np.ndarray, np.ndarray] | None = None,
         p_WT_prior: tuple[np.ndarray, float] = (np.zeros(3), 0.3),
+        localization: tuple[np.ndarray, np.ndarray] | None = None,
+        loc_cfg=None,
         second_update: bool = True,
         relinearize_last: int = -1,
     ) -> GraphEstimate:
@@ -289,7 +324,9 @@ class TargetChaserGraph:
         between keyframes (see mean_com_error); with kinematic_form "absolute" the keyframe's tie is
         then their mean with its own. `model_com_C` = (the Target CoM in C [m], its covariance [m^2])
         from the cloud registered to the known geometry: a tie of X(k) to P_WT that does not pass
-        through the G chain (model_com_error). `p_WT_prior` = (mean [m], 1-sigma per axis [m]) of the
+        through the G chain (model_com_error). `localization` = (p_WC [m], R_WC) of the map-based
+        localization at the keyframe's time, with `loc_cfg` (LocalizationAidConfig): a factor on X(k) and
+        its bias L(k), chained to the previous aided keyframe's bias. `p_WT_prior` = (mean [m], 1-sigma per axis [m]) of the
         Target CoM, from the a-priori Target model (flight/target_model.py); the first keyframe's prior on P_WT
         (its mean replaced by the previous estimate on a re-initialisation). `second_update` False: one
         iSAM2 update instead of two (a degraded keyframe: the second relinearizes once more).
@@ -416,6 +453,8 @@ class TargetChaserGraph:
                     partial(_model_com_cb, np.asarray(c_C, float).copy()),
                 )
             )
+        if localization is not None and loc_cfg is not None:
+            self._add_loc(graph, vals, k, int(t_ns), localization, loc_cfg)
         del x_guess
         if relinearize_last < 0 or k == 0:
             self.isam.update(graph, vals)
@@ -428,9 +467,27 @@ class TargetChaserGraph:
         self.t_ns[k] = int(t_ns)
         return self.latest()
 
+    def _add_loc(self, graph, vals, k: int, t_ns: int, loc: tuple, lc) -> None:
+        p_m, R_m = np.asarray(loc[0], float), np.asarray(loc[1], float)
+        white = np.r_[[lc.white_att_sigma_rad] * 3, [lc.white_pos_sigma_m] * 3]
+        bias = np.r_[[lc.bias_att_sigma_rad] * 3, [lc.bias_pos_sigma_m] * 3]
+        graph.add(gtsam.CustomFactor(gtsam.noiseModel.Diagonal.Sigmas(white), [X(k), L(k)],
+                                     partial(_loc_cb, R_m.copy(), p_m.copy())))  # fmt: skip
+        prev = self.loc_keys[-1] if self.loc_keys else None
+        if prev is not None and self.estimate.exists(L(prev)):
+            a = float(np.exp(-(t_ns - self.t_ns[prev]) * 1e-9 / lc.bias_tau_s))
+            sw = bias * np.sqrt(max(1.0 - a * a, 1e-6))
+            graph.add(gtsam.CustomFactor(gtsam.noiseModel.Diagonal.Sigmas(sw), [L(prev), L(k)],
+                                         partial(_loc_bias_cb, a)))  # fmt: skip
+            vals.insert(L(k), a * self.estimate.atVector(L(prev)))
+        else:
+            graph.add(gtsam.PriorFactorVector(L(k), np.zeros(6), gtsam.noiseModel.Diagonal.Sigmas(bias)))
+            vals.insert(L(k), np.zeros(6))
+        self.loc_keys.append(k)
+
     def _frozen_keys(self, k_min: int) -> gtsam.KeyList:
         """The variables of the graph not to relinearize: the states of keyframes before `k_min`, t_GT, P_WT."""
-        keep = {sym(j) for j in range(max(0, k_min), self.k + 1) for sym in (X, V, B, G)}
+        keep = {sym(j) for j in range(max(0, k_min), self.k + 1) for sym in (X, V, B, G, L)}
         frozen = gtsam.KeyList()
         for key in self.estimate.keys():
             if key not in keep:

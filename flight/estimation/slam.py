@@ -48,6 +48,7 @@ class ChaserNav:
     cov_w: np.ndarray  # (3, 3) [rad^2/s^2]
     bias: np.ndarray  # (6,) accel [m/s^2], gyro [rad/s]
     health: str = VALID
+    map_aided: bool = False  # a localization pose has aided the graph: the frame is the map's W
 
 
 @dataclass
@@ -206,8 +207,45 @@ class Slam:
         )
         self._events: list[str] = []
         self.last_output: SlamOutput | None = None
+        self._locs: list[tuple[int, np.ndarray, np.ndarray]] = []  # (t_ns, p_WC, R_WC): localization poses
+        self._last_loc_kf_ns: int | None = None  # the last keyframe aided by a localization pose
 
     # ------------------------------------------------------------------ inputs
+    def add_localization(self, t_ns: int, p_WC, q_WC) -> bool:
+        """Buffer one map-based localization pose (nav_source "slam"); non-finite ones are rejected and
+        counted. Used by the keyframe nearest in time (SlamConfig.localization)."""
+        try:
+            p = np.asarray(p_WC, float).reshape(3)
+            q = np.asarray(q_WC, float).reshape(4)
+        except (ValueError, TypeError):
+            self.counters["loc_rejected"] = self.counters.get("loc_rejected", 0) + 1
+            return False
+        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(q))) or np.linalg.norm(q) < 0.5:
+            self.counters["loc_rejected"] = self.counters.get("loc_rejected", 0) + 1
+            return False
+        self._locs.append((int(t_ns), p, Rotation.from_quat(q).as_matrix()))
+        if len(self._locs) > 32:
+            del self._locs[:-32]
+        return True
+
+    @property
+    def loc_aided(self) -> bool:
+        """A localization pose has aided a keyframe: SLAM's frame is the map's W."""
+        return self._last_loc_kf_ns is not None
+
+    def _localization_at(self, t_kf: int) -> tuple[np.ndarray, np.ndarray] | None:
+        """The localization pose nearest `t_kf` (within max_dt_s), moved to t_kf along the last velocity."""
+        lc = self.cfg.localization
+        if not lc.enabled or not self._locs:
+            return None
+        t, p, R = min(self._locs, key=lambda s: abs(s[0] - t_kf))
+        dt = (t_kf - t) * 1e-9
+        if abs(dt) > lc.max_dt_s:
+            return None
+        self._locs = [s for s in self._locs if s[0] > t_kf]
+        v = self.last_output.chaser.v_WC if self.last_output is not None else np.zeros(3)
+        return p + np.asarray(v, float) * dt, R
+
     def add_imu(self, t_ns: int, a_C, w_C) -> bool:
         """Buffer one IMU sample; out-of-order or non-finite samples are rejected and counted."""
         try:
@@ -409,6 +447,12 @@ class Slam:
             tie = self._model_tie(tof, T_GH_ref @ tof.odom.T, dk.model_points if degraded else None)
             if tie is not None:
                 kwargs["model_com_C"] = tie
+        loc = self._localization_at(t_kf)
+        if loc is not None:
+            kwargs["localization"] = loc
+            kwargs["loc_cfg"] = self.cfg.localization
+            self._last_loc_kf_ns = t_kf
+            self.counters["loc_factors"] = self.counters.get("loc_factors", 0) + 1
         if first:
             init, self._init = self._init, None
             prior = (self.model.p_WT_prior, self.model.p_WT_prior_sigma_m)
@@ -419,7 +463,7 @@ class Slam:
             relin = dk.relinearize_last if degraded else -1
             est = self.graph.add_keyframe(t_kf, pim=self._pim, second_update=not degraded or dk.second_update,
                                           relinearize_last=relin, **kwargs)  # fmt: skip
-        if kwargs:
+        if tof is not None and (kwargs.get("tof_odom") is not None or kwargs.get("tof_first_centroid_H") is not None):
             self._kf_of_tof[tof.index] = est.k
             if not degraded or aq.degraded_kfs % max(1, int(dk.map_insert_every)) == 0:
                 self._defer_map_insert(tof.index, est.k)
@@ -522,7 +566,9 @@ class Slam:
         self._model_T_GT = T_GH @ fit.T_HT
         self.counters["model_ties"] = self.counters.get("model_ties", 0) + 1
         R_CH, p_CH = self.graph.T_CH.rotation().matrix(), self.graph.T_CH.translation()
-        cov_H = cfg.registration.icp_cov_inflation * fit.cov_p_HT + np.eye(3) * cfg.geometry_model_sigma_m**2
+        # the fit places the geometry's origin; the CoM is known in it only to the model's com_sigma_m
+        cov_H = (cfg.registration.icp_cov_inflation * fit.cov_p_HT
+                 + np.eye(3) * (cfg.geometry_model_sigma_m**2 + self.model.com_sigma_m**2))  # fmt: skip
         return R_CH @ fit.p_HT + p_CH, R_CH @ cov_H @ R_CH.T
 
     def _consistent_loops(self, ref_k: int, tof) -> list:
@@ -682,6 +728,13 @@ class Slam:
         self._events.append("graph restarted from the last estimate; Target chain restarted in a new G frame")
 
     # ------------------------------------------------------------------ outputs
+    def _chaser_health(self, t_kf: int) -> str:
+        """The Target's health (the ToF's), or valid while localization poses aid the keyframes."""
+        t_loc = self._last_loc_kf_ns
+        if t_loc is not None and (t_kf - t_loc) * 1e-9 <= self.cfg.localization.valid_for_s:
+            return VALID
+        return self._health(t_kf)
+
     def _health(self, t_kf: int) -> str:
         if self._last_tof_ns is None:
             return DEGRADED
@@ -714,7 +767,8 @@ class Slam:
             est.cov_v,
             cw,
             est.bias,
-            self._health(est.t_ns),
+            self._chaser_health(est.t_ns),
+            self.loc_aided,
         )
 
     def _maybe_polhode(self, est: GraphEstimate) -> None:

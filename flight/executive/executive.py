@@ -339,8 +339,10 @@ class FlightExecutive:
             self.pipe.bound_reply(reply)
 
     def add_pose(self, t_sample_ns: int, p_WC, q_WC, sigma_p: float = 0.0, sigma_att: float = 0.0) -> None:
-        """A localization pose (the plant's stand-in); ignored when SLAM's poses correct the navigation."""
+        """A map-based localization pose (the plant's stand-in). With nav_source "slam" it goes to SLAM's
+        Chaser chain (SlamConfig.localization), whose keyframe poses then correct the navigation."""
         if self.pipe is not None and self.cfg.pipeline.nav_source == "slam":
+            self.pipe.add_localization(int(t_sample_ns), p_WC, q_WC)
             return
         self._poses.append((int(t_sample_ns), np.asarray(p_WC, float), np.asarray(q_WC, float), sigma_p, sigma_att,
                             None))  # fmt: skip
@@ -646,6 +648,11 @@ class FlightExecutive:
         in_T = est is not None and getattr(est, "frame", "") == "T" and getattr(est, "axes_found", False)
         q_T, w_T = (est.q_WT, est.w_T) if in_T else (None, None)
         p_TM = getattr(est, "p_TM", None) if in_T else None
+        mp_sigma0 = mp_rate = None
+        if in_T and getattr(est, "Sigma_q", None) is not None and getattr(est, "Sigma_w", None) is not None:
+            lever = float(np.linalg.norm(self.target_model.p_T_MP))
+            mp_sigma0 = lever * float(np.sqrt(max(np.max(np.linalg.eigvalsh(est.Sigma_q)), 0.0)))
+            mp_rate = lever * float(np.sqrt(max(np.max(np.linalg.eigvalsh(est.Sigma_w)), 0.0)))
         if nav is None and c.state == State.IDLE:
             # Before the first localization fix (~2 Hz) nothing moves and no estimate is expected:
             # the monitor's "no estimate since start" clock starts when the first one is due.
@@ -662,6 +669,8 @@ class FlightExecutive:
             q_WT=q_T,
             w_T=w_T,
             p_TM=p_TM,
+            target_mp_sigma0_m=mp_sigma0,
+            target_mp_sigma_rate_m_s=mp_rate,
             need_target=c.state in (State.APPROACH, State.MATED),
             approach=c.state in (State.APPROACH, State.MATED),
             ctl_output_t_ns=self.sched.output_time("ctl"),

@@ -9,7 +9,9 @@
     than `nav_unaided_s` ago (`nav_unaided_approach_s` in APPROACH and MATED, where the HazCam is
     blind near the Target): the IMU alone is steering (its position sigma grows meanwhile, so
     ``nav_invalid`` follows later on its own);
-  - ``target_stale``: in states that need it, no Target estimate for `target_stale_s`;
+  - ``target_stale``: in states that need it, no Target estimate for `target_stale_s`, unless the
+    estimate's predicted error at the mating point is still within `target_predict_sigma_max_m`
+    (never beyond `target_stale_max_s`);
   - ``plant_lost``: the plant's application heartbeat (its sim time) is older than
     `heartbeat_timeout_s`, or neither a plant heartbeat nor a clock tick arrived for
     `heartbeat_wall_timeout_s` of wall time (lockstep stops sim time when the plant dies, so
@@ -57,6 +59,10 @@ class SafetyInputs:
     q_WT: np.ndarray | None = None  # Target attitude in T's labelling (None: not known in T yet)
     w_T: np.ndarray | None = None  # [rad/s] Target rate, in T
     p_TM: np.ndarray | None = None  # [m] the a-priori geometry's origin in T (None: at the CoM)
+    # [m] per second of age, and at age 0: the Target estimate's predicted 1-sigma error at the mating
+    # point grows as target_mp_sigma0_m + target_mp_sigma_rate_m_s x age (None: no motion model)
+    target_mp_sigma0_m: float | None = None
+    target_mp_sigma_rate_m_s: float | None = None
     need_target: bool = False  # the current phase needs a fresh Target estimate
     approach: bool = False  # APPROACH/MATED: the smaller keep-out radius applies
     plant_hb_t_ns: int | None = None  # sim time stamped in the plant's last heartbeat
@@ -118,8 +124,9 @@ class SafetyMonitor:
         # --- Target estimate
         if x.need_target:
             age = _age(t_ns, x.target_t_ns, self._t0_ns)
-            if age > s_to_ns(c.target_stale_s):
-                found["target_stale"] = f"no Target estimate for {age / 1e9:.2f} s (limit {c.target_stale_s} s)"
+            stale = _target_stale(age * 1e-9, x, c)
+            if stale:
+                found["target_stale"] = stale
         # --- plant heartbeat: sim-time age of its content, and wall-time age of its arrival
         lost = self._plant_lost(t_ns, wall_ns, x)
         if lost:
@@ -213,6 +220,23 @@ class SafetyMonitor:
 def _age(t_ns: int, t_last: int | None, t0_ns: int) -> int:
     """[ns] age of a quantity; one never received is as old as the monitor's first step."""
     return t_ns - (t_last if t_last is not None else t0_ns)
+
+
+def _target_stale(age_s: float, x: SafetyInputs, c) -> str:
+    """Why the Target estimate is too old to steer on ("" when it is not): older than target_stale_s and,
+    with a motion model, its predicted error at the mating point over target_predict_sigma_max_m, or older
+    than target_stale_max_s."""
+    if age_s <= c.target_stale_s:
+        return ""
+    if x.target_mp_sigma0_m is None or x.target_mp_sigma_rate_m_s is None:
+        return f"no Target estimate for {age_s:.2f} s (limit {c.target_stale_s} s)"
+    if age_s > c.target_stale_max_s:
+        return f"no Target estimate for {age_s:.2f} s (limit {c.target_stale_max_s} s with its prediction)"
+    sigma = x.target_mp_sigma0_m + x.target_mp_sigma_rate_m_s * age_s
+    if sigma > c.target_predict_sigma_max_m:
+        return (f"no Target estimate for {age_s:.2f} s: its prediction at the mating point is {100 * sigma:.2f} cm "
+                f"1-sigma (limit {100 * c.target_predict_sigma_max_m:.2f} cm)")  # fmt: skip
+    return ""
 
 
 def _nav_invalid(x: SafetyInputs, sigma_max: float) -> str:

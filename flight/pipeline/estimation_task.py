@@ -146,6 +146,9 @@ class EstimationTask:
     def add_imu(self, t_ns: int, a_C, w_C) -> None:
         self.slam.add_imu(t_ns, a_C, w_C)
 
+    def add_localization(self, t_ns: int, p_WC, q_WC) -> None:
+        self.slam.add_localization(t_ns, p_WC, q_WC)
+
     def add_cloud(self, t_ns: int, cloud_H) -> None:
         self.slam.add_cloud(t_ns, cloud_H)
         self._last_cloud = (int(t_ns), cloud_H)
@@ -560,8 +563,21 @@ class EstimationTask:
         estimated in, and the navigation's) a pose is known better: the prior's part, carried to the pose
         (T_k = T_0 D: a right perturbation xi_0 of T_0 is Ad(D^-1) xi_0 of T_k), is taken out, and what
         remains is floored at (floor_att_rad, floor_p_m) in every direction. After a graph restart SLAM's
-        new prior is its last marginal, inflated: the remainder keeps the inflation (not the old prior)."""
+        new prior is its last marginal, inflated: the remainder keeps the inflation (not the old prior).
+
+        With map-based localization factors (SlamConfig.localization) the frame is the map's W, which they
+        observe: the marginal is then the pose's uncertainty in W as it is (floored), nothing taken out."""
         g = self.slam.cfg.graph
+        if c.map_aided:
+            d = np.array([floor_att_rad] * 3 + [floor_p_m] * 3)
+            cov = np.asarray(c.cov_pose, float)
+            M = 0.5 * (cov + cov.T) / np.outer(d, d)
+            w, V = np.linalg.eigh(M)
+            cov = (V * np.maximum(w, 1.0)) @ V.T * np.outer(d, d)
+            R_k = Rotation.from_quat(np.asarray(c.q_WC, float)).as_matrix()
+            J = np.eye(6)
+            J[3:, 3:] = R_k
+            return np.asarray(c.p_WC, float).copy(), np.asarray(c.q_WC, float).copy(), J @ cov @ J.T
         T_k = np.eye(4)
         R_k = Rotation.from_quat(np.asarray(c.q_WC, float)).as_matrix()
         T_k[:3, :3], T_k[:3, 3] = R_k, np.asarray(c.p_WC, float)

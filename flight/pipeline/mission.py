@@ -110,11 +110,14 @@ class MlpCompute:
                                      host_time_limit=cfg.timing.mode != "deterministic",
                                      geometry=model.geometry)  # fmt: skip
 
-    def slam(self, t_ns: int, feed, cloud, nav):
-        """One slam run: IMU samples and the newest cloud in, a keyframe when due; (output, view)."""
+    def slam(self, t_ns: int, feed, cloud, nav, locs=()):
+        """One slam run: IMU samples, localization poses and the newest cloud in, a keyframe when due;
+        (output, view)."""
         est = self.est
         for s in feed:
             est.add_imu(*s)
+        for s in locs:
+            est.add_localization(*s)
         if cloud is not None:
             est.add_cloud(*cloud)
         out = est.step(t_ns, lambda t: _nav_pose_at(nav, t))
@@ -142,6 +145,7 @@ class MissionPipeline:
         self.p_T_MP = self.model.p_T_MP
         self.imu: list[tuple[int, np.ndarray, np.ndarray]] = []
         self.clouds: list[tuple[int, Any]] = []  # received, not yet one tick old (bounded)
+        self.locs: list[tuple[int, np.ndarray, np.ndarray]] = []  # localization poses for SLAM (nav_source "slam")
         self.nav_history: deque = deque(maxlen=128)  # recent nav estimates (2 s at 62.5 Hz)
         self.outputs: list[tuple[str, Any]] = []  # ("target"|"plan"|"tube", data) for the process
         self.complete = False
@@ -175,6 +179,11 @@ class MissionPipeline:
     def add_imu(self, t_ns: int, a_C, w_C) -> None:
         self.imu.append((int(t_ns), np.asarray(a_C, float), np.asarray(w_C, float)))
 
+    def add_localization(self, t_ns: int, p_WC, q_WC) -> None:
+        self.locs.append((int(t_ns), np.asarray(p_WC, float), np.asarray(q_WC, float)))
+        if len(self.locs) > 64:
+            del self.locs[:-64]
+
     def add_cloud(self, t_ns: int, cloud) -> None:
         self.clouds.append((int(t_ns), cloud))
         if len(self.clouds) > 16:
@@ -207,8 +216,10 @@ class MissionPipeline:
         cloud = ready[-1] if ready else None  # SLAM uses the newest cloud per keyframe
         self.clouds = [c for c in self.clouds if c[0] > cutoff]
         nav = list(self.nav_history)  # the LLP's nav task appends to it meanwhile
+        locs = sorted((s for s in self.locs if s[0] <= cutoff), key=lambda s: s[0])
+        self.locs = [s for s in self.locs if s[0] > cutoff]
 
-        args = (t_ns, feed, cloud, nav)
+        args = (t_ns, feed, cloud, nav, locs)
         return Offload(lambda: self.mlp.slam(*args), lambda r: self._apply_slam(t_ns, *r), ("slam", args))
 
     def _apply_slam(self, t_ns: int, out, view: _EstView):

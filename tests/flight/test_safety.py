@@ -92,6 +92,31 @@ def test_target_staleness_matters_only_when_needed():
     assert m.step(10 * S_NS, 10 * S_NS, x)
 
 
+@pytest.mark.parametrize(
+    "age_s, sigma0_m, rate_m_s, trips",
+    [
+        (2.9, None, None, False),  # within target_stale_s
+        (3.1, None, None, True),  # no motion model: the age alone
+        (3.1, 0.002, 0.0005, False),  # predicted 0.36 cm at the MP: still fit to steer on
+        (9.5, 0.002, 0.0005, False),  # 0.68 cm
+        (10.5, 0.002, 0.0005, True),  # beyond target_stale_max_s whatever the sigma
+        (5.0, 0.002, 0.002, True),  # predicted 1.2 cm > 1 cm
+    ],
+)
+def test_an_old_target_estimate_trips_on_its_predicted_error(age_s, sigma0_m, rate_m_s, trips):
+    m = SafetyMonitor()
+    t = 20 * S_NS
+    m.step(0, 0, healthy_inputs(0))
+    x = healthy_inputs(t)
+    x.need_target = True
+    x.target_t_ns = t - int(age_s * S_NS)
+    x.target_mp_sigma0_m, x.target_mp_sigma_rate_m_s = sigma0_m, rate_m_s
+    assert m.step(t, t, x) is not trips
+    assert ("target_stale" in m.active) is trips
+    if trips:
+        assert [tr.reason for tr in m.drain_trips() if tr.kind == "target_stale"][0]
+
+
 def test_loop_stall_warns_before_it_trips():
     cfg = SafetyConfig(stall_warn_s=0.1, stall_fatal_s=0.4)
     m = SafetyMonitor(cfg)
