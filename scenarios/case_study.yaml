@@ -23,13 +23,12 @@ recorder:
 flight:
   pipeline:
     enabled: true
-    # Chaser navigation for control: the IMU filter (flight/estimation/chaser_nav.py) corrected by
-    # Astrobee's map-based localization (the plant's stand-in: per-axis Gauss-Markov biases of 1 cm /
-    # 5 mrad, white noise, dropout bursts). nav_source: slam (the flight default) corrects it with SLAM's
-    # keyframe poses instead; against the Target as built it does not mate yet: SLAM's Chaser is 5-9 cm
-    # off during the observation and its clouds fail from ~0.7 m to the MP (a single flat face in
-    # view), so the estimate coasts on the IMU through the last 25 s (case study, seed 7).
-    nav_source: localization
+    # Chaser navigation for control: the IMU filter (flight/estimation/chaser_nav.py) corrected by SLAM's
+    # keyframe Chaser poses. SLAM's Chaser chain fuses the IMU, the Target-relative ToF ties and Astrobee's
+    # map-based localization (the plant's stand-in: per-axis Gauss-Markov biases of 1 cm / 5 mrad, white
+    # noise, dropout bursts), whose bias is a state of the graph (flight.slam.localization).
+    # nav_source: localization steers on the stand-in alone instead (a sensor option, not the default).
+    nav_source: slam
     # Built by `rdv ground lut build --config scenarios/lut_case_study.yaml` (200 random tumbles x 12
     # delays, the case-study placement). A row gives the NLP its guess only when the Target state at a
     # candidate start is close to the row's: 0.3 % of held-out 1-7 deg/s queries, 1 % of its own range,
