@@ -104,3 +104,40 @@ def test_bad_localization_poses_are_rejected_and_counted():
     assert not slam.add_localization(0, [0, 0], [0, 0, 0, 1])
     assert slam.counters["loc_rejected"] == 3
     assert slam.add_localization(0, [0, 0, 0], [0, 0, 0, 1])
+
+
+def test_the_executive_routes_localization_to_slam_or_to_the_navigation_by_nav_source():
+    from flight.config import FlightConfig
+    from flight.executive.executive import FlightExecutive
+
+    for source in ("slam", "localization"):
+        cfg = FlightConfig()
+        cfg.pipeline.enabled = True
+        cfg.pipeline.nav_source = source
+        ex = FlightExecutive(cfg)
+        ex.add_pose(500_000_000, [0.0, 0.75, 0.0], [0.0, 0.0, 0.0, 1.0], 0.01, 0.005)
+        if source == "slam":  # to SLAM's Chaser chain; the navigation takes SLAM's keyframe poses only
+            assert len(ex.pipe.locs) == 1 and not ex._poses
+        else:
+            assert not ex.pipe.locs and len(ex._poses) == 1
+        ex.close()
+
+
+def test_a_map_aided_pose_keeps_its_marginal_and_an_unaided_one_loses_the_prior():
+    """Aided by the map, SLAM's marginal is the pose's uncertainty in W: passed on (floored). Unaided, its
+    frame is its own first keyframe, whose prior nothing observes: that part is taken out (to the floor)."""
+    from flight.estimation.slam import ChaserNav
+    from flight.pipeline.estimation_task import EstimationTask
+    from flight.target_model import load_target_model
+
+    est = EstimationTask(SlamConfig(), load_target_model(), (0.0, 0.75, 0.0), (0.0, 0.0, 0.0, 1.0))
+    cov = np.diag([0.004**2] * 3 + [0.012**2] * 3)  # [rot, trans in C]
+    for aided in (True, False):
+        c = ChaserNav(0, np.array([0.0, 0.75, 0.0]), np.zeros(3), np.array([0.0, 0.0, 0.0, 1.0]), np.zeros(3),
+                      cov, np.eye(3) * 1e-6, np.eye(3) * 1e-6, np.zeros(6), VALID, aided)  # fmt: skip
+        _, _, out = est.chaser_pose_measurement(c, 0.003, 0.002)
+        sig = np.sqrt(np.diag(out))
+        if aided:
+            assert np.allclose(sig, [0.004] * 3 + [0.012] * 3)
+        else:  # 1.2 cm marginal less the 5 cm prior: nothing left above the floor
+            assert np.allclose(sig, [0.002] * 3 + [0.003] * 3)
