@@ -279,6 +279,9 @@ class SlamConfig:
     # from the a-priori Target model (flight/target_model.py) the estimator is given.
     use_known_geometry: bool = True
     geometry_t_GT_prior: bool = True
+    # a re-fit replaces the t_GT prior only when its t_GT moved by more than this (Mahalanobis distance^2 under
+    # its own covariance; 2.37: the median of chi^2 with 3 dof): a new prior costs a near-full re-elimination
+    geometry_t_GT_prior_min_chi2: float = field(default=2.37, metadata=nonneg(""))
     geometry_clip_m: float = field(default=0.05, metadata=pos("m"))  # point-to-surface truncation
     # a new polhode result whose surface cost exceeds this multiple of the axes in use is rejected,
     # and so is one whose best sign variant leaves the map this far from the surface (truncated

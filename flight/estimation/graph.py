@@ -271,6 +271,7 @@ class TargetChaserGraph:
         self.tof_rot_cov: dict[int, np.ndarray] = {}  # k -> ToF relative rotation covariance (ref, k]
         self.estimate = gtsam.Values()
         self.n_loops = 0
+        self.t_GT_prior: tuple[np.ndarray, np.ndarray] | None = None  # (mean [m], cov [m^2]) of the external prior
 
     # ------------------------------------------------------------------ helpers
     def new_pim(self, bias: np.ndarray | None = None) -> gtsam.PreintegratedCombinedMeasurements:
@@ -499,6 +500,7 @@ class TargetChaserGraph:
         geometry_check.py); the older one is removed, so repeated checks are not counted twice."""
         graph = gtsam.NonlinearFactorGraph()
         graph.add(gtsam.PriorFactorPoint3(K_TGT, np.asarray(t_GT, float), gtsam.noiseModel.Gaussian.Covariance(cov)))
+        self.t_GT_prior = (np.asarray(t_GT, float).copy(), np.asarray(cov, float).copy())
         old = [self._t_GT_prior_index] if getattr(self, "_t_GT_prior_index", None) is not None else []
         res = self.isam.update(graph, gtsam.Values(), old)
         self._t_GT_prior_index = int(res.getNewFactorsIndices()[0])

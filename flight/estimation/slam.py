@@ -1029,15 +1029,33 @@ class Slam:
         res = out["res"]
         if out["accept"]:
             if out["fit"] is not None:
-                self.geometry_fit = out["fit"]
-                self._seed_model_ties(out["fit"])
-                if self.cfg.geometry_t_GT_prior:
-                    self.graph.set_t_GT_prior(out["fit"].t_GT, out["fit"].cov_t_GT)
+                fit = self.geometry_fit = out["fit"]
+                self._seed_model_ties(fit)
+                if self.cfg.geometry_t_GT_prior and self._t_GT_prior_moved(fit):
+                    self.graph.set_t_GT_prior(fit.t_GT, fit.cov_t_GT)
             if self.axes is None:
                 self._events.append("principal axes found: Target estimate snaps from G to T")
             self.axes = res
         elif self.axes is None and res is not None and not res.ok:
             self._events.append(f"principal axes not yet found: {res.reason}")
+
+    def _t_GT_prior_moved(self, fit) -> bool:
+        """Whether a re-fit's t_GT is worth a new prior: the first one, or one that moved beyond its own
+        sigma (Mahalanobis distance^2 over `geometry_t_GT_prior_min_chi2`). Replacing the prior
+        relinearizes t_GT, which every keyframe's ties touch: the keyframe re-eliminates most of the graph
+        (measured, campaign case 7: a 2.6 s keyframe at 10x, 199 s, and SAFE_HOLD on the stale Target)."""
+        prev = self.graph.t_GT_prior
+        if prev is None:
+            return True
+        d = np.asarray(fit.t_GT, float) - prev[0]
+        try:
+            m2 = float(d @ np.linalg.solve(np.asarray(fit.cov_t_GT, float), d))
+        except np.linalg.LinAlgError:
+            return True
+        if m2 <= self.cfg.geometry_t_GT_prior_min_chi2:
+            self.counters["t_GT_priors_kept"] = self.counters.get("t_GT_priors_kept", 0) + 1
+            return False
+        return True
 
     def _seed_model_ties(self, fit) -> None:
         """A geometry fit in use becomes the model ties' seed (SlamConfig.geometry_model_tie). It is used

@@ -141,3 +141,16 @@ def test_a_map_aided_pose_keeps_its_marginal_and_an_unaided_one_loses_the_prior(
             assert np.allclose(sig, [0.004] * 3 + [0.012] * 3)
         else:  # 1.2 cm marginal less the 5 cm prior: nothing left above the floor
             assert np.allclose(sig, [0.002] * 3 + [0.003] * 3)
+
+
+def test_a_refit_replaces_the_t_GT_prior_only_when_it_moved_beyond_its_sigma():
+    from types import SimpleNamespace
+
+    slam = Slam(SlamConfig(), T_WC0=np.eye(4))
+    cov = np.eye(3) * 0.01**2
+    fit = SimpleNamespace(t_GT=np.array([0.0, 0.0, 0.1]), cov_t_GT=cov)
+    assert slam._t_GT_prior_moved(fit)  # the first: always
+    slam.graph.t_GT_prior = (fit.t_GT.copy(), cov)
+    assert not slam._t_GT_prior_moved(SimpleNamespace(t_GT=fit.t_GT + 0.008, cov_t_GT=cov))  # 1.4 sigma along 3 axes
+    assert slam.counters["t_GT_priors_kept"] == 1
+    assert slam._t_GT_prior_moved(SimpleNamespace(t_GT=fit.t_GT + np.array([0.0, 0.0, 0.02]), cov_t_GT=cov))
