@@ -198,9 +198,13 @@ class NavConfig:
     # study: 0.2 cm, 0.2 mrad at 4.8 s).
     slam_start_pos_sigma: float = field(default=0.005, metadata=pos("m"))
     slam_start_att_sigma: float = field(default=0.005, metadata=pos("rad"))
-    # SLAM's Chaser pose covariance without its prior's part (which nothing observes) is floored here.
-    slam_pos_sigma_floor: float = field(default=0.003, metadata=pos("m"))
-    slam_att_sigma_floor: float = field(default=0.002, metadata=pos("rad"))
+    # SLAM's Chaser pose covariance (without its prior's part, when no map-based localization aids it) is
+    # floored here. Measured against truth on replayed tuning cases 9 and 12 (map-aided): attitude error
+    # median 0.50-0.53 deg, p95 0.70-0.93 deg, where SLAM's own sigma said ~0.15 deg; position 1.5 cm median
+    # (3-D). Floors of per-axis sigmas that match: 6 mrad, 1 cm. At 2 mrad the navigation refused SLAM's
+    # poses for their attitude and restarted (tuning case 12).
+    slam_pos_sigma_floor: float = field(default=0.01, metadata=pos("m"))
+    slam_att_sigma_floor: float = field(default=0.006, metadata=pos("rad"))
     init_accel_bias_sigma: float = field(default=2.0e-3, metadata=pos("m/s^2"))
     init_gyro_bias_sigma: float = field(default=2.0e-3, metadata=pos("rad/s"))  # Epson: 0.1 deg/s
     gate_chi2: float = field(default=30.0, metadata=pos(""))  # 6-dof innovation gate
@@ -341,6 +345,11 @@ class PipelineConfig:
     # the test: case 4's plans were clipped by 0.25-0.35 m but 0.38 m from the Target, and it mated.
     replan_check_lead_s: float = field(default=10.0, metadata=nonneg("s"))
     replan_min_clearance_m: float = field(default=0.05, metadata=nonneg("m"))  # 0 = no check
+    # ... or when the re-rotated plan leaves the box by more than this, wherever it is clipped: clipped by 0.73 m
+    # (tuning case 13, its estimate turned since the plan), the reference was no longer a path the dynamics
+    # could follow (every solve without its terminal equality), and the Chaser struck the wall 20 s into the
+    # approach. Case 4's plans, clipped by 0.25-0.35 m, mated.
+    replan_max_box_excess_m: float = field(default=0.45, metadata=nonneg("m"))
     max_replans: int = field(default=2, metadata=within(0, 100, "1"))
     # Online reference updates (flight/pipeline/approach_task.py): 1 = each SLAM estimate as is
     # (the paper); a < 1 = constant-gain filter, each reference jump shrunk to about a.

@@ -405,18 +405,27 @@ class ChaserNavFilter:
             if self._gated >= c.max_gated:  # the filter, not the poses, is wrong: start again from this one
                 self._gated = 0
                 self.counts["reinit"] += 1
-                self._init_from_pose(t_ns, p_m, R_m, Rn)
+                self._init_from_pose(t_ns, p_m, R_m, Rn, keep_motion=True)
             return
         self._gated = 0
         self.counts["pose"] += 1
         self.t_aided_ns = t_ns
 
-    def _init_from_pose(self, t_ns: int, p_m: np.ndarray, R_m: np.ndarray, Rn: np.ndarray) -> None:
-        """Start (again) at a measured pose: its covariance, velocity unknown to init_vel_sigma."""
+    def _init_from_pose(self, t_ns: int, p_m: np.ndarray, R_m: np.ndarray, Rn: np.ndarray,
+                        keep_motion: bool = False) -> None:  # fmt: skip
+        """Start (again) at a measured pose: its covariance, velocity unknown to init_vel_sigma. A re-start
+        after gated poses (`keep_motion`) keeps the IMU-propagated velocity and biases, their sigmas at least
+        the initial ones: the poses said the position or attitude was wrong, not the motion (tuning case 12:
+        restarted at rest while moving at 0.15 m/s, the estimate was 57 cm off 3 s later and the Chaser ran
+        through a wall)."""
         c = self.cfg
-        self.p, self.v, self.R = p_m.copy(), np.zeros(3), R_m.copy()
+        v = self.v.copy() if keep_motion else np.zeros(3)
+        P_old = self.P
+        self.p, self.v, self.R = p_m.copy(), v, R_m.copy()
         P = np.diag([0.0] * 3 + [c.init_vel_sigma**2] * 3 + [0.0] * 3 + [c.init_gyro_bias_sigma**2] * 3
                     + [c.init_accel_bias_sigma**2] * 3)  # fmt: skip
+        if keep_motion:
+            P[3:6, 3:6] = np.maximum(P[3:6, 3:6], P_old[3:6, 3:6] * np.eye(3))
         P[6:9, 6:9], P[0:3, 0:3] = Rn[0:3, 0:3], Rn[3:6, 3:6]
         P[6:9, 0:3], P[0:3, 6:9] = Rn[0:3, 3:6], Rn[3:6, 0:3]
         self.P = P

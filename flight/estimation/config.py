@@ -38,7 +38,10 @@ class HazCamConfig:
 class RegistrationConfig:
     """ToF front end: cropping, downsampling, FPFH, robust global registration, ICP."""
 
-    gate_min_m: float = field(default=0.3, metadata=nonneg("m"))  # range gate about the Target
+    # Range gate about the Target. Its near end is the HazCam's near clip (0.2 m, assets/astrobee.yaml): at
+    # 0.3 m the last 5-10 s before the mating point lost most of the face in view (tuning case 9 replayed:
+    # the Chaser relative to the mating point over the last 20 s, 3.63 -> 3.13 cm median).
+    gate_min_m: float = field(default=0.2, metadata=nonneg("m"))
     gate_max_m: float = field(default=3.0, metadata=pos("m"))
     cluster: bool = True  # Euclidean clustering drops stray returns
     cluster_min_fraction: float = field(default=0.02, metadata=within(0.0, 1.0, ""))  # of the largest

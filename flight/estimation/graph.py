@@ -457,12 +457,16 @@ class TargetChaserGraph:
         if localization is not None and loc_cfg is not None:
             self._add_loc(graph, vals, k, int(t_ns), localization, loc_cfg)
         del x_guess
-        if relinearize_last < 0 or k == 0:
+        frozen = None if relinearize_last < 0 or k == 0 else self._frozen_keys(k - int(relinearize_last))
+        if frozen is None:
             self.isam.update(graph, vals)
         else:
-            self.isam.update(graph, vals, [], None, self._frozen_keys(k - int(relinearize_last)))
+            self.isam.update(graph, vals, [], None, frozen)
         if second_update:
-            self.isam.update()
+            if frozen is None:
+                self.isam.update()
+            else:
+                self.isam.update(gtsam.NonlinearFactorGraph(), gtsam.Values(), [], None, frozen)
         self.estimate = self.isam.calculateEstimate()
         self.k = k
         self.t_ns[k] = int(t_ns)

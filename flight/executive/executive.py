@@ -428,13 +428,15 @@ class FlightExecutive:
     @staticmethod
     def _build_nav(cfg: FlightConfig) -> ChaserNavFilter:
         """The navigation filter. With the pipeline it starts at the declared start pose, at rest, at t = 0:
-        with SLAM's poses its frame is SLAM's (whose prior sits on that same pose), else the map's W (where
-        the placement's accuracy applies). Without the pipeline it starts on the first localization pose."""
+        with SLAM's poses unaided by the map-based localization its frame is SLAM's (whose prior sits on that
+        same pose), else the map's W (where the placement's accuracy applies: the campaigns place the Chaser up
+        to 10 cm off its declared start). Without the pipeline it starts on the first localization pose."""
         nc, pc = cfg.nav, cfg.pipeline
         if not pc.enabled:
             return ChaserNavFilter(nc, source="imu_ekf+localization")
         nav = ChaserNavFilter(nc, source=f"imu_ekf+{pc.nav_source}")
-        if pc.nav_source == "slam":
+        if pc.nav_source == "slam" and not cfg.slam.localization.enabled:
+            # SLAM's frame is its own first keyframe, which its prior puts on the declared start
             nav.start(0, pc.p_WC0, pc.q_WC0, nc.slam_start_pos_sigma, nc.slam_start_att_sigma, nc.start_vel_sigma)
         else:
             nav.start(0, pc.p_WC0, pc.q_WC0, nc.init_pos_sigma, nc.init_att_sigma, nc.start_vel_sigma)

@@ -434,7 +434,8 @@ class MissionPipeline:
     def _check_plan_before_start(self, t_ns: int, healthy: bool) -> None:
         """Once per plan, `replan_check_lead_s` before its start: re-plan (PLAN_STALE) when the plan under
         the newest estimate, clipped into the MPC's nominal box as the MPC clips it, comes closer to the
-        Target than `replan_min_clearance_m` where it is clipped; after `max_replans`, re-observe
+        Target than `replan_min_clearance_m` where it is clipped, or leaves the box by more than
+        `replan_max_box_excess_m` (a different path from the one planned); after `max_replans`, re-observe
         (PLAN_FAILED) rather than start an approach that would cut towards the Target."""
         pc, plan = self.pcfg, self.plan
         if self._plan_checked or plan is None or pc.replan_min_clearance_m <= 0:
@@ -450,15 +451,19 @@ class MissionPipeline:
             return
         excess, clearance = check
         data = {"excess_m": repr(excess), "clipped_clearance_m": repr(clearance)}
-        if clearance >= pc.replan_min_clearance_m:
+        if clearance >= pc.replan_min_clearance_m and excess <= pc.replan_max_box_excess_m:
             if excess > 0:
                 kept = (f"the plan under the estimate of {est.t_ns / 1e9:.2f} s leaves the nominal box by "
                         f"{excess:.3f} m; clipped, it keeps {clearance:.3f} m from the Target: kept")
                 self.ex._event("info", "pipeline", "PLAN_CHECKED", kept, data)
             return
         ex, c = self.ex, self.ex.coord
-        why = (f"the plan under the estimate of {est.t_ns / 1e9:.2f} s, clipped into the nominal box (by up to "
-               f"{excess:.3f} m), comes {clearance:.3f} m from the Target (limit {pc.replan_min_clearance_m} m)")
+        if excess > pc.replan_max_box_excess_m:
+            why = (f"the plan under the estimate of {est.t_ns / 1e9:.2f} s leaves the nominal box by {excess:.3f} m "
+                   f"(limit {pc.replan_max_box_excess_m} m)")
+        else:
+            why = (f"the plan under the estimate of {est.t_ns / 1e9:.2f} s, clipped into the nominal box (by up to "
+                   f"{excess:.3f} m), comes {clearance:.3f} m from the Target (limit {pc.replan_min_clearance_m} m)")
         if self._replans >= pc.max_replans:
             ex._event("warning", "pipeline", "PLAN_FAILED", f"{why} after {self._replans} re-plans: re-observe", data)
             self._fail(t_ns, Ev.PLAN_FAILED, "no_feasible_plan", f"plan stale after {self._replans} re-plans", healthy)

@@ -122,6 +122,25 @@ def test_persistent_disagreement_reinitialises_from_the_poses():
     assert nav.n_reinit == 1 and abs(est.p_WC[0] - 1.0) < 0.01
 
 
+def test_a_restart_while_moving_keeps_the_imu_velocity():
+    """Poses offset by 1 m while the Chaser coasts at 0.15 m/s: the filter restarts on them, and keeps the
+    velocity its IMU carried (a restart at rest put a moving Chaser 57 cm off in 3 s, tuning case 12)."""
+    nav = ChaserNavFilter()
+    q = Rotation.identity().as_quat()
+    v = np.array([0.0, 0.15, 0.0])  # [m/s]
+    nav.start(0, np.zeros(3), q, 0.01, 0.005, 0.001)
+    nav.v = v.copy()
+    for k in range(1, 8 * 31 + 1):
+        t_ns = k * DT_NS
+        nav.add_imu(t_ns, np.zeros(3), np.zeros(3))
+        if k % 31 == 0:  # every pose 1 m off where the Chaser is
+            nav.add_pose(t_ns, v * t_ns * 1e-9 + np.array([1.0, 0.0, 0.0]), q, 0.01, 0.005)
+        est = nav.step(t_ns)
+    assert nav.n_reinit == 1
+    assert np.linalg.norm(est.v_WC - v) < 0.01, est.v_WC
+    assert abs(est.p_WC[0] - 1.0) < 0.02
+
+
 # ------------------------------------------------------------------ late (SLAM-like) poses
 SLAM_SIGMA_P, SLAM_SIGMA_ATT = 0.01, 0.005  # [m], [rad] per axis
 SLAM_COV = np.diag([SLAM_SIGMA_ATT**2] * 3 + [SLAM_SIGMA_P**2] * 3)

@@ -197,6 +197,14 @@ def test_a_plan_clipped_far_from_the_target_starts_and_one_stale_after_its_re_pl
     assert ex.coord.state == State.OBSERVE and "PLAN_FAILED" in _codes(ex)
 
 
+def test_a_plan_clipped_by_more_than_the_box_limit_is_made_again_wherever_it_is_clipped(monkeypatch):
+    ex, p = _waiting(monkeypatch, _estimate([0.0, 0.0, 0.0, 1.0]))
+    monkeypatch.setattr(p, "plan_clip_check", lambda est: (0.73, 0.22))  # far from the Target, far off the box
+    p.coordinate(190_000_000_000, True)
+    stale = [e for e in ex._events if e.code == "PLAN_STALE"]
+    assert ex.coord.state == State.PLAN and stale and "leaves the nominal box by 0.730 m" in stale[0].reason
+
+
 def _refusal(ex):
     return [e for e in ex._events if e.code == "MISSION_REFUSED"]
 
