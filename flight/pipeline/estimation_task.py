@@ -200,11 +200,14 @@ class EstimationTask:
                 or not f.initialised or f.lost or int(chaser.t_ns) <= int(tgt.t_ns) or int(chaser.t_ns) < f.t_ns):
             return tgt, []  # fmt: skip
         t = int(chaser.t_ns)
-        q, w, P = f.predict(t)
+        # Carried to the keyframe, whether the prediction is used or not: the next keyframe predicts from
+        # here. A gap-long prediction cost 64-86 ms a keyframe, and once the sigma passed the coast limit
+        # (the Chaser backed off in SAFE_HOLD, tuning case 12) it grew with the gap: 0.3-0.5 s host at 500-600 s.
+        f.advance(t)
+        q, w, P = f.q.copy(), f.w.copy(), f.P.copy()
         sigma = float(np.sqrt(np.max(np.linalg.eigvalsh(P[:3, :3]))))
         if sigma > self.coast_max_sigma_rad:
             return tgt, []
-        f.advance(t)  # the next coasted keyframe predicts from here (a gap-long prediction cost 64-86 ms each)
         events = [] if self._coasting else [f"Target coasted on the tumble filter (no new observation since "
                                               f"{tgt.t_ns / 1e9:.1f} s; attitude sigma {np.degrees(sigma):.2f} deg)"]
         self._coasting = True

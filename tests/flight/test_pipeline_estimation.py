@@ -409,3 +409,9 @@ def test_without_new_observations_the_estimate_coasts_on_the_filter_then_is_left
     assert ev2 == []  # said once per coast
     far, _ = task._coasted(stale, chaser(200_000_000_000))  # 190 s later: sigma 0.02 deg/s x 190 s > 2 deg
     assert far is stale and far.health == LOST
+    # carried to the keyframe all the same: the next one predicts 1 s, not the 191 s since the last update
+    assert task.filter.t_ns == 200_000_000_000
+    qs, _ = propagate(np.array([0.0, 0.0, 0.0, 1.0]), w0, task.J_T, np.array([0.0, 191.0]), max_step_s=0.25)
+    task._coasted(stale, chaser(201_000_000_000))
+    ang = np.degrees((Rotation.from_quat(task.filter.q).inv() * Rotation.from_quat(qs[-1])).magnitude())
+    assert task.filter.t_ns == 201_000_000_000 and ang < 0.05, ang
