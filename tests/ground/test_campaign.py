@@ -349,3 +349,25 @@ def test_outcome_and_rates_count_refusals_apart_and_the_csv_has_the_headline_col
         ("0", "100", "False", ""), ("1", "101", "True", "beyond_authority")]  # fmt: skip
     assert (csv_rows[0]["mp_pos_err_cm"], csv_rows[0]["nav_pos_err_cm"], csv_rows[0]["nav_vel_err_mm_s"]) == (
         "2.5", "0.8", "1.9")  # fmt: skip
+
+
+@pytest.mark.parametrize("spec_path", [HELDOUT, None])
+def test_the_case_study_and_every_campaign_case_steer_on_flights_own_navigation(spec_path):
+    """nav_source slam, measured timing and the Target as built in every case (issue 21): the localization
+    stand-in is a sensor SLAM fuses, never what the Chaser steers on by default."""
+    from flight.config import flight_config_from_scenario
+    from interfaces.scenario import load_scenario
+    from sim_plant.config import load_plant_config
+
+    spec, path = cp.load_spec(spec_path) if spec_path else cp.load_spec()
+    for i in (0, 1):
+        c = cp.draw_case(spec, spec.seed, i)
+        sc = load_scenario(cp.scenario_path(spec, path), list(spec.overrides) + c.overrides())
+        fc = flight_config_from_scenario(sc.raw)
+        assert fc.pipeline.nav_source == "slam" and fc.slam.localization.enabled
+        assert fc.timing.mode == "measured"
+        data = dict(sc.section("plant"))
+        data.setdefault("seed", sc.common.seed)
+        me = load_plant_config(data).target.model_error
+        assert me.geometry_sigma_m >= 0.01 and me.com_sigma_m >= 0.01 and me.p_WT_sigma_m >= 0.05
+        assert me.moment_rel_sigma >= 0.05 and me.axes_sigma_deg >= 1.0
