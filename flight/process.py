@@ -525,8 +525,9 @@ class FlightProcess:
 
     @staticmethod
     def _tube_msg(s) -> msgs.TubeStatus:
+        """TubeStatus v1.1 from a `TubeSample`: every field the schema declares (tests/flight/test_tube_status.py)."""
         m = msgs.TubeStatus(tube_hash=s.tube_hash, ucbound_hash=s.ucbound_hash, feasible=bool(s.feasible),
-                            margin=float(s.margin), status=s.status)  # fmt: skip
+                            margin=float(s.margin), solve_ms=float(s.solve_ms), status=s.status)  # fmt: skip
         m.z_W.extend(np.asarray(s.z_W, float).tolist())
         m.x_W.extend(np.asarray(s.x_W, float).tolist())
         m.x_ref_W.extend(np.asarray(s.x_ref_W, float).tolist())
@@ -535,6 +536,8 @@ class FlightProcess:
         m.w_max.extend(np.asarray(s.w_max, float).tolist())
         u = np.asarray(s.u_tightened, float)
         m.u_tightened_N.extend(np.r_[u, u].tolist())
+        m.tube_halfwidth.extend(np.asarray(s.tube_halfwidth, float).tolist())
+        m.x_tightened.extend(np.asarray(s.x_tightened, float).tolist())
         if s.z_horizon_W is not None:
             m.z_horizon_W.extend(np.asarray(s.z_horizon_W, float).ravel().tolist())
         m.header.t_sample_ns = int(s.t_ns)

@@ -14,11 +14,15 @@ so Foxglove and other readers open them without this code.
 from __future__ import annotations
 
 import hashlib
+import math
+import re
 import struct
 import zlib
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from google.protobuf import descriptor_pb2
+from google.protobuf.descriptor import FieldDescriptor
 from google.protobuf.message import Message
 
 from interfaces.proto.v1 import common_pb2, flight_pb2, ground_pb2, options_pb2, plant_pb2, system_pb2
@@ -101,7 +105,7 @@ SPECS: dict[str, MessageSpec] = {
         MessageSpec(ChaserNav),
         MessageSpec(TargetEstimate),
         MessageSpec(MotionPlan),
-        MessageSpec(TubeStatus),
+        MessageSpec(TubeStatus, minor=1),  # 1.1: margin's unit 1 (v1.0 labelled it N; the same fraction)
         MessageSpec(ForceTorqueCommand),
         MessageSpec(TimingReport, minor=1),  # 1.1: per-task releases, p50/p95, degrade entries, deadline; cores
         MessageSpec(UcBoundRequest),
@@ -222,3 +226,76 @@ def field_annotations(cls: type[Message]) -> dict[str, tuple[str, str, str]]:
             opts.Extensions[options_pb2.invalid],
         )
     return out
+
+
+_LENGTH = re.compile(r"^length != (\d+)(.*)$")
+_NUMBER = re.compile(r"^(<=|<)? ?(-?\d+)(?: = .*| \(.*\))?$")
+
+
+def _rule(invalid: str, f) -> Callable[[object], bool] | None:
+    """A test `value -> is invalid` for a field's declared invalid value, None if it states no rule."""
+    base = invalid.split(" (v1.")[0]  # "(v1.0: ...)": how an older version reads, not the rule
+    is_msg = f.type == FieldDescriptor.TYPE_MESSAGE
+    if base == "-" or (f.is_repeated and is_msg and base != "absent"):
+        return None
+    if base == "absent" and is_msg and not f.is_repeated:
+        return lambda v: v is None
+    if base.startswith("empty"):
+        return lambda v: len(v) == 0
+    if base.startswith("NaN") and f.type in (FieldDescriptor.TYPE_DOUBLE, FieldDescriptor.TYPE_FLOAT):
+        if f.is_repeated:
+            return lambda v: len(v) == 0 or any(math.isnan(x) for x in v)
+        return lambda v: math.isnan(v)
+    if base in ("NaN", "all zero") and is_msg:
+        comps = ("x", "y", "z", "w")
+        if base == "NaN":
+            return lambda v: v is None or any(math.isnan(getattr(v, c)) for c in comps if hasattr(v, c))
+        return lambda v: v is None or not any(getattr(v, c) for c in comps if hasattr(v, c))
+    if base == "rows == 0" and is_msg and not f.is_repeated:
+        return lambda v: v is None or v.rows == 0
+    m = _LENGTH.match(base)
+    if m and f.is_repeated:
+        n, rest = int(m.group(1)), m.group(2).strip()
+        if not rest or rest.startswith("or "):  # "length != 9 or not PSD": the length judged
+            return lambda v: len(v) != n
+        return lambda v: len(v) == 0 or len(v) % n != 0
+    m = _NUMBER.match(base)
+    if m and not is_msg and not f.is_repeated:
+        op, x = m.group(1), int(m.group(2))
+        return {"<=": lambda v: v <= x, "<": lambda v: v < x}.get(op, lambda v: v == x)
+    if f.enum_type is not None and base in f.enum_type.values_by_name:
+        number = f.enum_type.values_by_name[base].number
+        return lambda v: v == number
+    if base == "false" and f.type == FieldDescriptor.TYPE_BOOL:
+        return lambda v: v is False
+    return None
+
+
+def _value(msg: Message, f):
+    if f.type == FieldDescriptor.TYPE_MESSAGE and not f.is_repeated:
+        return getattr(msg, f.name) if msg.HasField(f.name) else None
+    return getattr(msg, f.name)
+
+
+def invalid_fields(msg: Message) -> dict[str, str]:
+    """{field: its declared invalid} of the fields of `msg` that carry their declared invalid value.
+
+    Judged where the annotation states a rule: "absent", "empty", "NaN", "all zero", "rows == 0",
+    "length != k" ("length != k n_steps" and the like: not a non-empty multiple of k), "<= 0", "< 0",
+    a number, an enum value's name, "false"; a "(v1.0: ...)" note is not part of it. "-" and free
+    text are not judged (`unjudged_fields`). proto3 does not tell an unset double from 0.0: a
+    producer check also needs every field set (`Message.ListFields`)."""
+    out = {}
+    for f in msg.DESCRIPTOR.fields:
+        invalid = f.GetOptions().Extensions[options_pb2.invalid]
+        rule = _rule(invalid, f)
+        if rule is not None and rule(_value(msg, f)):
+            out[f.name] = invalid
+    return out
+
+
+def unjudged_fields(cls: type[Message]) -> list[str]:
+    """Fields whose declared invalid `invalid_fields` cannot judge (free text; "-" is not listed)."""
+    return [f.name for f in cls.DESCRIPTOR.fields
+            if f.GetOptions().Extensions[options_pb2.invalid].split(" (v1.")[0] != "-"
+            and _rule(f.GetOptions().Extensions[options_pb2.invalid], f) is None]  # fmt: skip

@@ -14,12 +14,17 @@ Figures (paper numbering), each skipped with a note when its data is absent:
 measure of `replay.evaluate`, minimum clearance, deadline misses, events) and a timing table
 per task (releases, runs, charged and response median / p95 / max against budget and deadline,
 misses, skips, degraded runs and entries into the degraded mode, overruns).
+
+A figure whose stream is recorded but lacks the data it states (the tube half-width of
+`fig13_tube.png`: its containment count would read 0/0) says so in its title, in the headline
+and under "Lacking data" in index.md, and the command exits 1 (the report is still written).
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -67,6 +72,7 @@ class Report:
     headline: dict[str, object] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
     timing: list[dict[str, object]] = field(default_factory=list)  # one row per task (`timing_rows`)
+    lacking: dict[str, str] = field(default_factory=dict)  # file -> the data it lacks (drawn or not)
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -545,6 +551,31 @@ def tube_containment(data: SessionData) -> tuple[int, int]:
     return int(inside.sum()), int(ok.sum())
 
 
+def tube_gap(data: SessionData) -> str | None:
+    """Why no tube step can be checked for x in z + Z (None: some can, or no tube stream)."""
+    tb = data.tube
+    if tb is None or tube_containment(data)[1] > 0:
+        return None
+    m = len(tb)
+    hw = int(np.sum(np.all(np.isfinite(tb["tube_halfwidth"]), axis=1)))
+    xz = int(np.sum(np.all(np.isfinite(tb["x_W"]) & np.isfinite(tb["z_W"]), axis=1)))
+    if hw == 0:
+        return f"no tube half-width in any of {m} TubeStatus (tube_halfwidth unset)"
+    if xz == 0:
+        return f"no finite x_W and z_W in any of {m} TubeStatus"
+    return f"no TubeStatus of {m} has both a tube half-width and finite x_W, z_W"
+
+
+def tube_contained_text(data: SessionData) -> str:
+    """The headline's containment figure: "inside/checked" (and the steps not checked), or why none is."""
+    why = tube_gap(data)
+    if why is not None:
+        return f"not checked: {why}"
+    inside, n = tube_containment(data)
+    m = len(data.tube)
+    return f"{inside}/{n}" + (f" ({m - n} of {m} steps without a half-width or state)" if n < m else "")
+
+
 def fig_tube(data: SessionData, rep: Report) -> None:
     name = "fig13_tube.png"
     tb = data.tube
@@ -554,7 +585,9 @@ def fig_tube(data: SessionData, rep: Report) -> None:
     t = tb.t_s
     fig, axs = plt.subplots(3, 3, figsize=(13, 9), sharex=True)
     inside, n = tube_containment(data)
-    fig.suptitle(f"Tube MPC tracking in W: x in z + Z on {inside}/{n} steps "
+    why = tube_gap(data)
+    held = f"x in z + Z NOT CHECKED ({why})" if why else f"x in z + Z on {inside}/{n} steps"
+    fig.suptitle(f"Tube MPC tracking in W: {held} "
                  "(x solid, nominal z green, reference dashed, band z +- tube half-width)", fontsize=10)
     labels = [("p", "m"), ("v", "m/s")]
     for row in range(2):
@@ -753,8 +786,7 @@ def headline(data: SessionData, geom: TargetGeometry) -> dict[str, object]:
     if ph is not None and np.isfinite(ph.axes_err_deg):
         h["principal_axes_err_deg"] = round(ph.axes_err_deg, 3)
     if data.tube is not None:
-        inside, n = tube_containment(data)
-        h["tube_contained_steps"] = f"{inside}/{n}"
+        h["tube_contained_steps"] = tube_contained_text(data)
         h["tube_infeasible_steps"] = int(np.sum(~data.tube["feasible"].astype(bool)))
     if data.timing:
         per = {name: int(np.max(s.deadline_misses)) for name, s in data.timing.items()}
@@ -863,6 +895,10 @@ def write_index(data: SessionData, rep: Report) -> Path:
     lines += ["", "## Figures", ""]
     for fname, caption in rep.figures.items():
         lines += [f"### {caption}", "", f"![{caption}]({fname})", ""]
+    if rep.lacking:
+        lines += ["## Lacking data", ""]
+        lines += [f"- `{f}` ({FIGURES[f]}): {why}" for f, why in rep.lacking.items()]
+        lines.append("")
     if rep.skipped:
         lines += ["## Not drawn", ""]
         lines += [f"- `{f}` ({FIGURES[f]}): skipped, {why}" for f, why in rep.skipped.items()]
@@ -911,6 +947,9 @@ def make_report(session: str | Path, out_dir: str | Path | None = None) -> Repor
         rep.timing = timing_rows(data)
     except Exception as exc:  # noqa: BLE001 - a table, not worth the report
         rep.notes.append(f"timing table incomplete: {type(exc).__name__}: {exc}")
+    why = tube_gap(data)
+    if why is not None:
+        rep.lacking["fig13_tube.png"] = why
     try:
         rep.headline = headline(data, geom)
     except Exception as exc:  # noqa: BLE001
@@ -942,4 +981,6 @@ def main(argv: list[str]) -> int:
     for k in ("mp_pos_err_cm", "mp_vel_err_mm_s", "min_clearance_m", "deadline_misses"):
         if k in rep.headline:
             print(f"  {LABELS[k]}: {_fmt(rep.headline[k])}")
-    return 0
+    for f, why in rep.lacking.items():
+        print(f"rdv replay report: {f} lacks its data: {why}", file=sys.stderr)
+    return 1 if rep.lacking else 0

@@ -17,6 +17,9 @@ Structure (matrices) is set up once per tube design; each step updates only the 
 and h_l. PIQP is an interior-point method: its API takes no primal/dual starting point, so the
 only carried-over state is the factorisation pattern and preconditioner
 (`preconditioner_reuse_on_update`).
+Solve time: with a `clock` (host seconds, passed in, as the planner's) each step reports the host time
+of its QP solves (updates and solves, recovery solves included) as `solve_ms`; NaN without a clock or
+when no QP was solved. It decides nothing, so both timing modes read it.
 Recursive feasibility needs a reference consistent with the dynamics and u_ref inside the
 tightened box; otherwise a solve may fail. The declared fallback: the same QP without the
 terminal equality (terminal cost kept, tube constraints kept; a second PIQP structure), then the
@@ -26,7 +29,8 @@ end of an approach put the Chaser in SAFE_HOLD next to the tumbling Target.)
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, replace
 
 import numpy as np
 import piqp
@@ -63,6 +67,7 @@ class ControlOutput:
     v_plan: np.ndarray | None = None  # (N, 3)
     events: tuple = ()
     tube_hash: str = ""  # the tube design in use (stamp into TubeStatus)
+    solve_ms: float = float("nan")  # [ms] host time of this step's QP solves; NaN: no clock or no solve
 
 
 def build_qp(design: TubeDesign, N: int, terminal: str, box: tuple[np.ndarray, np.ndarray] | None = None,
@@ -139,11 +144,15 @@ class TubeMpc:
     SAFE_HOLD (u damps the velocity with the ancillary gain); each carries an event.
     """
 
-    def __init__(self, cfg: TubeMpcConfig | None = None, tightening: TighteningResult | None = None):
+    def __init__(self, cfg: TubeMpcConfig | None = None, tightening: TighteningResult | None = None,
+                 clock: Callable[[], float] | None = None):
         self.cfg = cfg or TubeMpcConfig()
+        self.clock = clock  # [s] host clock for `solve_ms` (None: NaN)
         self.N = self.cfg.mpc.horizon
         self.design: TubeDesign | None = None
         self.tube_hash = ""
+        self.tube_halfwidth = np.full(6, np.nan)  # [m, m/s] box outer bound of S (contains Z)
+        self.x_tightened = np.full(12, np.nan)  # [m, m/s] b_x of [I; -I] z <= b_x: X minus S (inf: X off)
         self._solver = None
         self._plan: tuple[np.ndarray, np.ndarray] | None = None
         self._hold = 0
@@ -169,6 +178,8 @@ class TubeMpc:
             return False
         self.design = tightening.design
         self.tube_hash = tightening.tube_hash
+        self.tube_halfwidth = self.design.S.support(np.eye(6))
+        self.x_tightened = np.r_[self.design.x_hi, -self.design.x_lo]
         N, term = self.N, self.cfg.mpc.terminal
         H, Aeq, G, gS, x_l, x_u = build_qp(self.design, N, term, self.box, self.cfg.mpc.z0_weight)
         self._GS = G[:, :6].toarray()
@@ -275,6 +286,7 @@ class TubeMpc:
             xr = xc
         w0 = self.cfg.mpc.z0_weight
         c, b, h_l = qp_vectors(self.design, N, self.cfg.mpc.terminal, x, xr, ur, self._GS, self._gS, w0)
+        t0 = self._now()
         s = self._solver
         h_l, h_u = self._h_bounds(h_l, x)
         s.update(c=c, b=b, h_l=h_l, h_u=h_u)
@@ -303,9 +315,11 @@ class TubeMpc:
                     self.counters["box_relaxed"] += 1
                     events = (MpcEvent(t_ns, "box_relaxed", f"{first}: solved without the terminal equality and "
                                        "the predicted-position box"),)
+        solve_ms = (self._now() - t0) * 1e3
         if status != piqp.PIQP_SOLVED:
             self.counters["solver_failure"] += 1
-            return self._fallback(t_ns, x, MpcEvent(t_ns, "solver_failure", str(status)))
+            out = self._fallback(t_ns, x, MpcEvent(t_ns, "solver_failure", str(status)))
+            return replace(out, solve_ms=solve_ms)
         y = np.array(s.result.x, dtype=float, copy=True)  # result.x aliases solver memory
         nz = 6 * (N + 1)
         z_plan = y[:nz].reshape(N + 1, 6)
@@ -317,7 +331,11 @@ class TubeMpc:
         self._hold = 0
         self.counters["ok"] += 1
         return ControlOutput(t_ns, u, v_plan[0].copy(), z_plan[0].copy(), STATUS_OK, False, str(status),
-                             int(s.result.info.iter), z_plan, v_plan, events, self.tube_hash)
+                             int(s.result.info.iter), z_plan, v_plan, events, self.tube_hash, solve_ms)
+
+    def _now(self) -> float:
+        """[s] the host clock, NaN without one."""
+        return self.clock() if self.clock is not None else float("nan")
 
     def _control(self, v, z, x):
         u = v + self.design.K @ (x - z)

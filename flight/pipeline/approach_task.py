@@ -30,6 +30,11 @@ Force box: the MPC's input box is per axis of W; the thrust box F_MAX_C is per a
 Chaser attitude, a force outside the C box is scaled down (direction kept) to `F_C_FRACTION` of it
 (case 13: 0.385 N commanded along C y, limit 0.216 N).
 
+Telemetry: `TubeSample` carries every field of `msgs.TubeStatus`: the tube cross-section as the box
+outer bound of S (the RPI set the MPC enforces, x - z_0 in S; it contains Z), the tightened state box
+X minus S (inf where X is off), and the host time of the step's QP solves, read from `clock` (host
+seconds; default `time.perf_counter`; None: NaN).
+
 Timing: the tracker task's period is 0.2 s, released at the first 16 ms tick at or after each
 nominal time (12/13 ticks alternately); the MPC's dt is 0.2 s and the reference window is
 indexed by sim time (nearest plan sample), so the alternation shifts the window by at most
@@ -38,6 +43,8 @@ one 8 ms half-tick, inside the tube's disturbance budget.
 
 from __future__ import annotations
 
+import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -78,15 +85,19 @@ class TubeSample:
     ucbound_hash: str
     w_max: np.ndarray
     u_tightened: np.ndarray
-    margin: float
+    margin: float  # [1] smallest tightened half-width as a fraction of the original
+    tube_halfwidth: np.ndarray  # (6,) [m, m/s] box outer bound of S (contains Z)
+    x_tightened: np.ndarray  # (12,) [m, m/s] b_x of [I; -I] z <= b_x, X minus S (inf: X off)
+    solve_ms: float  # [ms] host time of the step's QP solves (NaN: no clock or no solve)
 
 
 class ApproachTask:
-    def __init__(self, cfg: TubeMpcConfig, J_T, mass_kg: float, update_gain: float = 1.0, start_fade_s: float = 0.0):
+    def __init__(self, cfg: TubeMpcConfig, J_T, mass_kg: float, update_gain: float = 1.0, start_fade_s: float = 0.0,
+                 clock: Callable[[], float] | None = time.perf_counter):  # fmt: skip
         self.cfg = cfg
         self.J_T = np.asarray(J_T, float).reshape(3, 3)
         self.mass_kg = mass_kg
-        self.mpc = TubeMpc(cfg)
+        self.mpc = TubeMpc(cfg, clock=clock)
         self.ref: ReferenceUpdater | None = None
         self.plan = None
         self.tightening: TighteningResult | None = None
@@ -265,5 +276,6 @@ class ApproachTask:
             t_ns, x, np.asarray(out.z, float), x_ref[0], np.asarray(out.v, float), u_W,
             out.z_plan, str(out.status), not out.safe_hold_request, self.mpc.tube_hash, self.ucbound_hash,
             np.asarray(r.w_max, float), np.asarray(r.u_tightened, float), float(r.margin),
+            self.mpc.tube_halfwidth.copy(), self.mpc.x_tightened.copy(), float(out.solve_ms),
         )  # fmt: skip
         return u_W, sample, [(e.code, e.detail) for e in out.events]

@@ -297,3 +297,41 @@ def test_z0_weight_tracks_a_force_bias_closer_and_keeps_the_tube():
         settled[w] = float(np.median(errs[n // 2 :]))
     assert settled[0.0] > 0.02  # [m] the plain formulation: bias / K, K ~ 0.2 N/m per axis
     assert settled[1000.0] < 0.3 * settled[0.0]
+
+
+class _TickClock:
+    """A host clock that advances 1 ms at each read: the solve time counts the reads around the QP."""
+
+    def __init__(self):
+        self.t, self.reads = 0.0, 0
+
+    def __call__(self) -> float:
+        self.reads += 1
+        self.t += 1e-3
+        return self.t
+
+
+def test_solve_ms_is_read_around_the_qp_solves_and_nan_without_a_clock_or_a_solve(tres):
+    d = tres.design
+    ur = np.zeros((N, 3))
+    xr = consistent_reference(d, ur, np.r_[0.0, 1.5, 0.0, 0.0, 0.0, 0.0])
+    clock = _TickClock()
+    mpc = TubeMpc(_cfg(), tres, clock=clock)
+    out = mpc.step(0, xr[0], xr, ur)
+    assert out.status == STATUS_OK and out.solve_ms == pytest.approx(1.0) and clock.reads == 2
+    assert np.isnan(TubeMpc(_cfg(), tres).step(0, xr[0], xr, ur).solve_ms)  # no clock: NaN
+    bad = mpc.step(1, "not a state", xr, ur)  # no QP solved: NaN
+    assert bad.status == STATUS_HOLD and np.isnan(bad.solve_ms) and clock.reads == 2
+    starved = TubeMpc(_cfg(max_iter=1), tres, clock=clock)  # the failed solves are timed too
+    x, xs, us = saturating_case(d)
+    failed = starved.step(2, x, xs, us)
+    assert failed.events[0].code == "solver_failure" and failed.solve_ms == pytest.approx(1.0)
+
+
+def test_the_tube_halfwidth_and_tightened_state_box_come_with_the_design(tres):
+    mpc = TubeMpc(_cfg())
+    assert np.all(np.isnan(mpc.tube_halfwidth)) and np.all(np.isnan(mpc.x_tightened))  # no tube yet
+    assert mpc.set_tube(tres)
+    np.testing.assert_allclose(mpc.tube_halfwidth, tres.design.S.support(np.eye(6)))
+    assert np.all(mpc.tube_halfwidth >= tres.z_extent)  # S contains Z
+    assert list(mpc.x_tightened) == [np.inf] * 12  # X off: no state box

@@ -133,3 +133,29 @@ def test_message_docs_are_fresh():
     from interfaces import docgen
 
     assert docgen.main(["--check"]) == 0, "run: python -m interfaces.docgen"
+
+
+def test_invalid_fields_reads_each_declared_invalid_value():
+    """`invalid_fields` judges a field by its `invalid` annotation: an empty ChaserNav is all invalid, a
+    filled one has none; a NaN component, a wrong length and a "(v1.0: ...)" note are read."""
+    assert set(msgs.invalid_fields(msgs.ChaserNav())) == set(msgs.field_annotations(msgs.ChaserNav))
+    nav = msgs.ChaserNav(health=msgs.HEALTH_VALID, source_estimator="slam")
+    nav.header.seq = 1
+    for name in ("p_WC", "v_WC", "w_C", "b_acc_C", "b_gyro_C", "sigma_p_W", "sigma_v_W", "sigma_att_C"):
+        getattr(nav, name).x = 0.0
+    nav.q_WC.w = 1.0
+    assert msgs.invalid_fields(nav) == {}
+    nav.p_WC.y = float("nan")
+    assert msgs.invalid_fields(nav) == {"p_WC": "NaN"}
+    tube = msgs.TubeStatus(z_W=[0.0] * 6, z_horizon_W=[0.0] * 12, x_tightened=[1.0] * 11, solve_ms=float("nan"))
+    bad = msgs.invalid_fields(tube)
+    assert "z_W" not in bad and "z_horizon_W" not in bad  # 6 and a multiple of 6 (N+1)
+    assert bad["x_tightened"] == "length != 12 (v1.0: never set, empty)" and "solve_ms" in bad
+    assert "feasible" not in bad and "margin" not in bad  # "-"; an unset double reads 0.0, not NaN
+    assert msgs.invalid_fields(msgs.TimingReport(llp_cores=1))["mlp_cores"] == "0 (v1.0: one core)"
+
+
+def test_every_declared_invalid_value_but_two_free_texts_is_judged():
+    """A new field whose invalid value `invalid_fields` cannot read shows up here."""
+    unjudged = {n: msgs.unjudged_fields(s.cls) for n, s in msgs.SPECS.items() if msgs.unjudged_fields(s.cls)}
+    assert unjudged == {"rdv.v1.HazCamFrame": ["xyz_H"], "rdv.v1.PmcCommand": ["nozzle_open"]}
