@@ -33,7 +33,7 @@ Chaser attitude, a force outside the C box is scaled down (direction kept) to `F
 Telemetry: `TubeSample` carries every field of `msgs.TubeStatus`: the tube cross-section as the box
 outer bound of S (the RPI set the MPC enforces, x - z_0 in S; it contains Z), the tightened state box
 X minus S (inf where X is off), and the host time of the step's QP solves, read from `clock` (host
-seconds; default `time.perf_counter`; None: NaN).
+seconds; the flight process passes its host clock; None: NaN).
 
 Timing: the tracker task's period is 0.2 s, released at the first 16 ms tick at or after each
 nominal time (12/13 ticks alternately); the MPC's dt is 0.2 s and the reference window is
@@ -43,7 +43,6 @@ one 8 ms half-tick, inside the tube's disturbance budget.
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -93,7 +92,7 @@ class TubeSample:
 
 class ApproachTask:
     def __init__(self, cfg: TubeMpcConfig, J_T, mass_kg: float, update_gain: float = 1.0, start_fade_s: float = 0.0,
-                 clock: Callable[[], float] | None = time.perf_counter):  # fmt: skip
+                 clock: Callable[[], float] | None = None):  # fmt: skip
         self.cfg = cfg
         self.J_T = np.asarray(J_T, float).reshape(3, 3)
         self.mass_kg = mass_kg

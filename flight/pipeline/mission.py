@@ -141,7 +141,7 @@ class MissionPipeline:
         self.mlp = MlpCompute(cfg, host_clock_s)
         self.est, self.planning = self.mlp.est, self.mlp.planning
         self.approach = ApproachTask(cfg.mpc, self.J_T, cfg.planner.mass_kg, pc.reference_update_gain,
-                                     pc.start_fade_s)  # fmt: skip
+                                     pc.start_fade_s, clock=host_clock_s)  # fmt: skip
         self.p_T_MP = self.model.p_T_MP
         self.imu: list[tuple[int, np.ndarray, np.ndarray]] = []
         self.clouds: list[tuple[int, Any]] = []  # received, not yet one tick old (bounded)
