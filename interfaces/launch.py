@@ -319,9 +319,12 @@ def write_report(session: Path, out_dir: Path, timeout_s: float = 600.0) -> Path
         print(f"rdv run: no report: {type(exc).__name__}: {exc}", file=sys.stderr)
         return None
     index = out_dir / "index.md"
-    if cp.returncode != 0 or not index.exists() or not any(out_dir.glob("*.png")):
+    lacking = cp.returncode == 1 and index.exists() and "## Lacking data" in index.read_text()
+    if not index.exists() or not any(out_dir.glob("*.png")) or not (cp.returncode == 0 or lacking):
         print(f"rdv run: no report: {(cp.stderr or cp.stdout).strip()[-300:]}", file=sys.stderr)
         return None
+    if lacking:  # written, but a figure lacks its data (the report says which)
+        print(f"rdv run: report written, lacking data: {(cp.stderr or cp.stdout).strip()[-300:]}", file=sys.stderr)
     return index
 
 
