@@ -30,7 +30,7 @@ from interfaces.scenario import REPO_ROOT
 FIELDS = ("nav_source", "timing_mode", "model_error_geometry_cm", "prior_error_cm", "success", "outcome",
           "mp_pos_err_cm", "mp_vel_err_mm_s", "mate_claim_error_cm", "mate_claim_flagged", "min_clearance_m",
           "collisions", "constraint_violations", "deadline_misses", "realtime_factor", "nav_pos_err_cm",
-          "nav_vel_err_mm_s", "mcap_bytes")  # fmt: skip
+          "nav_vel_err_mm_s", "tube_containment", "tube_exits", "mcap_bytes")  # fmt: skip
 
 
 def run_case_study(quick: bool, out_dir: Path | None = None, overrides: list[str] | None = None,

@@ -16,7 +16,9 @@ Criteria (issue 8, paper 4.4):
   - every ground artifact used is named by its hash in the log: the LUT (when one was loaded),
     the uncertainty bound (when it came from ground) and the tube design.
   - not refused: flight declared no MISSION_REFUSED event (`refused`, `refusal_reason` its data
-    `reason`, `refusal_text`); the Chaser navigation error against truth (`replay.nav_metrics`).
+    `reason`, `refusal_text`); the Chaser navigation error against truth (`replay.nav_metrics`);
+    the true state against the tube z + S at every MPC step (`tube_containment`, `tube_exits`:
+    `replay.tube_containment`; reported, not part of the verdict).
 `evaluate(path, wall_s)` returns the summary fields; `python -m replay.evaluate SESSION
 [--wall-s S] [--json]` prints them (the last line is JSON), as `rdv run`'s summary uses it.
 """
@@ -36,6 +38,7 @@ from flight.planning.geometry import load_geometry
 from flight.target_model import TargetModelConfig
 from replay.nav_metrics import nav_errors
 from replay.session_data import load_session, scenario_config
+from replay.tube_containment import containment
 
 V_MAX_M_S = 0.1  # [m/s] per axis of W (paper 2.3)
 POS_TOL_M = 0.05  # [m]
@@ -43,7 +46,7 @@ VEL_TOL_M_S = 0.01  # [m/s]
 HOLD_S = 10.0  # [s]
 CLAIM_TOL_M = 0.02  # [m] flight's MATED claim (its distance to the MP) this far from the truth is flagged
 # The only series the verdict reads: the session's other channels are not decoded.
-STREAMS = ("truth", "timing", "events", "ft_cmd", "nav")
+STREAMS = ("truth", "timing", "events", "ft_cmd", "nav", "tube")
 # flight's declared refusal (issue 21): event MISSION_REFUSED with data `reason` one of these
 REFUSAL_REASONS = ("no_feasible_plan", "cannot_characterise", "beyond_authority", "other")
 
@@ -222,6 +225,7 @@ def evaluate(path: str | Path, wall_s: float | None = None, hold_s: float = HOLD
         if out["refusal_reason"] not in REFUSAL_REASONS:
             why.append(f"refusal reason {out['refusal_reason']!r} is not one of {list(REFUSAL_REASONS)}")
     out.update(nav_errors(d.nav, tr))
+    out.update(containment(d.tube, tr))
     out["success"] = not why
     out["why"] = why
     return out
