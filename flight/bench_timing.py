@@ -9,7 +9,8 @@ was set.
 
 Last stdout line: one JSON object with `slowdown`, `misses` (per task), `max_charged_ms` (per
 task), `p50_charged_ms` / `p95_charged_ms` / `p95_response_ms`, `releases`, `degraded_runs` (per
-task; TimingReport v1.1), `hold_error_cm` (max over the run), plus `hold_error_rms_cm`,
+task; TimingReport v1.1), `hold_error_cm` (max over the run: truth against the hold point, which is
+flight's estimate when it was taken), `hold_drift_cm` (max: truth against truth at the hold's start), `hold_error_rms_cm`,
 `nav_error_rms_cm` (flight's navigation against truth), `overruns`, `skipped`, `wall_s`,
 `realtime_factor`, the load average over the run (`load_1min`, from /proc/loadavg where there is one:
 host CPU time inflates on a loaded machine) and the run conditions. `--mlp-cores` sets
@@ -61,6 +62,15 @@ class RunObservation:
             return np.array([])
         t0 = self.hold_set_ns or 0
         return np.array([np.linalg.norm(p - self.hold_point) for t, p in self.truth if t >= t0])
+
+    def hold_drift_m(self) -> np.ndarray:
+        """|truth - truth at the hold's start| while holding: how far the Chaser moved in truth, free of the
+        navigation's offset when the hold point was taken (the map-based localization's bias is in it)."""
+        if self.hold_point is None:
+            return np.array([])
+        t0 = self.hold_set_ns or 0
+        held = [p for t, p in self.truth if t >= t0]
+        return np.array([np.linalg.norm(p - held[0]) for p in held]) if held else np.array([])
 
     def nav_errors_m(self) -> np.ndarray:
         """|estimate - truth| of flight's navigation at the sample times both exist."""
@@ -191,6 +201,7 @@ def run_plant_and_flight(
 
 def summarize(obs: RunObservation, slowdown: float, duration_s: float, mode: str) -> dict:
     err = obs.hold_errors_m()
+    drift = obs.hold_drift_m()
     nav = obs.nav_errors_m()
     return {
         "slowdown": slowdown,
@@ -203,6 +214,7 @@ def summarize(obs: RunObservation, slowdown: float, duration_s: float, mode: str
         "degraded_runs": obs.per_task("degraded_runs"),
         "hold_error_cm": float(np.max(err) * 100) if err.size else None,
         "hold_error_rms_cm": float(np.sqrt(np.mean(err**2)) * 100) if err.size else None,
+        "hold_drift_cm": float(np.max(drift) * 100) if drift.size else None,
         "nav_error_rms_cm": float(np.sqrt(np.mean(nav**2)) * 100) if nav.size else None,  # placeholder nav
         "overruns": obs.per_task("overruns"),
         "skipped": obs.per_task("skipped"),

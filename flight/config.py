@@ -160,8 +160,10 @@ class StationKeepingConfig:
     f_max_W: float = field(default=0.2, metadata=pos("N"))  # norm limit on the commanded force
     v_max: float = field(default=0.1, metadata=pos("m/s"))  # per-axis speed limit (paper 2.3)
     # Without a configured hold point, hold where navigation puts C once its position sigma
-    # has settled below this (before that, no force: the Chaser starts at rest).
-    settle_sigma_m: float = field(default=0.008, metadata=pos("m"))
+    # has settled below this (before that, no force: the Chaser starts at rest). Above the floor of the poses
+    # that correct it (nav.slam_pos_sigma_floor 1 cm): at 8 mm, with SLAM's poses every 2-3 s (30x slowdown) the
+    # estimate never settled and the Chaser never held.
+    settle_sigma_m: float = field(default=0.012, metadata=pos("m"))
 
 
 @dataclass

@@ -31,8 +31,8 @@ from replay.mcap_io import read_metadata, read_session
 
 COMPONENTS = ("estimation",)
 NAV_HISTORY = 128  # navigation estimates flight keeps for placing clouds (MissionPipeline.nav_history)
-_KEYS = {name: topic(name).key for name in ("plant/imu", "plant/hazcam", "flight/nav", "flight/target_estimate",
-                                            "flight/status")}  # fmt: skip
+_KEYS = {name: topic(name).key for name in ("plant/imu", "plant/hazcam", "plant/localization", "flight/nav",
+                                            "flight/target_estimate", "flight/status")}  # fmt: skip
 
 
 class _Nav(NamedTuple):
@@ -113,7 +113,8 @@ def rerun_estimation(session: str | Path) -> RerunResult:
     cfg = flight_config_from_scenario(json.loads(meta["config"]))
     mlp = MlpCompute(cfg)  # the estimator exactly as flight builds it
 
-    imu, clouds, navs, recorded = [], [], [], []
+    imu, clouds, locs, navs, recorded = [], [], [], [], []
+    slam_locs = cfg.pipeline.nav_source == "slam"  # the localization poses go to SLAM's Chaser chain
     reobserve_ns = None
     for r in read_session(session, topics=list(_KEYS.values())):
         m = r.decode()
@@ -121,6 +122,9 @@ def rerun_estimation(session: str | Path) -> RerunResult:
         if r.topic == _KEYS["plant/imu"]:
             if m.valid:
                 imu.append((t, np3(m.a_C), np3(m.w_C)))
+        elif r.topic == _KEYS["plant/localization"]:
+            if slam_locs:
+                locs.append((t, np3(m.p_WC), npq(m.q_WC)))
         elif r.topic == _KEYS["plant/hazcam"]:
             clouds.append((t, unpack_f32(m.xyz_H, (int(m.height), int(m.width), 3))))
         elif r.topic == _KEYS["flight/nav"]:
@@ -132,6 +136,7 @@ def rerun_estimation(session: str | Path) -> RerunResult:
             reobserve_ns = t
     imu.sort(key=lambda s: s[0])
     clouds.sort(key=lambda c: c[0])
+    locs.sort(key=lambda c: c[0])
     navs.sort(key=lambda n: n.t_ns)
     result = RerunResult("estimation", recorded=len(recorded))
     if not recorded:
@@ -145,7 +150,7 @@ def rerun_estimation(session: str | Path) -> RerunResult:
 
     period = s_to_ns(cfg.timing.tasks.slam.period_s)  # releases at k * period (phase 0), each on a tick
     t_end = imu[-1][0] + LLP_TICK_NS if imu else 0  # the session's last tick
-    i_imu = i_cloud = 0
+    i_imu = i_cloud = i_loc = 0
     k = 0
     produced: list[msgs.TargetEstimate] = []
     while True:
@@ -161,8 +166,11 @@ def rerun_estimation(session: str | Path) -> RerunResult:
         while i_cloud < len(clouds) and clouds[i_cloud][0] <= cutoff:
             newest = clouds[i_cloud]
             i_cloud += 1
+        l0 = i_loc
+        while i_loc < len(locs) and locs[i_loc][0] <= cutoff:
+            i_loc += 1
         i_nav = bisect.bisect_right(nav_t, t_rel)  # flight's nav history: the newest NAV_HISTORY estimates
-        out, _ = mlp.slam(t_rel, imu[i0:i_imu], newest, navs[max(0, i_nav - NAV_HISTORY):i_nav])
+        out, _ = mlp.slam(t_rel, imu[i0:i_imu], newest, navs[max(0, i_nav - NAV_HISTORY):i_nav], locs[l0:i_loc])
         if out.new_keyframe and out.target is not None:
             produced.append(FlightProcess._target_msg(out.target))
     result.produced = len(produced)

@@ -23,12 +23,15 @@ recorder:
 flight:
   pipeline:
     enabled: true
-    # Chaser navigation for control: the IMU filter (flight/estimation/chaser_nav.py) corrected by SLAM's
-    # keyframe Chaser poses. SLAM's Chaser chain fuses the IMU, the Target-relative ToF ties and Astrobee's
-    # map-based localization (the plant's stand-in: per-axis Gauss-Markov biases of 1 cm / 5 mrad, white
-    # noise, dropout bursts), whose bias is a state of the graph (flight.slam.localization).
-    # nav_source: localization steers on the stand-in alone instead (a sensor option, not the default).
-    nav_source: slam
+    # Chaser navigation for control (docs/navigation.md): the IMU filter (flight/estimation/chaser_nav.py)
+    # corrected by Astrobee's map-based localization (the plant's stand-in: per-axis Gauss-Markov biases of
+    # 1 cm / 5 mrad, white noise, dropout bursts). nav_source: slam corrects it with SLAM's keyframe poses
+    # instead, whose Chaser chain fuses the IMU, the Target-relative ToF ties and the same localization (its
+    # bias a state of the graph). Measured at 1b643fc-6585716, slam steers worse: held-out campaign 14 of 34
+    # feasible cases mated and 1 collision (localization at 7819183: 17 of 34, none); this case study in the
+    # regression configuration, 4.36 cm, 5.09 cm or the MP not reached (3.1 cm, over the 3 cm tolerance) over
+    # three commits, against 2.83 cm with localization. The default stays localization until slam beats it.
+    nav_source: localization
     # Built by `rdv ground lut build --config scenarios/lut_case_study.yaml` (200 random tumbles x 12
     # delays, the case-study placement). A row gives the NLP its guess only when the Target state at a
     # candidate start is close to the row's: 0.3 % of held-out 1-7 deg/s queries, 1 % of its own range,

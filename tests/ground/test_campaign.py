@@ -351,10 +351,13 @@ def test_outcome_and_rates_count_refusals_apart_and_the_csv_has_the_headline_col
         "2.5", "0.8", "1.9")  # fmt: skip
 
 
+CASE_STUDY_NAV = "localization"  # scenarios/case_study.yaml's flight.pipeline.nav_source
+
+
 @pytest.mark.parametrize("spec_path", [HELDOUT, None])
-def test_the_case_study_and_every_campaign_case_steer_on_flights_own_navigation(spec_path):
-    """nav_source slam, measured timing and the Target as built in every case (issue 21): the localization
-    stand-in is a sensor SLAM fuses, never what the Chaser steers on by default."""
+def test_the_case_study_and_every_campaign_case_run_on_measured_timing_against_the_target_as_built(spec_path):
+    """Measured timing, the Target as built and the case study's navigation in every case (issue 21); SLAM's
+    localization aid on whichever nav_source steers (scenarios/case_study.yaml says why it is localization)."""
     from flight.config import flight_config_from_scenario
     from interfaces.scenario import load_scenario
     from sim_plant.config import load_plant_config
@@ -364,7 +367,7 @@ def test_the_case_study_and_every_campaign_case_steer_on_flights_own_navigation(
         c = cp.draw_case(spec, spec.seed, i)
         sc = load_scenario(cp.scenario_path(spec, path), list(spec.overrides) + c.overrides())
         fc = flight_config_from_scenario(sc.raw)
-        assert fc.pipeline.nav_source == "slam" and fc.slam.localization.enabled
+        assert fc.pipeline.nav_source == CASE_STUDY_NAV and fc.slam.localization.enabled
         assert fc.timing.mode == "measured"
         data = dict(sc.section("plant"))
         data.setdefault("seed", sc.common.seed)
