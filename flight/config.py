@@ -393,6 +393,11 @@ class PipelineConfig:
     # geometry (flight/pipeline/estimation_task.py); its fit covariance replaces Sigma_q.
     model_refinement: bool = False
     mate_tol_m: float = field(default=0.03, metadata=pos("m"))  # estimated distance to the MP at the end
+    # ... and the estimated speed relative to the MP: the mission's definition of reaching it is position and
+    # velocity (the planner's end condition; the evaluator's 1 cm/s). Flight's velocity estimate errs by 3-4 mm/s
+    # (median against truth), so 5 mm/s by the estimate. Without it, MATED was declared at 3 cm while closing at
+    # 11 mm/s in truth (the short case study, 6585716).
+    mate_vel_tol_m_s: float = field(default=0.005, metadata=pos("m/s"))
     mate_wait_s: float = field(default=20.0, metadata=nonneg("s"))  # after the plan's end, then SAFE_HOLD
     mated_hold_s: float = field(default=10.0, metadata=nonneg("s"))  # hold at the MP, then mission complete
     exit_when_complete: bool = True  # the flight process ends after MATED + hold (rdv run then ends)

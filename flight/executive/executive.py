@@ -731,7 +731,9 @@ class FlightExecutive:
         self._injected = []
         if self.pipe is not None:
             self.pipe.coordinate(t_ns, healthy)
-            dist = self.pipe.mate_distance(t_ns) if c.state == State.APPROACH else None
+            m = self.pipe.mate_error(t_ns) if c.state == State.APPROACH else None
+            # reached: within mate_tol_m of the MP and moving with it (mate_vel_tol_m_s)
+            dist = None if m is None or m[1] > self.cfg.pipeline.mate_vel_tol_m_s else m[0]
             c.step(t_ns, healthy, dist, self.cfg.pipeline.mate_tol_m)
             if c.state == State.MATED and dist is not None and self._mate_claim_m is None:
                 self._mate_claim_m = float(dist)  # flight's own estimate, compared with truth by the evaluator

@@ -195,6 +195,11 @@ class ApproachTask:
 
     def mp_W(self, t_ns: int, p_T_MP) -> np.ndarray | None:
         """[m] the mating point in W at t_ns by the newest Target estimate (None before one)."""
+        x = self.mp_state_W(t_ns, p_T_MP)
+        return None if x is None else x[:3]
+
+    def mp_state_W(self, t_ns: int, p_T_MP) -> np.ndarray | None:
+        """[m, m/s] the mating point's position and velocity in W at t_ns by the newest Target estimate."""
         if self._est is None or self.ref is None:
             return None
         t_e, q, w = self._est
@@ -202,7 +207,7 @@ class ApproachTask:
         if span > 0:
             qs, ws = propagate(q, w, self.J_T, np.array([0.0, span]))
             q, w = qs[-1], ws[-1]
-        return rerotate(np.asarray(p_T_MP, float), np.zeros(3), q, w, self.ref.p_WT)[:3]
+        return rerotate(np.asarray(p_T_MP, float), np.zeros(3), q, w, self.ref.p_WT)
 
     def _faded(self, t_ns: int, x: np.ndarray, x_ref: np.ndarray):
         """The reference with the start offset faded out: at the first step the offsets d0 (position)

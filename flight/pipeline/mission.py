@@ -574,12 +574,20 @@ class MissionPipeline:
 
     def mate_distance(self, t_ns: int) -> float | None:
         """[m] estimated Chaser distance to the MP, once the plan's time is over (else None)."""
+        m = self.mate_error(t_ns)
+        return None if m is None else m[0]
+
+    def mate_error(self, t_ns: int) -> tuple[float, float] | None:
+        """([m], [m/s]) estimated Chaser distance to the MP and speed relative to it, once the plan's time is
+        over (else None)."""
         end = self.approach.end_ns()
         nav = self.ex._fresh_nav(t_ns)
         if end is None or t_ns < end or nav is None:
             return None
-        mp = self.approach.mp_W(t_ns, self.p_T_MP)
-        return None if mp is None else float(np.linalg.norm(nav.p_WC - mp))
+        x = self.approach.mp_state_W(t_ns, self.p_T_MP)
+        if x is None:
+            return None
+        return float(np.linalg.norm(nav.p_WC - x[:3])), float(np.linalg.norm(nav.v_WC - x[3:]))
 
     # ----------------------------------------------------------------- tracker
     def track(self, t_ns: int, nav, mode: Mode):
