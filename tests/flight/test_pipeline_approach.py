@@ -214,3 +214,14 @@ def test_a_consistent_relabelling_jump_is_never_reacquired():
     a, w0 = _ready_task()
     assert not any(_offset_run(a, w0, 166.0, 7))
     assert a.counters["reacquired"] == 0 and a._est[0] == 0
+
+
+def test_the_mating_points_state_moves_with_the_turning_target():
+    """mp_state_W: the MP's position and its velocity w x r in W (the mission's MATED test compares the
+    Chaser's estimated velocity with it): closed form at t = 0, and the position the same as mp_W."""
+    a, w0 = _ready_task()
+    p_T_MP = np.array([0.0, 0.6, 0.0])
+    x = a.mp_state_W(0, p_T_MP)
+    np.testing.assert_allclose(x[:3], [0.0, -0.15, 0.0], atol=1e-12)
+    np.testing.assert_allclose(x[3:], np.cross(w0, p_T_MP), atol=1e-12)  # q_WT identity at t = 0
+    np.testing.assert_allclose(a.mp_W(5_000_000_000, p_T_MP), a.mp_state_W(5_000_000_000, p_T_MP)[:3])
