@@ -10,8 +10,8 @@ was set.
 Last stdout line: one JSON object with `slowdown`, `misses` (per task), `max_charged_ms` (per
 task), `p50_charged_ms` / `p95_charged_ms` / `p95_response_ms`, `releases`, `degraded_runs` (per
 task; TimingReport v1.1), `hold_error_cm` (max over the run: truth against the hold point, which is
-flight's estimate when it was taken), `hold_drift_cm` (max: truth against truth at the hold's start), `hold_error_rms_cm`,
-`nav_error_rms_cm` (flight's navigation against truth), `overruns`, `skipped`, `wall_s`,
+flight's estimate when it was taken), `hold_drift_cm` (max: truth against truth at the hold's start),
+`hold_error_rms_cm`, `nav_error_rms_cm` (flight's navigation against truth), `overruns`, `skipped`, `wall_s`,
 `realtime_factor`, the load average over the run (`load_1min`, from /proc/loadavg where there is one:
 host CPU time inflates on a loaded machine) and the run conditions. `--mlp-cores` sets
 `timing.mlp_cores`. `--quick` runs 20 s of sim time instead of 60 s.

@@ -622,7 +622,8 @@ class FlightProcess:
             f"max LLP control-output age {self.ex.max_ctl_age_ns / 1e6:.0f} ms, slow ticks {s.slow_ticks}"
             + (f", MLP host results late/offloaded {late}" if late else "")
             + f", navigation {self.ex.nav.counts}"
-            + (f", slam {self.ex.pipe.est.slam.counters}" if self.ex.pipe is not None and self.ex.mlp_host is None else "")
+            + (f", slam {self.ex.pipe.est.slam.counters}"
+               if self.ex.pipe is not None and self.ex.mlp_host is None else "")
             + f"; loop host time: inputs {s.inputs_wall_s:.1f} s, executive {s.exec_wall_s:.1f} s "
             f"({s.exec_cpu_s:.1f} s CPU), publish {s.publish_wall_s:.1f} s"
         )
