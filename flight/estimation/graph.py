@@ -329,8 +329,8 @@ class TargetChaserGraph:
         localization at the keyframe's time, with `loc_cfg` (LocalizationAidConfig): a factor on X(k) and
         its bias L(k), chained to the previous aided keyframe's bias. `p_WT_prior` = (mean [m], 1-sigma per
         axis [m]) of the Target CoM, from the a-priori Target model (flight/target_model.py); the first
-        keyframe's prior on P_WT (its mean replaced by the previous estimate on a re-initialisation). `second_update` False: one
-        iSAM2 update instead of two (a degraded keyframe: the second relinearizes once more).
+        keyframe's prior on P_WT (its mean replaced by the previous estimate on a re-initialisation).
+        `second_update` False: one iSAM2 update instead of two (a degraded keyframe: the second relinearizes once more).
         `relinearize_last` >= 0: this update may relinearize only the states of the last that many keyframes
         (a degraded keyframe): older states and the Target's CoM variables (t_GT, P_WT, which every keyframe's
         ties touch) keep their linearization point. Relinearizing any of those re-eliminates most of the
