@@ -249,8 +249,9 @@ class SafetyConfig:
     # A Target estimate older than target_stale_s is still fit to steer on while its predicted error at
     # the mating point stays small: the tumble is predicted by the estimate's own motion model, its error
     # growing as |p_T_MP| (attitude sigma + rate sigma x age). The slam task's output on the loaded MLP
-    # comes every 1-3.1 s (measured timing, case study, 300-330 s), its prediction 3 s ahead off by
-    # ~2 mm at the MP: the age alone tripped SAFE_HOLD on an estimate that good. Never older than
+    # comes every 1-3.1 s (measured timing, case study, 300-330 s); by the filter's own rate sigma (~0.05 deg/s
+    # at characterisation) its prediction 3 s ahead moves ~1.6 mm at the 0.6 m MP lever, yet the age alone
+    # tripped SAFE_HOLD on it. Never older than
     # target_stale_max_s, whatever the sigma (a model error grows faster than the sigma says).
     target_predict_sigma_max_m: float = field(default=0.01, metadata=pos("m"))
     target_stale_max_s: float = field(default=10.0, metadata=pos("s"))

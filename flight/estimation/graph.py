@@ -7,7 +7,7 @@ Variables (keyframe k):
   T_GT Point3 (one variable): the Target centre of mass in G   (paper's constant offset t_GT)
   P_WT Point3 (one variable): the Target centre of mass in W  (range-bearing factors, Eq. 17)
   L(k) Vector6 [attitude rad (in C), position m (in W)]: the map-based localization's drifting bias at
-       keyframe k, only at keyframes aided by a localization pose (loc_error, loc_bias_error)
+       keyframe k, only at keyframes aided by a localization pose (loc_error, _loc_bias_cb)
 Factors: priors on X(0), V(0), B(0) (the Chaser starts placed and at rest), G(0) (the gauge of G:
 H at the first keyframe, origin at that cloud's centroid), P_WT (Target near the W origin), T_GT;
 CombinedImuFactor between consecutive keyframes (no gravity: the ISS is in free fall); ToF odometry;

@@ -204,6 +204,8 @@ class Slam:
             loop_closures_rejected=0,
             errors=0,
             clouds_unused=0,
+            loc_factors=0,
+            loc_rejected=0,
         )
         self._events: list[str] = []
         self.last_output: SlamOutput | None = None
@@ -218,10 +220,10 @@ class Slam:
             p = np.asarray(p_WC, float).reshape(3)
             q = np.asarray(q_WC, float).reshape(4)
         except (ValueError, TypeError):
-            self.counters["loc_rejected"] = self.counters.get("loc_rejected", 0) + 1
+            self.counters["loc_rejected"] += 1
             return False
         if not (np.all(np.isfinite(p)) and np.all(np.isfinite(q))) or np.linalg.norm(q) < 0.5:
-            self.counters["loc_rejected"] = self.counters.get("loc_rejected", 0) + 1
+            self.counters["loc_rejected"] += 1
             return False
         self._locs.append((int(t_ns), p, Rotation.from_quat(q).as_matrix()))
         if len(self._locs) > 32:
@@ -452,7 +454,7 @@ class Slam:
             kwargs["localization"] = loc
             kwargs["loc_cfg"] = self.cfg.localization
             self._last_loc_kf_ns = t_kf
-            self.counters["loc_factors"] = self.counters.get("loc_factors", 0) + 1
+            self.counters["loc_factors"] += 1
         if first:
             init, self._init = self._init, None
             prior = (self.model.p_WT_prior, self.model.p_WT_prior_sigma_m)
@@ -729,7 +731,7 @@ class Slam:
 
     # ------------------------------------------------------------------ outputs
     def _chaser_health(self, t_kf: int) -> str:
-        """The Target's health (the ToF's), or valid while localization poses aid the keyframes."""
+        """The ToF's health (`_health`), or valid while localization poses aid the keyframes."""
         t_loc = self._last_loc_kf_ns
         if t_loc is not None and (t_kf - t_loc) * 1e-9 <= self.cfg.localization.valid_for_s:
             return VALID

@@ -571,27 +571,19 @@ class EstimationTask:
         With map-based localization factors (SlamConfig.localization) the frame is the map's W, which they
         observe: the marginal is then the pose's uncertainty in W as it is (floored), nothing taken out."""
         g = self.slam.cfg.graph
-        if c.map_aided:
-            d = np.array([floor_att_rad] * 3 + [floor_p_m] * 3)
-            cov = np.asarray(c.cov_pose, float)
-            M = 0.5 * (cov + cov.T) / np.outer(d, d)
-            w, V = np.linalg.eigh(M)
-            cov = (V * np.maximum(w, 1.0)) @ V.T * np.outer(d, d)
-            R_k = Rotation.from_quat(np.asarray(c.q_WC, float)).as_matrix()
-            J = np.eye(6)
-            J[3:, 3:] = R_k
-            return np.asarray(c.p_WC, float).copy(), np.asarray(c.q_WC, float).copy(), J @ cov @ J.T
-        T_k = np.eye(4)
         R_k = Rotation.from_quat(np.asarray(c.q_WC, float)).as_matrix()
-        T_k[:3, :3], T_k[:3, 3] = R_k, np.asarray(c.p_WC, float)
-        D_inv = np.linalg.inv(T_k) @ self.T_WC0  # D^-1 = T_k^-1 T_0
-        R_d, p_d = D_inv[:3, :3], D_inv[:3, 3]
-        Ad = np.zeros((6, 6))  # GTSAM's Pose3 adjoint, tangent [rot, trans] with trans in the body frame
-        Ad[:3, :3] = R_d
-        Ad[3:, 3:] = R_d
-        Ad[3:, :3] = np.array([[0.0, -p_d[2], p_d[1]], [p_d[2], 0.0, -p_d[0]], [-p_d[1], p_d[0], 0.0]]) @ R_d
-        P0 = np.diag([g.prior_att_WC_sigma_rad**2] * 3 + [g.prior_p_WC_sigma_m**2] * 3)
-        rel = np.asarray(c.cov_pose, float) - Ad @ P0 @ Ad.T
+        rel = np.asarray(c.cov_pose, float)
+        if not c.map_aided:
+            T_k = np.eye(4)
+            T_k[:3, :3], T_k[:3, 3] = R_k, np.asarray(c.p_WC, float)
+            D_inv = np.linalg.inv(T_k) @ self.T_WC0  # D^-1 = T_k^-1 T_0
+            R_d, p_d = D_inv[:3, :3], D_inv[:3, 3]
+            Ad = np.zeros((6, 6))  # GTSAM's Pose3 adjoint, tangent [rot, trans] with trans in the body frame
+            Ad[:3, :3] = R_d
+            Ad[3:, 3:] = R_d
+            Ad[3:, :3] = np.array([[0.0, -p_d[2], p_d[1]], [p_d[2], 0.0, -p_d[0]], [-p_d[1], p_d[0], 0.0]]) @ R_d
+            P0 = np.diag([g.prior_att_WC_sigma_rad**2] * 3 + [g.prior_p_WC_sigma_m**2] * 3)
+            rel = rel - Ad @ P0 @ Ad.T
         d = np.array([floor_att_rad] * 3 + [floor_p_m] * 3)
         M = 0.5 * (rel + rel.T) / np.outer(d, d)  # in units of the floor
         w, V = np.linalg.eigh(M)
